@@ -1,0 +1,173 @@
+"""Command-line interface: ``periodic-ds --help``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(help="Learn stable dynamical systems that reproduce complex periodic motion.",
+                  no_args_is_help=True, add_completion=False)
+
+
+def _setup():
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("PERIODIC_DS_THREADS", "1")))
+
+
+def _load_demo(data: str, data_dir: Optional[Path], xy_only: bool):
+    from . import datasets
+
+    path = Path(data)
+    if path.suffix and path.exists():
+        demo = datasets.load_file(path)
+    else:
+        demo = datasets.load(data, data_dir=data_dir)
+    demos = demo if isinstance(demo, list) else [demo]
+    if xy_only:
+        demos = [d.select([0, 1]) if d.dim > 2 else d for d in demos]
+    return demos
+
+
+def _fail(exc: Exception):
+    typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code=2)
+
+
+@app.command("datasets")
+def datasets_cmd(data_dir: Optional[Path] = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
+                                                                    "then ../shared/datasets).")):
+    """List the bundled demonstration datasets by the paper's names."""
+    from . import datasets
+
+    try:
+        root = datasets.data_dir(data_dir)
+        names = datasets.available(data_dir)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    typer.echo(f"data folder: {root}")
+    for n in names:
+        typer.echo(f"  {n}")
+    typer.echo("  synthetic  (procedural, built in)")
+
+
+@app.command()
+def fit(
+    data: str = typer.Argument(..., help="Dataset name (see `datasets`), 'synthetic', or a txt/csv/npy file."),
+    output: Path = typer.Option(..., "-o", "--output", help="Model file to write (.safetensors)."),
+    epochs: int = typer.Option(2000, help="Adam epochs for V."),
+    seed: int = typer.Option(0, help="random_state."),
+    paper: bool = typer.Option(False, help="The paper's choices: no shape term, no tangential floor."),
+    data_dir: Optional[Path] = typer.Option(None, help="Data folder."),
+    xy_only: bool = typer.Option(True, help="Keep x-y of 3-D data."),
+    quiet: bool = typer.Option(False, help="No progress bar."),
+):
+    """Learn a model from a demonstration and save it."""
+    _setup()
+    from . import datasets
+    from .model import PeriodicDS
+
+    try:
+        demos = [datasets.synthetic()] if data == "synthetic" else _load_demo(data, data_dir, xy_only)
+        kw = dict(mu3=0.0, tangential="none") if paper else {}
+        model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, **kw).fit(demos)
+        model.save(output)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    typer.echo(f"wrote {output}  (centre {model.center_.round(4).tolist()}, "
+               f"mean |V-c| on demo {model.training_['level_error']:.4f})")
+
+
+@app.command()
+def rollout(
+    model_path: Path = typer.Argument(..., metavar="MODEL"),
+    start: str = typer.Option(..., help="Start point 'x,y'; repeat with ';' for several: '0,0;1,1'."),
+    t_max: float = typer.Option(30.0, help="Duration (s)."),
+    dt: float = typer.Option(0.02, help="Step (s)."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .csv."),
+):
+    """Integrate the learned system from start points."""
+    _setup()
+    import numpy as np
+
+    from .model import PeriodicDS
+
+    try:
+        model = PeriodicDS.load(model_path)
+        starts = np.array([[float(v) for v in s.split(",")] for s in start.split(";")])
+        paths = model.rollout(starts, t_max=t_max, dt=dt)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    if output is None:
+        for p in paths:
+            typer.echo(f"start {p[0].tolist()} -> end {p[-1].round(5).tolist()}  V_end={model.energy(p[-1]):.4f}")
+    else:
+        from .io import atomic_write
+
+        if output.suffix == ".csv":
+            t = np.arange(paths.shape[1]) * dt
+            rows = np.column_stack([np.repeat(np.arange(len(paths)), paths.shape[1]), np.tile(t, len(paths)),
+                                    paths.reshape(-1, 2)])
+            atomic_write(output, lambda tmp: np.savetxt(tmp, rows, delimiter=",", header="start,t,x,y",
+                                                        comments=""))
+        else:
+            atomic_write(output, lambda tmp: np.save(open(tmp, "wb"), paths))
+        typer.echo(f"wrote {output} {paths.shape}")
+
+
+@app.command()
+def plot(
+    model_path: Path = typer.Argument(..., metavar="MODEL"),
+    output: Path = typer.Option(..., "-o", "--output", help="Folder for the figures."),
+    t_max: float = typer.Option(20.0, help="Rollout duration (s)."),
+):
+    """Energy contours, vector field with reproductions, and V(t)."""
+    _setup()
+    from .evaluation import reproduce, write_figures, write_json
+    from .model import PeriodicDS
+
+    try:
+        model = PeriodicDS.load(model_path)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
+    files = write_figures(model, output, t, paths, energies, name=model_path.stem)
+    files.append(write_json(output / "metrics.json", summary))
+    for f in files:
+        typer.echo(f"wrote {f}")
+
+
+@app.command()
+def demo(
+    output: Path = typer.Option(Path("periodic-ds-demo"), "-o", "--output", help="Output folder."),
+    epochs: int = typer.Option(1000, help="Adam epochs for V."),
+    seed: int = typer.Option(0, help="random_state."),
+):
+    """The main job: fit the built-in synthetic example, write model, figures and metrics."""
+    _setup()
+    from . import datasets
+    from .evaluation import reproduce, write_figures, write_json
+    from .model import PeriodicDS
+
+    d = datasets.synthetic()
+    typer.echo(f"fitting {d!r}")
+    model = PeriodicDS(epochs=epochs, random_state=seed, verbose=True).fit(d)
+    output.mkdir(parents=True, exist_ok=True)
+    files = [model.save(output / "model.safetensors")]
+    summary, t, paths, energies = reproduce(model, t_max=20.0, dt=0.02)
+    summary["training"] = model.training_
+    files += write_figures(model, output, t, paths, energies, name="synthetic")
+    files.append(write_json(output / "metrics.json", summary))
+    w = summary["worst_over_starts"]
+    typer.echo(f"settled loop: mean distance {100 * w['mean']:.2f}% / worst {100 * w['worst']:.2f}% of the "
+               f"diagonal; min speed {w['min_speed']:.2f}x the demonstrated one")
+    for f in files:
+        typer.echo(f"wrote {f}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,58 @@
+"""Demonstration data: the :class:`Demonstration` container, loaders and synthetic curves.
+
+Real data (hand-drawn letters and Franka Panda recordings) are read from a
+data folder that is *not* part of the package: by default
+``<project root>/../shared/datasets``, or the folder named by ``data_dir=`` or
+the ``PERIODIC_DS_DATA`` environment variable (see :func:`data_dir`).
+:func:`synthetic` makes a procedural periodic demonstration that needs no
+files.
+
+Examples
+--------
+>>> from periodic_ds import datasets
+>>> demo = datasets.synthetic("rose", n_loops=3)
+>>> demo.positions.shape
+(600, 2)
+>>> circle = datasets.load("circle")   # doctest: +SKIP
+"""
+
+from ._demonstration import (
+    MIN_POINTS,
+    Demonstration,
+    DemonstrationError,
+    approach_length,
+    closure_error,
+    estimate_period,
+    is_periodic,
+)
+from ._loaders import (
+    ENV_VAR,
+    DatasetInfo,
+    DatasetNotFoundError,
+    available,
+    data_dir,
+    info,
+    load,
+    load_file,
+)
+from ._synthetic import SYNTHETIC_KINDS, synthetic
+
+__all__ = [
+    "ENV_VAR",
+    "MIN_POINTS",
+    "SYNTHETIC_KINDS",
+    "DatasetInfo",
+    "DatasetNotFoundError",
+    "Demonstration",
+    "DemonstrationError",
+    "approach_length",
+    "available",
+    "closure_error",
+    "data_dir",
+    "estimate_period",
+    "info",
+    "is_periodic",
+    "load",
+    "load_file",
+    "synthetic",
+]

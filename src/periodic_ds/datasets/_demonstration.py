@@ -1,0 +1,705 @@
+"""The :class:`Demonstration` container and the periodicity helpers.
+
+A demonstration is a sampled trajectory ``x(t_k)`` of shape ``(n, d)`` with its
+velocities. The helpers in this module estimate the period of a repeated
+(looping) motion, measure whether a trajectory returns to its start, and find
+the *approach* segment that robot recordings have before their first loop.
+"""
+
+from __future__ import annotations
+
+import types
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "MIN_POINTS",
+    "Demonstration",
+    "DemonstrationError",
+    "approach_length",
+    "closure_error",
+    "estimate_period",
+    "is_periodic",
+]
+
+#: Smallest number of samples a :class:`Demonstration` accepts.
+MIN_POINTS = 20
+
+#: Default sampling period (seconds) when neither ``dt`` nor ``times`` is given.
+DEFAULT_DT = 0.02
+
+
+class DemonstrationError(ValueError):
+    """Invalid demonstration data or arguments.
+
+    Raised for every bad input of the :mod:`periodic_ds.datasets` subpackage
+    (wrong shape, NaN values, too few points, non-monotone time stamps, a file
+    that cannot be parsed, an unknown dataset name, ...). The message names the
+    problem and, where it applies, the offending row or line.
+    """
+
+
+# --------------------------------------------------------------------------
+# array validation helpers
+# --------------------------------------------------------------------------
+
+
+def _as_float_array(value: Any, what: str) -> np.ndarray:
+    """Convert ``value`` to a float64 array or raise :class:`DemonstrationError`."""
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged nested lists, exotic objects
+        raise DemonstrationError(f"{what} could not be converted to an array: {exc}") from exc
+    if arr.dtype.kind not in "iuf":
+        raise DemonstrationError(
+            f"{what} must be a real numeric array, got dtype {arr.dtype!s}"
+        )
+    return np.array(arr, dtype=np.float64, copy=True)
+
+
+def _check_finite_rows(arr: np.ndarray, what: str) -> None:
+    """Raise if a row of a 2-D array holds NaN or inf, naming the first bad row."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        rows = np.flatnonzero(bad.any(axis=1)) if arr.ndim == 2 else np.flatnonzero(bad)
+        kind = "NaN" if np.isnan(arr[bad]).any() else "inf"
+        raise DemonstrationError(
+            f"{what} contain {kind} values at row {rows[0]} "
+            f"({rows.size} bad row{'s' if rows.size > 1 else ''} in total)"
+        )
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+def _validate_times(times: Any, n: int) -> np.ndarray:
+    t = _as_float_array(times, "times")
+    if t.ndim != 1 or t.shape[0] != n:
+        raise DemonstrationError(
+            f"times must have shape ({n},) to match positions, got shape {t.shape}"
+        )
+    _check_finite_rows(t, "times")
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        reason = "duplicated timestamp" if steps[bad[0]] == 0 else "time goes backwards"
+        raise DemonstrationError(
+            f"times must be strictly increasing: times[{k}] = {t[k]!r} is not greater "
+            f"than times[{k - 1}] = {t[k - 1]!r} ({reason} at row {k})"
+        )
+    return t
+
+
+def _validate_dt(dt: Any) -> float:
+    try:
+        value = float(dt)
+    except (TypeError, ValueError) as exc:
+        raise DemonstrationError(f"dt must be a positive finite number, got {dt!r}") from exc
+    if not np.isfinite(value) or value <= 0:
+        raise DemonstrationError(f"dt must be a positive finite number, got {dt!r}")
+    return value
+
+
+# --------------------------------------------------------------------------
+# the container
+# --------------------------------------------------------------------------
+
+
+class Demonstration:
+    """One demonstrated trajectory: positions, velocities and time stamps.
+
+    All arrays are validated, copied and stored read-only as float64; the
+    transformation methods (:meth:`select`, :meth:`subsample`, :meth:`drop`,
+    :meth:`trim_approach`, ...) return new objects.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, d)
+        Sampled positions, one row per time step, ``n >= 20`` and ``d >= 1``.
+    velocities : array_like, shape (n, d), optional
+        Velocities at the same samples. When omitted they are computed by
+        second-order finite differences (:func:`numpy.gradient` along the time
+        axis, one-sided second-order at both ends) using ``times`` when given,
+        else the uniform step ``dt``.
+    dt : float, optional
+        Sampling period in seconds. Defaults to 0.02 when ``times`` is not
+        given, and to the median step of ``times`` when it is (an explicit
+        value is then kept as the nominal step; ``times`` still drives the
+        finite differences).
+    name : str, default "demo"
+        Label used in messages and ``repr``.
+    times : array_like, shape (n,), optional
+        Strictly increasing time stamps. Default ``dt * arange(n)``, so that
+        ``times[0] == 0``.
+    meta : mapping, optional
+        Free-form provenance information (source file, dropped rows, ...),
+        stored as a read-only mapping.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (n, d)
+    velocities : ndarray, shape (n, d)
+    times : ndarray, shape (n,)
+    dt : float
+    name : str
+    n_points : int
+    dim : int
+    meta : mapping
+
+    Raises
+    ------
+    DemonstrationError
+        If positions are not a 2-D real array, have fewer than 20 rows or no
+        column, contain NaN/inf (the row is named), are all identical; if the
+        velocities have another shape, contain NaN/inf or are all zero; if
+        ``dt`` is not a positive finite number; if ``times`` has the wrong
+        shape or is not strictly increasing (the row is named).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.linspace(0, 2 * np.pi, 100)
+    >>> demo = Demonstration(np.c_[np.cos(t), np.sin(t)], dt=t[1])
+    >>> demo.n_points, demo.dim
+    (100, 2)
+    """
+
+    __slots__ = ("_positions", "_velocities", "_times", "_dt", "_name", "_meta")
+
+    def __init__(
+        self,
+        positions: Any,
+        velocities: Any = None,
+        dt: float | None = None,
+        name: str = "demo",
+        times: Any = None,
+        meta: Mapping[str, Any] | None = None,
+    ) -> None:
+        pos = _as_float_array(positions, "positions")
+        if pos.ndim != 2:
+            hint = " (use positions[:, None] for a single coordinate)" if pos.ndim == 1 else ""
+            raise DemonstrationError(
+                f"positions must be a 2-D array of shape (n_points, dim), got a "
+                f"{pos.ndim}-D array of shape {pos.shape}{hint}"
+            )
+        n, d = pos.shape
+        if d < 1:
+            raise DemonstrationError(f"positions need at least one column, got shape {pos.shape}")
+        if n < MIN_POINTS:
+            raise DemonstrationError(
+                f"a demonstration needs at least {MIN_POINTS} points, got {n}"
+            )
+        _check_finite_rows(pos, "positions")
+        extent = np.ptp(pos, axis=0)
+        if not np.any(extent > 1e-12 * max(1.0, float(np.abs(pos).max()))):
+            raise DemonstrationError(
+                "positions are constant (all points identical, zero extent): "
+                "the demonstration does not move"
+            )
+
+        if times is not None:
+            t = _validate_times(times, n)
+            step = float(np.median(np.diff(t)))
+            dt_value = step if dt is None else _validate_dt(dt)
+        else:
+            dt_value = DEFAULT_DT if dt is None else _validate_dt(dt)
+            t = dt_value * np.arange(n, dtype=np.float64)
+
+        if velocities is None:
+            vel = np.gradient(pos, t if times is not None else dt_value, axis=0, edge_order=2)
+        else:
+            vel = _as_float_array(velocities, "velocities")
+            if vel.shape != pos.shape:
+                raise DemonstrationError(
+                    f"velocities must have the same shape as positions {pos.shape}, "
+                    f"got {vel.shape}"
+                )
+            _check_finite_rows(vel, "velocities")
+        if not np.any(vel):
+            raise DemonstrationError("velocities are all zero: the demonstration does not move")
+
+        self._positions = _frozen(pos)
+        self._velocities = _frozen(vel)
+        self._times = _frozen(t)
+        self._dt = dt_value
+        self._name = str(name)
+        self._meta = types.MappingProxyType(dict(meta or {}))
+
+    # -- read-only attributes -------------------------------------------------
+    @property
+    def positions(self) -> np.ndarray:
+        """ndarray, shape (n, d): sampled positions (read-only)."""
+        return self._positions
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """ndarray, shape (n, d): velocities at the samples (read-only)."""
+        return self._velocities
+
+    @property
+    def times(self) -> np.ndarray:
+        """ndarray, shape (n,): strictly increasing time stamps (read-only)."""
+        return self._times
+
+    @property
+    def dt(self) -> float:
+        """float: nominal sampling period in seconds."""
+        return self._dt
+
+    @property
+    def name(self) -> str:
+        """str: label of the demonstration."""
+        return self._name
+
+    @property
+    def meta(self) -> Mapping[str, Any]:
+        """mapping: read-only provenance information."""
+        return self._meta
+
+    @property
+    def n_points(self) -> int:
+        """int: number of samples ``n``."""
+        return int(self._positions.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """int: number of position coordinates ``d``."""
+        return int(self._positions.shape[1])
+
+    @property
+    def speed(self) -> np.ndarray:
+        """ndarray, shape (n,): Euclidean norm of the velocities."""
+        return np.linalg.norm(self._velocities, axis=1)
+
+    @property
+    def duration(self) -> float:
+        """float: ``times[-1] - times[0]`` in seconds."""
+        return float(self._times[-1] - self._times[0])
+
+    @property
+    def extent(self) -> np.ndarray:
+        """ndarray, shape (d,): peak-to-peak range of each coordinate."""
+        return np.ptp(self._positions, axis=0)
+
+    def __len__(self) -> int:
+        return self.n_points
+
+    def __repr__(self) -> str:
+        return (
+            f"Demonstration(name={self._name!r}, n_points={self.n_points}, dim={self.dim}, "
+            f"dt={self._dt:.6g}, duration={self.duration:.4g} s)"
+        )
+
+    # -- derived demonstrations ---------------------------------------------
+    def _derive(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        times: np.ndarray,
+        dt: float,
+        name: str | None = None,
+        **meta: Any,
+    ) -> Demonstration:
+        new_meta = dict(self._meta)
+        new_meta.update(meta)
+        return Demonstration(
+            positions,
+            velocities,
+            dt=dt,
+            name=self._name if name is None else name,
+            times=times,
+            meta=new_meta,
+        )
+
+    def with_name(self, name: str) -> Demonstration:
+        """Return a copy with another ``name``."""
+        return self._derive(self._positions, self._velocities, self._times, self._dt, name=name)
+
+    def select(self, columns: int | Sequence[int]) -> Demonstration:
+        """Keep only some coordinates.
+
+        Parameters
+        ----------
+        columns : int or sequence of int
+            Column indices into ``positions`` (negative indices allowed), e.g.
+            ``[0, 1]`` to keep x and y.
+
+        Returns
+        -------
+        Demonstration
+            Positions and velocities of shape ``(n, len(columns))``.
+        """
+        cols = np.atleast_1d(np.asarray(columns))
+        if cols.ndim != 1 or cols.size == 0 or cols.dtype.kind not in "iu":
+            raise DemonstrationError(
+                f"columns must be a non-empty sequence of integers, got {columns!r}"
+            )
+        if np.any(cols >= self.dim) or np.any(cols < -self.dim):
+            raise DemonstrationError(
+                f"columns {cols.tolist()} out of range for a {self.dim}-D demonstration"
+            )
+        return self._derive(
+            self._positions[:, cols], self._velocities[:, cols], self._times, self._dt
+        )
+
+    def xy(self) -> Demonstration:
+        """Keep the first two coordinates (x, y). Same as ``select([0, 1])``."""
+        if self.dim < 2:
+            raise DemonstrationError(f"xy() needs at least 2 columns, got {self.dim}")
+        return self.select([0, 1])
+
+    def subsample(self, step: int) -> Demonstration:
+        """Keep every ``step``-th sample (rows ``0, step, 2*step, ...``).
+
+        Velocities are the original ones at the kept rows (not recomputed);
+        ``dt`` is multiplied by ``step``.
+
+        Parameters
+        ----------
+        step : int
+            Positive integer; ``1`` returns an equal copy.
+
+        Returns
+        -------
+        Demonstration
+            ``ceil(n / step)`` samples.
+        """
+        step = _positive_int(step, "subsample step")
+        sl = slice(None, None, step)
+        total = int(self._meta.get("subsample", 1)) * step
+        return self._derive(
+            self._positions[sl], self._velocities[sl], self._times[sl], self._dt * step,
+            subsample=total,
+        )
+
+    def drop(self, n_first: int) -> Demonstration:
+        """Drop the first ``n_first`` samples.
+
+        Time stamps are kept as they are (``times[0]`` of the result is the
+        original time of row ``n_first``).
+
+        Parameters
+        ----------
+        n_first : int
+            Number of leading rows to remove, ``0 <= n_first <= n - 20``.
+
+        Returns
+        -------
+        Demonstration
+            ``n - n_first`` samples.
+        """
+        if isinstance(n_first, (bool, np.bool_)) or not isinstance(n_first, (int, np.integer)):
+            raise DemonstrationError(f"number of rows to drop must be an integer, got {n_first!r}")
+        n_first = int(n_first)
+        if n_first < 0:
+            raise DemonstrationError(f"number of rows to drop must be >= 0, got {n_first}")
+        if self.n_points - n_first < MIN_POINTS:
+            raise DemonstrationError(
+                f"dropping {n_first} of {self.n_points} rows would leave fewer than "
+                f"{MIN_POINTS} points"
+            )
+        if n_first == 0:
+            return self._derive(self._positions, self._velocities, self._times, self._dt)
+        sl = slice(n_first, None)
+        dropped = int(self._meta.get("dropped_rows", 0)) + n_first
+        return self._derive(
+            self._positions[sl], self._velocities[sl], self._times[sl], self._dt,
+            dropped_rows=dropped,
+        )
+
+    def approach_length(self, tol: float = 0.03, period: int | None = None) -> int:
+        """Number of leading samples before the first loop (see :func:`approach_length`)."""
+        return approach_length(self._positions, tol=tol, period=period, name=self._name)
+
+    def trim_approach(self, tol: float = 0.03, period: int | None = None) -> Demonstration:
+        """Drop the approach segment before the first loop.
+
+        See :func:`approach_length` for the detection rule.
+
+        Parameters
+        ----------
+        tol : float, default 0.03
+            Distance tolerance as a fraction of the loops' bounding-box diagonal.
+        period : int, optional
+            Period in samples; estimated with :func:`estimate_period` if omitted.
+
+        Returns
+        -------
+        Demonstration
+            The demonstration from the first loop point on.
+
+        Raises
+        ------
+        DemonstrationError
+            If the motion is not periodic (no repeating pattern is found).
+        """
+        return self.drop(self.approach_length(tol=tol, period=period))
+
+    def scaled(self, factor: float | Sequence[float]) -> Demonstration:
+        """Multiply positions and velocities by ``factor`` (scalar or shape (d,))."""
+        f = _as_float_array(factor, "scale factor")
+        if f.ndim > 1 or (f.ndim == 1 and f.shape[0] != self.dim):
+            raise DemonstrationError(
+                f"scale factor must be a scalar or have shape ({self.dim},), got {f.shape}"
+            )
+        return self._derive(self._positions * f, self._velocities * f, self._times, self._dt)
+
+    def shifted(self, offset: float | Sequence[float]) -> Demonstration:
+        """Add ``offset`` (scalar or shape (d,)) to the positions; velocities unchanged."""
+        o = _as_float_array(offset, "offset")
+        if o.ndim > 1 or (o.ndim == 1 and o.shape[0] != self.dim):
+            raise DemonstrationError(
+                f"offset must be a scalar or have shape ({self.dim},), got {o.shape}"
+            )
+        return self._derive(self._positions + o, self._velocities, self._times, self._dt)
+
+
+def _positive_int(value: Any, what: str) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise DemonstrationError(f"{what} must be a positive integer, got {value!r}")
+    if value < 1:
+        raise DemonstrationError(f"{what} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+# --------------------------------------------------------------------------
+# periodicity helpers
+# --------------------------------------------------------------------------
+
+
+def _positions_2d(positions: Any) -> np.ndarray:
+    if isinstance(positions, Demonstration):
+        return positions.positions
+    x = _as_float_array(positions, "positions")
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise DemonstrationError(f"positions must be a 2-D array, got shape {x.shape}")
+    _check_finite_rows(x, "positions")
+    return x
+
+
+def _normalised_lag_msd(y: np.ndarray) -> np.ndarray:
+    """Mean squared lag difference, normalised to about 1 for unrelated samples.
+
+    ``r[L] = mean_t |y[t+L] - y[t]|^2 / (2 mean_t |y[t] - mean(y)|^2)`` for
+    ``L = 0 .. m-1``, computed with an FFT correlation (O(m log m)).
+    """
+    y = y - y.mean(axis=0)
+    m = y.shape[0]
+    nfft = 1 << int(np.ceil(np.log2(2 * m)))
+    spec = np.fft.rfft(y, nfft, axis=0)
+    corr = np.fft.irfft(spec * np.conj(spec), nfft, axis=0)[:m].sum(axis=1)
+    sq = np.einsum("ij,ij->i", y, y)
+    csum = np.concatenate(([0.0], np.cumsum(sq)))
+    lags = np.arange(m)
+    head = csum[m - lags]  # sum_{t < m-L} |y_t|^2
+    tail = csum[m] - csum[lags]  # sum_{t >= L} |y_t|^2
+    msd = (head + tail - 2.0 * corr) / (m - lags)
+    scale = 2.0 * sq.mean()
+    return msd / scale if scale > 0 else np.full(m, np.inf)
+
+
+def estimate_period(
+    positions: Any, *, start: int = 0, max_fraction: float = 0.8
+) -> int | None:
+    """Estimate the period (in samples) of a looping trajectory.
+
+    Rule: on ``y = positions[start:]`` compute the normalised mean
+    squared lag difference ``r(L) = mean |y[t+L] - y[t]|^2 / (2 var(y))``,
+    which is 0 for an exact repeat and about 1 for unrelated samples. After
+    ``r`` first exceeds 0.5 (the motion has moved away), the lags with
+    ``r < 0.3`` form runs; the period is the minimiser of the first run (the
+    fundamental period, not one of its multiples, which can score lower when
+    loops drift). Lags are searched up to
+    ``max_fraction`` of ``len(y)``, so ``y`` must hold at least
+    ``1 / max_fraction`` (default 1.25) periods.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, d) or Demonstration
+        The trajectory.
+    start : int, default 0
+        First sample used; :func:`approach_length` uses ``n // 2`` to leave
+        out the approach segment of robot recordings.
+    max_fraction : float, default 0.8
+        Largest lag searched, as a fraction of ``n - start``.
+
+    Returns
+    -------
+    int or None
+        The period in samples, or None when no repeating pattern is found.
+    """
+    x = _positions_2d(positions)
+    y = x[int(start) :]
+    m = y.shape[0]
+    if m < 8:
+        return None
+    r = _normalised_lag_msd(y)
+    lag_max = max(2, int(max_fraction * m))
+    above = np.flatnonzero(r[:lag_max] > 0.5)
+    if above.size == 0:
+        return None
+    low = r < 0.3
+    low[: above[0]] = False
+    low[lag_max:] = False
+    idx = np.flatnonzero(low)
+    if idx.size == 0:
+        return None
+    first_run = idx[: int(np.argmax(np.diff(np.append(idx, idx[-1] + 2)) > 1)) + 1]
+    return int(first_run[np.argmin(r[first_run])])
+
+
+def _diagonal(x: np.ndarray) -> float:
+    return float(np.linalg.norm(np.ptp(x, axis=0)))
+
+
+def closure_error(positions: Any, *, leave: float = 0.5) -> float:
+    """How close the trajectory comes back to its own first point.
+
+    The trajectory must first *leave* its start: the return is searched from
+    the first sample whose distance to ``positions[0]`` reaches ``leave``
+    times the largest distance to it. The closure error is the smallest
+    distance from the first point to the samples from there on, divided by
+    the bounding-box diagonal. It is small (a few percent) for a motion that
+    returns to its start (one or several loops of a closed curve) and at
+    least about ``leave * max distance / diagonal`` for one that does not (an
+    approach from a home position, an open stroke).
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, d) or Demonstration
+        The trajectory.
+    leave : float, default 0.5
+        Fraction of the largest distance from the start the motion must reach
+        before a return counts.
+
+    Returns
+    -------
+    float
+        Relative closure error; ``inf`` when the trajectory does not move.
+    """
+    x = _positions_2d(positions)
+    diag = _diagonal(x)
+    if diag == 0:
+        return float("inf")
+    dist = np.linalg.norm(x - x[0], axis=1)
+    gone = int(np.argmax(dist >= leave * dist.max()))
+    return float(dist[gone:].min() / diag)
+
+
+def is_periodic(positions: Any, tol: float = 0.05) -> bool:
+    """Whether a trajectory returns to its start: ``closure_error(positions) <= tol``.
+
+    This asks for a closed path (one or several loops), not for regular
+    timing: hand-drawn loops of varying duration count as periodic.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, d) or Demonstration
+        The trajectory.
+    tol : float, default 0.05
+        Largest accepted :func:`closure_error` (fraction of the diagonal).
+
+    Returns
+    -------
+    bool
+    """
+    return closure_error(positions) <= tol
+
+
+def approach_length(
+    positions: Any,
+    tol: float = 0.03,
+    period: int | None = None,
+    *,
+    name: str | None = None,
+) -> int:
+    """Number of leading samples that precede the first loop (the approach).
+
+    Robot recordings start at a home pose, move to the shape (the approach)
+    and then draw loops. Detection rule:
+
+    1. the period ``T`` is estimated with :func:`estimate_period` on the
+       second half (unless given);
+    2. the second half of the trajectory (which holds more than one loop and
+       no approach) is the *loop region* ``R``; ``diag`` is its bounding-box
+       diagonal and ``d_i`` the distance of sample ``i`` of the first half to
+       the nearest point of ``R`` (a :class:`scipy.spatial.cKDTree` query);
+    3. the approach ends at the first ``i`` with ``d_i <= tol * diag`` from
+       which the motion *stays* near the loops: at least 70 % of the next
+       ``T/4`` samples have ``d <= 5 * tol * diag`` (this rejects an approach
+       that merely crosses the loop on its way).
+
+    Hand-guided loops differ from each other by a few percent of their size,
+    which is why the rule looks for the first *entry* into the loop region
+    rather than requiring every later point to be within ``tol``. Use all
+    recorded coordinates (e.g. x, y and z) for the detection: a vertical
+    approach is invisible in the x-y projection.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, d) or Demonstration
+        The trajectory.
+    tol : float, default 0.03
+        Distance tolerance as a fraction of the loop region's diagonal.
+    period : int, optional
+        Period in samples, estimated when omitted.
+    name : str, optional
+        Used in error messages.
+
+    Returns
+    -------
+    int
+        Index of the first loop sample (0 when there is no approach).
+
+    Raises
+    ------
+    DemonstrationError
+        If no repeating pattern is found ("... does not return to its start:
+        not periodic ...") or if no sample of the first half reaches the loops.
+    """
+    x = _positions_2d(positions)
+    label = f"demonstration {name!r}" if name else "the demonstration"
+    if not (np.isfinite(tol) and tol > 0):
+        raise DemonstrationError(f"tol must be a positive number, got {tol!r}")
+    n = x.shape[0]
+    if period is None:
+        period = estimate_period(x, start=n // 2)
+        if period is None:
+            raise DemonstrationError(
+                f"{label} does not return to its start: not periodic (no repeating "
+                f"pattern found in its second half; closure error "
+                f"{closure_error(x):.3g} of its size), so it has no approach segment "
+                "to trim"
+            )
+    else:
+        period = _positive_int(period, "period")
+    half = n // 2
+    region = x[half:]
+    diag = _diagonal(region)
+    if diag == 0:
+        raise DemonstrationError(f"{label} does not move in its second half")
+    d = cKDTree(region).query(x[:half])[0] / diag
+    near = d <= tol
+    window = max(1, period // 4)
+    close = (d <= 5 * tol).astype(np.float64)
+    # fraction of "close" samples in [i, i + window), clipped at the half's end
+    csum = np.concatenate(([0.0], np.cumsum(close)))
+    starts = np.arange(half)
+    ends = np.minimum(starts + window, half)
+    frac = (csum[ends] - csum[starts]) / np.maximum(ends - starts, 1)
+    ok = np.flatnonzero(near & (frac >= 0.7))
+    if ok.size == 0:
+        raise DemonstrationError(
+            f"{label}: no sample of its first half comes within {tol:g} x size of its "
+            "later loops; cannot locate the first loop"
+        )
+    return int(ok[0])

@@ -1,0 +1,173 @@
+"""Procedural periodic demonstrations (no data files needed)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ._demonstration import Demonstration, DemonstrationError, _positive_int, _validate_dt
+
+__all__ = ["SYNTHETIC_KINDS", "synthetic"]
+
+# Each curve maps phase theta (any shape) to (points, derivative) of shape
+# theta.shape + (d,): c(theta) and dc/dtheta, both analytic.
+_Curve = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def _rose(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Bean: polar curve r = 1 + 0.35 cos(theta) + 0.3 cos(2 theta). Smooth,
+    # closed, simple and non-convex (two inward dents, one lobe larger than
+    # the other); curvature radius >= ~0.19 of its size.
+    a, b = 0.35, 0.3
+    r = 1.0 + a * np.cos(theta) + b * np.cos(2 * theta)
+    dr = -a * np.sin(theta) - 2 * b * np.sin(2 * theta)
+    c, s = np.cos(theta), np.sin(theta)
+    pts = np.stack([r * c, r * s], axis=-1)
+    der = np.stack([dr * c - r * s, dr * s + r * c], axis=-1)
+    return pts, der
+
+
+def _ellipse(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a, b = 1.0, 0.6
+    pts = np.stack([a * np.cos(theta), b * np.sin(theta)], axis=-1)
+    der = np.stack([-a * np.sin(theta), b * np.cos(theta)], axis=-1)
+    return pts, der
+
+
+def _rectangle(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Rounded rectangle: x = a tanh(k cos) / tanh(k), y = b tanh(k sin) / tanh(k).
+    k, a, b = 2.0, 1.0, 0.6
+    norm = np.tanh(k)
+    tc, ts = np.tanh(k * np.cos(theta)), np.tanh(k * np.sin(theta))
+    pts = np.stack([a * tc / norm, b * ts / norm], axis=-1)
+    der = np.stack(
+        [
+            -a * k * np.sin(theta) * (1.0 - tc**2) / norm,
+            b * k * np.cos(theta) * (1.0 - ts**2) / norm,
+        ],
+        axis=-1,
+    )
+    return pts, der
+
+
+def _saddle(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # 3-D closed curve: an ellipse in x-y whose height z oscillates twice per loop.
+    a, b, h = 1.0, 0.6, 0.2
+    pts = np.stack([a * np.cos(theta), b * np.sin(theta), h * np.sin(2 * theta)], axis=-1)
+    der = np.stack(
+        [-a * np.sin(theta), b * np.cos(theta), 2 * h * np.cos(2 * theta)], axis=-1
+    )
+    return pts, der
+
+
+_CURVES: dict[str, _Curve] = {
+    "rose": _rose,
+    "ellipse": _ellipse,
+    "rectangle": _rectangle,
+    "saddle": _saddle,
+}
+
+#: Kinds accepted by :func:`synthetic`.
+SYNTHETIC_KINDS: tuple[str, ...] = tuple(_CURVES)
+
+
+def synthetic(
+    kind: str = "rose",
+    n_loops: int = 3,
+    points_per_loop: int = 200,
+    noise: float = 0.005,
+    dt: float = 0.02,
+    random_state: int | np.random.Generator | None = 0,
+) -> Demonstration:
+    """A noisy closed curve traced several times at constant speed.
+
+    The curve is traversed by arc length, so the speed is constant; its
+    largest extent is scaled to 1 (centred on its bounding-box centre).
+    Positions get i.i.d. Gaussian noise of standard deviation ``noise`` (in
+    units of that size, i.e. absolute); velocities are the exact (noise-free)
+    derivative ``c'(theta) * dtheta/dt``.
+
+    Parameters
+    ----------
+    kind : {"rose", "ellipse", "rectangle", "saddle"}, default "rose"
+        ``"rose"``: the polar bean ``r = 1 + 0.35 cos(theta) + 0.3 cos(2 theta)``,
+        smooth, simple and non-convex (two dents, unequal lobes); ``"ellipse"``: axes ratio 0.6; ``"rectangle"``:
+        a rounded rectangle; ``"saddle"``: a 3-D ellipse whose z goes up and
+        down twice per loop. All but ``"saddle"`` are 2-D.
+    n_loops : int, default 3
+        Number of times the curve is traced.
+    points_per_loop : int, default 200
+        Samples per loop; the period is ``points_per_loop * dt`` seconds.
+    noise : float, default 0.005
+        Standard deviation of the position noise, >= 0.
+    dt : float, default 0.02
+        Sampling period in seconds.
+    random_state : int, numpy.random.Generator or None, default 0
+        Seed or generator for the noise.
+
+    Returns
+    -------
+    Demonstration
+        ``n_loops * points_per_loop`` samples, shape ``(n, 2)`` (``(n, 3)``
+        for ``"saddle"``), named ``"synthetic-<kind>"``.
+
+    Raises
+    ------
+    DemonstrationError
+        For an unknown ``kind`` or invalid numbers.
+    """
+    key = str(kind).lower()
+    if key == "bean":
+        key = "rose"
+    if key not in _CURVES:
+        raise DemonstrationError(
+            f"unknown synthetic kind {kind!r}; choose one of {', '.join(SYNTHETIC_KINDS)}"
+        )
+    curve = _CURVES[key]
+    n_loops = _positive_int(n_loops, "n_loops")
+    points_per_loop = _positive_int(points_per_loop, "points_per_loop")
+    dt = _validate_dt(dt)
+    if not (np.isfinite(noise) and noise >= 0):
+        raise DemonstrationError(f"noise must be a non-negative number, got {noise!r}")
+    n = n_loops * points_per_loop
+    if n < 20:
+        raise DemonstrationError(
+            f"a demonstration needs at least 20 points, got n_loops * points_per_loop = {n}"
+        )
+    rng = np.random.default_rng(random_state)
+
+    # Arc-length table of one loop, inverted by interpolation: theta(s).
+    dense = np.linspace(0.0, 2 * np.pi, 20001)
+    _, der = curve(dense)
+    seg = np.linalg.norm(der, axis=1)
+    arc = np.concatenate(([0.0], np.cumsum(0.5 * (seg[1:] + seg[:-1]) * np.diff(dense))))
+    length = arc[-1]
+    period = points_per_loop * dt
+    speed = length / period  # in curve units per second
+
+    t = dt * np.arange(n)
+    s = (speed * t) % length
+    loops = np.floor(speed * t / length)
+    theta = np.interp(s, arc, dense) + 2 * np.pi * loops
+    pts, der = curve(theta)
+    dtheta_dt = speed / np.linalg.norm(der, axis=1)
+    vel = der * dtheta_dt[:, None]
+
+    # Normalise: bounding-box centre at 0, largest extent 1.
+    ref, _ = curve(dense)
+    lo, hi = ref.min(axis=0), ref.max(axis=0)
+    size = float((hi - lo).max())
+    centre = 0.5 * (lo + hi)
+    pts = (pts - centre) / size
+    vel = vel / size
+    if noise > 0:
+        pts = pts + rng.normal(scale=noise, size=pts.shape)
+    return Demonstration(
+        pts,
+        vel,
+        dt=dt,
+        name=f"synthetic-{key}",
+        meta={"source": "synthetic", "kind": key, "n_loops": n_loops,
+              "points_per_loop": points_per_loop, "noise": float(noise)},
+    )

@@ -1,0 +1,168 @@
+"""Planar geometry of closed demonstrated curves (batched NumPy).
+
+These helpers give the training loss what the paper's loss does not see:
+which side of the demonstrated loop is *inside*.  The orthogonality term
+``tanh(γ cos²)`` of eq. 5 is blind to the sign of ``∇V · n``, so a level set
+may fold back on itself along the demonstration; knowing the outward normal
+and the interior lets the loss rule that out (see
+:func:`periodic_ds.energy.energy_loss`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "signed_area",
+    "area_centroid",
+    "winding_number",
+    "outward_normals",
+    "point_to_curve_distance",
+    "angular_backtracking",
+]
+
+
+def signed_area(curve: np.ndarray) -> float:
+    """Signed area enclosed by a polyline closed by its last-to-first segment.
+
+    Parameters
+    ----------
+    curve : ndarray of shape (n, 2)
+
+    Returns
+    -------
+    float
+        Positive for a counter-clockwise curve.  A curve drawn ``k`` times
+        gives ``k`` times the area of one loop.
+    """
+    x, y = curve[:, 0], curve[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def area_centroid(curve: np.ndarray) -> np.ndarray:
+    """Centroid of the area enclosed by a closed polyline, shape ``(2,)``.
+
+    Unlike the mean of the samples it does not move where the demonstration
+    slowed down (dense samples).  Falls back to the sample mean when the
+    enclosed area is negligible.
+    """
+    x, y = curve[:, 0], curve[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    a = 0.5 * cross.sum()
+    scale = np.ptp(curve, axis=0).prod()
+    if abs(a) < 1e-9 * max(scale, 1e-300):
+        return curve.mean(axis=0)
+    cx = ((x + xn) * cross).sum() / (6 * a)
+    cy = ((y + yn) * cross).sum() / (6 * a)
+    return np.array([cx, cy])
+
+
+def winding_number(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
+    """Winding number of a closed polyline around each point.
+
+    Parameters
+    ----------
+    points : ndarray of shape (..., 2)
+    curve : ndarray of shape (n, 2)
+        Closed by its last-to-first segment.
+
+    Returns
+    -------
+    ndarray of shape (...)
+        Sum of the signed angles subtended by the segments, over ``2π``.
+    """
+    p = np.asarray(points, dtype=float)
+    a = curve[None, :, :] - p.reshape(-1, 1, 2)
+    b = np.roll(curve, -1, axis=0)[None, :, :] - p.reshape(-1, 1, 2)
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    dot = (a * b).sum(-1)
+    w = np.arctan2(cross, dot).sum(-1) / (2 * np.pi)
+    return w.reshape(p.shape[:-1])
+
+
+def outward_normals(velocities: np.ndarray, orientation: float) -> np.ndarray:
+    """Unit outward normals of a curve from its velocities.
+
+    Parameters
+    ----------
+    velocities : ndarray of shape (n, 2)
+    orientation : float
+        Sign of the curve's signed area (``+1`` counter-clockwise).
+
+    Returns
+    -------
+    ndarray of shape (n, 2)
+        The velocity turned by −90° for a counter-clockwise curve (+90°
+        otherwise), normalised.  Rows with zero velocity are zero.
+    """
+    v = np.asarray(velocities, dtype=float)
+    n = np.stack([v[:, 1], -v[:, 0]], axis=-1) * np.sign(orientation)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def point_to_curve_distance(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
+    """Distance from each point to the nearest *segment* of a polyline.
+
+    Parameters
+    ----------
+    points : ndarray of shape (..., d)
+    curve : ndarray of shape (n, d)
+        Treated as an open polyline of ``n − 1`` segments.
+
+    Returns
+    -------
+    ndarray of shape (...)
+
+    Notes
+    -----
+    Candidate segments are found with a k-d tree on the vertices (the nearest
+    segment touches one of the few nearest vertices, for curves sampled
+    evenly enough), so the cost is ``O(m log n)`` rather than ``O(m n)``.
+    """
+    p = np.asarray(points, dtype=float)
+    flat = p.reshape(-1, p.shape[-1])
+    tree = cKDTree(curve)
+    k = min(8, len(curve))
+    _, idx = tree.query(flat, k=k)
+    idx = np.atleast_2d(idx.T).T if k == 1 else idx
+    best = np.full(len(flat), np.inf)
+    for shift in (0, -1):  # segment starting at the vertex, and the one ending there
+        i0 = np.clip(idx + shift, 0, len(curve) - 2)
+        a, b = curve[i0], curve[i0 + 1]
+        ab = b - a
+        t = np.clip(((flat[:, None, :] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0, 1)
+        d = np.linalg.norm(flat[:, None, :] - (a + t[..., None] * ab), axis=-1)
+        best = np.minimum(best, d.min(axis=1))
+    return best.reshape(p.shape[:-1])
+
+
+def angular_backtracking(centers: np.ndarray, curve: np.ndarray) -> np.ndarray:
+    """How far a closed curve fails to be star-shaped about each candidate centre.
+
+    Seen from a centre ``c``, a curve that every ray from ``c`` crosses once
+    turns monotonically around ``c``.  This sums the polar-angle steps that go
+    against the curve's overall sense of rotation:
+
+        B(c) = Σ_i max(0, −s Δφ_i(c)) / (2π k),    s = sign(Σ_i Δφ_i(c)),
+
+    with ``k ≥ 1`` the number of turns (a curve drawn ``k`` times counts
+    once), so ``B = 0`` exactly when the curve is star-shaped about ``c``.
+
+    Parameters
+    ----------
+    centers : ndarray of shape (m, 2)
+    curve : ndarray of shape (n, 2)
+
+    Returns
+    -------
+    ndarray of shape (m,)
+    """
+    a = curve[None, :, :] - centers[:, None, :]
+    b = np.roll(curve, -1, axis=0)[None, :, :] - centers[:, None, :]
+    dphi = np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], (a * b).sum(-1))
+    total = dphi.sum(-1, keepdims=True)
+    turns = np.maximum(np.abs(total) / (2 * np.pi), 1.0)
+    return np.maximum(0.0, -np.sign(total) * dphi).sum(-1) / (2 * np.pi) / turns[..., 0]

@@ -1,0 +1,114 @@
+"""Saving and loading fitted models: data only, never code.
+
+A model file is a `safetensors <https://github.com/huggingface/safetensors>`_
+file: named float arrays (the energy's weights, the GP's training inputs and
+weights, the normalisation) plus a JSON header in its metadata with the file
+format, the library version, every hyperparameter and a SHA-256 digest of the
+arrays.  Loading never unpickles anything; a truncated, edited or foreign file
+raises :class:`ModelFileError` naming the problem.  Files are written to a
+temporary file in the target folder and moved into place atomically, so a
+crash never leaves a half-written model.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["ModelFileError", "atomic_write", "save_arrays", "load_arrays", "FORMAT", "FORMAT_VERSION"]
+
+FORMAT = "periodic-ds-model"
+FORMAT_VERSION = 1
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be read: missing, truncated, tampered or too new."""
+
+
+def atomic_write(path, write) -> Path:
+    """Call ``write(tmp_path)`` then move the temporary file onto ``path``.
+
+    The temporary file lives in the same folder (so the final ``os.replace`` is
+    atomic) and is removed if ``write`` fails.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _digest(arrays: dict) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(str(a.dtype).encode() + str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_arrays(path, arrays: dict, header: dict) -> Path:
+    """Write named arrays and a JSON-serialisable header atomically."""
+    from safetensors.numpy import save_file
+
+    arrays = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    meta = dict(header, format=FORMAT, format_version=FORMAT_VERSION, sha256=_digest(arrays))
+    text = json.dumps(meta, sort_keys=True)
+    return atomic_write(path, lambda tmp: save_file(arrays, tmp, metadata={"header": text}))
+
+
+def load_arrays(path) -> tuple[dict, dict]:
+    """Read a file written by :func:`save_arrays`, checking it thoroughly.
+
+    Returns
+    -------
+    arrays : dict of str to ndarray
+    header : dict
+
+    Raises
+    ------
+    ModelFileError
+        Missing or unreadable file, not a periodic-ds model, a newer format
+        version, or arrays that do not match the recorded digest.
+    """
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"model file not found: {path}")
+    try:
+        with safe_open(str(path), framework="np") as fh:
+            meta = fh.metadata() or {}
+        arrays = load_file(str(path))
+    except (SafetensorError, OSError, ValueError, EOFError) as exc:
+        raise ModelFileError(f"{path} is not a readable periodic-ds model file (truncated or corrupt?): {exc}") from exc
+    try:
+        header = json.loads(meta["header"])
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{path} has no valid periodic-ds header") from exc
+    if header.get("format") != FORMAT:
+        raise ModelFileError(f"{path} is not a periodic-ds model (format {header.get('format')!r})")
+    version = header.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise ModelFileError(
+            f"{path} uses model format version {version!r}, newer than this library reads "
+            f"({FORMAT_VERSION}); upgrade periodic-ds")
+    if header.get("sha256") != _digest(arrays):
+        raise ModelFileError(f"{path}: the arrays do not match the recorded checksum (file edited or damaged)")
+    return arrays, header

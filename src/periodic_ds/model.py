@@ -1,0 +1,475 @@
+"""``PeriodicDS``: the stable periodic dynamical system, end to end."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator
+from torch import nn
+
+from .datasets import Demonstration, DemonstrationError
+from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
+from .energy import EnergyTrainingSet, NeumEnergy, train_energy
+from .geometry import angular_backtracking, area_centroid, winding_number
+from .integrate import rk4
+
+__all__ = ["PeriodicDS", "NotFittedError"]
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+class NotFittedError(ValueError, AttributeError):
+    """Raised when a model is used before :meth:`PeriodicDS.fit`."""
+
+
+class PeriodicDS(BaseEstimator, nn.Module):
+    """Autonomous dynamical system that converges onto a demonstrated loop.
+
+    ``ẋ = o(x) + u(x)`` with ``o`` a GP fit of the demonstrated velocities and
+    ``u`` the minimum-norm correction that makes ``V̇ = −(d/c)(V − c)``
+    (paper eqs. 10-15), so ``V → c`` exponentially and the state settles on the
+    level set ``V = c`` learned through the demonstration (eqs. 1-7).
+
+    Parameters
+    ----------
+    level : float, default=1.0
+        The level ``c`` of the loop.
+    rate : float, default=3.0
+        The constant ``d`` of eq. 11 (``d/c`` is the convergence rate, 1/s).
+    gamma : float, default=1.5
+        ``γ`` of eq. 5.
+    mu1, mu2 : float, default=0.3, 0.001
+        Weights of ``J_c + J_t`` and of the weight penalty (eq. 7).
+    mu3 : float, default=1.0
+        Weight of our shape term ``J_s`` (see
+        :func:`periodic_ds.energy.energy_loss`); ``0`` is the paper's loss.
+    epochs : int, default=2000
+    lr : float, default=0.01
+        Adam's learning rate.
+    width : int, default=10
+        Hidden width of the four networks.
+    eta : float, default=0.1
+        ``η`` of eq. 1, in normalised units.
+    use_trend : bool, default=True
+        Include ``J_t`` (``False`` for the paper's ablation).
+    learn_center : bool, default=True
+        Learn ``x_c`` (``False`` keeps the initial centre).
+    center_init : {"inner", "centroid", "mean"} or array-like of shape (2,)
+        Initial centre: the interior point farthest from the demonstration
+        ("inner", default: the most star-shaped view of a non-convex loop),
+        the centroid of the enclosed area, the mean of the samples, or a point
+        in user units.
+    tangential : {"floor", "none"}, default="floor"
+        "floor" raises the velocity's component along the level set to at
+        least the demonstrated speed (see
+        :func:`periodic_ds.dynamics.tangential_floor`); "none" is the
+        paper's system, which can stall on the loop.
+    speed_factor : float, default=2.0
+        Speed bound ``v̄`` = ``speed_factor`` × the largest demonstrated speed.
+    gp_max_points : int, default=400
+        Subsample size for the GP of ``o(x)``.
+    n_init : int, default=1
+        Independent trainings of ``V``; the one with the best validation
+        score (mean ``|V − c|`` on the demonstration plus the share of grid
+        points on the wrong side of the level set and of demonstration points
+        whose gradient points inward) is kept.
+    band : float, default=0.05
+        Offset of the points just inside/outside the loop used by ``J_s``, in
+        normalised units (the demonstration's RMS radius is 1).
+    dtype : {"float32", "float64"}, default="float32"
+        Precision of the *training* of ``V`` (float32 is about twice as fast
+        on a CPU).  The fitted model always evaluates in float64.
+    random_state : int or None
+    verbose : bool
+        Progress bar while learning ``V``.
+
+    Attributes
+    ----------
+    center_ : ndarray (2,)
+        Learned centre ``x_c`` in user units.
+    level_ : float
+        ``c``.
+    max_speed_ : float
+        Speed bound in user units per second.
+    energy_ : NeumEnergy
+        The learned energy, in normalised coordinates.
+    gp_ : GPVelocityField
+        ``o(x)`` (first two outputs) and the demonstrated speed (third), in
+        normalised coordinates.
+    offset_, scale_ : ndarray (2,), float
+        Normalisation ``x_n = (x − offset_) / scale_``.
+    orientation_ : float
+        Direction of travel relative to ``∇V`` turned by +90°.
+    training_ : dict
+        Final loss terms of the kept training and the validation scores.
+    demonstrations_ : list of ndarray (n_k, 2)
+        Demonstrated positions (user units), for plots and checks.
+    """
+
+    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
+                 width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
+                 tangential="floor", speed_factor=2.0, gp_max_points=400, n_init=1, band=0.05,
+                 dtype="float32", random_state=None, verbose=False):
+        nn.Module.__init__(self)
+        self.level = level
+        self.rate = rate
+        self.gamma = gamma
+        self.mu1 = mu1
+        self.mu2 = mu2
+        self.mu3 = mu3
+        self.epochs = epochs
+        self.lr = lr
+        self.width = width
+        self.eta = eta
+        self.use_trend = use_trend
+        self.learn_center = learn_center
+        self.center_init = center_init
+        self.tangential = tangential
+        self.speed_factor = speed_factor
+        self.gp_max_points = gp_max_points
+        self.n_init = n_init
+        self.band = band
+        self.dtype = dtype
+        self.random_state = random_state
+        self.verbose = verbose
+
+    # sklearn's repr and nn.Module's clash; keep sklearn's.
+    __repr__ = BaseEstimator.__repr__
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, demonstrations, y=None):
+        """Learn ``V`` and ``o`` from one or several demonstrations.
+
+        Parameters
+        ----------
+        demonstrations : Demonstration, list of Demonstration, or ndarray (n, 2)
+            Planar demonstrations of one skill (an array is taken as positions
+            sampled at ``dt = 0.02``).
+        y : ignored
+
+        Returns
+        -------
+        self
+        """
+        self._check_params()
+        demos = _as_demo_list(demonstrations)
+        dtype = _DTYPES[self.dtype]
+        rng = np.random.default_rng(self.random_state)
+
+        pos = [np.asarray(d.positions, float) for d in demos]
+        vel = [np.asarray(d.velocities, float) for d in demos]
+        allpos = np.concatenate(pos)
+        self.offset_ = allpos.mean(0)
+        self.scale_ = float(np.sqrt(((allpos - self.offset_) ** 2).sum(-1).mean()))
+        npos = [(p - self.offset_) / self.scale_ for p in pos]
+        nvel = [v / self.scale_ for v in vel]
+
+        data = EnergyTrainingSet.build(npos, nvel, band=self.band, dtype=dtype)
+        c0 = self._initial_center(npos)
+        loss_kw = dict(level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
+                       use_trend=self.use_trend)
+        best = None
+        for k in range(self.n_init):
+            torch.manual_seed(int(rng.integers(2**31)))
+            energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(dtype)
+            energy.center.requires_grad_(bool(self.learn_center))
+            terms = train_energy(energy, data, epochs=self.epochs, lr=self.lr, progress=self.verbose,
+                                 desc=f"learning V ({k + 1}/{self.n_init})", **loss_kw)
+            score = _validation_score(energy, data, self.level)
+            terms.update(score)
+            if best is None or score["score"] < best[1]["score"]:
+                best = (energy, terms)
+        energy, terms = best
+        energy = energy.double()
+        energy.requires_grad_(False)
+        energy.eval()
+        self.energy_ = energy
+        self.training_ = {k: v for k, v in terms.items() if k != "history"}
+        self.loss_history_ = terms["history"]
+
+        speed = np.linalg.norm(np.concatenate(nvel), axis=-1)
+        targets = np.column_stack([np.concatenate(nvel), speed])
+        self.gp_ = GPVelocityField(max_points=self.gp_max_points, random_state=self.random_state).fit(
+            np.concatenate(npos), targets, center_y=[False, False, True])
+
+        x = data.x.double()
+        _, g = energy.energy_and_gradient(x)
+        t = tangent_directions(g, 1.0)
+        self.orientation_ = 1.0 if float((t * data.xdot.double()).sum()) >= 0 else -1.0
+        self.max_speed_ = float(self.speed_factor * speed.max() * self.scale_)
+        self.center_ = energy.center.detach().cpu().numpy().astype(float) * self.scale_ + self.offset_
+        self.level_ = float(self.level)
+        self.n_features_in_ = 2
+        self.demonstrations_ = pos
+        self.dt_ = float(np.median([d.dt for d in demos]))
+        return self
+
+    def _check_params(self):
+        if self.dtype not in _DTYPES:
+            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        if self.tangential not in ("floor", "none"):
+            raise ValueError(f"tangential must be 'floor' or 'none', got {self.tangential!r}")
+        for name in ("level", "rate", "gamma", "lr", "eta", "speed_factor"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("mu1", "mu2", "mu3", "band"):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+        if int(self.epochs) < 1 or int(self.n_init) < 1 or int(self.width) < 1:
+            raise ValueError("epochs, n_init and width must be positive integers")
+
+    def _initial_center(self, npos):
+        ci = self.center_init
+        if isinstance(ci, str):
+            if ci == "mean":
+                return np.zeros(2)
+            if ci == "centroid":
+                return area_centroid(npos[0])
+            if ci == "inner":
+                return _inner_point(npos)
+            raise ValueError(f"center_init must be 'inner', 'centroid', 'mean' or a point, got {ci!r}")
+        c = np.asarray(ci, float).reshape(-1)
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"center_init must be a finite point of shape (2,), got {ci!r}")
+        return (c - self.offset_) / self.scale_
+
+    # --------------------------------------------------------- evaluation
+    def _require_fitted(self):
+        if not hasattr(self, "energy_"):
+            raise NotFittedError("this PeriodicDS is not fitted yet: call fit(demonstrations) first")
+
+    def _to_tensor(self, x, name="x"):
+        self._require_fitted()
+        arr = np.asarray(x, dtype=float)
+        if arr.ndim < 1 or arr.shape[-1] != 2:
+            raise ValueError(f"{name} must have shape (..., 2), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return torch.as_tensor((arr - self.offset_) / self.scale_, dtype=torch.float64)
+
+    def energy(self, x) -> np.ndarray:
+        """Energy ``V(x)``, ``(..., 2) -> (...)`` (dimensionless)."""
+        with torch.no_grad():
+            return self.energy_(self._to_tensor(x)).numpy().astype(float)
+
+    def energy_gradient(self, x) -> np.ndarray:
+        """``∇V(x)`` in user units (1/length), ``(..., 2) -> (..., 2)``."""
+        _, g = self.energy_.energy_and_gradient(self._to_tensor(x))
+        return g.numpy().astype(float) / self.scale_
+
+    def nominal_velocity(self, x) -> np.ndarray:
+        """The original system ``o(x)`` (GP mean) in user units, ``(..., 2) -> (..., 2)``."""
+        self._require_fitted()
+        xn = (np.asarray(x, float) - self.offset_) / self.scale_
+        return self.gp_.predict(xn)[..., :2] * self.scale_
+
+    def _field(self, xn: torch.Tensor, create_graph: bool = False):
+        """Corrected velocity in normalised units and the feasibility mask."""
+        v, g = self.energy_.energy_and_gradient(xn, create_graph=create_graph)
+        pred = self.gp_.predict_torch(xn)
+        o = pred[..., :2]
+        vmax = self.max_speed_ / self.scale_
+        if self.tangential == "floor":
+            tan = tangent_directions(g, self.orientation_)
+            speed = torch.clamp(pred[..., 2], min=0.0, max=vmax)
+            o = tangential_floor(o, tan, speed)
+        b = -(self.rate / self.level_) * v + self.rate
+        w, feasible = project_velocity(o, g, b, vmax)
+        # Far beyond the data V may overflow; head back towards the centre.
+        xbar = xn - self.energy_.center
+        r = xbar.norm(dim=-1, keepdim=True)
+        far = (r > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
+        home = -vmax * xbar / torch.where(r > 0, r, torch.ones_like(r))
+        w = torch.where(far, torch.nan_to_num(home, nan=0.0), w)
+        return w, feasible & ~far[..., 0]
+
+    def velocity(self, x) -> np.ndarray:
+        """Corrected velocity ``o(x) + u(x)`` in user units, ``(..., 2) -> (..., 2)``.
+
+        Finite and within ``max_speed_`` for every finite ``x``; NaN or
+        infinite input raises ``ValueError``.
+        """
+        w, _ = self._field(self._to_tensor(x))
+        return w.detach().numpy().astype(float) * self.scale_
+
+    def feasible(self, x) -> np.ndarray:
+        """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., 2) -> (...)``."""
+        _, ok = self._field(self._to_tensor(x))
+        return ok.numpy()
+
+    def forward(self, t, x: torch.Tensor) -> torch.Tensor:
+        """Vector field for torch ODE solvers: ``(t, x (..., 2)) -> ẋ (..., 2)`` in user units.
+
+        Differentiable in ``x`` when ``x.requires_grad``.
+        """
+        self._require_fitted()
+        x64 = x.to(torch.float64)
+        off = torch.as_tensor(self.offset_, dtype=torch.float64)
+        w, _ = self._field((x64 - off) / self.scale_, create_graph=x.requires_grad)
+        return (w * self.scale_).to(x.dtype)
+
+    def rollout(self, x0, t_max=30.0, dt=0.02, method="rk4") -> np.ndarray:
+        """Integrate the system from one or many start points at once.
+
+        Parameters
+        ----------
+        x0 : array-like of shape (m, 2) or (2,)
+        t_max : float
+            Duration (s).
+        dt : float
+            Fixed step (s).
+        method : {"rk4", "euler"}
+
+        Returns
+        -------
+        ndarray of shape (m, n_steps + 1, 2), or (n_steps + 1, 2) for a single
+        start of shape (2,); ``n_steps = round(t_max / dt)``.
+        """
+        x0 = np.asarray(x0, float)
+        single = x0.ndim == 1
+        xs = np.atleast_2d(x0)
+        self._to_tensor(xs, "x0")
+        if not (dt > 0 and t_max > 0 and np.isfinite(dt) and np.isfinite(t_max)):
+            raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
+        n_steps = int(round(t_max / dt))
+        traj = rk4(self.velocity, xs, dt, n_steps, method=method)
+        return traj[0] if single else traj
+
+
+    # ---------------------------------------------------------------- I/O
+    def save(self, path):
+        """Write the fitted model to ``path`` (safetensors + JSON header, atomic).
+
+        See :mod:`periodic_ds.io` for the format.  Returns the path.
+        """
+        from . import __version__
+        from .io import save_arrays
+
+        self._require_fitted()
+        arrays = {f"energy.{k}": v.detach().cpu().numpy() for k, v in self.energy_.state_dict().items()}
+        arrays.update({f"gp.{k}": np.asarray(v, float) for k, v in self.gp_.get_state().items()})
+        arrays["offset"] = np.asarray(self.offset_, float)
+        arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(self.demonstrations_)})
+        params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.get_params().items()}
+        header = {
+            "library_version": __version__, "class": type(self).__name__, "params": params,
+            "fitted": {"scale": self.scale_, "orientation": self.orientation_, "max_speed": self.max_speed_,
+                       "level": self.level_, "dt": self.dt_, "n_demonstrations": len(self.demonstrations_)},
+            "training": self.training_,
+        }
+        return save_arrays(path, arrays, header)
+
+    @classmethod
+    def load(cls, path) -> "PeriodicDS":
+        """Read a model written by :meth:`save`.
+
+        Raises
+        ------
+        periodic_ds.io.ModelFileError
+            Missing, truncated, edited or newer-version file.
+        """
+        import inspect
+
+        from .io import ModelFileError, load_arrays
+
+        arrays, header = load_arrays(path)
+        try:
+            params = dict(header["params"])
+            fitted = header["fitted"]
+            known = set(inspect.signature(cls.__init__).parameters) - {"self"}
+            unknown = set(params) - known
+            if unknown:
+                raise ModelFileError(f"{path}: unknown hyperparameters {sorted(unknown)}")
+            model = cls(**params)
+            model._check_params()
+            dtype = torch.float64
+            energy = NeumEnergy(2, width=int(model.width), eta=float(model.eta)).to(dtype)
+            state = {k[len("energy."):]: torch.as_tensor(v, dtype=dtype)
+                     for k, v in arrays.items() if k.startswith("energy.")}
+            energy.load_state_dict(state, strict=True)
+            energy.requires_grad_(False)
+            energy.eval()
+            model.energy_ = energy
+            model.gp_ = GPVelocityField.from_state(
+                {k[len("gp."):]: v for k, v in arrays.items() if k.startswith("gp.")},
+                max_points=model.gp_max_points)
+            model.offset_ = np.asarray(arrays["offset"], float)
+            model.scale_ = float(fitted["scale"])
+            model.orientation_ = float(fitted["orientation"])
+            model.max_speed_ = float(fitted["max_speed"])
+            model.level_ = float(fitted["level"])
+            model.dt_ = float(fitted["dt"])
+            model.demonstrations_ = [arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))]
+            model.training_ = dict(header.get("training", {}))
+            model.center_ = energy.center.numpy().astype(float) * model.scale_ + model.offset_
+            model.n_features_in_ = 2
+        except ModelFileError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ModelFileError(f"{path}: inconsistent model file ({type(exc).__name__}: {exc})") from exc
+        if not (model.scale_ > 0 and model.max_speed_ > 0 and np.all(np.isfinite(model.offset_))):
+            raise ModelFileError(f"{path}: invalid normalisation or speed bound")
+        return model
+
+
+def _as_demo_list(demonstrations) -> list:
+    if isinstance(demonstrations, Demonstration):
+        demos = [demonstrations]
+    elif isinstance(demonstrations, np.ndarray):
+        demos = [Demonstration(demonstrations)]
+    elif isinstance(demonstrations, (list, tuple)) and len(demonstrations) > 0:
+        demos = [d if isinstance(d, Demonstration) else Demonstration(np.asarray(d)) for d in demonstrations]
+    else:
+        raise DemonstrationError("expected a Demonstration, a list of them, or an (n, 2) array of positions")
+    dims = {d.dim for d in demos}
+    if len(dims) > 1:
+        raise DemonstrationError(f"demonstrations have mixed dimensions {sorted(dims)}")
+    if dims != {2}:
+        raise DemonstrationError(
+            f"PeriodicDS learns planar (2-D) motion; got {dims.pop()}-D demonstrations "
+            "(select two coordinates, e.g. Demonstration.select([0, 1]))")
+    return demos
+
+
+def _inner_point(npos, n=48, max_curve=400):
+    """Initial centre: the interior point about which the loop is most star-shaped.
+
+    Among interior grid points, minimise :func:`~periodic_ds.geometry.angular_backtracking`
+    of the first demonstration (0 where every ray from the point crosses the
+    loop once, so the radial energy needs no rotation), breaking near-ties by
+    the largest distance to the demonstration (normalised units).
+    """
+    from scipy.spatial import cKDTree
+
+    x = np.concatenate(npos)
+    lo, hi = x.min(0), x.max(0)
+    axes = [np.linspace(lo[k], hi[k], n) for k in range(2)]
+    grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+    curve = npos[0][:: max(1, len(npos[0]) // max_curve)]
+    inside = np.abs(winding_number(grid, curve)) >= 0.5
+    if not inside.any():
+        warnings.warn("no interior point found; starting the centre at the mean", stacklevel=3)
+        return np.zeros(2)
+    cand = grid[inside]
+    dist = cKDTree(x).query(cand)[0]
+    back = angular_backtracking(cand, curve)
+    # losing all clearance costs as much as 0.3 turns of backtracking
+    score = back + 0.3 * (1.0 - dist / dist.max())
+    return cand[np.argmin(score)]
+
+
+def _validation_score(energy, data, level):
+    """Geometric validation of a trained energy (lower is better)."""
+    with torch.no_grad():
+        dev = float((energy(data.x) - level).abs().mean() / level)
+        wrong = (data.grid_sign * (energy(data.grid) - level) <= 0).double()
+        inside = data.grid_sign < 0
+        wrong_in = float(wrong[inside].mean()) if inside.any() else 0.0
+        wrong_out = float(wrong[~inside].mean()) if (~inside).any() else 0.0
+    _, g = energy.energy_and_gradient(data.x)
+    inward = float(((g * data.normals).sum(-1) < 0).double().mean())
+    score = dev + wrong_in + wrong_out + inward
+    return {"level_error": dev, "grid_wrong_inside": wrong_in, "grid_wrong_outside": wrong_out,
+            "inward_gradient": inward, "score": score}

@@ -1,0 +1,501 @@
+"""Tests of periodic_ds.datasets: Demonstration, loaders, approach trimming, synthetic."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from periodic_ds import datasets as D
+from periodic_ds.datasets import (
+    DatasetNotFoundError,
+    Demonstration,
+    DemonstrationError,
+)
+
+ALL_NAMES = {
+    "RShape", "SShape", "OShape", "IShape", "IShape_3demos", "circle", "rectangle",
+    "star", "star2", "unregular", "tra3d_1", "tra3d_2", "Z_shape", "J_shape",
+    "U_shape", "T_shape",
+}
+# raw rows and default dimension (README of the shared folder)
+RAW = {
+    "RShape": (838, 2), "SShape": (201, 2), "OShape": (202, 2), "IShape": (638, 2),
+    "circle": (999, 2), "rectangle": (999, 2), "star": (999, 2), "unregular": (999, 2),
+    "star2": (848, 2), "tra3d_1": (1499, 3), "tra3d_2": (1499, 3),
+    "Z_shape": (6000, 2), "J_shape": (6000, 2), "U_shape": (6000, 3), "T_shape": (6000, 3),
+}
+ROBOT = ["circle", "rectangle", "star", "unregular", "tra3d_1", "tra3d_2",
+         "Z_shape", "J_shape", "U_shape", "T_shape"]
+ZJUT = ["Z_shape", "J_shape", "U_shape", "T_shape"]
+
+
+def _shared_folder():
+    try:
+        return D.data_dir()
+    except DatasetNotFoundError as exc:
+        return exc
+
+
+_FOLDER = _shared_folder()
+needs_data = pytest.mark.skipif(
+    isinstance(_FOLDER, Exception),
+    reason=f"shared data folder not found ({_FOLDER}); set PERIODIC_DS_DATA",
+)
+
+
+def _loop_demo(n_loops=3, ppl=100, dt=0.02):
+    t = np.arange(n_loops * ppl) * dt
+    w = 2 * np.pi / (ppl * dt)
+    pos = np.c_[np.cos(w * t), 0.6 * np.sin(w * t)]
+    vel = np.c_[-w * np.sin(w * t), 0.6 * w * np.cos(w * t)]
+    return pos, vel, t
+
+
+def _diag(x):
+    return float(np.linalg.norm(np.ptp(x, axis=0)))
+
+
+def _on_loop(pos, window):
+    """Distance from pos[0] to the trajectory beyond its own neighbours, / diagonal."""
+    return float(np.linalg.norm(pos[window:] - pos[0], axis=1).min()) / _diag(pos)
+
+
+# --------------------------------------------------------------------------
+# real data
+# --------------------------------------------------------------------------
+
+
+@needs_data
+def test_available_lists_every_file_sorted():
+    names = D.available()
+    assert set(names) == ALL_NAMES
+    assert names == sorted(names, key=str.casefold)
+
+
+@needs_data
+@pytest.mark.parametrize("name", sorted(ALL_NAMES))
+def test_every_dataset_loads(name):
+    out = D.load(name)
+    demos = out if isinstance(out, list) else [out]
+    for demo in demos:
+        assert isinstance(demo, Demonstration)
+        assert demo.positions.dtype == np.float64
+        assert np.isfinite(demo.positions).all() and np.isfinite(demo.velocities).all()
+        assert demo.velocities.shape == demo.positions.shape
+        assert demo.dt > 0 and np.all(np.diff(demo.times) > 0)
+        assert demo.n_points >= 20
+    if name in RAW:
+        n, d = RAW[name]
+        raw = D.load(name, drop_approach=None, subsample=1)
+        assert raw.positions.shape == (n, d)
+        assert out.dim == d
+
+
+@needs_data
+def test_star2_is_one_demonstration_and_ishape_3demos_a_list():
+    star2 = D.load("star2", drop_approach=False)
+    assert isinstance(star2, Demonstration)
+    assert star2.positions.shape == (848, 2)
+    demos = D.load("IShape_3demos")
+    assert isinstance(demos, list) and len(demos) == 3
+    assert all(d.positions.shape == (213, 2) for d in demos)
+
+
+@needs_data
+def test_given_velocities_and_time_column_are_used():
+    root = D.data_dir()
+    table = np.loadtxt(root / "franka_2d" / "circle.txt")
+    circle = D.load("circle", drop_approach=None, xy_only=False)
+    np.testing.assert_array_equal(circle.positions, table[:, :3])
+    np.testing.assert_array_equal(circle.velocities, table[:, 3:])
+    assert circle.dt == 0.02
+    z = np.loadtxt(root / "franka_zjut" / "Z_shape.txt")
+    raw = D.load("Z_shape", drop_approach=None, subsample=1, xy_only=False)
+    np.testing.assert_array_equal(raw.times, z[:, 0])
+    np.testing.assert_array_equal(raw.velocities, z[:, 4:])
+    assert raw.dt == pytest.approx(np.median(np.diff(z[:, 0])))
+    assert 0.007 < raw.dt < 0.008
+    # default preparation of the paper: drop the approach, keep every 5th row
+    prepared = D.load("Z_shape", drop_approach=500)
+    np.testing.assert_array_equal(prepared.positions, z[500::5, 1:3])
+    assert prepared.dt == pytest.approx(5 * raw.dt)
+
+
+@needs_data
+def test_aliases_are_case_insensitive():
+    star = D.load("star")
+    for alias in ("2-D star1", "STAR1", "Star"):
+        np.testing.assert_array_equal(D.load(alias).positions, star.positions)
+    assert D.load("2-D star2", drop_approach=False).n_points == 848
+    assert D.load("z").name == "Z_shape"
+    assert D.load("rshape").name == "RShape"
+
+
+@needs_data
+@pytest.mark.parametrize("name", ROBOT)
+def test_auto_approach_trimming(name):
+    raw = D.load(name, drop_approach=None, subsample=1, xy_only=False)
+    trimmed = D.load(name, subsample=1, xy_only=False)
+    removed = raw.n_points - trimmed.n_points
+    assert trimmed.meta["dropped_rows"] == removed
+    assert 0 < removed < raw.n_points / 2
+    np.testing.assert_array_equal(trimmed.positions, raw.positions[removed:])
+    loops = trimmed.positions
+    # the home pose (first raw point) is far from the loops ...
+    assert _on_loop(np.vstack([raw.positions[:1], loops]), 1) > 0.2
+    # ... while the first kept point lies on them (excluding its own neighbours)
+    assert _on_loop(loops, window=trimmed.n_points // 20) < 0.05
+    if name in ZJUT:  # the paper drops the first 500 rows of these files
+        assert 250 <= removed <= 750
+
+
+@needs_data
+def test_drop_approach_options():
+    raw = D.load("circle", drop_approach=None)
+    assert raw.n_points == 999
+    assert D.load("circle", drop_approach=False).n_points == 999
+    assert D.load("circle", drop_approach=100).n_points == 899
+    assert D.load("star2", drop_approach=False).n_points == 848
+    removed = 848 - D.load("star2").n_points  # star2 starts with an approach too: trimmed by default
+    assert 50 < removed < 424
+    with pytest.raises(DemonstrationError, match="drop_approach"):
+        D.load("circle", drop_approach="yes")
+    with pytest.raises(DemonstrationError, match="subsample"):
+        D.load("circle", subsample=0)
+
+
+@needs_data
+def test_zjut_default_subsample_is_5():
+    full = D.load("J_shape", subsample=1)
+    five = D.load("J_shape")
+    assert five.n_points == math.ceil(full.n_points / 5)
+    np.testing.assert_array_equal(five.positions, full.positions[::5])
+
+
+def test_unknown_name_lists_available():
+    with pytest.raises(DemonstrationError, match="unknown dataset 'nope'.*circle"):
+        D.load("nope")
+
+
+# --------------------------------------------------------------------------
+# data folder lookup
+# --------------------------------------------------------------------------
+
+
+def test_missing_data_folder_message(tmp_path, monkeypatch):
+    missing = tmp_path / "nowhere"
+    with pytest.raises(DatasetNotFoundError, match="nowhere") as info:
+        D.load("circle", data_dir=missing)
+    assert "PERIODIC_DS_DATA" in str(info.value)
+    assert isinstance(info.value, FileNotFoundError)
+
+    monkeypatch.setenv("PERIODIC_DS_DATA", str(missing))
+    with pytest.raises(DatasetNotFoundError, match="environment variable PERIODIC_DS_DATA"):
+        D.data_dir()
+
+    monkeypatch.delenv("PERIODIC_DS_DATA")
+    fake = [tmp_path / "a" / "shared", tmp_path / "b" / "shared"]
+    monkeypatch.setattr("periodic_ds.datasets._loaders._default_candidates", lambda: fake)
+    with pytest.raises(DatasetNotFoundError) as info:
+        D.available()
+    msg = str(info.value)
+    assert all(str(p) in msg for p in fake) and "data_dir=" in msg
+
+
+def test_env_var_override(tmp_path, monkeypatch):
+    pos, _, _ = _loop_demo()
+    (tmp_path / "shapes2d").mkdir()
+    np.savetxt(tmp_path / "shapes2d" / "RShape.txt", pos)
+    monkeypatch.setenv("PERIODIC_DS_DATA", str(tmp_path))
+    assert D.data_dir() == tmp_path.resolve()
+    assert D.available() == ["RShape"]
+    demo = D.load("RShape")
+    np.testing.assert_allclose(demo.positions, pos)
+    with pytest.raises(DatasetNotFoundError, match="circle"):
+        D.load("circle")  # a registered name whose file is absent
+    other = tmp_path / "other"
+    other.mkdir()
+    assert D.available(data_dir=other) == []  # explicit argument wins
+
+
+# --------------------------------------------------------------------------
+# Demonstration
+# --------------------------------------------------------------------------
+
+
+def test_demonstration_basics_and_immutability():
+    pos, vel, t = _loop_demo()
+    demo = Demonstration(pos, vel, dt=0.02, name="loop")
+    assert (demo.n_points, demo.dim, len(demo)) == (300, 2, 300)
+    assert demo.times[0] == 0 and demo.times[-1] == pytest.approx(299 * 0.02)
+    np.testing.assert_allclose(demo.speed, np.linalg.norm(vel, axis=1))
+    assert "loop" in repr(demo) and "n_points=300" in repr(demo)
+    with pytest.raises(ValueError):
+        demo.positions[0, 0] = 1.0
+    pos[0, 0] = 99.0  # the demonstration holds a copy
+    assert demo.positions[0, 0] != 99.0
+    with pytest.raises(AttributeError):
+        demo.dt = 1.0
+
+
+def test_demonstration_transformations():
+    pos, vel, _ = _loop_demo()
+    demo = Demonstration(np.c_[pos, 0.1 * pos[:, 0]], np.c_[vel, 0.1 * vel[:, 0]])
+    assert demo.dim == 3
+    xy = demo.xy()
+    np.testing.assert_array_equal(xy.positions, pos)
+    assert demo.select([2]).dim == 1
+    sub = demo.subsample(3)
+    assert sub.n_points == 100 and sub.dt == pytest.approx(0.06)
+    np.testing.assert_array_equal(sub.positions, demo.positions[::3])
+    dropped = demo.drop(10)
+    assert dropped.n_points == 290 and dropped.times[0] == pytest.approx(0.2)
+    np.testing.assert_allclose(demo.scaled(2.0).velocities, 2 * demo.velocities)
+    np.testing.assert_allclose(demo.shifted([1, 2, 3]).positions, demo.positions + [1, 2, 3])
+    np.testing.assert_array_equal(demo.shifted(1.0).velocities, demo.velocities)
+    with pytest.raises(DemonstrationError, match="out of range"):
+        demo.select([5])
+    with pytest.raises(DemonstrationError, match="fewer than 20"):
+        demo.drop(290)
+
+
+def test_finite_difference_velocities_with_times():
+    t = np.cumsum(np.r_[0.0, np.random.default_rng(1).uniform(0.01, 0.02, 399)])
+    pos = np.c_[np.sin(t), np.cos(2 * t)]
+    demo = Demonstration(pos, times=t)
+    assert demo.dt == pytest.approx(np.median(np.diff(t)))
+    # second-order differences on a non-uniform grid: error ~ h^2
+    np.testing.assert_allclose(demo.velocities, np.c_[np.cos(t), -2 * np.sin(2 * t)], atol=2e-3)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"positions": np.zeros(50)}, "2-D array"),
+        ({"positions": np.zeros((3, 50, 2))}, "2-D array"),
+        ({"positions": np.random.default_rng(0).normal(size=(7, 2))}, "at least 20 points, got 7"),
+        ({"positions": np.ones((30, 2))}, "constant"),
+        ({"positions": "abc"}, "numeric"),
+    ],
+)
+def test_bad_positions(kwargs, pattern):
+    with pytest.raises(DemonstrationError, match=pattern):
+        Demonstration(**kwargs)
+
+
+def test_bad_values_name_the_row():
+    pos, vel, t = _loop_demo()
+    bad = pos.copy()
+    bad[17, 1] = np.nan
+    with pytest.raises(DemonstrationError, match="positions contain NaN values at row 17"):
+        Demonstration(bad)
+    badv = vel.copy()
+    badv[5, 0] = np.inf
+    with pytest.raises(DemonstrationError, match="velocities contain inf values at row 5"):
+        Demonstration(pos, badv)
+    with pytest.raises(DemonstrationError, match="same shape"):
+        Demonstration(pos, vel[:, :1])
+    with pytest.raises(DemonstrationError, match="all zero"):
+        Demonstration(pos, np.zeros_like(pos))
+    for dt in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(DemonstrationError, match="dt must be a positive finite"):
+            Demonstration(pos, dt=dt)
+    dup = t.copy()
+    dup[40] = dup[39]
+    with pytest.raises(DemonstrationError, match=r"duplicated timestamp at row 40"):
+        Demonstration(pos, times=dup)
+    back = t.copy()
+    back[60] = back[58]
+    with pytest.raises(DemonstrationError, match=r"time goes backwards at row 60"):
+        Demonstration(pos, times=back)
+    with pytest.raises(DemonstrationError, match="times must have shape"):
+        Demonstration(pos, times=t[:-1])
+
+
+# --------------------------------------------------------------------------
+# periodicity and approach detection
+# --------------------------------------------------------------------------
+
+
+def _with_approach(start, loops):
+    """Straight approach from ``start`` to loops[0] at the loops' speed, then the loops."""
+    step = float(np.median(np.linalg.norm(np.diff(loops, axis=0), axis=1)))
+    n = int(np.linalg.norm(loops[0] - start) / step)
+    s = np.linspace(0.0, 1.0, n, endpoint=False)[:, None]
+    return np.vstack([start + s * (loops[0] - start), loops]), n
+
+
+def test_approach_detection_on_synthetic_curves():
+    loops = D.synthetic("rose", n_loops=4, noise=0.002).positions
+    pos, n_app = _with_approach(np.array([2.0, 1.5]), loops)
+    demo = Demonstration(pos, name="approached")
+    found = demo.approach_length()
+    assert abs(found - n_app) <= 5
+    assert demo.trim_approach().n_points == pos.shape[0] - found
+    # no approach -> nothing removed
+    assert D.approach_length(loops) <= 2
+    assert D.estimate_period(loops) == 200
+
+
+def test_approach_crossing_the_loop_is_not_taken_as_its_start():
+    # the approach enters the ellipse on its left, crosses the inside and joins
+    # the loop on the right side: the first loop point is the right one.
+    loops = D.synthetic("ellipse", n_loops=4, noise=0.0).positions  # starts at (0.5, 0)
+    pos, n_app = _with_approach(np.array([-1.5, 0.0]), loops)
+    found = Demonstration(pos).approach_length()
+    assert abs(found - n_app) <= 5
+
+
+def test_not_periodic_raises():
+    t = np.linspace(0, 1, 300)
+    spiral = np.c_[t * np.cos(6 * t), t * np.sin(6 * t)]
+    demo = Demonstration(spiral, name="spiral")
+    assert D.estimate_period(spiral) is None
+    assert not D.is_periodic(spiral)
+    with pytest.raises(DemonstrationError, match="does not return to its start: not periodic"):
+        demo.trim_approach()
+
+
+def test_closure_error():
+    loops = D.synthetic("ellipse", n_loops=2, noise=0.0).positions
+    assert D.closure_error(loops) < 0.01 and D.is_periodic(loops)
+    half = loops[:100]  # half an ellipse does not come back
+    assert D.closure_error(half) > 0.4
+
+
+# --------------------------------------------------------------------------
+# synthetic
+# --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", D.SYNTHETIC_KINDS)
+def test_synthetic_curves(kind):
+    demo = D.synthetic(kind, n_loops=3, points_per_loop=200, noise=0.0, dt=0.02)
+    assert demo.n_points == 600 and demo.dim == (3 if kind == "saddle" else 2)
+    assert 0.99 < demo.extent.max() < 1.01  # size ~ 1
+    assert np.ptp(demo.speed) < 1e-6 * demo.speed.mean()  # constant speed
+    # the curve closes: one period later it is at the same point
+    np.testing.assert_allclose(demo.positions[200:], demo.positions[:-200], atol=1e-6)
+    # second-order finite differences agree with the analytic velocities:
+    # relative error < 2 % (rounded-rectangle corners), < 0.5 % for the others
+    fd = Demonstration(demo.positions, dt=demo.dt).velocities
+    rel = np.linalg.norm(fd - demo.velocities, axis=1) / demo.speed
+    assert rel.max() < (0.02 if kind == "rectangle" else 0.005)
+
+
+def test_synthetic_noise_and_seed():
+    clean = D.synthetic(noise=0.0)
+    a = D.synthetic(noise=0.01, random_state=3)
+    b = D.synthetic(noise=0.01, random_state=np.random.default_rng(3))
+    np.testing.assert_array_equal(a.positions, b.positions)
+    assert not np.array_equal(a.positions, D.synthetic(noise=0.01, random_state=4).positions)
+    assert np.std(a.positions - clean.positions) == pytest.approx(0.01, rel=0.1)
+    np.testing.assert_array_equal(a.velocities, clean.velocities)  # velocities noise-free
+    assert a.name == "synthetic-rose"
+    with pytest.raises(DemonstrationError, match="unknown synthetic kind"):
+        D.synthetic("hexagon")
+
+
+def test_rose_is_not_convex():
+    pos = D.synthetic("rose", n_loops=1, noise=0.0).positions
+    d1 = np.gradient(pos, axis=0)
+    d2 = np.gradient(d1, axis=0)
+    curvature = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    assert curvature.max() > 0 and curvature.min() < 0
+
+
+# --------------------------------------------------------------------------
+# load_file
+# --------------------------------------------------------------------------
+
+
+def test_load_file_txt_with_time_column(tmp_path):
+    pos, vel, t = _loop_demo()
+    path = tmp_path / "demo.txt"
+    np.savetxt(path, np.c_[t + 1.0, pos, vel], header="t x y vx vy", comments="")
+    demo = D.load_file(path)
+    np.testing.assert_allclose(demo.times, t + 1.0)
+    np.testing.assert_allclose(demo.positions, pos)
+    np.testing.assert_allclose(demo.velocities, vel)
+    assert demo.dt == pytest.approx(0.02) and demo.name == "demo"
+    # without header: 5 columns (odd) with an increasing first one -> time
+    np.savetxt(path, np.c_[t, pos, vel])
+    assert D.load_file(path).times[-1] == pytest.approx(t[-1])
+    # explicit layout
+    demo = D.load_file(path, columns={"time": 0, "position": [1, 2], "velocity": [3, 4]})
+    np.testing.assert_allclose(demo.velocities, vel)
+    demo = D.load_file(path, columns=[1, 2], dt=0.05, name="xy")
+    assert demo.dim == 2 and demo.dt == 0.05 and demo.name == "xy"
+
+
+def test_load_file_csv_and_positions_velocities(tmp_path):
+    pos, vel, _ = _loop_demo()
+    path = tmp_path / "demo.csv"
+    np.savetxt(path, pos, delimiter=",")
+    demo = D.load_file(path)
+    np.testing.assert_allclose(demo.positions, pos)
+    assert demo.dt == 0.02
+    np.testing.assert_allclose(demo.velocities, vel, rtol=0, atol=0.02 * np.abs(vel).max())
+    # x y vx vy (even number of columns, second half = derivative) -> velocities given
+    np.savetxt(path, np.c_[pos, vel], delimiter=",")
+    demo = D.load_file(path)
+    assert demo.dim == 2
+    np.testing.assert_allclose(demo.velocities, vel)
+
+
+def test_load_file_npy(tmp_path):
+    pos, vel, _ = _loop_demo()
+    np.save(tmp_path / "one.npy", pos)
+    assert D.load_file(tmp_path / "one.npy").positions.shape == (300, 2)
+    np.save(tmp_path / "lead1.npy", pos[None])
+    assert isinstance(D.load_file(tmp_path / "lead1.npy"), Demonstration)
+    np.save(tmp_path / "three.npy", np.stack([pos, 2 * pos, 3 * pos]))
+    demos = D.load_file(tmp_path / "three.npy")
+    assert isinstance(demos, list) and len(demos) == 3
+    np.testing.assert_allclose(demos[2].positions, 3 * pos)
+    assert demos[1].name == "three[1]"
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(DemonstrationError, match="pickle"):
+        D.load_file(tmp_path / "obj.npy")
+    np.save(tmp_path / "flat.npy", pos[:, 0])
+    with pytest.raises(DemonstrationError, match=r"shape \(n, d\)"):
+        D.load_file(tmp_path / "flat.npy")
+
+
+def test_load_file_errors(tmp_path):
+    pos, _, t = _loop_demo()
+    cases = {
+        "empty.txt": ("", "empty"),
+        "blank.txt": ("\n  \n# only a comment\n", "empty"),
+        "one.txt": ("1.0 2.0\n", "single data line"),
+        "header_only.txt": ("x y\n", "header line but no data"),
+        "text.txt": ("x y\n1 2\n3 4\nfoo bar\n5 6\n", r"non-numeric value 'foo' on line 4"),
+        "ragged.txt": ("1 2\n3 4\n5\n", "line 3 has 1 columns, expected 2"),
+        "nan.txt": ("1 2\n3 4\nnan 6\n7 8\n", "NaN or inf value on line 3"),
+        "short.txt": ("1 2\n3 4\n5 7\n", "at least 20 points, got 3"),
+    }
+    for fname, (text, pattern) in cases.items():
+        path = tmp_path / fname
+        path.write_text(text)
+        with pytest.raises(DemonstrationError, match=pattern):
+            D.load_file(path)
+    # time stamps: duplicated / non-monotone, reported with the row
+    tt = t.copy()
+    tt[12] = tt[11]
+    np.savetxt(tmp_path / "dup.txt", np.c_[tt, pos], header="time x y", comments="")
+    with pytest.raises(DemonstrationError, match="duplicated timestamp at row 12"):
+        D.load_file(tmp_path / "dup.txt")
+    tt = t.copy()
+    tt[30] = tt[28]
+    np.savetxt(tmp_path / "back.txt", np.c_[tt, pos])
+    with pytest.raises(DemonstrationError, match="time goes backwards at row 30"):
+        D.load_file(tmp_path / "back.txt")
+    with pytest.raises(DatasetNotFoundError, match="missing.txt"):
+        D.load_file(tmp_path / "missing.txt")
+    np.savetxt(tmp_path / "ok.txt", pos)
+    with pytest.raises(DemonstrationError, match="out of range"):
+        D.load_file(tmp_path / "ok.txt", columns={"position": [0, 5]})
+    with pytest.raises(DemonstrationError, match="unknown keys"):
+        D.load_file(tmp_path / "ok.txt", columns={"pos": [0, 1]})

@@ -1,0 +1,55 @@
+"""The GP original system o(x): closed-form prediction and Jacobian."""
+
+import numpy as np
+import torch
+
+from periodic_ds.dynamics import GPVelocityField
+
+
+def _data(rng, n=120):
+    a = np.sort(rng.uniform(0, 4 * np.pi, n))
+    x = np.column_stack([np.cos(a), 0.6 * np.sin(a)]) + rng.normal(scale=0.01, size=(n, 2))
+    y = np.column_stack([-np.sin(a), 0.6 * np.cos(a), np.hypot(np.sin(a), 0.6 * np.cos(a))])
+    return x, y
+
+
+def test_prediction_matches_sklearn(rng):
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    x, y = _data(rng)
+    gp = GPVelocityField(random_state=0).fit(x, y, center_y=[False, False, True])
+    kern = ConstantKernel(gp.amplitude_**2, "fixed") * RBF(gp.length_scale_, "fixed") + WhiteKernel(
+        gp.noise_**2, "fixed")
+    ref = GaussianProcessRegressor(kern, optimizer=None).fit(x, y - gp.y_mean_)
+    q = rng.uniform(-1.5, 1.5, size=(50, 2))
+    np.testing.assert_allclose(gp.predict(q), ref.predict(q) + gp.y_mean_, rtol=1e-5, atol=1e-6)  # jitter differs
+    np.testing.assert_allclose(gp.predict_torch(torch.as_tensor(q)).numpy(), gp.predict(q), rtol=1e-10, atol=1e-12)
+    assert gp.predict(q[:3].reshape(3, 1, 2)).shape == (3, 1, 3)
+
+
+def test_fits_the_data_and_reverts_to_prior_far_away(rng):
+    x, y = _data(rng)
+    gp = GPVelocityField(random_state=0).fit(x, y, center_y=[False, False, True])
+    assert np.sqrt(np.mean((gp.predict(x) - y) ** 2)) < 0.05
+    far = gp.predict(np.array([[50.0, 50.0]]))[0]
+    np.testing.assert_allclose(far[:2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(far[2], y[:, 2].mean(), rtol=1e-9)
+
+
+def test_jacobian_matches_finite_differences(rng):
+    x, y = _data(rng)
+    gp = GPVelocityField(random_state=0).fit(x, y)
+    q = rng.uniform(-1.2, 1.2, size=(30, 2))
+    jac = gp.jacobian(q)
+    h = 1e-6
+    fd = np.stack([(gp.predict(q + h * np.eye(2)[k]) - gp.predict(q - h * np.eye(2)[k])) / (2 * h)
+                   for k in range(2)], axis=-1)
+    assert jac.shape == (30, 3, 2)
+    np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-7)
+
+
+def test_subsamples_long_demonstrations(rng):
+    x, y = _data(rng, n=500)
+    gp = GPVelocityField(max_points=100).fit(x, y)
+    assert gp.X_.shape == (100, 2)

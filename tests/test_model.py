@@ -1,0 +1,208 @@
+"""PeriodicDS end to end on a small synthetic loop: safety, convergence, I/O, errors."""
+
+import numpy as np
+import pytest
+import torch
+
+from periodic_ds import Demonstration, ModelFileError, PeriodicDS, datasets
+from periodic_ds.metrics import bounding_box_diagonal, loop_errors, min_speed, tail
+
+
+def test_fit_returns_self_and_learned_state(rose):
+    m = PeriodicDS(epochs=5, random_state=0, gp_max_points=50)
+    assert m.fit(rose) is m
+    for name in ("center_", "level_", "max_speed_", "energy_", "gp_", "scale_", "offset_"):
+        assert hasattr(m, name)
+    assert m.center_.shape == (2,) and m.level_ == 1.0
+    assert not hasattr(PeriodicDS(), "center_")  # __init__ stores hyperparameters only
+
+
+def test_sklearn_params_and_torch_module(small_model):
+    from sklearn.base import clone
+
+    c = clone(small_model)
+    assert c.get_params() == small_model.get_params() and not hasattr(c, "energy_")
+    assert isinstance(small_model, torch.nn.Module)
+    x = torch.tensor([[0.3, 0.1], [1.0, -0.5]], dtype=torch.float64)
+    out = small_model(0.0, x)
+    np.testing.assert_allclose(out.detach().numpy(), small_model.velocity(x.numpy()), rtol=1e-12)
+
+
+def test_energy_zero_at_center_positive_elsewhere(small_model, rng):
+    m = small_model
+    assert m.energy(m.center_) == pytest.approx(0.0, abs=1e-14)
+    x = m.center_ + rng.uniform(-3, 3, size=(5000, 2))
+    assert (m.energy(x) > 0).all()
+
+
+def test_energy_gradient_finite_differences_user_units(small_model, rng):
+    m = small_model
+    x = m.center_ + rng.uniform(-1.5, 1.5, size=(100, 2))
+    h = 1e-6
+    fd = np.stack([(m.energy(x + h * np.eye(2)[k]) - m.energy(x - h * np.eye(2)[k])) / (2 * h) for k in range(2)], -1)
+    np.testing.assert_allclose(m.energy_gradient(x), fd, rtol=1e-5, atol=1e-6)
+
+
+def test_velocity_finite_and_bounded_everywhere(small_model, rng):
+    m = small_model
+    size = bounding_box_diagonal(m.demonstrations_[0])
+    far = m.center_ + rng.normal(size=(200, 2)) * size * np.array([[1e3], [1e6]]).repeat(100, 0)
+    cases = {
+        "demo": m.demonstrations_[0],
+        "center": m.center_[None] + np.array([[0, 0], [1e-12, 0], [0, -1e-9]]),
+        "box": m.center_ + rng.uniform(-2, 2, size=(2000, 2)) * size,
+        "far": far,
+        "huge": np.array([[1e150, -1e150], [-1e300, 3.0]]),
+    }
+    for name, x in cases.items():
+        v = m.velocity(x)
+        assert v.shape == x.shape
+        assert np.isfinite(v).all(), name
+        assert (np.linalg.norm(v, axis=-1) <= m.max_speed_ * (1 + 1e-9)).all(), name
+
+
+def test_velocity_rejects_nan_and_bad_shapes(small_model):
+    with pytest.raises(ValueError, match="NaN"):
+        small_model.velocity([[np.nan, 0.0]])
+    with pytest.raises(ValueError, match="shape"):
+        small_model.velocity(np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="not fitted"):
+        PeriodicDS().velocity([[0.0, 0.0]])
+
+
+def test_energy_follows_eq15_where_feasible(small_model):
+    m = small_model
+    x0 = m.demonstrations_[0][::40] * 1.1 + 0.01
+    dt = 0.002
+    traj = m.rollout(x0, t_max=1.0, dt=dt)
+    feas = m.feasible(traj)
+    V = m.energy(traj)
+    t = np.arange(traj.shape[1]) * dt
+    rate = m.rate / m.level_
+    for k in range(len(x0)):
+        if feas[k].all():
+            pred = m.level_ + np.exp(-rate * t) * (V[k, 0] - m.level_)
+            np.testing.assert_allclose(V[k], pred, atol=2e-3 * abs(V[k, 0] - m.level_) + 1e-6)
+
+
+def test_converges_onto_the_loop_and_keeps_moving(small_model, rose):
+    m = small_model
+    demo = rose.positions
+    diag = bounding_box_diagonal(demo)
+    lo, hi = demo.min(0), demo.max(0)
+    ext = hi - lo
+    starts = np.array([lo - 0.25 * ext, hi + 0.25 * ext, [lo[0] - 0.25 * ext[0], hi[1]], demo[0], m.center_ + 0.01])
+    traj = m.rollout(starts, t_max=15.0, dt=0.02)
+    for loop in tail(traj, 0.3):
+        e = loop_errors(loop, demo)
+        assert e["mean"] < 0.02 * diag and e["worst"] < 0.06 * diag, e
+        assert e["coverage_worst"] < 0.06 * diag, e
+    demo_speed = np.median(rose.speed)
+    assert (min_speed(tail(traj, 0.3), 0.02) > 0.3 * demo_speed).all()
+
+
+def test_paper_mode_is_selectable(rose):
+    m = PeriodicDS(epochs=5, mu3=0.0, tangential="none", random_state=0, gp_max_points=50).fit(rose)
+    assert np.isfinite(m.velocity(rose.positions)).all()
+
+
+def test_seeded(rose):
+    a = PeriodicDS(epochs=30, random_state=3, gp_max_points=60).fit(rose)
+    b = PeriodicDS(epochs=30, random_state=3, gp_max_points=60).fit(rose)
+    x = rose.positions[::10]
+    np.testing.assert_array_equal(a.velocity(x), b.velocity(x))
+
+
+def test_scale_invariance(rose):
+    kw = dict(epochs=60, random_state=1, gp_max_points=80)
+    a = PeriodicDS(**kw).fit(rose)
+    big = Demonstration(rose.positions * 10 + 3.0, rose.velocities * 10, dt=rose.dt)
+    b = PeriodicDS(**kw).fit(big)
+    x = rose.positions[::7] * 1.2
+    np.testing.assert_allclose(b.energy(x * 10 + 3.0), a.energy(x), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(b.velocity(x * 10 + 3.0), 10 * a.velocity(x), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(b.center_, a.center_ * 10 + 3.0, rtol=1e-8)
+    assert b.max_speed_ == pytest.approx(10 * a.max_speed_)
+
+
+def test_several_demonstrations(rose):
+    d2 = Demonstration(rose.positions[::-1].copy() * 0 + rose.positions * 1.01, dt=rose.dt)
+    m = PeriodicDS(epochs=20, random_state=0, gp_max_points=80).fit([rose, d2])
+    assert len(m.demonstrations_) == 2
+
+
+def test_save_load_round_trip(small_model, tmp_path, rng):
+    path = small_model.save(tmp_path / "m.safetensors")
+    m2 = PeriodicDS.load(path)
+    x = small_model.center_ + rng.uniform(-1, 1, size=(300, 2))
+    np.testing.assert_array_equal(m2.velocity(x), small_model.velocity(x))
+    np.testing.assert_array_equal(m2.energy(x), small_model.energy(x))
+    assert m2.get_params() == small_model.get_params()
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary files left behind
+
+
+def test_load_rejects_bad_files(small_model, tmp_path):
+    good = small_model.save(tmp_path / "m.safetensors").read_bytes()
+    cases = {
+        "missing": None,
+        "empty": b"",
+        "truncated": good[: len(good) // 2],
+        "garbage": b"not a model at all" * 10,
+    }
+    for name, content in cases.items():
+        p = tmp_path / f"{name}.safetensors"
+        if content is not None:
+            p.write_bytes(content)
+        with pytest.raises(ModelFileError):
+            PeriodicDS.load(p)
+    # flip one byte in the array data (after the JSON header): checksum catches it
+    tampered = bytearray(good)
+    tampered[-20] ^= 0xFF
+    p = tmp_path / "tampered.safetensors"
+    p.write_bytes(bytes(tampered))
+    with pytest.raises(ModelFileError, match="checksum"):
+        PeriodicDS.load(p)
+
+
+def test_load_rejects_newer_format(small_model, tmp_path, monkeypatch):
+    import periodic_ds.io as pio
+
+    monkeypatch.setattr(pio, "FORMAT_VERSION", 99)
+    p = small_model.save(tmp_path / "new.safetensors")
+    monkeypatch.setattr(pio, "FORMAT_VERSION", 1)
+    with pytest.raises(ModelFileError, match="newer"):
+        PeriodicDS.load(p)
+
+
+def test_no_pickle_in_model_file(small_model, tmp_path):
+    raw = small_model.save(tmp_path / "m.safetensors").read_bytes()
+    assert b"\x80\x04\x95" not in raw and b"cnumpy" not in raw  # no pickle opcodes/classes
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.full((50, 2), np.nan), "NaN"),
+        (np.zeros(50), "2-D|shape|dimension"),
+        (np.random.default_rng(0).normal(size=(7, 2)), "20"),
+        (np.ones((50, 2)), "constant|identical|extent"),
+    ],
+)
+def test_bad_demonstrations(bad, match):
+    with pytest.raises(ValueError, match=match):
+        PeriodicDS(epochs=2).fit(bad)
+
+
+def test_rejects_3d_and_mixed(rose):
+    d3 = Demonstration(np.column_stack([rose.positions, rose.positions[:, 0]]), dt=rose.dt)
+    with pytest.raises(ValueError, match="2-D|planar"):
+        PeriodicDS(epochs=2).fit(d3)
+    with pytest.raises(ValueError, match="mixed"):
+        PeriodicDS(epochs=2).fit([rose, d3])
+
+
+def test_bad_hyperparameters(rose):
+    with pytest.raises(ValueError, match="tangential"):
+        PeriodicDS(tangential="sideways").fit(rose)
+    with pytest.raises(ValueError, match="rate"):
+        PeriodicDS(rate=-1).fit(rose)
