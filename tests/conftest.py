@@ -21,7 +21,7 @@ def small_model(rose):
     """A quickly trained model on a synthetic non-convex loop (shared by tests)."""
     from periodic_ds import PeriodicDS
 
-    return PeriodicDS(epochs=300, random_state=0, gp_max_points=150).fit(rose)
+    return PeriodicDS(epochs=300, random_state=0, gp_max_points=150, n_init=1).fit(rose)
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ from periodic_ds.metrics import bounding_box_diagonal, loop_errors, min_speed, t
 
 
 def test_fit_returns_self_and_learned_state(rose):
-    m = PeriodicDS(epochs=5, random_state=0, gp_max_points=50)
+    m = PeriodicDS(n_init=1, epochs=5, random_state=0, gp_max_points=50)
     assert m.fit(rose) is m
     for name in ("center_", "level_", "max_speed_", "energy_", "gp_", "scale_", "offset_"):
         assert hasattr(m, name)
@@ -102,19 +102,19 @@ def test_converges_onto_the_loop_and_keeps_moving(small_model, rose):
 
 
 def test_paper_mode_is_selectable(rose):
-    m = PeriodicDS(epochs=5, mu3=0.0, tangential="none", random_state=0, gp_max_points=50).fit(rose)
+    m = PeriodicDS(n_init=1, epochs=5, mu3=0.0, tangential="none", random_state=0, gp_max_points=50).fit(rose)
     assert np.isfinite(m.velocity(rose.positions)).all()
 
 
 def test_seeded(rose):
-    a = PeriodicDS(epochs=30, random_state=3, gp_max_points=60).fit(rose)
-    b = PeriodicDS(epochs=30, random_state=3, gp_max_points=60).fit(rose)
+    a = PeriodicDS(n_init=1, epochs=30, random_state=3, gp_max_points=60).fit(rose)
+    b = PeriodicDS(n_init=1, epochs=30, random_state=3, gp_max_points=60).fit(rose)
     x = rose.positions[::10]
     np.testing.assert_array_equal(a.velocity(x), b.velocity(x))
 
 
 def test_scale_invariance(rose):
-    kw = dict(epochs=60, random_state=1, gp_max_points=80)
+    kw = dict(n_init=1, epochs=60, random_state=1, gp_max_points=80)
     a = PeriodicDS(**kw).fit(rose)
     big = Demonstration(rose.positions * 10 + 3.0, rose.velocities * 10, dt=rose.dt)
     b = PeriodicDS(**kw).fit(big)
@@ -127,7 +127,7 @@ def test_scale_invariance(rose):
 
 def test_several_demonstrations(rose):
     d2 = Demonstration(rose.positions[::-1].copy() * 0 + rose.positions * 1.01, dt=rose.dt)
-    m = PeriodicDS(epochs=20, random_state=0, gp_max_points=80).fit([rose, d2])
+    m = PeriodicDS(n_init=1, epochs=20, random_state=0, gp_max_points=80).fit([rose, d2])
     assert len(m.demonstrations_) == 2
 
 
@@ -206,3 +206,11 @@ def test_bad_hyperparameters(rose):
         PeriodicDS(tangential="sideways").fit(rose)
     with pytest.raises(ValueError, match="rate"):
         PeriodicDS(rate=-1).fit(rose)
+
+
+def test_restarts_are_validated_by_rollouts(rose):
+    m = PeriodicDS(n_init=2, epochs=150, random_state=0, gp_max_points=100).fit(rose)
+    t = m.training_
+    assert 1 <= t["attempts"] <= 2
+    assert {"check_mean", "check_worst", "check_coverage", "check_min_speed", "passed"} <= set(t)
+    assert t["passed"] == (t["score"] == 0)

@@ -20,6 +20,7 @@ __all__ = [
     "outward_normals",
     "point_to_curve_distance",
     "angular_backtracking",
+    "ray_crossings",
 ]
 
 
@@ -166,3 +167,34 @@ def angular_backtracking(centers: np.ndarray, curve: np.ndarray) -> np.ndarray:
     total = dphi.sum(-1, keepdims=True)
     turns = np.maximum(np.abs(total) / (2 * np.pi), 1.0)
     return np.maximum(0.0, -np.sign(total) * dphi).sum(-1) / (2 * np.pi) / turns[..., 0]
+
+
+def ray_crossings(center: np.ndarray, points: np.ndarray, curve: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Crossings of the ray from ``center`` through each point with a closed curve.
+
+    Parameters
+    ----------
+    center : ndarray of shape (2,)
+    points : ndarray of shape (m, 2)
+    curve : ndarray of shape (n, 2)
+        Closed by its last-to-first segment.
+
+    Returns
+    -------
+    before, beyond : ndarrays of shape (m,) of int
+        Number of crossings between ``center`` and the point, and beyond the
+        point (the ray ``center + t (p − center)``, ``t ∈ (0, 1]`` and
+        ``t > 1``).
+    """
+    a = curve
+    e = np.roll(curve, -1, axis=0) - a  # (n, 2) segment vectors
+    d = points - center  # (m, 2) ray directions
+    w = a[None, :, :] - center  # (1, n, 2)
+    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]  # noqa: E731
+    den = cross(d[:, None, :], e[None, :, :])  # (m, n)
+    ok = np.abs(den) > 1e-15
+    den = np.where(ok, den, 1.0)
+    t = cross(w, e[None, :, :]) / den  # ray parameter
+    s = cross(w, d[:, None, :]) / den  # segment parameter
+    hit = ok & (s >= 0) & (s < 1) & (t > 0)
+    return (hit & (t <= 1)).sum(1), (hit & (t > 1)).sum(1)

@@ -9,7 +9,7 @@ import torch
 from sklearn.base import BaseEstimator
 from torch import nn
 
-from .datasets import Demonstration, DemonstrationError
+from .datasets import Demonstration, DemonstrationError, estimate_period
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import EnergyTrainingSet, NeumEnergy, train_energy
 from .geometry import angular_backtracking, area_centroid, winding_number
@@ -70,11 +70,13 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Speed bound ``v̄`` = ``speed_factor`` × the largest demonstrated speed.
     gp_max_points : int, default=400
         Subsample size for the GP of ``o(x)``.
-    n_init : int, default=1
-        Independent trainings of ``V``; the one with the best validation
-        score (mean ``|V − c|`` on the demonstration plus the share of grid
-        points on the wrong side of the level set and of demonstration points
-        whose gradient points inward) is kept.
+    n_init : int, default=3
+        Most independent trainings of ``V`` (restarts from new random
+        weights).  With ``n_init > 1`` each candidate is validated by rollouts
+        (:meth:`_rollout_check`: settled loops on the demonstration, covering
+        it, without stall); the first that passes is kept, else the one with
+        the smallest excess.  With ``n_init = 1`` no rollouts are made and
+        ``training_`` reports a geometric score only.
     band : float, default=0.05
         Offset of the points just inside/outside the loop used by ``J_s``, in
         normalised units (the demonstration's RMS radius is 1).
@@ -110,7 +112,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
-                 tangential="floor", speed_factor=2.0, gp_max_points=400, n_init=1, band=0.05,
+                 tangential="floor", speed_factor=2.0, gp_max_points=400, n_init=3, band=0.05,
                  dtype="float32", random_state=None, verbose=False):
         nn.Module.__init__(self)
         self.level = level
@@ -166,45 +168,89 @@ class PeriodicDS(BaseEstimator, nn.Module):
         npos = [(p - self.offset_) / self.scale_ for p in pos]
         nvel = [v / self.scale_ for v in vel]
 
-        data = EnergyTrainingSet.build(npos, nvel, band=self.band, dtype=dtype)
+        speed = np.linalg.norm(np.concatenate(nvel), axis=-1)
+        targets = np.column_stack([np.concatenate(nvel), speed])
+        self.gp_ = GPVelocityField(max_points=self.gp_max_points, random_state=self.random_state).fit(
+            np.concatenate(npos), targets, center_y=[False, False, True])
+        self.max_speed_ = float(self.speed_factor * speed.max() * self.scale_)
+        self.level_ = float(self.level)
+        self.n_features_in_ = 2
+        self.demonstrations_ = pos
+        self.dt_ = float(np.median([d.dt for d in demos]))
+
         c0 = self._initial_center(npos)
+        data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=dtype)
         loss_kw = dict(level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
                        use_trend=self.use_trend)
         best = None
+        attempts = []
         for k in range(self.n_init):
             torch.manual_seed(int(rng.integers(2**31)))
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(dtype)
             energy.center.requires_grad_(bool(self.learn_center))
             terms = train_energy(energy, data, epochs=self.epochs, lr=self.lr, progress=self.verbose,
                                  desc=f"learning V ({k + 1}/{self.n_init})", **loss_kw)
-            score = _validation_score(energy, data, self.level)
-            terms.update(score)
-            if best is None or score["score"] < best[1]["score"]:
-                best = (energy, terms)
+            terms.update(_validation_score(energy, data, self.level))
+            self._set_energy(energy, data)
+            if self.n_init > 1:
+                terms.update(self._rollout_check())
+            attempts.append({k: v for k, v in terms.items() if k != "history"})
+            if best is None or terms["score"] < best[1]["score"]:
+                best = (self.energy_, terms)
+            if terms.get("passed", False):
+                break
         energy, terms = best
+        self._set_energy(energy, data)
+        self.training_ = {k: v for k, v in terms.items() if k != "history"}
+        self.training_["attempts"] = len(attempts)
+        self.loss_history_ = terms["history"]
+        return self
+
+    def _set_energy(self, energy, data):
+        """Install a trained energy (as float64) and the quantities derived from it."""
         energy = energy.double()
         energy.requires_grad_(False)
         energy.eval()
         self.energy_ = energy
-        self.training_ = {k: v for k, v in terms.items() if k != "history"}
-        self.loss_history_ = terms["history"]
-
-        speed = np.linalg.norm(np.concatenate(nvel), axis=-1)
-        targets = np.column_stack([np.concatenate(nvel), speed])
-        self.gp_ = GPVelocityField(max_points=self.gp_max_points, random_state=self.random_state).fit(
-            np.concatenate(npos), targets, center_y=[False, False, True])
-
-        x = data.x.double()
-        _, g = energy.energy_and_gradient(x)
+        _, g = energy.energy_and_gradient(data.x.double())
         t = tangent_directions(g, 1.0)
         self.orientation_ = 1.0 if float((t * data.xdot.double()).sum()) >= 0 else -1.0
-        self.max_speed_ = float(self.speed_factor * speed.max() * self.scale_)
         self.center_ = energy.center.detach().cpu().numpy().astype(float) * self.scale_ + self.offset_
-        self.level_ = float(self.level)
-        self.n_features_in_ = 2
-        self.demonstrations_ = pos
-        self.dt_ = float(np.median([d.dt for d in demos]))
-        return self
+
+    def _rollout_check(self, t_max=None, dt=None):
+        """Validation of a candidate energy by rollouts (used to choose among restarts).
+
+        Rolls out from the demonstration's first point and from 8 points on a
+        box 1.5x the demonstration's extent for ``max(10 s, 3.5 periods)`` and
+        checks the last 1.5 periods against the demonstration: mean distance below
+        1.5% and worst below 5% of the bounding-box diagonal, the
+        demonstration covered within 5%, no stall (windowed speed above 30% of
+        the demonstrated median).  ``score`` adds the relative excesses.
+        """
+        from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
+        from .plotting import default_starts
+
+        demo = np.concatenate(self.demonstrations_)
+        first = self.demonstrations_[0]
+        diag = bounding_box_diagonal(demo)
+        seg = np.linalg.norm(np.diff(first, axis=0), axis=-1)
+        n_period = estimate_period(first)
+        period = (n_period * self.dt_ if n_period is not None
+                  else seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(first), 1.0))
+        t_max = max(10.0, 3.5 * period) if t_max is None else t_max
+        dt = min(0.05, period / 100) if dt is None else dt
+        starts = np.vstack([first[:1], default_starts(demo, 8)])
+        paths = self.rollout(starts, t_max=t_max, dt=dt)
+        settled = tail(paths, min(0.5, 1.5 * period / t_max))
+        errs = [loop_errors(loop, demo) for loop in settled]  # 9 starts, each vectorised
+        mean = max(e["mean"] for e in errs) / diag
+        worst = max(e["worst"] for e in errs) / diag
+        cover = max(e["coverage_worst"] for e in errs) / diag
+        speed = float(min_speed(settled, dt).min()) / max(np.median(seg) / self.dt_, 1e-12)
+        excess = (max(0, mean / 0.015 - 1) + max(0, worst / 0.05 - 1) + max(0, cover / 0.05 - 1)
+                  + max(0, 1 - speed / 0.3))
+        return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
+                "passed": bool(excess == 0), "score": float(excess)}
 
     def _check_params(self):
         if self.dtype not in _DTYPES:
@@ -473,3 +519,9 @@ def _validation_score(energy, data, level):
     score = dev + wrong_in + wrong_out + inward
     return {"level_error": dev, "grid_wrong_inside": wrong_in, "grid_wrong_outside": wrong_out,
             "inward_gradient": inward, "score": score}
+
+
+def _turns(curve):
+    """Number of times a closed curve winds around its area centroid."""
+    c = area_centroid(curve)
+    return abs(float(winding_number(c[None], curve)[0]))

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..geometry import outward_normals, signed_area, winding_number
+from ..geometry import outward_normals, ray_crossings, signed_area, winding_number
 from ._neum import NeumEnergy
 
 __all__ = ["EnergyTrainingSet", "energy_loss", "train_energy"]
@@ -34,8 +34,14 @@ class EnergyTrainingSet:
         outward (sign +1) normal.
     grid, grid_sign : Tensor (G, 2), Tensor (G,)
         Points of a ``grid_size²`` grid over a box 1.5x the demonstration's
-        extent, farther than ``2 band`` from it, with sign −1 inside the
+        extent and of a coarser one over a box 3x the extent, farther than
+        ``2 band`` from the demonstration, with sign −1 inside the
         demonstrated loop (winding number) and +1 outside.
+    grid_radial : BoolTensor (G,)
+        Grid points where ``V`` can increase along the ray from the centre
+        without contradicting the loop: outside points whose outward ray
+        never meets the loop again, and inside points that the initial centre
+        sees without crossing the loop.
     orientation : float
         ``+1`` if the demonstration runs counter-clockwise, ``-1`` otherwise.
     """
@@ -49,11 +55,16 @@ class EnergyTrainingSet:
     band_sign: torch.Tensor
     grid: torch.Tensor
     grid_sign: torch.Tensor
+    grid_radial: torch.Tensor
     orientation: float
 
     @classmethod
-    def build(cls, positions, velocities, *, band=0.05, grid_size=64, dtype=torch.float64):
-        """Prepare the tensors from lists of ``(n_k, 2)`` arrays (normalised units)."""
+    def build(cls, positions, velocities, *, center=None, band=0.05, grid_size=64, dtype=torch.float64):
+        """Prepare the tensors from lists of ``(n_k, 2)`` arrays (normalised units).
+
+        ``center`` (2,) is the initial centre, used for ``grid_radial``
+        (default: the mean of the positions).
+        """
         xs = [np.asarray(p, float) for p in positions]
         vs = [np.asarray(v, float) for v in velocities]
         x = np.concatenate(xs)
@@ -69,23 +80,33 @@ class EnergyTrainingSet:
 
         lo, hi = x.min(0), x.max(0)
         ext = hi - lo
-        axes = [np.linspace(lo[k] - 0.25 * ext[k], hi[k] + 0.25 * ext[k], grid_size) for k in range(2)]
-        grid = np.stack(np.meshgrid(*axes, indexing="xy"), axis=-1).reshape(-1, 2)
-        far = cKDTree(x).query(grid)[0] > 2 * band
-        grid = grid[far]
+        grids = []
+        for margin, size in ((0.25, grid_size), (1.0, grid_size // 2)):
+            axes = [np.linspace(lo[k] - margin * ext[k], hi[k] + margin * ext[k], size) for k in range(2)]
+            grids.append(np.stack(np.meshgrid(*axes, indexing="xy"), axis=-1).reshape(-1, 2))
+        grid = np.concatenate(grids)
+        grid = grid[cKDTree(x).query(grid)[0] > 2 * band]
+        c0 = x.mean(0) if center is None else np.asarray(center, float)
         inside = np.zeros(len(grid), bool)
+        radial = np.ones(len(grid), bool)
         for p in xs:  # a handful of demonstrations, each vectorised
-            inside |= np.abs(winding_number(grid, p[:: max(1, len(p) // 400)])) >= 0.5
+            curve = p[:: max(1, len(p) // 400)]
+            inside_p = np.abs(winding_number(grid, curve)) >= 0.5
+            before, beyond = ray_crossings(c0, grid, curve)
+            radial &= np.where(inside_p, before == 0, beyond == 0)
+            inside |= inside_p
         t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)  # noqa: E731
         return cls(
             x=t(x), xdot=t(xdot), prev=torch.as_tensor(prev), curr=torch.as_tensor(prev + 1),
             normals=t(normals), band=t(band_pts), band_sign=t(band_sign),
-            grid=t(grid), grid_sign=t(np.where(inside, -1.0, 1.0)), orientation=orientation,
+            grid=t(grid), grid_sign=t(np.where(inside, -1.0, 1.0)), grid_radial=torch.as_tensor(radial),
+            orientation=orientation,
         )
 
 
 def energy_loss(energy: NeumEnergy, data: EnergyTrainingSet, *, level=1.0, gamma=1.5, mu1=0.3,
-                mu2=1e-3, mu3=1.0, margin=0.05, use_trend=True, grid_index=None, band_index=None):
+                mu2=1e-3, mu3=1.0, margin=0.05, radial_step=0.05, use_trend=True, grid_index=None,
+                band_index=None):
     """Total training loss and its terms.
 
     ``J = J_1 + μ1 (J_c + J_t) + μ2 J_θ + μ3 J_s``  (paper eq. 7, plus ``J_s``)
@@ -105,7 +126,11 @@ def energy_loss(energy: NeumEnergy, data: EnergyTrainingSet, *, level=1.0, gamma
       gradient to point outward across the loop; ``J_band`` and ``J_grid``
       are squared hinges ``relu(s (c − V) + m c)²`` asking ``V < c (1 − m)``
       on points inside the loop (``s = −1``) and ``V > c (1 + m)`` outside
-      (``s = +1``): just beside it, and on a grid around it.
+      (``s = +1``): just beside it, and on a grid around it.  ``J_radial``
+      asks ``V`` not to decrease over a step ``radial_step`` towards the
+      centre on grid points where a radial increase is consistent with the
+      loop (``grid_radial``): this rules out spurious minima outside the
+      loop and maxima inside it there.
 
     Parameters
     ----------
@@ -135,18 +160,24 @@ def energy_loss(energy: NeumEnergy, data: EnergyTrainingSet, *, level=1.0, gamma
     if mu3 > 0:
         cos_n = (g * data.normals).sum(-1) / (gn + eps)
         jn = torch.relu(-cos_n).mean()
-        grid, gsign = (data.grid, data.grid_sign) if grid_index is None else (
-            data.grid[grid_index], data.grid_sign[grid_index])
+        gi = slice(None) if grid_index is None else grid_index
+        grid, gsign, radial = data.grid[gi], data.grid_sign[gi], data.grid_radial[gi]
         band, bsign = (data.band, data.band_sign) if band_index is None else (
             data.band[band_index], data.band_sign[band_index])
-        nb = len(band)
-        vs = energy(torch.cat([band, grid]))  # one pass for all side points
-        hinge = torch.relu(torch.cat([bsign, gsign]) * (level - vs) + margin * level) ** 2
-        jb = hinge[:nb].mean() if nb else hinge.sum() * 0
-        jg = hinge[nb:].mean() if len(grid) else hinge.sum() * 0
-        js = jn + jb + jg
+        # points a step back towards the centre, for the radial-increase term
+        out = grid[radial] - energy.center.detach()
+        back = grid[radial] - radial_step * out / out.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        nb, ng = len(band), len(grid)
+        vs = energy(torch.cat([band, grid, back]))  # one pass for all side points
+        hinge = torch.relu(torch.cat([bsign, gsign]) * (level - vs[: nb + ng]) + margin * level) ** 2
+        zero = vs.sum() * 0
+        jb = hinge[:nb].mean() if nb else zero
+        jg = hinge[nb:].mean() if ng else zero
+        # V must not decrease towards the outside where that is consistent with the loop
+        jr = (torch.relu(vs[nb + ng:] - vs[nb:nb + ng][radial]) ** 2).mean() if len(back) else zero
+        js = jn + jb + jg + jr
         loss = loss + mu3 * js
-        terms.update(Jn=jn, Jband=jb, Jgrid=jg, Js=js)
+        terms.update(Jn=jn, Jband=jb, Jgrid=jg, Jradial=jr, Js=js)
     terms["J"] = loss
     return loss, {k: float(t.detach()) for k, t in terms.items()}
 

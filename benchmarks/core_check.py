@@ -1,0 +1,104 @@
+"""Core acceptance check on every 2-D dataset (issue: core pipeline).
+
+Fits ``PeriodicDS`` with default settings on each planar dataset, rolls out
+from the demonstration's first point and from 8 starts on a box 1.5x the
+demonstration's extent, and reports per dataset: the settled loop's mean and
+worst distance to the demonstration, how well it covers the demonstration,
+the smallest windowed speed, the final ``|V − c|``, and whether ``V`` followed
+eq. 15.  Writes ``REPORT.md``, ``results.json`` and figures per dataset.
+
+Usage::
+
+    python benchmarks/core_check.py -o benchmarks/results/core [--datasets RShape SShape] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+DATASETS = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
+            "Z_shape", "J_shape"]
+LIMITS = {"mean": 0.02, "worst": 0.06, "coverage_mean": 0.02, "coverage_worst": 0.06}
+
+
+def run_one(name, out, params):
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+    from periodic_ds import PeriodicDS, datasets
+    from periodic_ds.evaluation import reproduce, write_figures
+
+    demo = datasets.load(name)
+    t0 = time.perf_counter()
+    model = PeriodicDS(**params).fit(demo)
+    fit_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    summary, t, paths, energies = reproduce(model, t_max=30.0, dt=0.02)
+    roll_s = time.perf_counter() - t0
+    # eq. 15 where the correction is feasible: compare V with its prediction after 1 s
+    feas = model.feasible(paths)
+    k = int(round(1.0 / 0.02))
+    pred = model.level_ + np.exp(-model.rate / model.level_ * t[k]) * (energies[:, 0] - model.level_)
+    ok = feas[:, : k + 1].all(axis=1)
+    eq15 = float(np.max(np.abs(energies[ok, k] - pred[ok]) / np.abs(energies[ok, 0] - model.level_ + 1e-12))) \
+        if ok.any() else None
+    write_figures(model, Path(out) / name, t, paths, energies, name=name)
+    model.save(Path(out) / name / "model.safetensors")
+    w = summary["worst_over_starts"]
+    passed = all(w[key] <= lim for key, lim in LIMITS.items()) and w["min_speed"] > 0.3
+    return {"name": name, "n_points": int(sum(len(p) for p in model.demonstrations_)), "fit_s": fit_s,
+            "rollout_s": roll_s, "passed": passed, "eq15_rel_error_1s": eq15,
+            "n_feasible_from_start": int(ok.sum()), "n_starts": len(paths),
+            "training": model.training_, **{f"worst_{k}": v for k, v in w.items()}, "summary": summary}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", default="benchmarks/results/core")
+    ap.add_argument("--datasets", nargs="*", default=DATASETS)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--epochs", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--paper", action="store_true", help="the paper's loss and system (no J_s, no floor)")
+    args = ap.parse_args(argv)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    params = dict(epochs=args.epochs, random_state=args.seed)
+    if args.paper:
+        params.update(mu3=0.0, tangential="none", n_init=1)
+    with ProcessPoolExecutor(args.jobs) as ex:
+        results = list(ex.map(run_one, args.datasets, [out] * len(args.datasets), [params] * len(args.datasets)))
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
+    lines = [
+        "# Core check: settled loops on every 2-D dataset", "",
+        f"Settings: `PeriodicDS({', '.join(f'{k}={v!r}' for k, v in params.items())})`, rollouts of 30 s at "
+        "dt = 0.02 (RK4) from the demonstration's first point and 8 starts on a box 1.5x its extent. "
+        "Distances are relative to the demonstration's bounding-box diagonal, worst over the 9 starts; "
+        "`loop` = settled loop to demonstration, `cover` = demonstration to settled loop; "
+        "`min speed` = smallest windowed speed on the settled loop / demonstrated median speed. "
+        "Limits: mean 2%, worst 6%, no stall.", "",
+        "| dataset | points | loop mean | loop worst | cover mean | cover worst | min speed | final abs(V-c)/c "
+        "| restarts | fit (s) | pass |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r['name']} | {r['n_points']} | {100 * r['worst_mean']:.2f}% | {100 * r['worst_worst']:.2f}% | "
+            f"{100 * r['worst_coverage_mean']:.2f}% | {100 * r['worst_coverage_worst']:.2f}% | "
+            f"{r['worst_min_speed']:.2f} | {r['worst_final_level_error']:.2g} | {r['training'].get('attempts', 1)} | "
+            f"{r['fit_s']:.0f} | {'yes' if r['passed'] else '**no**'} |")
+    lines += ["", "Figures per dataset: `<dataset>/energy.png`, `vector_field.png`, `energy_time.png`.", ""]
+    (out / "REPORT.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
