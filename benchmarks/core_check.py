@@ -60,6 +60,11 @@ def run_one(name, out, params):
             "training": model.training_, **{f"worst_{k}": v for k, v in w.items()}, "summary": summary}
 
 
+def _ratio(r):
+    rng = r["worst_period_ratio_range"]
+    return "n/a" if rng is None else f"{rng[0]:.2f}-{rng[1]:.2f}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="benchmarks/results/core")
@@ -83,17 +88,19 @@ def main(argv=None):
         "dt = 0.02 (RK4) from the demonstration's first point and 8 starts on a box 1.5x its extent. "
         "Distances are relative to the demonstration's bounding-box diagonal, worst over the 9 starts; "
         "`loop` = settled loop to demonstration, `cover` = demonstration to settled loop; "
-        "`min speed` = smallest windowed speed on the settled loop / demonstrated median speed. "
+        "`min speed` = smallest windowed speed on the settled loop / demonstrated median speed; "
+        "`period ratio` = settled period / demonstrated period (range over starts). "
         "Limits: mean 2%, worst 6%, no stall.", "",
         "| dataset | points | loop mean | loop worst | cover mean | cover worst | min speed | final abs(V-c)/c "
-        "| restarts | fit (s) | pass |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| period ratio | restarts | fit (s) | pass |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['name']} | {r['n_points']} | {100 * r['worst_mean']:.2f}% | {100 * r['worst_worst']:.2f}% | "
             f"{100 * r['worst_coverage_mean']:.2f}% | {100 * r['worst_coverage_worst']:.2f}% | "
-            f"{r['worst_min_speed']:.2f} | {r['worst_final_level_error']:.2g} | {r['training'].get('attempts', 1)} | "
+            f"{r['worst_min_speed']:.2f} | {r['worst_final_level_error']:.2g} | {_ratio(r)} | "
+            f"{r['training'].get('attempts', 1)} | "
             f"{r['fit_s']:.0f} | {'yes' if r['passed'] else '**no**'} |")
     lines += ["", "Figures per dataset: `<dataset>/energy.png`, `vector_field.png`, `energy_time.png`.", ""]
     (out / "REPORT.md").write_text("\n".join(lines))

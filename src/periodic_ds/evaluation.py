@@ -31,7 +31,9 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, settle_fraction=0.3):
         Per start and aggregated: ``mean``/``worst`` distance of the settled
         loop to the demonstration, ``coverage_*`` distances of the
         demonstration to the loop, ``min_speed`` (relative to the
-        demonstration's median speed), final ``|V − c| / c``.
+        demonstration's median speed), final ``|V − c| / c``, and
+        ``period_ratio``: the settled rollout's period over the demonstrated
+        one (both estimated by :func:`periodic_ds.datasets.estimate_period`).
     t : ndarray (n_steps + 1,)
     paths : ndarray (m, n_steps + 1, 2)
     energies : ndarray (m, n_steps + 1)
@@ -46,6 +48,8 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, settle_fraction=0.3):
     period = estimate_period(model.demonstrations_[0])
     frac = settle_fraction if period is None else max(settle_fraction, 1.5 * period * model.dt_ / t_max)
     settled = tail(paths, min(frac, 0.5))
+    # the period of each settled rollout, from its last half (at least 1.25 periods needed)
+    periods = [estimate_period(p) for p in tail(paths, 0.5)]
     per = []
     for k, loop in enumerate(settled):  # a handful of starts; each is vectorised
         e = loop_errors(loop, demo)
@@ -54,10 +58,14 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, settle_fraction=0.3):
             **{key: val / diag for key, val in e.items()},
             "min_speed": float(min_speed(loop, dt)) / demo_speed,
             "final_level_error": float(abs(energies[k, -1] - model.level_) / model.level_),
+            "period_ratio": (None if periods[k] is None or period is None
+                             else periods[k] * dt / (period * model.dt_)),
         })
     agg = {key: float(max(p[key] for p in per)) for key in ("mean", "worst", "coverage_mean", "coverage_worst",
                                                              "final_level_error")}
     agg["min_speed"] = float(min(p["min_speed"] for p in per))
+    ratios = [p["period_ratio"] for p in per if p["period_ratio"] is not None]
+    agg["period_ratio_range"] = [float(min(ratios)), float(max(ratios))] if ratios else None
     summary = {"diagonal": diag, "t_max": t_max, "dt": dt, "settled_fraction": min(frac, 0.5),
                "demo_period": None if period is None else period * model.dt_,
                "worst_over_starts": agg, "per_start": per,
