@@ -204,6 +204,12 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_["attempts"] = len(attempts)
         self.loss_history_ = terms["history"]
+        if self.n_init > 1 and not terms.get("passed", False):
+            warnings.warn(
+                f"none of {len(attempts)} trainings of V passed the rollout check (settled loop mean "
+                f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "
+                f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
+                "kept the closest. More epochs or n_init may help.", RuntimeWarning, stacklevel=2)
         return self
 
     def _set_energy(self, energy, data):
