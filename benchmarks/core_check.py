@@ -1,8 +1,8 @@
 """Core acceptance check on every 2-D dataset (issue: core pipeline).
 
 Fits ``PeriodicDS`` with default settings on each planar dataset, rolls out
-from the demonstration's first point and from 8 starts on a box 1.5x the
-demonstration's extent, and reports per dataset: the settled loop's mean and
+from the demonstration's first point and from 24 starts spread over a box 1.5x the
+demonstration's extent (8 on its border, a 4x4 grid inside), and reports per dataset: the settled loop's mean and
 worst distance to the demonstration, how well it covers the demonstration,
 the smallest windowed speed, the final ``|V − c|``, and whether ``V`` followed
 eq. 15.  Writes ``REPORT.md``, ``results.json`` and figures per dataset.
@@ -85,8 +85,9 @@ def main(argv=None):
     lines = [
         "# Core check: settled loops on every 2-D dataset", "",
         f"Settings: `PeriodicDS({', '.join(f'{k}={v!r}' for k, v in params.items())})`, rollouts of 30 s at "
-        "dt = 0.02 (RK4) from the demonstration's first point and 8 starts on a box 1.5x its extent. "
-        "Distances are relative to the demonstration's bounding-box diagonal, worst over the 9 starts; "
+        "dt = 0.02 (RK4) from the demonstration's first point and 24 starts over a box 1.5x its extent "
+        "(8 on the border, 4x4 inside). "
+        "Distances are relative to the demonstration's bounding-box diagonal, worst over the 25 starts; "
         "`loop` = settled loop to demonstration, `cover` = demonstration to settled loop; "
         "`min speed` = smallest windowed speed on the settled loop / demonstrated median speed; "
         "`period ratio` = settled period / demonstrated period (range over starts). "

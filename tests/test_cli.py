@@ -36,6 +36,10 @@ def test_fit_rollout_plot(tmp_path):
     paths = tmp_path / "paths.npy"
     res = runner.invoke(app, ["rollout", str(model), "--start", "0,0", "--t-max", "1", "-o", str(paths)])
     assert res.exit_code == 0 and np.load(paths).shape == (1, 51, 2)
+    res = runner.invoke(app, ["evaluate", str(model), "--basin", "2", "-o", str(tmp_path / "ev.json")])
+    assert res.exit_code == 0, res.output
+    ev = json.loads((tmp_path / "ev.json").read_text())
+    assert {"rmse", "sea", "loop_mean_rel", "frechet", "dtw", "period_error", "basin_coverage"} <= set(ev)
     res = runner.invoke(app, ["plot", str(model), "-o", str(tmp_path / "figs"), "--t-max", "2"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "figs" / "vector_field.png").exists()

@@ -142,6 +142,30 @@ def plot(
 
 
 @app.command()
+def evaluate(
+    model_path: Path = typer.Argument(..., metavar="MODEL"),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="JSON file for the metrics."),
+    basin: int = typer.Option(8, help="Basin-coverage grid per axis (0 to skip)."),
+):
+    """Accuracy of a model on its own demonstration: time-aligned and phase-free measures."""
+    _setup()
+    from .evaluation import evaluate as evaluate_method
+    from .evaluation import write_json
+    from .model import PeriodicDS
+
+    try:
+        model = PeriodicDS.load(model_path)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin)
+    width = max(map(len, result))
+    for key, val in result.items():
+        typer.echo(f"{key:<{width}}  {val:.6g}")
+    if output is not None:
+        typer.echo(f"wrote {write_json(output, result)}")
+
+
+@app.command()
 def demo(
     output: Path = typer.Option(Path("periodic-ds-demo"), "-o", "--output", help="Output folder."),
     epochs: int = typer.Option(1000, help="Adam epochs for V."),

@@ -9,17 +9,19 @@ import numpy as np
 
 from .datasets import estimate_period
 from .io import atomic_write
+from . import metrics
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
-from .plotting import default_starts, energy_grid, grid_bounds, velocity_grid
+from .plotting import default_starts, energy_grid, grid_bounds, grid_starts, velocity_grid
 
-__all__ = ["reproduce", "write_figures", "write_json"]
+__all__ = ["reproduce", "evaluate", "write_figures", "write_json"]
 
 
-def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, settle_fraction=0.3):
-    """Roll out from the demonstration's first point and from a ring of starts.
+def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3):
+    """Roll out from the demonstration's first point and from starts spread over a box.
 
-    The starts lie on the border of the demonstration's box enlarged to 1.5×
-    its extent.  Each rollout's last part is taken as its settled loop and
+    The box is the demonstration's bounding box enlarged to 1.5× its extent:
+    ``n_starts`` starts on its border and an ``n_grid × n_grid`` grid inside
+    it.  Each rollout's last part is taken as its settled loop and
     compared with the demonstration (distances relative to the
     demonstration's bounding-box diagonal): the last ``settle_fraction`` of
     the rollout, lengthened to 1.5 demonstrated periods (at most half the
@@ -40,7 +42,7 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, settle_fraction=0.3):
     """
     demo = np.concatenate(model.demonstrations_)
     diag = bounding_box_diagonal(demo)
-    starts = np.vstack([model.demonstrations_[0][:1], default_starts(demo, n_starts)])
+    starts = np.vstack([model.demonstrations_[0][:1], default_starts(demo, n_starts), grid_starts(demo, n_grid)])
     paths = model.rollout(starts, t_max=t_max, dt=dt)
     t = np.arange(paths.shape[1]) * dt
     energies = model.energy(paths)
@@ -72,6 +74,66 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, settle_fraction=0.3):
                "note": "distances relative to the demonstration's bounding-box diagonal; "
                        "min_speed relative to the demonstration's median speed"}
     return summary, t, paths, energies
+
+
+def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0, basin_n=8, basin_t_max=None):
+    """All accuracy measures of a method on one demonstration, in one harness.
+
+    Works for any object with ``rollout(x0, t_max, dt)`` (``PeriodicDS`` and
+    the baselines), so every method is measured the same way.
+
+    * Time-aligned (the paper's Table II): one rollout from the
+      demonstration's first point with the demonstration's own step ``dt``
+      and as many samples as the demonstration; RMSE and SEA against it.
+    * Phase-free: a rollout from the same point for ``max(min_duration,
+      (settle_periods + 3) T)`` seconds (``T`` the demonstrated period); on its
+      last ``settle_periods`` periods, :func:`~periodic_ds.metrics.loop_errors`
+      (both ways, mean and worst, Hausdorff), Fréchet and DTW over one period
+      (cyclically aligned), the period error, and the time to converge within
+      2% of the bounding-box diagonal.
+    * Basin coverage on a ``basin_n × basin_n`` grid of starts (1.5x box).
+
+    Parameters
+    ----------
+    method : object with ``rollout``
+    demonstration : ndarray (n, 2)
+    dt : float
+        The demonstration's sampling step (s).
+
+    Returns
+    -------
+    dict
+        Distances in the data's units; ``*_rel`` entries divided by the
+        bounding-box diagonal.
+    """
+    demo = np.asarray(demonstration, float)
+    n = len(demo)
+    diag = bounding_box_diagonal(demo)
+    aligned = method.rollout(demo[0], t_max=(n - 1) * dt, dt=dt)
+    out = {"diagonal": diag, "rmse": float(metrics.rmse(aligned, demo)),
+           "sea": float(metrics.swept_error_area(aligned, demo))}
+    p = estimate_period(demo)
+    period = (n - 1) * dt if p is None else p * dt
+    duration = max(min_duration, (settle_periods + 3) * period)
+    long = method.rollout(demo[0], t_max=duration, dt=dt)
+    settled = long[-int(round(settle_periods * period / dt)) - 1:]
+    loop = loop_errors(settled, demo)
+    one = metrics.period_slice(settled, dt, period)
+    demo_one = demo[: int(round(period / dt)) + 1] if p is not None else demo
+    rep_period = metrics.estimate_loop_period(long[len(long) // 2:], dt)
+    out.update({
+        **{f"loop_{k}": v for k, v in loop.items()},
+        **{f"loop_{k}_rel": v / diag for k, v in loop.items()},
+        "frechet": float(metrics.frechet(one, demo_one, cyclic=True)),
+        "dtw": float(metrics.dtw(one, demo_one, cyclic=True)),
+        "period_demo": period, "period_reproduction": float(rep_period),
+        "period_error": float(abs(rep_period - period) / period) if np.isfinite(rep_period) else float("inf"),
+        "time_to_converge": float(metrics.time_to_converge(long, demo, dt, 0.02 * diag)),
+    })
+    if basin_n:
+        basin = metrics.basin_coverage(method, demo, n=basin_n, t_max=basin_t_max or duration, dt=max(dt, 0.02))
+        out["basin_coverage"] = float(basin["coverage"])
+    return out
 
 
 def write_figures(model, out_dir, t, paths, energies, *, name="model", grid_n=200):

@@ -1,8 +1,14 @@
-"""Phase-free accuracy measures for periodic reproductions (batched NumPy).
+"""Accuracy measures for periodic reproductions (batched NumPy).
 
 For a periodic skill the reproduction need not be in phase with the
 demonstration; what matters is that the settled loop lies on the demonstrated
-curve, covers all of it, and keeps moving.
+curve, covers all of it, and keeps moving.  Phase-free measures:
+:func:`loop_errors`, :func:`hausdorff`, :func:`mean_curve_distance`, and the
+order-aware :func:`frechet` and :func:`dtw` (best over one period, see
+:func:`period_slice`).  Time-aligned measures of the paper, which compare
+samples taken at equal times: :func:`rmse`, :func:`swept_error_area`.
+Timing and convergence: :func:`estimate_loop_period`, :func:`period_error`,
+:func:`time_to_converge`, :func:`basin_coverage`.
 """
 
 from __future__ import annotations
@@ -11,7 +17,23 @@ import numpy as np
 
 from .geometry import point_to_curve_distance
 
-__all__ = ["loop_errors", "bounding_box_diagonal", "tail", "min_speed"]
+__all__ = [
+    "loop_errors",
+    "bounding_box_diagonal",
+    "tail",
+    "min_speed",
+    "rmse",
+    "swept_error_area",
+    "hausdorff",
+    "mean_curve_distance",
+    "frechet",
+    "dtw",
+    "period_slice",
+    "estimate_loop_period",
+    "period_error",
+    "time_to_converge",
+    "basin_coverage",
+]
 
 
 def bounding_box_diagonal(points) -> float:
@@ -82,3 +104,563 @@ def min_speed(trajectories, dt, window=None) -> np.ndarray:
     c = np.concatenate([np.zeros(step.shape[:-1] + (1,)), np.cumsum(step, axis=-1)], axis=-1)
     windowed = (c[..., w:] - c[..., :-w]) / (w * dt)
     return windowed.min(axis=-1)
+
+
+# --------------------------------------------------------------------------
+# Time-aligned, shape, timing and convergence measures
+# --------------------------------------------------------------------------
+
+
+def _positions(x) -> np.ndarray:
+    """Positions of a :class:`~periodic_ds.datasets.Demonstration` or an array, as floats."""
+    return np.asarray(getattr(x, "positions", x), float)
+
+
+def _common_length(reproduction, demonstration):
+    """Both arrays truncated along axis ``-2`` to their common number of samples."""
+    r = _positions(reproduction)
+    d = _positions(demonstration)
+    if r.ndim < 2 or d.ndim < 2:
+        raise ValueError(f"expected arrays of shape (..., n, d), got {r.shape} and {d.shape}")
+    if r.shape[-1] != d.shape[-1]:
+        raise ValueError(f"dimension mismatch: {r.shape[-1]} vs {d.shape[-1]}")
+    k = min(r.shape[-2], d.shape[-2])
+    if k < 1:
+        raise ValueError("empty trajectory")
+    return r[..., :k, :], d[..., :k, :]
+
+
+def rmse(reproduction, demonstration) -> np.ndarray | float:
+    """Time-aligned root-mean-square error (the paper's RMSE).
+
+    Sample ``i`` of the reproduction is compared with sample ``i`` of the
+    demonstration, both taken at the same times ``t_i = i dt``::
+
+        RMSE = sqrt( (1/k) Σ_{i<k} ||r_i − d_i||² ),    k = min(n_r, n_d)
+
+    Both trajectories are **truncated to their common length** ``k`` (the
+    first ``k`` samples are kept).  Being phase-sensitive, it is large for a
+    reproduction on the right loop but out of phase; see :func:`hausdorff`,
+    :func:`frechet` or :func:`loop_errors` for phase-free measures.
+
+    Parameters
+    ----------
+    reproduction : ndarray of shape (..., n_r, d)
+        One or a batch of trajectories (leading axes are batch axes).
+    demonstration : ndarray of shape (n_d, d) or (..., n_d, d)
+        Broadcast against the batch axes of ``reproduction``.
+
+    Returns
+    -------
+    float or ndarray of shape (...)
+        A float for a single (2-D) reproduction.
+    """
+    r, d = _common_length(reproduction, demonstration)
+    out = np.sqrt(np.mean(np.sum((r - d) ** 2, axis=-1), axis=-1))
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def _cross2(u, v):
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _triangle_area_2d(a, b, c):
+    return 0.5 * np.abs(_cross2(b - a, c - a))
+
+
+def _segment_crossing(p0, p1, q0, q1):
+    """Proper crossing of segments p0p1 and q0q1 (2-D, batched): ``(mask, point)``."""
+    r, s = p1 - p0, q1 - q0
+    den = _cross2(r, s)
+    ok = np.abs(den) > 1e-300
+    safe = np.where(ok, den, 1.0)
+    w = q0 - p0
+    t = _cross2(w, s) / safe
+    u = _cross2(w, r) / safe
+    hit = ok & (t > 0) & (t < 1) & (u > 0) & (u < 1)
+    return hit, p0 + t[..., None] * r
+
+
+def _quad_area_2d(a, b, c, d):
+    """Unsigned area of the quadrilateral a→b→c→d, crossed ones split at the crossing."""
+    shoelace = 0.5 * np.abs(_cross2(a, b) + _cross2(b, c) + _cross2(c, d) + _cross2(d, a))
+    hit_ab_cd, x = _segment_crossing(a, b, c, d)  # demonstrated and reproduced segments cross
+    hit_bc_da, y = _segment_crossing(b, c, d, a)  # the two connecting "rungs" cross
+    area_x = _triangle_area_2d(a, x, d) + _triangle_area_2d(x, b, c)
+    area_y = _triangle_area_2d(a, b, y) + _triangle_area_2d(y, c, d)
+    return np.where(hit_ab_cd, area_x, np.where(hit_bc_da, area_y, shoelace))
+
+
+def swept_error_area(reproduction, demonstration) -> np.ndarray | float:
+    """Swept error area (SEA) between time-aligned reproduction and demonstration.
+
+    After Khansari-Zadeh & Billard (SEDS): the area swept by the segment
+    joining the demonstration to the reproduction at equal times, i.e. the sum
+    of the areas of the quadrilaterals with vertices ``d_i, d_{i+1}, r_{i+1},
+    r_i``::
+
+        SEA = Σ_{i=0}^{k-2} A(d_i, d_{i+1}, r_{i+1}, r_i),   k = min(n_r, n_d)
+
+    Both trajectories are truncated to their common length ``k`` as in
+    :func:`rmse`.
+
+    Definition of ``A``:
+
+    * ``d = 2``: a simple (convex or concave) quadrilateral gets its exact
+      area by the shoelace formula ``½ |Σ_j x_j y_{j+1} − x_{j+1} y_j|``.  A
+      *crossed* (self-intersecting) quadrilateral — the demonstrated and
+      reproduced segments cross, or the two connecting segments ``d_i r_i``
+      and ``d_{i+1} r_{i+1}`` cross — is split at the crossing point into its
+      two triangles and the (unsigned) triangle areas are added, so that
+      opposite lobes never cancel.
+    * ``d = 3``: the quadrilateral is in general not planar; ``A`` is the area
+      of the two 3-D triangles ``(d_i, d_{i+1}, r_{i+1})`` and
+      ``(d_i, r_{i+1}, r_i)`` (``½ ||(b − a) × (c − a)||`` each), a
+      triangulated approximation of the swept ruled surface.
+    * other ``d``: :class:`ValueError`.
+
+    Parameters
+    ----------
+    reproduction : ndarray of shape (..., n_r, d)
+    demonstration : ndarray of shape (n_d, d) or (..., n_d, d)
+
+    Returns
+    -------
+    float or ndarray of shape (...)
+        In squared data units.  For two concentric circles of radii ``1`` and
+        ``1.2`` traversed in phase over one loop, this tends to the annulus
+        area ``π (1.2² − 1)``.
+    """
+    r, d = _common_length(reproduction, demonstration)
+    r, d = np.broadcast_arrays(r, d)
+    dim = r.shape[-1]
+    a, b = d[..., :-1, :], d[..., 1:, :]
+    c, e = r[..., 1:, :], r[..., :-1, :]
+    if dim == 2:
+        area = _quad_area_2d(a, b, c, e)
+    elif dim == 3:
+        area = 0.5 * (np.linalg.norm(np.cross(b - a, c - a), axis=-1)
+                      + np.linalg.norm(np.cross(c - a, e - a), axis=-1))
+    else:
+        raise ValueError(f"swept_error_area needs 2-D or 3-D positions, got d={dim}")
+    out = area.sum(axis=-1)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def hausdorff(a, b) -> float:
+    """Hausdorff distance between two curves taken as polylines.
+
+    ::
+
+        H(A, B) = max( max_{p ∈ a} dist(p, B),  max_{q ∈ b} dist(q, A) )
+
+    where ``dist(p, B)`` is the distance from a sample to the nearest segment
+    of the other polyline (:func:`periodic_ds.geometry.point_to_curve_distance`).
+    Phase-free: a time-shifted copy of a loop has ``H ≈ 0``.
+
+    Parameters
+    ----------
+    a : ndarray of shape (n, d)
+    b : ndarray of shape (m, d)
+
+    Returns
+    -------
+    float
+    """
+    a, b = _positions(a), _positions(b)
+    return float(max(point_to_curve_distance(a, b).max(), point_to_curve_distance(b, a).max()))
+
+
+def mean_curve_distance(a, b) -> float:
+    """Symmetric mean distance between two curves taken as polylines.
+
+    ::
+
+        D(A, B) = ½ ( mean_{p ∈ a} dist(p, B) + mean_{q ∈ b} dist(q, A) )
+
+    with ``dist`` the point-to-polyline distance of
+    :func:`periodic_ds.geometry.point_to_curve_distance`.  The mean is over
+    samples, so densely sampled stretches weigh more.
+
+    Parameters
+    ----------
+    a : ndarray of shape (n, d)
+    b : ndarray of shape (m, d)
+
+    Returns
+    -------
+    float
+    """
+    a, b = _positions(a), _positions(b)
+    return 0.5 * float(point_to_curve_distance(a, b).mean() + point_to_curve_distance(b, a).mean())
+
+
+def _cyclic_start(a, b):
+    """``b`` (one closed period) rotated to start at its sample nearest ``a[0]``, re-closed."""
+    if len(b) > 1 and np.allclose(b[0], b[-1]):
+        b = b[:-1]  # drop the closing duplicate before rotating
+    k = int(np.argmin(np.sum((b - a[0]) ** 2, axis=-1)))
+    b = np.roll(b, -k, axis=0)
+    return np.vstack([b, b[:1]])
+
+
+def _pairwise(a, b):
+    return np.sqrt(np.maximum(np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1), 0.0))
+
+
+def _prepare_pair(a, b, cyclic):
+    a, b = _positions(a), _positions(b)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[-1] != b.shape[-1] or len(a) == 0 or len(b) == 0:
+        raise ValueError(f"expected two non-empty arrays (n, d) and (m, d), got {a.shape} and {b.shape}")
+    if cyclic:
+        b = _cyclic_start(a, b)
+    return a, b
+
+
+def _antidiagonal_dp(dist, combine):
+    """Sweep the (n, m) grid by anti-diagonals ``k = i + j`` (vectorised within each).
+
+    ``combine(d_k, up, left, diag)`` returns the value on diagonal ``k`` from
+    the local distances and the three predecessors, all indexed by row ``i``
+    (``up = F[i-1, j]``, ``left = F[i, j-1]``, ``diag = F[i-1, j-1]``);
+    missing predecessors are ``inf``.  Returns the value at ``(n-1, m-1)``
+    and, as a second array per diagonal, whatever ``combine`` carries.
+    """
+    n, m = dist.shape
+    inf = np.full(n, np.inf)
+    prev1, prev2 = inf.copy(), inf.copy()
+    aux1, aux2 = np.zeros(n), np.zeros(n)
+    for k in range(n + m - 1):
+        i = np.arange(max(0, k - m + 1), min(n - 1, k) + 1)
+        dk = dist[i, k - i]
+        if k == 0:
+            cur, aux = inf.copy(), np.zeros(n)
+            cur[0], aux[0] = combine(dk, None, None, None, None, None, None)
+        else:
+            up = np.where(i > 0, prev1[i - 1], np.inf)
+            up_aux = np.where(i > 0, aux1[i - 1], 0.0)
+            left, left_aux = prev1[i], aux1[i]
+            dg = np.where(i > 0, prev2[i - 1], np.inf)
+            dg_aux = np.where(i > 0, aux2[i - 1], 0.0)
+            cur, aux = inf.copy(), np.zeros(n)
+            cur[i], aux[i] = combine(dk, up, left, dg, up_aux, left_aux, dg_aux)
+        prev2, prev1 = prev1, cur
+        aux2, aux1 = aux1, aux
+    return prev1[n - 1], aux1[n - 1]
+
+
+def frechet(a, b, *, cyclic: bool = False) -> float:
+    """Discrete Fréchet distance between two sampled curves.
+
+    The coupling distance of Eiter & Mannila: with ``D_ij = ||a_i − b_j||``,
+    ::
+
+        F_ij = max( D_ij, min(F_{i-1,j}, F_{i,j-1}, F_{i-1,j-1}) ),  F_00 = D_00
+
+    and the distance is ``F_{n-1,m-1}``: the smallest leash length that lets
+    both walkers go from start to end without moving backwards.  It respects
+    the order of the samples but not their timing, so a reproduction that is
+    slower or faster along the right curve scores ``≈ 0``; it does see where
+    each curve starts and ends — compute it over one period
+    (:func:`period_slice`) and, for loops, with ``cyclic=True``.
+
+    Parameters
+    ----------
+    a : ndarray of shape (n, d)
+    b : ndarray of shape (m, d)
+    cyclic : bool, default False
+        Treat ``b`` as one closed period of a loop: rotate its samples so that
+        it starts at the sample nearest ``a[0]`` and close it (a closing
+        duplicate ``b[-1] == b[0]`` is handled).  A cheap alignment (nearest
+        start, not a minimum over all rotations); ``a`` should then also be
+        one period.
+
+    Returns
+    -------
+    float
+
+    Notes
+    -----
+    Exact ``O(nm)`` dynamic programme, swept by anti-diagonals so each of the
+    ``n + m − 1`` Python iterations is a vectorised NumPy step; memory
+    ``O(nm)`` for the distance matrix.  Implemented here rather than taken
+    from a package: ``similaritymeasures.frechet_dist`` loops over every cell
+    in Python, and ``dtaidistance``/``fastdtw``/``dtw-python``/``tslearn``
+    offer DTW but no discrete Fréchet distance, so one small routine covers
+    both without a new dependency.
+    """
+    a, b = _prepare_pair(a, b, cyclic)
+
+    def combine(dk, up, left, dg, *_):
+        if up is None:
+            return dk[0], 0.0
+        return np.maximum(dk, np.minimum(np.minimum(up, left), dg)), 0.0
+
+    value, _ = _antidiagonal_dp(_pairwise(a, b), combine)
+    return float(value)
+
+
+def dtw(a, b, *, normalize: str | None = "path", cyclic: bool = False) -> float:
+    """Dynamic time warping distance with Euclidean local cost.
+
+    With ``D_ij = ||a_i − b_j||`` and the symmetric step pattern
+    (steps ``(1,0)``, ``(0,1)``, ``(1,1)``, all of weight 1)::
+
+        C_ij = D_ij + min(C_{i-1,j}, C_{i,j-1}, C_{i-1,j-1}),   C_00 = D_00
+
+    ``C_{n-1,m-1}`` is the smallest *sum* of matched distances over monotone
+    warping paths from ``(0, 0)`` to ``(n−1, m−1)``.
+
+    Parameters
+    ----------
+    a : ndarray of shape (n, d)
+    b : ndarray of shape (m, d)
+    normalize : {"path", None}, default "path"
+        ``"path"``: the sum divided by the number ``L`` of matched pairs on
+        that optimal path (``max(n, m) ≤ L ≤ n + m − 1``), i.e. the mean
+        matched distance — in data units, comparable across lengths; two
+        concentric circles of radii 1 and 1.2 sampled alike give 0.2.
+        ``None``: the raw sum ``C_{n-1,m-1}``.  (The path is optimal for the
+        sum, not for the mean; on ties the diagonal step is preferred.)
+    cyclic : bool, default False
+        As in :func:`frechet`: rotate the closed loop ``b`` to start nearest
+        ``a[0]``.
+
+    Returns
+    -------
+    float
+
+    Notes
+    -----
+    Same anti-diagonal ``O(nm)`` sweep as :func:`frechet`, carrying the path
+    length along with the cost.  ``dtaidistance`` (C) or ``dtw-python`` would
+    also do, but neither provides the Fréchet distance, and at the lengths
+    used here (a period of a few hundred samples) the NumPy sweep takes
+    milliseconds.
+    """
+    if normalize not in ("path", None):
+        raise ValueError(f"normalize must be 'path' or None, got {normalize!r}")
+    a, b = _prepare_pair(a, b, cyclic)
+
+    def combine(dk, up, left, dg, up_len, left_len, dg_len):
+        if up is None:
+            return dk[0], 1.0
+        cand = np.stack([dg, up, left])  # diagonal first: preferred on ties
+        pick = np.argmin(cand, axis=0)
+        cols = np.arange(len(dk))
+        length = np.stack([dg_len, up_len, left_len])[pick, cols] + 1.0
+        return dk + cand[pick, cols], length
+
+    total, length = _antidiagonal_dp(_pairwise(a, b), combine)
+    return float(total / length) if normalize == "path" else float(total)
+
+
+def period_slice(trajectory, dt: float, period: float, *, start: float | None = None) -> np.ndarray:
+    """One period of a (batch of) trajectories, as a closed sample run.
+
+    Parameters
+    ----------
+    trajectory : ndarray of shape (..., n, d)
+    dt : float
+        Sample step (s).
+    period : float
+        Period (s); ``p = round(period / dt)`` samples.
+    start : float, optional
+        Start time (s) of the slice, rounded to the nearest sample.  Default:
+        the **last** full period of the trajectory (the settled part of a
+        rollout).
+
+    Returns
+    -------
+    ndarray of shape (..., p + 1, d)
+        Samples ``s .. s + p``; both ends included, so a periodic trajectory
+        gives a closed curve (last sample ≈ first).
+    """
+    traj = _positions(trajectory)
+    n = traj.shape[-2]
+    p = int(round(period / dt))
+    if p < 1:
+        raise ValueError(f"period {period} shorter than one step dt={dt}")
+    s = n - 1 - p if start is None else int(round(start / dt))
+    if s < 0 or s + p > n - 1:
+        raise ValueError(f"trajectory of {n} samples holds no period of {p} steps starting at sample {s}")
+    return traj[..., s : s + p + 1, :]
+
+
+def estimate_loop_period(trajectory, dt: float, *, start: int = 0) -> float:
+    """Period in seconds of a settled periodic trajectory.
+
+    The integer period ``L`` (samples) comes from
+    :func:`periodic_ds.datasets.estimate_period` (minimum of the normalised
+    mean squared lag difference ``r(L)``, first run below 0.3); it is then
+    refined to a fraction of a sample by fitting a parabola through the mean
+    squared lag differences ``msd(L−1), msd(L), msd(L+1)``, where
+    ``msd(L) = mean_t ||y_{t+L} − y_t||²``::
+
+        T = dt · (L + ½ (msd(L−1) − msd(L+1)) / (msd(L−1) − 2 msd(L) + msd(L+1)))
+
+    (the correction is kept only when it lies within ``±1`` sample).
+
+    Parameters
+    ----------
+    trajectory : ndarray of shape (n, d)
+        Should hold at least 1.25 periods after ``start`` and be settled
+        (pass e.g. ``tail(rollout, 0.5)``).
+    dt : float
+        Sample step (s).
+    start : int, default 0
+        First sample used.
+
+    Returns
+    -------
+    float
+        The period in seconds, or ``nan`` when no repeating pattern is found.
+    """
+    from .datasets import estimate_period  # lazy: keep metrics importable on its own
+
+    y = _positions(trajectory)[int(start):]
+    lag = estimate_period(y)
+    if lag is None:
+        return float("nan")
+    refined = float(lag)
+    if 2 <= lag <= len(y) - 3:
+        msd = [np.mean(np.sum((y[l:] - y[:-l]) ** 2, axis=-1)) for l in (lag - 1, lag, lag + 1)]
+        curv = msd[0] - 2 * msd[1] + msd[2]
+        if curv > 0:
+            shift = 0.5 * (msd[0] - msd[2]) / curv
+            if abs(shift) <= 1.0:
+                refined += shift
+    return refined * dt
+
+
+def period_error(reproduction, demonstration, dt_rep: float, dt_demo: float, *,
+                 settle: float = 0.0, signed: bool = False) -> float:
+    """Relative error of the reproduced period against the demonstrated one.
+
+    ::
+
+        e = |T_rep − T_demo| / T_demo     (or without |·| if ``signed``)
+
+    with both periods from :func:`estimate_loop_period`.
+
+    Parameters
+    ----------
+    reproduction : ndarray of shape (n_r, d)
+    demonstration : ndarray of shape (n_d, d)
+    dt_rep, dt_demo : float
+        Their sample steps (s).
+    settle : float, default 0.0
+        Fraction of the reproduction to skip first (its transient), e.g. 0.5
+        for a rollout from a far start.
+    signed : bool, default False
+        Return ``(T_rep − T_demo) / T_demo`` (positive: reproduction slower).
+
+    Returns
+    -------
+    float
+        ``nan`` if either period cannot be estimated.
+    """
+    rep = _positions(reproduction)
+    t_rep = estimate_loop_period(rep, dt_rep, start=int(settle * rep.shape[-2]))
+    t_demo = estimate_loop_period(demonstration, dt_demo)
+    err = (t_rep - t_demo) / t_demo
+    return float(err if signed else abs(err))
+
+
+def time_to_converge(trajectory, demonstration, dt: float, tol: float) -> np.ndarray | float:
+    """First time after which a trajectory stays within ``tol`` of the demonstrated curve.
+
+    With ``e_i = dist(x_i, demonstration)`` the distance from sample ``i`` to
+    the demonstrated polyline
+    (:func:`periodic_ds.geometry.point_to_curve_distance`)::
+
+        T = dt · min{ k : e_i ≤ tol for all i ≥ k }
+
+    i.e. one step after the last sample farther than ``tol``; ``0`` if the
+    trajectory is always within ``tol``, ``inf`` if its last sample is not
+    (never settles within the recorded time).  The result is a sample time, so
+    it is at most one step after the continuous-time answer.
+
+    Parameters
+    ----------
+    trajectory : ndarray of shape (..., n, d)
+    demonstration : ndarray of shape (m, d)
+    dt : float
+    tol : float
+        Absolute distance, in data units.
+
+    Returns
+    -------
+    float or ndarray of shape (...)
+    """
+    traj = _positions(trajectory)
+    err = point_to_curve_distance(traj, _positions(demonstration))  # (..., n)
+    bad = ~(err <= tol)  # NaN counts as outside
+    n = err.shape[-1]
+    last_bad = np.where(bad.any(axis=-1), n - 1 - np.argmax(bad[..., ::-1], axis=-1), -1)
+    out = np.where(last_bad == n - 1, np.inf, (last_bad + 1) * dt)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def basin_coverage(model, demonstration, n: int = 15, margin: float = 0.25, t_max: float = 20.0,
+                   dt: float = 0.02, tol: float | None = None) -> dict:
+    """Share of a grid of start points whose rollouts settle on the demonstrated loop.
+
+    Start points: an ``n`` per axis grid (``n^d`` points) over the
+    demonstration's bounding box enlarged by ``margin × extent`` on each side.
+    Each start is rolled out with ``model.rollout(starts, t_max=t_max, dt=dt)``;
+    a rollout is *ok* when, over its last 20 % of samples, its distance
+    ``e`` to the demonstrated polyline satisfies::
+
+        mean(e) ≤ tol   and   max(e) ≤ 3 tol
+
+    (non-finite rollouts are not ok), and ``coverage = mean(ok)``.
+
+    Parameters
+    ----------
+    model : object
+        Anything with ``rollout(x0, t_max, dt)`` taking ``(m, d)`` starts and
+        returning ``(m, steps + 1, d)`` trajectories (e.g.
+        :class:`periodic_ds.PeriodicDS`).
+    demonstration : ndarray of shape (k, d) or Demonstration
+    n : int, default 15
+        Grid points per axis.
+    margin : float, default 0.25
+        Enlargement of the box on each side, as a fraction of its extent.
+    t_max, dt : float
+        Rollout duration and step (s).
+    tol : float, optional
+        Absolute tolerance; default 2 % of the demonstration's bounding-box
+        diagonal.
+
+    Returns
+    -------
+    dict
+        ``coverage`` (float in [0, 1]), ``starts`` (m, d), ``ok`` (m,) bool,
+        plus ``tol`` (float), ``mean_error`` and ``worst_error`` (m,) over the
+        last 20 % of each rollout.
+    """
+    demo = _positions(demonstration)
+    if tol is None:
+        tol = 0.02 * bounding_box_diagonal(demo)
+    lo, hi = demo.min(axis=0), demo.max(axis=0)
+    pad = margin * (hi - lo)
+    axes = [np.linspace(l, h, int(n)) for l, h in zip(lo - pad, hi + pad)]
+    starts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, demo.shape[-1])
+    paths = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float)
+    if paths.ndim == 2:  # a single start may come back without its batch axis
+        paths = paths[None]
+    settled = tail(paths, 0.2)
+    finite = np.isfinite(settled).all(axis=(-2, -1))
+    err = point_to_curve_distance(np.nan_to_num(settled, nan=0.0, posinf=0.0, neginf=0.0), demo)
+    mean_err = np.where(finite, err.mean(axis=-1), np.inf)
+    worst_err = np.where(finite, err.max(axis=-1), np.inf)
+    ok = finite & (mean_err <= tol) & (worst_err <= 3 * tol)
+    return {
+        "coverage": float(ok.mean()),
+        "starts": starts,
+        "ok": ok,
+        "tol": float(tol),
+        "mean_error": mean_err,
+        "worst_error": worst_err,
+    }

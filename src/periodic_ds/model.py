@@ -183,7 +183,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         loss_kw = dict(level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
                        use_trend=self.use_trend)
         best = None
-        attempts = []
+        scores = []
         for k in range(self.n_init):
             torch.manual_seed(int(rng.integers(2**31)))
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(dtype)
@@ -194,7 +194,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
             self._set_energy(energy, data)
             if self.n_init > 1:
                 terms.update(self._rollout_check())
-            attempts.append({k: v for k, v in terms.items() if k != "history"})
+            scores.append(float(terms["score"]))
             if best is None or terms["score"] < best[1]["score"]:
                 best = (self.energy_, terms)
             if terms.get("passed", False):
@@ -202,11 +202,12 @@ class PeriodicDS(BaseEstimator, nn.Module):
         energy, terms = best
         self._set_energy(energy, data)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
-        self.training_["attempts"] = len(attempts)
+        self.training_["attempts"] = len(scores)
+        self.training_["attempt_scores"] = scores
         self.loss_history_ = terms["history"]
         if self.n_init > 1 and not terms.get("passed", False):
             warnings.warn(
-                f"none of {len(attempts)} trainings of V passed the rollout check (settled loop mean "
+                f"none of {len(scores)} trainings of V passed the rollout check (settled loop mean "
                 f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "
                 f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
                 "kept the closest. More epochs or n_init may help.", RuntimeWarning, stacklevel=2)
@@ -226,15 +227,16 @@ class PeriodicDS(BaseEstimator, nn.Module):
     def _rollout_check(self, t_max=None, dt=None):
         """Validation of a candidate energy by rollouts (used to choose among restarts).
 
-        Rolls out from the demonstration's first point and from 8 points on a
-        box 1.5x the demonstration's extent for ``max(10 s, 3.5 periods)`` and
+        Rolls out from the demonstration's first point, 8 points on the border
+        of a box 1.5x the demonstration's extent and a 3x3 grid inside it, for
+        ``max(10 s, 3.5 periods)``, and
         checks the last 1.5 periods against the demonstration: mean distance below
         1.5% and worst below 5% of the bounding-box diagonal, the
         demonstration covered within 5%, no stall (windowed speed above 30% of
         the demonstrated median).  ``score`` adds the relative excesses.
         """
         from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
-        from .plotting import default_starts
+        from .plotting import default_starts, grid_starts
 
         demo = np.concatenate(self.demonstrations_)
         first = self.demonstrations_[0]
@@ -245,7 +247,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
                   else seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(first), 1.0))
         t_max = max(10.0, 3.5 * period) if t_max is None else t_max
         dt = min(0.05, period / 100) if dt is None else dt
-        starts = np.vstack([first[:1], default_starts(demo, 8)])
+        starts = np.vstack([first[:1], default_starts(demo, 8), grid_starts(demo, 3)])
         paths = self.rollout(starts, t_max=t_max, dt=dt)
         settled = tail(paths, min(0.5, 1.5 * period / t_max))
         errs = [loop_errors(loop, demo) for loop in settled]  # 9 starts, each vectorised

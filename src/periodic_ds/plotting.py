@@ -14,6 +14,7 @@ __all__ = [
     "energy_grid",
     "velocity_grid",
     "default_starts",
+    "grid_starts",
     "plot_energy",
     "plot_vector_field",
     "plot_energy_along",
@@ -84,6 +85,18 @@ def default_starts(points, n=8, margin=0.25):
     return np.column_stack([xs, ys])
 
 
+def grid_starts(points, n=4, margin=0.25):
+    """``n × n`` start points spread over the inside of :func:`grid_bounds` (``(n², 2)``).
+
+    The grid is inset by half a cell, so no point lies on the border (where
+    :func:`default_starts` already puts its points).
+    """
+    b = grid_bounds(points, margin)
+    f = (np.arange(n) + 0.5) / n
+    xs, ys = np.meshgrid(b[0, 0] + f * (b[0, 1] - b[0, 0]), b[1, 0] + f * (b[1, 1] - b[1, 0]))
+    return np.column_stack([xs.ravel(), ys.ravel()])
+
+
 def plot_energy(ax, X, Y, V, *, demonstrations=(), center=None, level=1.0, n_levels=20):
     """Contours of ``V`` with the level ``c`` highlighted, the demonstration and the centre."""
     levels = np.quantile(V, np.linspace(0.0, 0.95, n_levels))
@@ -106,8 +119,8 @@ def plot_vector_field(ax, X, Y, U, W, *, demonstrations=(), rollouts=()):
     for i, d in enumerate(demonstrations):
         ax.plot(d[:, 0], d[:, 1], ".", ms=2, color="tab:blue", label="demonstration" if i == 0 else None)
     for i, r in enumerate(rollouts):
-        ax.plot(r[:, 0], r[:, 1], "-", lw=1.2, color="black", label="reproduction" if i == 0 else None)
-        ax.plot(r[0, 0], r[0, 1], "o", color="tab:red", ms=4)
+        ax.plot(r[:, 0], r[:, 1], "-", lw=0.9, color="black", label="reproduction" if i == 0 else None)
+        ax.plot(r[0, 0], r[0, 1], "o", color="tab:red", ms=3)
     ax.set_xlim(X.min(), X.max())
     ax.set_ylim(Y.min(), Y.max())
     ax.set_aspect("equal")
