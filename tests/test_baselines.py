@@ -260,3 +260,11 @@ def test_gp_errors(ellipse):
         GPPeriodic(angular_speed="fast").fit(ellipse)
     with pytest.raises(NotFittedError):
         GPPeriodic().velocity(np.zeros(2))
+
+
+def test_gp_noisy_star_shaped_does_not_warn():
+    demo = datasets.synthetic("ellipse", n_loops=2, points_per_loop=150, noise=0.005, random_state=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", StarShapeWarning)
+        model = GPPeriodic(max_points=60).fit(demo)
+    assert 0.0 < model.backtracking_ < model.backtracking_tol

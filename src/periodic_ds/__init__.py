@@ -14,7 +14,7 @@ motion skills", the paper in ``shared/paper``).
 
 __version__ = "0.1.0"
 
-from . import datasets, dynamics, energy, geometry, integrate, io, metrics
+from . import baselines, datasets, dynamics, energy, evaluation, geometry, integrate, io, metrics, plotting
 from .datasets import Demonstration, DemonstrationError
 from .io import ModelFileError
 from .model import NotFittedError, PeriodicDS
@@ -25,12 +25,15 @@ __all__ = [
     "DemonstrationError",
     "ModelFileError",
     "NotFittedError",
+    "baselines",
     "datasets",
     "dynamics",
+    "evaluation",
     "energy",
     "geometry",
     "integrate",
     "io",
     "metrics",
+    "plotting",
     "__version__",
 ]

@@ -166,6 +166,19 @@ def evaluate(
 
 
 @app.command()
+def benchmark(
+    output: Path = typer.Option(Path("benchmarks/results/paper"), "-o", "--output", help="Report folder."),
+    quick: bool = typer.Option(False, help="Small settings: a smoke test of a few minutes."),
+    jobs: int = typer.Option(2, help="Worker processes."),
+):
+    """Reproduce the paper's experiments (Tables I-II, Figs. 3-6) and write a markdown report."""
+    _setup()
+    from .benchmark import run
+
+    typer.echo(f"wrote {run(output, quick=quick, jobs=jobs)}")
+
+
+@app.command()
 def demo(
     output: Path = typer.Option(Path("periodic-ds-demo"), "-o", "--output", help="Output folder."),
     epochs: int = typer.Option(1000, help="Adam epochs for V."),

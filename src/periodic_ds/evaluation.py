@@ -76,7 +76,7 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
     return summary, t, paths, energies
 
 
-def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0, basin_n=8, basin_t_max=None):
+def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0, basin_n=8, return_aligned=False):
     """All accuracy measures of a method on one demonstration, in one harness.
 
     Works for any object with ``rollout(x0, t_max, dt)`` (``PeriodicDS`` and
@@ -91,7 +91,8 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
       (both ways, mean and worst, Hausdorff), Fréchet and DTW over one period
       (cyclically aligned), the period error, and the time to converge within
       2% of the bounding-box diagonal.
-    * Basin coverage on a ``basin_n × basin_n`` grid of starts (1.5x box).
+    * Basin coverage on a ``basin_n × basin_n`` grid of starts (1.5x box),
+      rolled out in the same batch for the same duration.
 
     Parameters
     ----------
@@ -99,6 +100,9 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
     demonstration : ndarray (n, 2)
     dt : float
         The demonstration's sampling step (s).
+
+    return_aligned : bool
+        Also return the time-aligned rollout ``(n, 2)`` as ``"aligned"``.
 
     Returns
     -------
@@ -109,13 +113,16 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
     demo = np.asarray(demonstration, float)
     n = len(demo)
     diag = bounding_box_diagonal(demo)
-    aligned = method.rollout(demo[0], t_max=(n - 1) * dt, dt=dt)
-    out = {"diagonal": diag, "rmse": float(metrics.rmse(aligned, demo)),
-           "sea": float(metrics.swept_error_area(aligned, demo))}
     p = estimate_period(demo)
     period = (n - 1) * dt if p is None else p * dt
-    duration = max(min_duration, (settle_periods + 3) * period)
-    long = method.rollout(demo[0], t_max=duration, dt=dt)
+    duration = max(min_duration, (settle_periods + 3) * period, (n - 1) * dt)
+    # one batched rollout: the demonstration's first point, then the basin grid
+    starts = demo[:1] if not basin_n else np.vstack([demo[:1], metrics.basin_starts(demo, basin_n)])
+    paths = np.asarray(method.rollout(starts, t_max=duration, dt=dt)).reshape(len(starts), -1, demo.shape[1])
+    long = paths[0]
+    aligned = long[:n]
+    out = {"diagonal": diag, "rmse": float(metrics.rmse(aligned, demo)),
+           "sea": float(metrics.swept_error_area(aligned, demo))}
     settled = long[-int(round(settle_periods * period / dt)) - 1:]
     loop = loop_errors(settled, demo)
     one = metrics.period_slice(settled, dt, period)
@@ -131,8 +138,9 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
         "time_to_converge": float(metrics.time_to_converge(long, demo, dt, 0.02 * diag)),
     })
     if basin_n:
-        basin = metrics.basin_coverage(method, demo, n=basin_n, t_max=basin_t_max or duration, dt=max(dt, 0.02))
-        out["basin_coverage"] = float(basin["coverage"])
+        out["basin_coverage"] = metrics.settled_on_loop(paths[1:], demo)["coverage"]
+    if return_aligned:
+        out["aligned"] = aligned
     return out
 
 

@@ -33,6 +33,8 @@ __all__ = [
     "period_error",
     "time_to_converge",
     "basin_coverage",
+    "basin_starts",
+    "settled_on_loop",
 ]
 
 
@@ -641,16 +643,34 @@ def basin_coverage(model, demonstration, n: int = 15, margin: float = 0.25, t_ma
         last 20 % of each rollout.
     """
     demo = _positions(demonstration)
-    if tol is None:
-        tol = 0.02 * bounding_box_diagonal(demo)
-    lo, hi = demo.min(axis=0), demo.max(axis=0)
-    pad = margin * (hi - lo)
-    axes = [np.linspace(l, h, int(n)) for l, h in zip(lo - pad, hi + pad)]
-    starts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, demo.shape[-1])
+    starts = basin_starts(demo, n, margin)
     paths = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float)
     if paths.ndim == 2:  # a single start may come back without its batch axis
         paths = paths[None]
-    settled = tail(paths, 0.2)
+    return {"starts": starts, **settled_on_loop(paths, demo, tol)}
+
+
+def basin_starts(demonstration, n: int = 15, margin: float = 0.25) -> np.ndarray:
+    """The ``n``-per-axis grid of start points of :func:`basin_coverage`, ``(n^d, d)``."""
+    demo = _positions(demonstration)
+    lo, hi = demo.min(axis=0), demo.max(axis=0)
+    pad = margin * (hi - lo)
+    axes = [np.linspace(l, h, int(n)) for l, h in zip(lo - pad, hi + pad)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, demo.shape[-1])
+
+
+def settled_on_loop(paths, demonstration, tol: float | None = None) -> dict:
+    """Which rollouts ``(m, steps, d)`` settle on the demonstration (criterion of :func:`basin_coverage`).
+
+    Returns
+    -------
+    dict
+        ``coverage``, ``ok`` (m,), ``tol``, ``mean_error`` and ``worst_error`` (m,).
+    """
+    demo = _positions(demonstration)
+    if tol is None:
+        tol = 0.02 * bounding_box_diagonal(demo)
+    settled = tail(np.asarray(paths, float), 0.2)
     finite = np.isfinite(settled).all(axis=(-2, -1))
     err = point_to_curve_distance(np.nan_to_num(settled, nan=0.0, posinf=0.0, neginf=0.0), demo)
     mean_err = np.where(finite, err.mean(axis=-1), np.inf)
@@ -658,7 +678,6 @@ def basin_coverage(model, demonstration, n: int = 15, margin: float = 0.25, t_ma
     ok = finite & (mean_err <= tol) & (worst_err <= 3 * tol)
     return {
         "coverage": float(ok.mean()),
-        "starts": starts,
         "ok": ok,
         "tol": float(tol),
         "mean_error": mean_err,

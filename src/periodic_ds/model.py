@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
@@ -106,6 +107,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Direction of travel relative to ``∇V`` turned by +90°.
     training_ : dict
         Final loss terms of the kept training and the validation scores.
+    fit_times_ : dict
+        Wall-clock seconds: ``original_system_s`` (GP fit), ``energy_s`` and
+        ``validation_s`` (one entry per training of ``V``).
     demonstrations_ : list of ndarray (n_k, 2)
         Demonstrated positions (user units), for plots and checks.
     """
@@ -170,8 +174,10 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
         speed = np.linalg.norm(np.concatenate(nvel), axis=-1)
         targets = np.column_stack([np.concatenate(nvel), speed])
+        t0 = time.perf_counter()
         self.gp_ = GPVelocityField(max_points=self.gp_max_points, random_state=self.random_state).fit(
             np.concatenate(npos), targets, center_y=[False, False, True])
+        timings = {"original_system_s": time.perf_counter() - t0, "energy_s": [], "validation_s": []}
         self.max_speed_ = float(self.speed_factor * speed.max() * self.scale_)
         self.level_ = float(self.level)
         self.n_features_in_ = 2
@@ -188,12 +194,16 @@ class PeriodicDS(BaseEstimator, nn.Module):
             torch.manual_seed(int(rng.integers(2**31)))
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(dtype)
             energy.center.requires_grad_(bool(self.learn_center))
+            t0 = time.perf_counter()
             terms = train_energy(energy, data, epochs=self.epochs, lr=self.lr, progress=self.verbose,
                                  desc=f"learning V ({k + 1}/{self.n_init})", **loss_kw)
+            timings["energy_s"].append(time.perf_counter() - t0)
             terms.update(_validation_score(energy, data, self.level))
             self._set_energy(energy, data)
             if self.n_init > 1:
+                t0 = time.perf_counter()
                 terms.update(self._rollout_check())
+                timings["validation_s"].append(time.perf_counter() - t0)
             scores.append(float(terms["score"]))
             if best is None or terms["score"] < best[1]["score"]:
                 best = (self.energy_, terms)
@@ -204,6 +214,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_["attempts"] = len(scores)
         self.training_["attempt_scores"] = scores
+        self.fit_times_ = timings
         self.loss_history_ = terms["history"]
         if self.n_init > 1 and not terms.get("passed", False):
             warnings.warn(

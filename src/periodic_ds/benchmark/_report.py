@@ -1,0 +1,216 @@
+"""The markdown report of ``periodic-ds benchmark``: tables and figures."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..evaluation import write_json
+from ._run import METHOD_LABELS, PUBLISHED
+
+__all__ = ["write_report"]
+
+
+def _f(x, digits=4):
+    if x is None:
+        return "–"
+    if isinstance(x, float) and (math.isinf(x) or math.isnan(x)):
+        return "∞" if math.isinf(x) else "n/a"
+    return f"{x:.{digits}g}"
+
+
+def _pct(x):
+    return "–" if x is None else f"{100 * x:.2f}%"
+
+
+def _table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return lines
+
+
+def _grid_figure(path, entries, title):
+    import matplotlib.pyplot as plt
+
+    from ..plotting import plot_energy
+
+    n = len(entries)
+    cols = min(n, 4)
+    rows = int(np.ceil(n / cols))
+    fig, axs = plt.subplots(rows, cols, figsize=(4 * cols, 3.6 * rows), squeeze=False)
+    for ax, (label, r) in zip(axs.flat, entries):
+        X, Y, V = r["grid"]
+        plot_energy(ax, X, Y, V, demonstrations=[r["demo"]], center=r.get("center"))
+        ax.set_title(f"{label}\nloop mean {100 * r['loop_mean_rel']:.2f}%, basin {r.get('basin_coverage', 0):.2f}",
+                     fontsize=9)
+    for ax in list(axs.flat)[n:]:
+        ax.axis("off")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _overlay_figure(path, results, names):
+    import matplotlib.pyplot as plt
+
+    from . import _run
+
+    fig, axs = plt.subplots(1, len(names), figsize=(5.5 * len(names), 5), squeeze=False)
+    for ax, name in zip(axs.flat, names):
+        demo = _run._load(name).positions
+        ax.plot(demo[:, 0], demo[:, 1], ".", ms=2, color="0.6", label="demonstration")
+        for method, style in (("dmp", "tab:orange"), ("gp", "tab:green"), ("ours", "black")):
+            r = results.get(f"{name}/{method}")
+            if r is not None:
+                a = r["aligned"]
+                ax.plot(a[:, 0], a[:, 1], "-", lw=1, color=style,
+                        label=f"{METHOD_LABELS[method]} (RMSE {_f(r['rmse'], 3)})")
+        ax.set_aspect("equal")
+        ax.set_title(name)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_report(out: Path, results: dict, datasets2d, table2, quick):
+    """Write ``REPORT.md`` (and figures, ``results.json``) into ``out``; return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    lines = ["# periodic-ds: the paper's experiments, reproduced", ""]
+    if quick:
+        lines += ["**Quick mode** (150 epochs, two datasets, short sweeps): a smoke test, not the results.", ""]
+    lines += [
+        "All methods are fitted on the same demonstration (the shared datasets, robot recordings with their "
+        "approach segment removed) and measured in one harness (`periodic_ds.evaluation.evaluate`): the "
+        "time-aligned RMSE and SEA of a rollout from the demonstration's first point with the "
+        "demonstration's step and number of samples, and phase-free measures on the settled loop of a "
+        "longer rollout from the same point. `ours` = `PeriodicDS` defaults; `paper's choices` = "
+        "`PeriodicDS(mu3=0, tangential='none', center_init='mean', n_init=1)` (the paper's loss and system, "
+        "centre started at the data mean, one training).", ""]
+
+    # -- Table II
+    lines += ["## Table II: time-aligned accuracy (same harness) beside the paper's figures", ""]
+    rows = []
+    for name in table2:
+        pub = PUBLISHED.get(name, {})
+        for method in ("dmp", "gp", "paper", "ours"):
+            r = results.get(f"{name}/{method}")
+            if r is None:
+                continue
+            p = pub.get(method if method != "ours" else "paper")
+            rows.append([name, METHOD_LABELS[method], _f(r["rmse"]), _f(r["sea"]),
+                         _f(p[0]) if p else "–", _f(p[1]) if p else "–"])
+    lines += _table(["dataset", "method", "RMSE", "SEA", "published RMSE", "published SEA"], rows)
+    lines += ["", "Published column for `ours` and `paper's choices`: the paper's own method (PA).", ""]
+    verdict = []
+    for name in table2:
+        ours, dmp = results.get(f"{name}/ours"), results.get(f"{name}/dmp")
+        pa = PUBLISHED.get(name, {}).get("paper")
+        if ours is None:
+            continue
+        if pa:
+            ok = ours["rmse"] < pa[0] and ours["sea"] < pa[1]
+            verdict.append(f"- {name}: ours {'beats' if ok else '**does not beat**'} the paper's published PA "
+                           f"figures (RMSE {_f(ours['rmse'])} vs {_f(pa[0])}, SEA {_f(ours['sea'])} vs "
+                           f"{_f(pa[1])}).")
+        if dmp:
+            ok = ours["rmse"] < dmp["rmse"] and ours["sea"] < dmp["sea"]
+            verdict.append(f"- {name}: ours {'beats' if ok else '**does not beat**'} the DMP in this harness "
+                           f"(RMSE {_f(ours['rmse'])} vs {_f(dmp['rmse'])}, SEA {_f(ours['sea'])} vs "
+                           f"{_f(dmp['sea'])}).")
+    lines += verdict + [""]
+
+    # -- phase-free
+    lines += ["## Phase-free accuracy on every 2-D dataset", "",
+              "Distances relative to the bounding-box diagonal; `loop` = settled loop to demonstration, "
+              "`cover` = demonstration to loop (worst); Fréchet and DTW (mean matched distance) over one "
+              "period, cyclically aligned, in data units; period error relative; convergence time to within 2% "
+              "of the diagonal; basin = share of a grid of starts over a box 1.5x the demonstration that "
+              "settle on it.", ""]
+    rows = []
+    for name in datasets2d:
+        for method in ("dmp", "gp", "paper", "ours"):
+            r = results.get(f"{name}/{method}")
+            if r is None:
+                continue
+            rows.append([name, METHOD_LABELS[method], _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]),
+                         _pct(r["loop_coverage_worst_rel"]), _f(r["frechet"], 3), _f(r["dtw"], 3),
+                         _pct(r["period_error"]), _f(r["time_to_converge"], 3), _f(r.get("basin_coverage"), 3)])
+    lines += _table(["dataset", "method", "loop mean", "loop worst", "cover worst", "Fréchet", "DTW",
+                     "period err", "t conv (s)", "basin"], rows)
+    lines += [""]
+
+    # -- timings
+    lines += ["## Timings (this machine, one thread)", "",
+              "Paper (laptop i9 + RTX 3060): learning V 23.7–38.4 s, original system 9.3–10.3 s, "
+              "one correction 0.24 ms.", ""]
+    rows = []
+    for name in table2:
+        r = results.get(f"{name}/ours")
+        if r is None:
+            continue
+        ft = r["fit_times"]
+        rows.append([name, _f(ft["energy_s"][0], 3), len(ft["energy_s"]), _f(ft["original_system_s"], 3),
+                     _f(r["correction_ms"], 3)])
+    lines += _table(["dataset", "learn V, one training (s)", "trainings", "fit o(x) (s)",
+                     "one velocity(x) incl. u(x) (ms)"], rows)
+    lines += [""]
+
+    # -- gallery
+    lines += ["## Fig. 3–4: energy and vector field per dataset", ""]
+    for name in datasets2d:
+        if (out / "gallery" / name / "energy.png").exists():
+            lines += [f"### {name}", "", f"![energy](gallery/{name}/energy.png) "
+                      f"![vector field](gallery/{name}/vector_field.png)", ""]
+
+    # -- ablations
+    abl = [(k.split("/", 1)[1], r) for k, r in sorted(results.items()) if k.startswith("ablation/")]
+    if abl:
+        _grid_figure(out / "ablation.png", abl, "RShape ablations (one training each)")
+        lines += ["## Fig. 5: ablations on RShape (one training each, no restarts)", ""]
+        rows = [[k, _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]), _pct(r["loop_coverage_worst_rel"]),
+                 _f(r["rmse"]), _f(r.get("basin_coverage"), 3), _f(r["training"].get("level_error"), 3)]
+                for k, r in abl]
+        lines += _table(["variant", "loop mean", "loop worst", "cover worst", "RMSE", "basin",
+                         "mean abs(V-c) on demo"], rows)
+        lines += ["", "![ablations](ablation.png)", ""]
+    noise = [(k.split("/", 1)[1], r) for k, r in sorted(results.items()) if k.startswith("noise/")]
+    if noise:
+        _grid_figure(out / "noise.png", [(f"σ = {k}", r) for k, r in noise], "RShape with demonstration noise")
+        lines += ["## Fig. 5 (h–j): robustness to demonstration noise (σ relative to the diagonal)", ""]
+        rows = [[k, _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]), _pct(r["loop_coverage_worst_rel"]),
+                 _f(r["rmse"]), _f(r.get("basin_coverage"), 3)] for k, r in noise]
+        lines += _table(["σ", "loop mean", "loop worst", "cover worst", "RMSE", "basin"], rows)
+        lines += ["", "(distances to the *noisy* demonstration)", "", "![noise](noise.png)", ""]
+
+    # -- mu1
+    mu = sorted(((float(k.split("/", 1)[1]), r) for k, r in results.items() if k.startswith("mu1/")))
+    if mu:
+        lines += ["## Table I: sweep over μ1 (RShape, one training each)", ""]
+        rows = [[_f(m, 3), _f(r["training"]["J1"], 3), _f(r["training"]["Jc"], 3), _f(r["training"]["Jt"], 3),
+                 _f(r["training"].get("level_error"), 3), _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]),
+                 _f(r["rmse"]), _f(r.get("basin_coverage"), 3)] for m, r in mu]
+        lines += _table(["μ1", "J1", "Jc", "Jt", "mean abs(V-c)", "loop mean", "loop worst", "RMSE", "basin"],
+                        rows)
+        lines += [""]
+
+    # -- overlay
+    names = [n for n in ("star2", "RShape") if f"{n}/ours" in results]
+    if names:
+        _overlay_figure(out / "overlay.png", results, names)
+        lines += ["## Fig. 6: DMP, GP and ours from the demonstration's first point", "", "![overlay](overlay.png)",
+                  ""]
+    warn = sorted({f"{k}: {w}" for k, r in results.items() for w in r.get("warnings", [])})
+    if warn:
+        lines += ["## Warnings raised while fitting", ""] + [f"- {w}" for w in warn] + [""]
+
+    slim = {k: {kk: vv for kk, vv in r.items() if kk not in ("aligned", "grid", "demo")} for k, r in results.items()}
+    write_json(out / "results.json", slim)
+    report = out / "REPORT.md"
+    report.write_text("\n".join(lines))
+    return report

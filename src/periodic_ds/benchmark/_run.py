@@ -1,0 +1,197 @@
+"""Tasks, experiments and the report of ``periodic-ds benchmark``."""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run", "EXPERIMENTS", "PUBLISHED"]
+
+DATASETS_2D = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
+               "Z_shape", "J_shape"]
+TABLE2 = ["star2", "RShape", "SShape"]
+
+#: Table II of the paper (RMSE, SEA), copied from ``shared/datasets/README.md``.
+PUBLISHED = {
+    "star2": {"dmp": (0.01856, 0.005095), "gp": (0.01247, 0.002541), "paper": (0.01097, 0.002385)},
+    "RShape": {"dmp": (0.4195, 4.505), "gp": None, "paper": (0.2585, 1.801)},
+    "SShape": {"dmp": (0.3756, 4.023), "gp": None, "paper": (0.2273, 1.625)},
+}
+
+#: The paper's own choices where ours differ: its loss (no J_s), its system
+#: (no tangential floor), the centre started at the data mean, one training.
+PAPER_PARAMS = {"mu3": 0.0, "tangential": "none", "center_init": "mean", "n_init": 1}
+
+METHOD_LABELS = {"ours": "ours (periodic-ds)", "paper": "paper's choices", "dmp": "rhythmic DMP",
+                 "gp": "GP periodic"}
+
+EXPERIMENTS = ("table2", "phase_free", "timings", "gallery", "ablation", "noise", "mu1", "overlay")
+
+
+# --------------------------------------------------------------------------- tasks
+def _load(name, noise=0.0, seed=0):
+    from .. import datasets
+    from ..datasets import Demonstration
+    from ..metrics import bounding_box_diagonal
+
+    demo = datasets.load(name)
+    demo = demo[0] if isinstance(demo, list) else demo
+    if noise > 0:
+        rng = np.random.default_rng(seed)
+        pos = demo.positions + rng.normal(scale=noise * bounding_box_diagonal(demo.positions),
+                                          size=demo.positions.shape)
+        demo = Demonstration(pos, dt=demo.dt, name=f"{name}+noise{noise}")
+    return demo
+
+
+def _make(method, params, seed):
+    from ..baselines import GPPeriodic, RhythmicDMP
+    from ..model import PeriodicDS
+
+    if method == "dmp":
+        return RhythmicDMP()
+    if method == "gp":
+        return GPPeriodic()
+    kw = dict(random_state=seed)
+    if method == "paper":
+        kw.update(PAPER_PARAMS)
+    kw.update(params)
+    return PeriodicDS(**kw)
+
+
+def _task(spec):
+    """Fit one method on one (possibly noisy) dataset and measure it."""
+    import warnings
+
+    import torch
+
+    torch.set_num_threads(1)
+    from ..evaluation import evaluate, reproduce, write_figures
+    from ..plotting import energy_grid, grid_bounds
+
+    demo = _load(spec["dataset"], spec.get("noise", 0.0), spec.get("seed", 0))
+    model = _make(spec["method"], spec.get("params", {}), spec.get("seed", 0))
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.fit(demo)
+    fit_s = time.perf_counter() - t0
+    res = {"id": spec["id"], "dataset": spec["dataset"], "method": spec["method"], "fit_s": fit_s,
+           "warnings": sorted({str(w.message)[:200] for w in caught})}
+    res.update(evaluate(model, demo.positions, demo.dt, basin_n=spec.get("basin_n", 8),
+                        min_duration=spec.get("t_max", 30.0), return_aligned=True))
+    if hasattr(model, "training_"):
+        res["training"] = {k: v for k, v in model.training_.items() if not isinstance(v, list)}
+        res["fit_times"] = model.fit_times_
+        res["center"] = model.center_
+        x = model.demonstrations_[0][:1]
+        model.velocity(x)
+        times = []
+        for _ in range(200):
+            t1 = time.perf_counter()
+            model.velocity(x)
+            times.append(time.perf_counter() - t1)
+        res["correction_ms"] = 1e3 * float(np.median(times))
+        if spec.get("grid"):
+            b = grid_bounds(demo.positions, 0.15)
+            res["grid"] = energy_grid(model, b, 120)
+            res["demo"] = demo.positions
+        if spec.get("figures"):
+            summary, t, paths, energies = reproduce(model, t_max=spec.get("t_max", 30.0), dt=0.02)
+            write_figures(model, spec["figures"], t, paths, energies, name=spec["dataset"])
+    return res
+
+
+# --------------------------------------------------------------------- experiments
+def _specs(quick, out):
+    epochs = 150 if quick else 2000
+    basin = 3 if quick else 8
+    t_max = 10.0 if quick else 30.0
+    heavy = {"epochs": epochs}
+    sweep = {"epochs": epochs, "n_init": 1}  # one training each: the effect, not the restarts
+    datasets2d = ["RShape", "star2"] if quick else DATASETS_2D
+    table2 = ["star2", "RShape"] if quick else TABLE2
+    specs = []
+
+    def add(id_, dataset, method, params=None, **kw):
+        specs.append({"id": id_, "dataset": dataset, "method": method, "params": params or {},
+                      "basin_n": basin, "t_max": t_max, **kw})
+
+    for name in datasets2d:
+        for method in ("dmp", "gp"):
+            add(f"{name}/{method}", name, method)
+        add(f"{name}/ours", name, "ours", heavy, figures=str(out / "gallery" / name), grid=True)
+        if name in table2:
+            add(f"{name}/paper", name, "paper", heavy)
+    # Fig. 5: ablations on RShape
+    add("ablation/no_Jt", "RShape", "ours", {**sweep, "use_trend": False}, grid=True)
+    add("ablation/learned", "RShape", "ours", sweep, grid=True)
+    add("ablation/no_Js", "RShape", "ours", {**sweep, "mu3": 0.0}, grid=True)
+    add("ablation/no_floor", "RShape", "ours", {**sweep, "tangential": "none"}, grid=True)
+    add("ablation/mean_init", "RShape", "ours", {**sweep, "center_init": "mean"}, grid=True)
+    demo = _load("RShape")
+    from ..geometry import area_centroid
+    from ..metrics import bounding_box_diagonal
+
+    c = area_centroid(demo.positions)
+    diag = bounding_box_diagonal(demo.positions)
+    for off in ((0.0,) if quick else (0.0, 0.1, 0.2, 0.3)):
+        centre = (c + np.array([off * diag, 0.0])).tolist()
+        add(f"ablation/fixed_{off:.1f}", "RShape", "ours",
+            {**sweep, "learn_center": False, "center_init": centre}, grid=True)
+    for sigma in ((0.0, 0.03) if quick else (0.0, 0.01, 0.02, 0.03, 0.05)):
+        add(f"noise/{sigma:.2f}", "RShape", "ours", sweep, noise=sigma, grid=True)
+    for mu1 in ((0.0, 0.3, 5.0) if quick else (0.0, 0.05, 0.1, 0.3, 0.8, 1.0, 2.0, 5.0, 10.0)):
+        add(f"mu1/{mu1:g}", "RShape", "ours", {**sweep, "mu1": mu1})
+    return specs, datasets2d, table2
+
+
+def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
+    """Run every experiment and write ``REPORT.md``, ``results.json`` and figures.
+
+    Parameters
+    ----------
+    output : path
+        Folder for the report.
+    quick : bool
+        Small settings (150 epochs, two datasets, short sweeps): a smoke test.
+    jobs : int
+        Worker processes.
+
+    Returns
+    -------
+    Path
+        The report file.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    specs, datasets2d, table2 = _specs(quick, out)
+    results = {}
+    # heavy tasks first so that the pool stays busy
+    order = sorted(specs, key=lambda s: s["method"] in ("dmp", "gp"))
+    with ProcessPoolExecutor(max(1, jobs)) as ex:
+        futures = {ex.submit(_task, s): s["id"] for s in order}
+        from concurrent.futures import as_completed
+
+        for fut in tqdm(as_completed(futures), total=len(futures), desc="benchmark", disable=not progress):
+            results[futures[fut]] = fut.result()
+    from ._report import write_report
+
+    return write_report(out, results, datasets2d, table2, quick)
+
+
+def main(argv=None):  # pragma: no cover - exercised through the CLI
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Reproduce the paper's experiments")
+    ap.add_argument("-o", "--output", default="benchmarks/results/paper")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--jobs", type=int, default=int(os.environ.get("PERIODIC_DS_JOBS", "2")))
+    args = ap.parse_args(argv)
+    print(run(args.output, quick=args.quick, jobs=args.jobs))
