@@ -86,3 +86,13 @@ def test_tangential_floor_keeps_normal_component(rng):
     np.testing.assert_allclose((o2 * g).sum(-1).numpy(), (o * g).sum(-1).numpy(), atol=1e-12)
     assert ((o2 * t).sum(-1) >= speed - 1e-12).all()
     np.testing.assert_allclose((t * g).sum(-1).numpy(), 0, atol=1e-12)
+
+
+def test_exact_tangential_speed(rng):
+    o = torch.as_tensor(rng.normal(size=(300, 2)))
+    g = torch.as_tensor(rng.normal(size=(300, 2)))
+    t = tangent_directions(g, 1.0)
+    speed = torch.as_tensor(rng.uniform(0, 2, size=300))
+    o2 = tangential_floor(o, t, speed, exact=True)
+    np.testing.assert_allclose((o2 * t).sum(-1).numpy(), speed.numpy(), atol=1e-12)
+    np.testing.assert_allclose((o2 * g).sum(-1).numpy(), (o * g).sum(-1).numpy(), atol=1e-12)

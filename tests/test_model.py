@@ -214,3 +214,14 @@ def test_restarts_are_validated_by_rollouts(rose):
     assert 1 <= t["attempts"] <= 2
     assert {"check_mean", "check_worst", "check_coverage", "check_min_speed", "passed"} <= set(t)
     assert t["passed"] == (t["score"] == 0)
+
+
+def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):
+    from periodic_ds.datasets import estimate_period
+    from periodic_ds.metrics import estimate_loop_period
+
+    m = small_model
+    assert m.tangential == "speed" and 0.5 <= m.speed_gain_ <= 2.0
+    path = m.rollout(rose.positions[0], t_max=6 * estimate_period(rose.positions) * rose.dt, dt=0.02)
+    rep = estimate_loop_period(path[len(path) // 3:], 0.02)
+    assert abs(rep / (estimate_period(rose.positions) * rose.dt) - 1) < 0.03

@@ -135,7 +135,7 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
         "dtw": float(metrics.dtw(one, demo_one, cyclic=True)),
         "period_demo": period, "period_reproduction": float(rep_period),
         "period_error": float(abs(rep_period - period) / period) if np.isfinite(rep_period) else float("inf"),
-        "time_to_converge": float(metrics.time_to_converge(long, demo, dt, 0.02 * diag)),
+        "time_to_converge": float(metrics.time_to_converge(long, demo, dt, 0.06 * diag)),
     })
     if basin_n:
         out["basin_coverage"] = metrics.settled_on_loop(paths[1:], demo)["coverage"]

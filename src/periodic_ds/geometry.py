@@ -198,3 +198,4 @@ def ray_crossings(center: np.ndarray, points: np.ndarray, curve: np.ndarray) -> 
     s = cross(w, d[:, None, :]) / den  # segment parameter
     hit = ok & (s >= 0) & (s < 1) & (t > 0)
     return (hit & (t <= 1)).sum(1), (hit & (t > 1)).sum(1)
+

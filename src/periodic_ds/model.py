@@ -62,11 +62,16 @@ class PeriodicDS(BaseEstimator, nn.Module):
         ("inner", default: the most star-shaped view of a non-convex loop),
         the centroid of the enclosed area, the mean of the samples, or a point
         in user units.
-    tangential : {"floor", "none"}, default="floor"
-        "floor" raises the velocity's component along the level set to at
-        least the demonstrated speed (see
+    tangential : {"speed", "floor", "none"}, default="speed"
+        What moves the state along the level set.  "speed" sets the
+        velocity's component along the level set to the demonstrated speed
+        (a GP regression of the speed, whose prior mean is the mean speed, so
+        it does not fade away from the data), scaled by ``speed_gain_`` so
+        that the settled loop has the demonstrated period; "floor" only
+        raises it to at least that speed (see
         :func:`periodic_ds.dynamics.tangential_floor`); "none" is the
-        paper's system, which can stall on the loop.
+        paper's system, which can stall on the loop.  The normal component,
+        hence eq. 15, is the same in all three.
     speed_factor : float, default=2.0
         Speed bound ``v̄`` = ``speed_factor`` × the largest demonstrated speed.
     gp_max_points : int, default=400
@@ -105,6 +110,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Normalisation ``x_n = (x − offset_) / scale_``.
     orientation_ : float
         Direction of travel relative to ``∇V`` turned by +90°.
+    speed_gain_ : float
+        Scale of the demonstrated speed along the loop (``tangential="speed"``),
+        calibrated so that the settled period is the demonstrated one.
     training_ : dict
         Final loss terms of the kept training and the validation scores.
     fit_times_ : dict
@@ -116,7 +124,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
-                 tangential="floor", speed_factor=2.0, gp_max_points=400, n_init=3, band=0.05,
+                 tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=3, band=0.05,
                  dtype="float32", random_state=None, verbose=False):
         nn.Module.__init__(self)
         self.level = level
@@ -178,6 +186,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.gp_ = GPVelocityField(max_points=self.gp_max_points, random_state=self.random_state).fit(
             np.concatenate(npos), targets, center_y=[False, False, True])
         timings = {"original_system_s": time.perf_counter() - t0, "energy_s": [], "validation_s": []}
+        self.speed_gain_ = 1.0
         self.max_speed_ = float(self.speed_factor * speed.max() * self.scale_)
         self.level_ = float(self.level)
         self.n_features_in_ = 2
@@ -212,6 +221,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
         energy, terms = best
         self._set_energy(energy, data)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
+        self.speed_gain_ = 1.0
+        if self.tangential == "speed":
+            self.speed_gain_ = self._calibrate_rhythm()
         self.training_["attempts"] = len(scores)
         self.training_["attempt_scores"] = scores
         self.fit_times_ = timings
@@ -271,11 +283,37 @@ class PeriodicDS(BaseEstimator, nn.Module):
         return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
                 "passed": bool(excess == 0), "score": float(excess)}
 
+    def _calibrate_rhythm(self, max_gain=2.0):
+        """Speed gain that gives the settled loop the demonstrated period.
+
+        The settled loop is the level set ``V = c``, not the demonstrated
+        polyline, and the speed regression is evaluated on it, so its period
+        differs slightly from the demonstration's (a few percent).  One
+        rollout from the demonstration's first point measures it (both
+        periods by :func:`~periodic_ds.datasets.estimate_period`); the
+        tangential speed is then scaled by ``T_rep / T_demo`` (clipped to
+        ``[1/max_gain, max_gain]``).  This changes only the motion along the
+        level set, never the convergence of ``V``.
+        """
+        from .metrics import estimate_loop_period
+
+        first = self.demonstrations_[0]
+        n = estimate_period(first)
+        if n is None:
+            return 1.0
+        period = n * self.dt_
+        dt = min(0.05, period / 100)
+        path = self.rollout(first[0], t_max=max(10.0, 4.0 * period), dt=dt)
+        rep = estimate_loop_period(path[len(path) // 3:], dt)
+        if not np.isfinite(rep) or rep <= 0:
+            return 1.0
+        return float(np.clip(rep / period, 1 / max_gain, max_gain))
+
     def _check_params(self):
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
-        if self.tangential not in ("floor", "none"):
-            raise ValueError(f"tangential must be 'floor' or 'none', got {self.tangential!r}")
+        if self.tangential not in ("floor", "speed", "none"):
+            raise ValueError(f"tangential must be 'floor', 'speed' or 'none', got {self.tangential!r}")
         for name in ("level", "rate", "gamma", "lr", "eta", "speed_factor"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -336,10 +374,10 @@ class PeriodicDS(BaseEstimator, nn.Module):
         pred = self.gp_.predict_torch(xn)
         o = pred[..., :2]
         vmax = self.max_speed_ / self.scale_
-        if self.tangential == "floor":
+        if self.tangential in ("floor", "speed"):
             tan = tangent_directions(g, self.orientation_)
             speed = torch.clamp(pred[..., 2], min=0.0, max=vmax)
-            o = tangential_floor(o, tan, speed)
+            o = tangential_floor(o, tan, self.speed_gain_ * speed, exact=self.tangential == "speed")
         b = -(self.rate / self.level_) * v + self.rate
         w, feasible = project_velocity(o, g, b, vmax)
         # Far beyond the data V may overflow; head back towards the centre.
@@ -421,6 +459,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         header = {
             "library_version": __version__, "class": type(self).__name__, "params": params,
             "fitted": {"scale": self.scale_, "orientation": self.orientation_, "max_speed": self.max_speed_,
+                       "speed_gain": self.speed_gain_,
                        "level": self.level_, "dt": self.dt_, "n_demonstrations": len(self.demonstrations_)},
             "training": self.training_,
         }
@@ -463,6 +502,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
             model.offset_ = np.asarray(arrays["offset"], float)
             model.scale_ = float(fitted["scale"])
             model.orientation_ = float(fitted["orientation"])
+            model.speed_gain_ = float(fitted.get("speed_gain", 1.0))  # absent before 0.1.0 final
             model.max_speed_ = float(fitted["max_speed"])
             model.level_ = float(fitted["level"])
             model.dt_ = float(fitted["dt"])

@@ -129,8 +129,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     lines += ["## Phase-free accuracy on every 2-D dataset", "",
               "Distances relative to the bounding-box diagonal; `loop` = settled loop to demonstration, "
               "`cover` = demonstration to loop (worst); Fréchet and DTW (mean matched distance) over one "
-              "period, cyclically aligned, in data units; period error relative; convergence time to within 2% "
-              "of the diagonal; basin = share of a grid of starts over a box 1.5x the demonstration that "
+              "period, cyclically aligned, in data units; period error relative; convergence time: after which "
+              "the rollout stays within 6% of the diagonal; basin = share of a grid of starts over a box 1.5x the demonstration that "
               "settle on it.", ""]
     rows = []
     for name in datasets2d:

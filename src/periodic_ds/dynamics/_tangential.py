@@ -28,7 +28,7 @@ def tangent_directions(g: torch.Tensor, orientation: float, grad_tol: float = 1e
     return torch.where(gn > grad_tol, t / torch.where(gn > grad_tol, gn, torch.ones_like(gn)), torch.zeros_like(t))
 
 
-def tangential_floor(o: torch.Tensor, tangent: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+def tangential_floor(o: torch.Tensor, tangent: torch.Tensor, speed: torch.Tensor, exact: bool = False) -> torch.Tensor:
     """Raise the tangential part of ``o`` to at least ``speed``.
 
     ``õ = o + max(0, s(x) − t̂·o) t̂``.  Only the component along the level
@@ -42,14 +42,21 @@ def tangential_floor(o: torch.Tensor, tangent: torch.Tensor, speed: torch.Tensor
     With the floor at the demonstrated speed ``s(x)`` it keeps cycling at the
     demonstrated rhythm.
 
+    With ``exact=True`` the tangential part is *set* to ``speed``
+    (``õ = o + (s(x) − t̂·o) t̂``): the motion along the level set then runs at
+    the regressed demonstrated speed everywhere, which keeps the demonstrated
+    rhythm (period) instead of biasing it upward where ``t̂·o > s``.
+
     Parameters
     ----------
     o, tangent : Tensor of shape (..., 2)
     speed : Tensor of shape (...)
+    exact : bool
 
     Returns
     -------
     Tensor of shape (..., 2)
     """
     along = (o * tangent).sum(-1)
-    return o + torch.clamp(speed - along, min=0.0)[..., None] * tangent
+    gap = speed - along
+    return o + (gap if exact else torch.clamp(gap, min=0.0))[..., None] * tangent
