@@ -258,26 +258,19 @@ class PeriodicDS(BaseEstimator, nn.Module):
         demonstration covered within 5%, no stall (windowed speed above 30% of
         the demonstrated median).  ``score`` adds the relative excesses.
         """
-        from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
-        from .plotting import default_starts, grid_starts
+        from .evaluation import reproduce
 
-        demo = np.concatenate(self.demonstrations_)
         first = self.demonstrations_[0]
-        diag = bounding_box_diagonal(demo)
         seg = np.linalg.norm(np.diff(first, axis=0), axis=-1)
         n_period = estimate_period(first)
         period = (n_period * self.dt_ if n_period is not None
                   else seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(first), 1.0))
         t_max = max(10.0, 3.5 * period) if t_max is None else t_max
         dt = min(0.05, period / 100) if dt is None else dt
-        starts = np.vstack([first[:1], default_starts(demo, 8), grid_starts(demo, 3)])
-        paths = self.rollout(starts, t_max=t_max, dt=dt)
-        settled = tail(paths, min(0.5, 1.5 * period / t_max))
-        errs = [loop_errors(loop, demo) for loop in settled]  # 9 starts, each vectorised
-        mean = max(e["mean"] for e in errs) / diag
-        worst = max(e["worst"] for e in errs) / diag
-        cover = max(e["coverage_worst"] for e in errs) / diag
-        speed = float(min_speed(settled, dt).min()) / max(np.median(seg) / self.dt_, 1e-12)
+        summary, *_ = reproduce(self, t_max=t_max, dt=dt, n_starts=8, n_grid=3,
+                                settle_fraction=min(0.5, 1.5 * period / t_max))
+        w = summary["worst_over_starts"]
+        mean, worst, cover, speed = w["mean"], w["worst"], w["coverage_worst"], w["min_speed"]
         excess = (max(0, mean / 0.015 - 1) + max(0, worst / 0.05 - 1) + max(0, cover / 0.05 - 1)
                   + max(0, 1 - speed / 0.3))
         return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,

@@ -1,0 +1,26 @@
+"""Smoke test of ``periodic-ds benchmark --quick`` (the whole pipeline, small settings)."""
+
+import json
+
+import pytest
+
+from periodic_ds import datasets
+
+
+def test_quick_benchmark_writes_every_section(tmp_path):
+    try:
+        datasets.data_dir()
+    except FileNotFoundError:
+        pytest.skip("shared data folder not present: the benchmark runs on the shared datasets")
+    from periodic_ds.benchmark import run
+
+    report = run(tmp_path, quick=True, jobs=2, progress=False)
+    text = report.read_text()
+    for heading in ("Table II", "Phase-free", "Timings", "Fig. 3", "Fig. 5", "Table I", "Fig. 6"):
+        assert heading in text, heading
+    for fig in ("ablation.png", "noise.png", "overlay.png", "gallery/RShape/energy.png"):
+        assert (tmp_path / fig).stat().st_size > 1000, fig
+    results = json.loads((tmp_path / "results.json").read_text())
+    for key in ("RShape/ours", "RShape/dmp", "RShape/gp", "star2/paper", "mu1/0.3", "noise/0.03"):
+        r = results[key]
+        assert r["rmse"] >= 0 and 0 <= r["basin_coverage"] <= 1, key
