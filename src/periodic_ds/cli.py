@@ -38,6 +38,15 @@ def _fail(exc: Exception):
     raise typer.Exit(code=2)
 
 
+def _load_model(path: Path):
+    from .model import PeriodicDS
+
+    try:
+        return PeriodicDS.load(path)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+
+
 @app.command("datasets")
 def datasets_cmd(data_dir: Optional[Path] = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
                                                                     "then ../shared/datasets).")):
@@ -94,10 +103,8 @@ def rollout(
     _setup()
     import numpy as np
 
-    from .model import PeriodicDS
-
+    model = _load_model(model_path)
     try:
-        model = PeriodicDS.load(model_path)
         starts = np.array([[float(v) for v in s.split(",")] for s in start.split(";")])
         paths = model.rollout(starts, t_max=t_max, dt=dt)
     except (FileNotFoundError, ValueError) as exc:
@@ -128,12 +135,8 @@ def plot(
     """Energy contours, vector field with reproductions, and V(t)."""
     _setup()
     from .evaluation import reproduce, write_figures, write_json
-    from .model import PeriodicDS
 
-    try:
-        model = PeriodicDS.load(model_path)
-    except (FileNotFoundError, ValueError) as exc:
-        _fail(exc)
+    model = _load_model(model_path)
     summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
     files = write_figures(model, output, t, paths, energies, name=model_path.stem)
     files.append(write_json(output / "metrics.json", summary))
@@ -151,12 +154,8 @@ def evaluate(
     _setup()
     from .evaluation import evaluate as evaluate_method
     from .evaluation import write_json
-    from .model import PeriodicDS
 
-    try:
-        model = PeriodicDS.load(model_path)
-    except (FileNotFoundError, ValueError) as exc:
-        _fail(exc)
+    model = _load_model(model_path)
     result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin)
     width = max(map(len, result))
     for key, val in result.items():

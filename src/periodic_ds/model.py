@@ -10,7 +10,7 @@ import torch
 from sklearn.base import BaseEstimator
 from torch import nn
 
-from .datasets import Demonstration, DemonstrationError, estimate_period
+from .datasets import as_demonstrations, estimate_period
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import EnergyTrainingSet, NeumEnergy, train_energy
 from .geometry import angular_backtracking, area_centroid, winding_number
@@ -168,7 +168,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self
         """
         self._check_params()
-        demos = _as_demo_list(demonstrations)
+        demos = as_demonstrations(demonstrations, type(self).__name__, dim=2)
         dtype = _DTYPES[self.dtype]
         rng = np.random.default_rng(self.random_state)
 
@@ -510,25 +510,6 @@ class PeriodicDS(BaseEstimator, nn.Module):
         if not (model.scale_ > 0 and model.max_speed_ > 0 and np.all(np.isfinite(model.offset_))):
             raise ModelFileError(f"{path}: invalid normalisation or speed bound")
         return model
-
-
-def _as_demo_list(demonstrations) -> list:
-    if isinstance(demonstrations, Demonstration):
-        demos = [demonstrations]
-    elif isinstance(demonstrations, np.ndarray):
-        demos = [Demonstration(demonstrations)]
-    elif isinstance(demonstrations, (list, tuple)) and len(demonstrations) > 0:
-        demos = [d if isinstance(d, Demonstration) else Demonstration(np.asarray(d)) for d in demonstrations]
-    else:
-        raise DemonstrationError("expected a Demonstration, a list of them, or an (n, 2) array of positions")
-    dims = {d.dim for d in demos}
-    if len(dims) > 1:
-        raise DemonstrationError(f"demonstrations have mixed dimensions {sorted(dims)}")
-    if dims != {2}:
-        raise DemonstrationError(
-            f"PeriodicDS learns planar (2-D) motion; got {dims.pop()}-D demonstrations "
-            "(select two coordinates, e.g. Demonstration.select([0, 1]))")
-    return demos
 
 
 def _inner_point(npos, n=48, max_curve=400):

@@ -4,46 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..datasets import Demonstration, DemonstrationError
+from ..datasets import as_demonstrations as as_demo_list
 from ..model import NotFittedError
 
 __all__ = ["NotFittedError", "as_demo_list", "check_points", "check_rollout_args", "require_fitted"]
-
-
-def as_demo_list(demonstrations, owner: str, dim: int | None = None) -> list[Demonstration]:
-    """Normalise ``fit``'s argument to a non-empty list of :class:`Demonstration`.
-
-    Accepts a :class:`Demonstration`, an ``(n, d)`` array of positions (sampled
-    at the default ``dt = 0.02``), or a non-empty list/tuple of either.  All
-    demonstrations must have the same dimension (``dim`` when given).
-
-    Raises
-    ------
-    DemonstrationError (a ValueError)
-        Bad container, too few points, NaN, mixed or wrong dimension.
-    """
-    if isinstance(demonstrations, Demonstration):
-        items = [demonstrations]
-    elif isinstance(demonstrations, np.ndarray):
-        items = [demonstrations]
-    elif isinstance(demonstrations, (list, tuple)) and len(demonstrations) > 0:
-        items = list(demonstrations)
-    else:
-        raise DemonstrationError(
-            f"{owner}.fit expects a Demonstration, a list of them, or an (n, d) array of "
-            f"positions; got {type(demonstrations).__name__}"
-            + (" (empty)" if isinstance(demonstrations, (list, tuple)) else "")
-        )
-    demos = [d if isinstance(d, Demonstration) else Demonstration(np.asarray(d)) for d in items]
-    dims = sorted({d.dim for d in demos})
-    if len(dims) > 1:
-        raise DemonstrationError(f"{owner}: demonstrations have mixed dimensions {dims}")
-    if dim is not None and dims[0] != dim:
-        raise DemonstrationError(
-            f"{owner} needs {dim}-D demonstrations, got {dims[0]}-D "
-            "(select coordinates first, e.g. Demonstration.select([0, 1]))"
-        )
-    return demos
 
 
 def require_fitted(model, attribute: str) -> None:
