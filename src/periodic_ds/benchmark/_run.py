@@ -131,7 +131,7 @@ def _specs(quick, out):
     add("ablation/no_Jt", "RShape", "ours", {**sweep, "use_trend": False}, grid=True)
     add("ablation/learned", "RShape", "ours", sweep, grid=True)
     add("ablation/no_Js", "RShape", "ours", {**sweep, "mu3": 0.0}, grid=True)
-    add("ablation/no_floor", "RShape", "ours", {**sweep, "tangential": "none"}, grid=True)
+    add("ablation/no_tangential", "RShape", "ours", {**sweep, "tangential": "none"}, grid=True)
     add("ablation/mean_init", "RShape", "ours", {**sweep, "center_init": "mean"}, grid=True)
     demo = _load("RShape")
     from ..geometry import area_centroid
