@@ -103,6 +103,10 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
             if r is None:
                 continue
             p = pub.get(method if method != "ours" else "paper")
+            if "error" in r:
+                rows.append([name, METHOD_LABELS[method], "failed", "failed", _f(p[0]) if p else "–",
+                             _f(p[1]) if p else "–"])
+                continue
             rows.append([name, METHOD_LABELS[method], _f(r["rmse"]), _f(r["sea"]),
                          _f(p[0]) if p else "–", _f(p[1]) if p else "–"])
     lines += _table(["dataset", "method", "RMSE", "SEA", "published RMSE", "published SEA"], rows)
@@ -111,8 +115,10 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     for name in table2:
         ours, dmp = results.get(f"{name}/ours"), results.get(f"{name}/dmp")
         pa = PUBLISHED.get(name, {}).get("paper")
-        if ours is None:
+        if ours is None or "error" in ours:
             continue
+        if dmp is not None and "error" in dmp:
+            dmp = None
         if pa:
             ok = ours["rmse"] < pa[0] and ours["sea"] < pa[1]
             verdict.append(f"- {name}: ours {'beats' if ok else '**does not beat**'} the paper's published PA "
@@ -138,12 +144,19 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
             r = results.get(f"{name}/{method}")
             if r is None:
                 continue
+            if "error" in r:
+                rows.append([name, METHOD_LABELS[method], "failed"] + ["–"] * 7)
+                continue
             rows.append([name, METHOD_LABELS[method], _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]),
                          _pct(r["loop_coverage_worst_rel"]), _f(r["frechet"], 3), _f(r["dtw"], 3),
                          _pct(r["period_error"]), _f(r["time_to_converge"], 3), _f(r.get("basin_coverage"), 3)])
     lines += _table(["dataset", "method", "loop mean", "loop worst", "cover worst", "Fréchet", "DTW",
                      "period err", "t conv (s)", "basin"], rows)
     lines += [""]
+
+    failed = sorted((k, r["error"]) for k, r in results.items() if "error" in r)
+    if failed:
+        lines += ["Failed fits (the method could not be applied):", ""] + [f"- {k}: {e}" for k, e in failed] + [""]
 
     # -- timings
     lines += ["## Timings (this machine, one thread)", "",
@@ -152,7 +165,7 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     rows = []
     for name in table2:
         r = results.get(f"{name}/ours")
-        if r is None:
+        if r is None or "error" in r:
             continue
         ft = r["fit_times"]
         rows.append([name, _f(ft["energy_s"][0], 3), len(ft["energy_s"]), _f(ft["original_system_s"], 3),
@@ -169,7 +182,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
                       f"![vector field](gallery/{name}/vector_field.png)", ""]
 
     # -- ablations
-    abl = [(k.split("/", 1)[1], r) for k, r in sorted(results.items()) if k.startswith("ablation/")]
+    ok = {k: r for k, r in results.items() if "error" not in r}
+    abl = [(k.split("/", 1)[1], r) for k, r in sorted(ok.items()) if k.startswith("ablation/")]
     if abl:
         _grid_figure(out / "ablation.png", abl, "RShape ablations (one training each)")
         lines += ["## Fig. 5: ablations on RShape (one training each, no restarts)", ""]
@@ -179,7 +193,7 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
         lines += _table(["variant", "loop mean", "loop worst", "cover worst", "RMSE", "basin",
                          "mean abs(V-c) on demo"], rows)
         lines += ["", "![ablations](ablation.png)", ""]
-    noise = [(k.split("/", 1)[1], r) for k, r in sorted(results.items()) if k.startswith("noise/")]
+    noise = [(k.split("/", 1)[1], r) for k, r in sorted(ok.items()) if k.startswith("noise/")]
     if noise:
         _grid_figure(out / "noise.png", [(f"σ = {k}", r) for k, r in noise], "RShape with demonstration noise")
         lines += ["## Fig. 5 (h–j): robustness to demonstration noise (σ relative to the diagonal)", ""]
@@ -189,7 +203,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
         lines += ["", "(distances to the *noisy* demonstration)", "", "![noise](noise.png)", ""]
 
     # -- mu1
-    mu = sorted(((float(k.split("/", 1)[1]), r) for k, r in results.items() if k.startswith("mu1/")))
+    mu = sorted(((float(k.split("/", 1)[1]), r) for k, r in ok.items() if k.startswith("mu1/")),
+                key=lambda item: item[0])
     if mu:
         lines += ["## Table I: sweep over μ1 (RShape, one training each)", ""]
         rows = [[_f(m, 3), _f(r["training"]["J1"], 3), _f(r["training"]["Jc"], 3), _f(r["training"]["Jt"], 3),
@@ -200,9 +215,9 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
         lines += [""]
 
     # -- overlay
-    names = [n for n in ("star2", "RShape") if f"{n}/ours" in results]
+    names = [n for n in ("star2", "RShape") if f"{n}/ours" in ok]
     if names:
-        _overlay_figure(out / "overlay.png", results, names)
+        _overlay_figure(out / "overlay.png", ok, names)
         lines += ["## Fig. 6: DMP, GP and ours from the demonstration's first point", "", "![overlay](overlay.png)",
                   ""]
     warn = sorted({f"{k}: {w}" for k, r in results.items() for w in r.get("warnings", [])})

@@ -64,7 +64,19 @@ def _make(method, params, seed):
 
 
 def _task(spec):
-    """Fit one method on one (possibly noisy) dataset and measure it."""
+    """Fit one method on one (possibly noisy) dataset and measure it.
+
+    A method that fails (for instance a DMP that finds no period) is recorded
+    with its error message instead of stopping the benchmark.
+    """
+    try:
+        return _task_unsafe(spec)
+    except Exception as exc:  # noqa: BLE001 - reported in the results, never hidden
+        return {"id": spec["id"], "dataset": spec["dataset"], "method": spec["method"],
+                "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
+
+
+def _task_unsafe(spec):
     import warnings
 
     import torch
