@@ -89,8 +89,9 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
       (settle_periods + 3) T)`` seconds (``T`` the demonstrated period); on its
       last ``settle_periods`` periods, :func:`~periodic_ds.metrics.loop_errors`
       (both ways, mean and worst, Hausdorff), Fréchet and DTW over one period
-      (cyclically aligned), the period error, and the time to converge within
-      2% of the bounding-box diagonal.
+      (cyclically aligned), the period error, and the time after which the
+      rollout stays within 6% of the bounding-box diagonal of the
+      demonstration (the worst-case limit of the core check).
     * Basin coverage on a ``basin_n × basin_n`` grid of starts (1.5x box),
       rolled out in the same batch for the same duration.
 

@@ -221,8 +221,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         energy, terms = best
         self._set_energy(energy, data)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
-        self.speed_gain_ = 1.0
-        if self.tangential == "speed":
+        if self.tangential == "speed":  # measured with speed_gain_ = 1, set above
             self.speed_gain_ = self._calibrate_rhythm()
         self.training_["attempts"] = len(scores)
         self.training_["attempt_scores"] = scores
@@ -260,11 +259,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         """
         from .evaluation import reproduce
 
-        first = self.demonstrations_[0]
-        seg = np.linalg.norm(np.diff(first, axis=0), axis=-1)
-        n_period = estimate_period(first)
-        period = (n_period * self.dt_ if n_period is not None
-                  else seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(first), 1.0))
+        period, _ = self._demo_period()
         t_max = max(10.0, 3.5 * period) if t_max is None else t_max
         dt = min(0.05, period / 100) if dt is None else dt
         summary, *_ = reproduce(self, t_max=t_max, dt=dt, n_starts=8, n_grid=3,
@@ -275,6 +270,20 @@ class PeriodicDS(BaseEstimator, nn.Module):
                   + max(0, 1 - speed / 0.3))
         return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
                 "passed": bool(excess == 0), "score": float(excess)}
+
+    def _demo_period(self):
+        """Period (s) of the first demonstration, and whether it was measured.
+
+        :func:`~periodic_ds.datasets.estimate_period` when it finds a repeat;
+        otherwise the duration of one turn estimated from the path length at
+        the median speed (``measured = False``).
+        """
+        first = self.demonstrations_[0]
+        n = estimate_period(first)
+        if n is not None:
+            return n * self.dt_, True
+        seg = np.linalg.norm(np.diff(first, axis=0), axis=-1)
+        return seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(first), 1.0), False
 
     def _calibrate_rhythm(self, max_gain=2.0):
         """Speed gain that gives the settled loop the demonstrated period.
@@ -290,13 +299,11 @@ class PeriodicDS(BaseEstimator, nn.Module):
         """
         from .metrics import estimate_loop_period
 
-        first = self.demonstrations_[0]
-        n = estimate_period(first)
-        if n is None:
+        period, measured = self._demo_period()
+        if not measured:
             return 1.0
-        period = n * self.dt_
         dt = min(0.05, period / 100)
-        path = self.rollout(first[0], t_max=max(10.0, 4.0 * period), dt=dt)
+        path = self.rollout(self.demonstrations_[0][0], t_max=max(10.0, 4.0 * period), dt=dt)
         rep = estimate_loop_period(path[len(path) // 3:], dt)
         if not np.isfinite(rep) or rep <= 0:
             return 1.0

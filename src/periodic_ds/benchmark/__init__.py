@@ -6,6 +6,6 @@ same number of samples).  :func:`run` writes a markdown report with tables
 and figures; ``quick=True`` is a smoke test of a few minutes.
 """
 
-from ._run import EXPERIMENTS, PUBLISHED, run
+from ._run import PUBLISHED, run
 
-__all__ = ["run", "EXPERIMENTS", "PUBLISHED"]
+__all__ = ["run", "PUBLISHED"]

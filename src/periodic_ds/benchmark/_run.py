@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run", "EXPERIMENTS", "PUBLISHED"]
+__all__ = ["run", "PUBLISHED"]
 
 DATASETS_2D = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
                "Z_shape", "J_shape"]
@@ -28,9 +27,6 @@ PAPER_PARAMS = {"mu3": 0.0, "tangential": "none", "center_init": "mean", "n_init
 
 METHOD_LABELS = {"ours": "ours (periodic-ds)", "paper": "paper's choices", "dmp": "rhythmic DMP",
                  "gp": "GP periodic"}
-
-EXPERIMENTS = ("table2", "phase_free", "timings", "gallery", "ablation", "noise", "mu1", "overlay")
-
 
 # --------------------------------------------------------------------------- tasks
 def _load(name, noise=0.0, seed=0):
@@ -197,13 +193,3 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
 
     return write_report(out, results, datasets2d, table2, quick)
 
-
-def main(argv=None):  # pragma: no cover - exercised through the CLI
-    import argparse
-
-    ap = argparse.ArgumentParser(description="Reproduce the paper's experiments")
-    ap.add_argument("-o", "--output", default="benchmarks/results/paper")
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--jobs", type=int, default=int(os.environ.get("PERIODIC_DS_JOBS", "2")))
-    args = ap.parse_args(argv)
-    print(run(args.output, quick=args.quick, jobs=args.jobs))
