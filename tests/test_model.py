@@ -193,12 +193,13 @@ def test_bad_demonstrations(bad, match):
         PeriodicDS(epochs=2).fit(bad)
 
 
-def test_rejects_3d_and_mixed(rose):
+def test_rejects_1d_and_mixed(rose):
     d3 = Demonstration(np.column_stack([rose.positions, rose.positions[:, 0]]), dt=rose.dt)
-    with pytest.raises(ValueError, match="2-D|planar"):
-        PeriodicDS(epochs=2).fit(d3)
     with pytest.raises(ValueError, match="mixed"):
         PeriodicDS(epochs=2).fit([rose, d3])
+    d1 = Demonstration(rose.positions[:, :1], dt=rose.dt)
+    with pytest.raises(ValueError, match="at least 2 dimensions"):
+        PeriodicDS(epochs=2).fit(d1)
 
 
 def test_bad_hyperparameters(rose):

@@ -14,7 +14,7 @@ motion skills", the paper in ``shared/paper``).
 
 __version__ = "0.1.0"
 
-from . import baselines, datasets, dynamics, energy, evaluation, geometry, integrate, io, metrics, plotting
+from . import baselines, datasets, dynamics, energy, evaluation, geometry, integrate, io, metrics, plotting, sim, tuning, verify
 from .datasets import Demonstration, DemonstrationError
 from .io import ModelFileError
 from .model import NotFittedError, PeriodicDS
@@ -35,5 +35,8 @@ __all__ = [
     "io",
     "metrics",
     "plotting",
+    "sim",
+    "tuning",
+    "verify",
     "__version__",
 ]

@@ -72,7 +72,9 @@ def fit(
     seed: int = typer.Option(0, help="random_state."),
     paper: bool = typer.Option(False, help="The paper's choices: no shape term, no tangential floor."),
     data_dir: Optional[Path] = typer.Option(None, help="Data folder."),
-    xy_only: bool = typer.Option(True, help="Keep x-y of 3-D data."),
+    xy_only: bool = typer.Option(False, help="Keep only x-y of 3-D data (default: learn all coordinates, "
+                                             "the periodic plane by PCA and the rest tracked, eq. 16)."),
+    track_gain: float = typer.Option(5.0, help="k of eq. 16 for tracked coordinates (1/s)."),
     quiet: bool = typer.Option(False, help="No progress bar."),
 ):
     """Learn a model from a demonstration and save it."""
@@ -83,7 +85,8 @@ def fit(
     try:
         demos = [datasets.synthetic()] if data == "synthetic" else _load_demo(data, data_dir, xy_only)
         kw = dict(mu3=0.0, tangential="none") if paper else {}
-        model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, **kw).fit(demos)
+        model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
+                           **kw).fit(demos)
         model.save(output)
     except (FileNotFoundError, ValueError) as exc:
         _fail(exc)
@@ -94,7 +97,8 @@ def fit(
 @app.command()
 def rollout(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
-    start: str = typer.Option(..., help="Start point 'x,y'; repeat with ';' for several: '0,0;1,1'."),
+    start: str = typer.Option(..., help="Start point 'x,y' (or 'x,y,z' for a 3-D model); repeat with ';' for "
+                                       "several: '0,0;1,1'."),
     t_max: float = typer.Option(30.0, help="Duration (s)."),
     dt: float = typer.Option(0.02, help="Step (s)."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .csv."),
@@ -117,10 +121,12 @@ def rollout(
 
         if output.suffix == ".csv":
             t = np.arange(paths.shape[1]) * dt
+            dim = paths.shape[-1]
             rows = np.column_stack([np.repeat(np.arange(len(paths)), paths.shape[1]), np.tile(t, len(paths)),
-                                    paths.reshape(-1, 2)])
-            atomic_write(output, lambda tmp: np.savetxt(tmp, rows, delimiter=",", header="start,t,x,y",
-                                                        comments=""))
+                                    paths.reshape(-1, dim)])
+            names = ["x", "y", "z"] if dim == 3 else [f"x{k + 1}" for k in range(dim)] if dim > 3 else ["x", "y"]
+            header = ",".join(["start", "t"] + names)
+            atomic_write(output, lambda tmp: np.savetxt(tmp, rows, delimiter=",", header=header, comments=""))
         else:
             atomic_write(output, lambda tmp: np.save(open(tmp, "wb"), paths))
         typer.echo(f"wrote {output} {paths.shape}")
@@ -169,9 +175,15 @@ def benchmark(
     output: Path = typer.Option(Path("benchmarks/results/paper"), "-o", "--output", help="Report folder."),
     quick: bool = typer.Option(False, help="Small settings: a smoke test of a few minutes."),
     jobs: int = typer.Option(2, help="Worker processes."),
+    speed: bool = typer.Option(False, "--speed", help="Run the speed benchmark instead (writes OUTPUT/speed.json)."),
 ):
     """Reproduce the paper's experiments (Tables I-II, Figs. 3-6) and write a markdown report."""
     _setup()
+    if speed:
+        from .benchmark._speed import run as run_speed
+
+        run_speed(output / "speed.json", quick=quick, echo=typer.echo)
+        return
     from .benchmark import run
 
     typer.echo(f"wrote {run(output, quick=quick, jobs=jobs)}")
@@ -203,6 +215,116 @@ def demo(
                f"diagonal; min speed {w['min_speed']:.2f}x the demonstrated one")
     for f in files:
         typer.echo(f"wrote {f}")
+
+
+@app.command()
+def simulate(
+    model_path: Path = typer.Argument(..., metavar="MODEL"),
+    seconds: float = typer.Option(30.0, help="Simulated duration (s)."),
+    output: Path = typer.Option(..., "-o", "--output", help="Folder for trajectory.npz, summary.json, figures."),
+    render: bool = typer.Option(False, "--render/--no-render", help="Also render frames offscreen (MUJOCO_GL=egl)."),
+    field_every: int = typer.Option(1, help="Evaluate the model every N physics steps of 1 ms (held between)."),
+    max_speed: Optional[float] = typer.Option(None, help="Speed bound (m/s); default the model's."),
+):
+    """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
+
+    The model must be fitted on positions in metres in the robot base frame; a
+    planar model draws at the home-pose height.
+    """
+    _setup()
+    import json
+
+    if render:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless; read when mujoco is first imported
+    model = _load_model(model_path)
+    try:
+        from . import sim
+
+        demo = model.demonstrations_[0]
+        sim.check_reachable(demo, z=sim.HOME_EE[2])
+        result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every)
+        files = sim.write_outputs(result, output, demonstration=demo)
+        if render:
+            try:
+                files.update(sim.render_frames(result, output))
+            except RuntimeError as exc:
+                typer.secho(f"warning: not rendered: {exc}", fg=typer.colors.YELLOW, err=True)
+    except (ImportError, FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    typer.echo(json.dumps(result.summary(demo), indent=2))
+    for f in files.values():
+        typer.echo(f"wrote {f}")
+
+@app.command("verify")
+def verify_cmd(
+    model_path: Path = typer.Argument(..., metavar="MODEL"),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Folder for verify.json and verify.png "
+                                                                      "(default: next to MODEL)."),
+    grid: int = typer.Option(160, help="Grid points per axis."),
+    basin: int = typer.Option(8, help="Basin starts per axis (0: grid checks only, no rollouts)."),
+):
+    """Check a model's guarantees: V > 0, critical points, feasibility, speed bound, basin, stall, level set.
+
+    Prints the verdict table and writes verify.json and verify.png.  Exit code 0
+    when every check passes, 1 when a check fails, 2 on an error (unreadable model).
+    """
+    _setup()
+    from .verify import verify, write_verify
+
+    model = _load_model(model_path)
+    try:
+        report = verify(model, grid=grid, basin=basin)
+    except ValueError as exc:
+        _fail(exc)
+    out = model_path.parent if output is None else output
+    typer.echo(report.table())
+    for f in write_verify(report, out):
+        typer.echo(f"wrote {f}")
+    if not report.passed:
+        raise typer.Exit(code=1)
+
+
+@app.command("tune")
+def tune_cmd(
+    data: str = typer.Argument(..., help="Dataset name, 'synthetic[:KIND]', or a txt/csv/npy file."),
+    trials: int = typer.Option(30, "--trials", help="Trials run by this process (others may add theirs)."),
+    storage: Optional[str] = typer.Option(None, help="Optuna storage URL or SQLite path "
+                                                     "(default: sqlite file tune.db in the output folder)."),
+    study: str = typer.Option("periodic-ds", help="Study name: processes with the same storage and name cooperate."),
+    output: Path = typer.Option(Path("periodic-ds-tune"), "-o", "--output", help="Folder for best_params.json."),
+    epochs: int = typer.Option(1000, help="Adam epochs per trial."),
+    seed: Optional[int] = typer.Option(None, help="Sampler seed (give each parallel worker its own)."),
+    timeout: Optional[float] = typer.Option(None, help="Stop starting trials after this many seconds."),
+    base: str = typer.Option("{}", help="JSON of fixed PeriodicDS parameters, e.g. '{\"gp_max_points\": 150}'."),
+    verify_basin: int = typer.Option(4, help="Basin starts per axis of each trial's verify run (0: no rollouts)."),
+    data_dir: Optional[Path] = typer.Option(None, help="Data folder."),
+):
+    """Tune gamma, mu1, rate, width and center_init with Optuna on a held-out loop.
+
+    Writes best_params.json (PeriodicDS keyword arguments) and tune_result.json
+    (every trial).  Exit code 0 when the study has a completed trial, 2 otherwise.
+    """
+    _setup()
+    from .evaluation import write_json
+    from .tuning import TuningError, load_demonstrations, tune
+
+    import json
+
+    try:
+        demos = load_demonstrations(data, data_dir=data_dir)
+        fixed = json.loads(base)
+        output.mkdir(parents=True, exist_ok=True)
+        res = tune(demos, n_trials=trials, storage=storage if storage else output / "tune.db", study_name=study,
+                   timeout=timeout, random_state=seed, epochs=epochs, base_params=fixed, verify_basin=verify_basin)
+    except (FileNotFoundError, ValueError, TuningError, ImportError) as exc:
+        _fail(exc)
+    path = write_json(output / "best_params.json", res.best_params)
+    res.save(output / "tune_result.json")
+    typer.echo(f"study {res.study_name!r} ({res.storage}): {res.n_complete} complete, {res.n_pruned} pruned, "
+               f"{res.n_failed} failed; best score {res.best_value:.4g} (trial {res.best_trial})")
+    for k, v in res.best_params.items():
+        typer.echo(f"  {k} = {v!r}")
+    typer.echo(f"wrote {path}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -11,17 +11,22 @@ from .datasets import estimate_period
 from .io import atomic_write
 from . import metrics
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
-from .plotting import default_starts, energy_grid, grid_bounds, grid_starts, velocity_grid
+from .plotting import default_starts, energy_grid, grid_bounds, grid_starts, in_plane, velocity_grid
 
 __all__ = ["reproduce", "evaluate", "write_figures", "write_json"]
 
 
-def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3):
+def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3, in_plane=False):
     """Roll out from the demonstration's first point and from starts spread over a box.
 
     The box is the demonstration's bounding box enlarged to 1.5× its extent:
     ``n_starts`` starts on its border and an ``n_grid × n_grid`` grid inside
-    it.  Each rollout's last part is taken as its settled loop and
+    it.  For a model of more than two dimensions the box lies in the
+    periodic plane (``model.to_plane``) and each start is lifted off the
+    tracked surface by ±10 % of the diagonal, alternately, so that the
+    tracking of eq. 16 is exercised too; ``in_plane=True`` then measures the
+    distances between the projections onto the periodic plane (what the
+    energy alone decides), else in the full space.  Each rollout's last part is taken as its settled loop and
     compared with the demonstration (distances relative to the
     demonstration's bounding-box diagonal): the last ``settle_fraction`` of
     the rollout, lengthened to 1.5 demonstrated periods (at most half the
@@ -42,7 +47,7 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
     """
     demo = np.concatenate(model.demonstrations_)
     diag = bounding_box_diagonal(demo)
-    starts = np.vstack([model.demonstrations_[0][:1], default_starts(demo, n_starts), grid_starts(demo, n_grid)])
+    starts = _spread_starts(model, demo, n_starts, n_grid, diag)
     paths = model.rollout(starts, t_max=t_max, dt=dt)
     t = np.arange(paths.shape[1]) * dt
     energies = model.energy(paths)
@@ -50,6 +55,11 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
     period = estimate_period(model.demonstrations_[0])
     frac = settle_fraction if period is None else max(settle_fraction, 1.5 * period * model.dt_ / t_max)
     settled = tail(paths, min(frac, 0.5))
+    if in_plane and demo.shape[-1] > 2:
+        settled, demo = model.to_plane(settled), model.to_plane(demo)
+        diag = bounding_box_diagonal(demo)
+        first = model.to_plane(model.demonstrations_[0])
+        demo_speed = np.median(np.linalg.norm(np.diff(first, axis=0), axis=-1)) / model.dt_
     # the period of each settled rollout, from its last half (at least 1.25 periods needed)
     periods = [estimate_period(p) for p in tail(paths, 0.5)]
     per = []
@@ -74,6 +84,17 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
                "note": "distances relative to the demonstration's bounding-box diagonal; "
                        "min_speed relative to the demonstration's median speed"}
     return summary, t, paths, energies
+
+
+def _spread_starts(model, demo, n_starts, n_grid, diag):
+    """The demonstration's first point, then starts on a box border and a grid inside it."""
+    first = model.demonstrations_[0][:1]
+    if demo.shape[-1] == 2:
+        return np.vstack([first, default_starts(demo, n_starts), grid_starts(demo, n_grid)])
+    plane = model.to_plane(demo)
+    s2 = np.vstack([default_starts(plane, n_starts), grid_starts(plane, n_grid)])
+    lift = 0.1 * diag * (-1.0) ** np.arange(len(s2))
+    return np.vstack([first, model.from_plane(s2, offset=lift[:, None])])
 
 
 def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0, basin_n=8, return_aligned=False):
@@ -156,22 +177,37 @@ def write_figures(model, out_dir, t, paths, energies, *, name="model", grid_n=20
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    bounds = grid_bounds(np.concatenate(model.demonstrations_ + [paths.reshape(-1, 2)]), 0.05)
+    dim = paths.shape[-1]
+    demos = [in_plane(model, d) for d in model.demonstrations_]
+    planar_paths = in_plane(model, paths)
+    bounds = grid_bounds(np.concatenate(demos + [planar_paths.reshape(-1, 2)]), 0.05)
     files = []
 
     fig, ax = plt.subplots(figsize=(6, 5))
     X, Y, V = energy_grid(model, bounds, grid_n)
-    cs = plot_energy(ax, X, Y, V, demonstrations=model.demonstrations_, center=model.center_, level=model.level_)
+    cs = plot_energy(ax, X, Y, V, demonstrations=demos, center=in_plane(model, model.center_),
+                     level=model.level_)
     fig.colorbar(cs, ax=ax)
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(f"{name}: energy $V$ (red: $V = c$)")
     files.append(_save(fig, out / "energy.png"))
 
     fig, ax = plt.subplots(figsize=(6, 5))
-    plot_vector_field(ax, *velocity_grid(model, bounds, 60), demonstrations=model.demonstrations_, rollouts=paths)
+    plot_vector_field(ax, *velocity_grid(model, bounds, 60), demonstrations=demos, rollouts=planar_paths)
     ax.legend(loc="upper right", fontsize=7)
-    ax.set_title(f"{name}: vector field and reproductions")
+    ax.set_title(f"{name}: vector field and reproductions" + (" (periodic plane)" if dim > 2 else ""))
     files.append(_save(fig, out / "vector_field.png"))
+
+    if dim == 3:
+        fig = plt.figure(figsize=(6, 5))
+        ax = fig.add_subplot(projection="3d")
+        for k, d in enumerate(model.demonstrations_):
+            ax.plot(*d.T, "k.", ms=1.5, label="demonstration" if k == 0 else None)
+        for k, p in enumerate(paths):
+            ax.plot(*p.T, lw=0.8, label="reproductions" if k == 0 else None)
+        ax.legend(loc="upper right", fontsize=7)
+        ax.set_title(f"{name}: reproductions in 3-D")
+        files.append(_save(fig, out / "paths_3d.png"))
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
     plot_energy_along(ax, t, energies, level=model.level_, rate=model.rate / model.level_)

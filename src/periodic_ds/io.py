@@ -4,7 +4,8 @@ A model file is a `safetensors <https://github.com/huggingface/safetensors>`_
 file: named float arrays (the energy's weights, the GP's training inputs and
 weights, the normalisation) plus a JSON header in its metadata with the file
 format, the library version, every hyperparameter and a SHA-256 digest of the
-arrays.  Loading never unpickles anything; a truncated, edited or foreign file
+arrays and of the rest of the header (format version 2; version-1 files, whose
+digest covers the arrays only, still load).  Loading never unpickles anything; a truncated, edited or foreign file
 raises :class:`ModelFileError` naming the problem.  Files are written to a
 temporary file in the target folder and moved into place atomically, so a
 crash never leaves a half-written model.
@@ -23,7 +24,7 @@ import numpy as np
 __all__ = ["ModelFileError", "atomic_write", "save_arrays", "load_arrays", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "periodic-ds-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the digest covers the header too
 
 
 class ModelFileError(ValueError):
@@ -51,13 +52,16 @@ def atomic_write(path, write) -> Path:
     return path
 
 
-def _digest(arrays: dict) -> str:
+def _digest(arrays: dict, header: dict | None = None) -> str:
+    """SHA-256 of the arrays and, when given, of the header without its ``sha256`` entry."""
     h = hashlib.sha256()
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         h.update(name.encode())
         h.update(str(a.dtype).encode() + str(a.shape).encode())
         h.update(a.tobytes())
+    if header is not None:
+        h.update(json.dumps({k: v for k, v in header.items() if k != "sha256"}, sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -66,7 +70,8 @@ def save_arrays(path, arrays: dict, header: dict) -> Path:
     from safetensors.numpy import save_file
 
     arrays = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
-    meta = dict(header, format=FORMAT, format_version=FORMAT_VERSION, sha256=_digest(arrays))
+    meta = json.loads(json.dumps(dict(header, format=FORMAT, format_version=FORMAT_VERSION)))  # as it reads back
+    meta["sha256"] = _digest(arrays, meta)
     text = json.dumps(meta, sort_keys=True)
     return atomic_write(path, lambda tmp: save_file(arrays, tmp, metadata={"header": text}))
 
@@ -109,6 +114,7 @@ def load_arrays(path) -> tuple[dict, dict]:
         raise ModelFileError(
             f"{path} uses model format version {version!r}, newer than this library reads "
             f"({FORMAT_VERSION}); upgrade periodic-ds")
-    if header.get("sha256") != _digest(arrays):
-        raise ModelFileError(f"{path}: the arrays do not match the recorded checksum (file edited or damaged)")
+    expected = _digest(arrays, header) if version >= 2 else _digest(arrays)
+    if header.get("sha256") != expected:
+        raise ModelFileError(f"{path}: the file does not match its recorded checksum (file edited or damaged)")
     return arrays, header

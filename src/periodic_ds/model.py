@@ -10,7 +10,8 @@ import torch
 from sklearn.base import BaseEstimator
 from torch import nn
 
-from .datasets import as_demonstrations, estimate_period
+from .datasets import DemonstrationError, as_demonstrations, estimate_period
+from .datasets._checks import check_loop
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import EnergyTrainingSet, NeumEnergy, train_energy
 from .geometry import angular_backtracking, area_centroid, winding_number
@@ -32,6 +33,21 @@ class PeriodicDS(BaseEstimator, nn.Module):
     ``u`` the minimum-norm correction that makes ``V̇ = −(d/c)(V − c)``
     (paper eqs. 10-15), so ``V → c`` exponentially and the state settles on the
     level set ``V = c`` learned through the demonstration (eqs. 1-7).
+
+    Demonstrations in more than two dimensions (paper section III.D, eq. 16)
+    are split into a *periodic pair* of coordinates ``p`` (the plane chosen by
+    ``plane``), which carries the system above, and *tracked* coordinates
+    ``z``, each regressed on ``p`` by a GP ``z ≈ f(p)`` and driven by
+    ``ż = −k (z − f(p)) + ∇f(p) · ṗ``, so the tracking error ``e = z − f(p)``
+    obeys ``ė = −k e``.  The paper takes ``p = (x₁, x₂)`` and one tracked
+    ``x₃``; here the plane defaults to the two principal axes of the
+    demonstration (the robot's "U" is drawn on a plane tilted by about 27°
+    from x–y, where the paper's choice leaves 2.4× more spread for the
+    tracker), and any number of further coordinates are tracked the same way.
+    The speed bound applies to the whole velocity: where ``‖(ṗ, ż)‖`` would
+    exceed it, both parts are scaled by the same factor ``s < 1``, so ``V``
+    still moves towards ``c`` and ``ė = −s k e`` still decays; eq. 15 and
+    ``ė = −k e`` hold exactly wherever the bound is not active.
 
     Parameters
     ----------
@@ -73,7 +89,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
         paper's system, which can stall on the loop.  The normal component,
         hence eq. 15, is the same in all three.
     speed_factor : float, default=2.0
-        Speed bound ``v̄`` = ``speed_factor`` × the largest demonstrated speed.
+        Speed bound ``v̄`` = ``speed_factor`` × the largest demonstrated speed
+        (of the whole state, in every dimension).
     gp_max_points : int, default=400
         Subsample size for the GP of ``o(x)``.
     n_init : int, default=3
@@ -86,6 +103,30 @@ class PeriodicDS(BaseEstimator, nn.Module):
     band : float, default=0.05
         Offset of the points just inside/outside the loop used by ``J_s``, in
         normalised units (the demonstration's RMS radius is 1).
+    plane : "pca" or pair of int, default="pca"
+        The periodic pair of coordinates of a demonstration with more than two
+        dimensions: "pca" takes the plane of largest spread (the first two
+        principal axes, right-handed, oriented so that the first axis' largest
+        component is positive); a pair of indices takes those coordinates as
+        they are (``(0, 1)`` is the paper's x–y).  Planar demonstrations are
+        never rotated.
+    track_gain : float, default=5.0
+        ``k`` of eq. 16 (1/s): the tracked coordinates converge onto
+        ``f(p)`` as ``e^{−k t}``.  The paper gives no value.
+    track_max_points : int, default=1500
+        Subsample size for the GP ``f`` of the tracked coordinates.  Larger
+        than ``gp_max_points``: the height of a drawing varies on a finer
+        scale along the loop than its velocity, and an even subsample of 400
+        of the robot's "T" doubles the mean distance of the lifted
+        demonstration to itself (2.5 mm against 1.3 mm with all 1087 points).
+    auto : bool, default=False
+        Tune ``gamma``, ``mu1``, ``rate``, ``width`` and ``center_init`` first
+        (Optuna, ``auto_trials`` trials scored on a held-out part of the
+        demonstration; see :mod:`periodic_ds.tuning`).  ``fit`` *sets* the
+        chosen values on this estimator (and ``level = 1``), so ``get_params``
+        and saved files show what was used; ``tuning_`` summarises the search.
+        Needs Optuna (the ``tune`` extra).
+    auto_trials : int, default=20
     dtype : {"float32", "float64"}, default="float32"
         Precision of the *training* of ``V`` (float32 is about twice as fast
         on a CPU).  The fitted model always evaluates in float64.
@@ -95,8 +136,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
     Attributes
     ----------
-    center_ : ndarray (2,)
-        Learned centre ``x_c`` in user units.
+    center_ : ndarray (n_features_in_,)
+        Learned centre ``x_c`` in user units (for more than two dimensions, the
+        planar centre lifted onto the tracked surface ``z = f(p)``).
     level_ : float
         ``c``.
     max_speed_ : float
@@ -107,7 +149,16 @@ class PeriodicDS(BaseEstimator, nn.Module):
         ``o(x)`` (first two outputs) and the demonstrated speed (third), in
         normalised coordinates.
     offset_, scale_ : ndarray (2,), float
-        Normalisation ``x_n = (x − offset_) / scale_``.
+        Normalisation of the periodic pair, ``p_n = (p − offset_) / scale_``.
+    n_features_in_ : int
+        Dimension ``D`` of the state.
+    frame_origin_, frame_basis_ : ndarray (D,), ndarray (D, D)
+        Frame of the coordinates ``y = (x − frame_origin_) @ frame_basis_``:
+        ``y[..., :2]`` is the periodic pair ``p``, ``y[..., 2:]`` the tracked
+        ``z`` (orthonormal columns; the identity for planar data).
+    tracker_ : GPVelocityField or None
+        ``f``: the tracked coordinates (user units) as a function of ``p_n``
+        (eq. 16); ``None`` for planar data.
     orientation_ : float
         Direction of travel relative to ``∇V`` turned by +90°.
     speed_gain_ : float
@@ -118,14 +169,15 @@ class PeriodicDS(BaseEstimator, nn.Module):
     fit_times_ : dict
         Wall-clock seconds: ``original_system_s`` (GP fit), ``energy_s`` and
         ``validation_s`` (one entry per training of ``V``).
-    demonstrations_ : list of ndarray (n_k, 2)
+    demonstrations_ : list of ndarray (n_k, D)
         Demonstrated positions (user units), for plots and checks.
     """
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
                  tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=3, band=0.05,
-                 dtype="float32", random_state=None, verbose=False):
+                 plane="pca", track_gain=5.0, track_max_points=1500, auto=False, auto_trials=20, dtype="float32",
+                 random_state=None, verbose=False):
         nn.Module.__init__(self)
         self.level = level
         self.rate = rate
@@ -145,6 +197,11 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.gp_max_points = gp_max_points
         self.n_init = n_init
         self.band = band
+        self.plane = plane
+        self.track_gain = track_gain
+        self.track_max_points = track_max_points
+        self.auto = auto
+        self.auto_trials = auto_trials
         self.dtype = dtype
         self.random_state = random_state
         self.verbose = verbose
@@ -158,9 +215,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
         Parameters
         ----------
-        demonstrations : Demonstration, list of Demonstration, or ndarray (n, 2)
-            Planar demonstrations of one skill (an array is taken as positions
-            sampled at ``dt = 0.02``).
+        demonstrations : Demonstration, list of Demonstration, or ndarray (n, D)
+            Demonstrations of one skill, ``D ≥ 2`` (an array is taken as
+            positions sampled at ``dt = 0.02``).
         y : ignored
 
         Returns
@@ -168,28 +225,45 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self
         """
         self._check_params()
-        demos = as_demonstrations(demonstrations, type(self).__name__, dim=2)
+        demos = as_demonstrations(demonstrations, type(self).__name__)
+        dim = demos[0].dim
+        if dim < 2:
+            raise DemonstrationError(f"{type(self).__name__} needs demonstrations of at least 2 dimensions, "
+                                     f"got {dim}-D")
+        origin, basis = _frame(np.concatenate([d.positions for d in demos]), self.plane)
+        for d in demos:  # a figure eight, a line or an open stroke has no loop to learn
+            check_loop(((d.positions - origin) @ basis)[:, :2], name=d.name)
+        if self.auto:
+            self._auto_tune(demos)
         dtype = _DTYPES[self.dtype]
         rng = np.random.default_rng(self.random_state)
 
         pos = [np.asarray(d.positions, float) for d in demos]
         vel = [np.asarray(d.velocities, float) for d in demos]
         allpos = np.concatenate(pos)
-        self.offset_ = allpos.mean(0)
-        self.scale_ = float(np.sqrt(((allpos - self.offset_) ** 2).sum(-1).mean()))
-        npos = [(p - self.offset_) / self.scale_ for p in pos]
-        nvel = [v / self.scale_ for v in vel]
+        self.n_features_in_ = dim
+        self.frame_origin_, self.frame_basis_ = _frame(allpos, self.plane)
+        ys = [(p - self.frame_origin_) @ self.frame_basis_ for p in pos]
+        yvel = [v @ self.frame_basis_ for v in vel]
+        plane = np.concatenate([y[:, :2] for y in ys])
+        self.offset_ = plane.mean(0)
+        self.scale_ = float(np.sqrt(((plane - self.offset_) ** 2).sum(-1).mean()))
+        npos = [(y[:, :2] - self.offset_) / self.scale_ for y in ys]
+        nvel = [v[:, :2] / self.scale_ for v in yvel]
 
         speed = np.linalg.norm(np.concatenate(nvel), axis=-1)
         targets = np.column_stack([np.concatenate(nvel), speed])
         t0 = time.perf_counter()
         self.gp_ = GPVelocityField(max_points=self.gp_max_points, random_state=self.random_state).fit(
             np.concatenate(npos), targets, center_y=[False, False, True])
+        self.tracker_ = None
+        if dim > 2:  # eq. 16: the tracked coordinates as a function of the periodic pair
+            self.tracker_ = GPVelocityField(max_points=self.track_max_points, random_state=self.random_state).fit(
+                np.concatenate(npos), np.concatenate([y[:, 2:] for y in ys]), center_y=[True] * (dim - 2))
         timings = {"original_system_s": time.perf_counter() - t0, "energy_s": [], "validation_s": []}
         self.speed_gain_ = 1.0
-        self.max_speed_ = float(self.speed_factor * speed.max() * self.scale_)
+        self.max_speed_ = float(self.speed_factor * np.linalg.norm(np.concatenate(vel), axis=-1).max())
         self.level_ = float(self.level)
-        self.n_features_in_ = 2
         self.demonstrations_ = pos
         self.dt_ = float(np.median([d.dt for d in demos]))
 
@@ -227,6 +301,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.training_["attempt_scores"] = scores
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
+        self._warn_if_unsafe()
         if self.n_init > 1 and not terms.get("passed", False):
             warnings.warn(
                 f"none of {len(scores)} trainings of V passed the rollout check (settled loop mean "
@@ -234,6 +309,36 @@ class PeriodicDS(BaseEstimator, nn.Module):
                 f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
                 "kept the closest. More epochs or n_init may help.", RuntimeWarning, stacklevel=2)
         return self
+
+    def _warn_if_unsafe(self):
+        """Run :func:`periodic_ds.verify.quick_check` (grid checks, no rollouts) and warn on failure."""
+        from .verify import quick_check
+
+        rep = quick_check(self)
+        self.training_["quick_check"] = rep.summary()
+        if not rep.passed:
+            warnings.warn("the learned model fails the quick verify checks: "
+                          + "; ".join(f"{c.name}: {c.message}" for c in rep.checks if not c.passed)
+                          + " (periodic_ds.verify.verify(model) gives the full report)", RuntimeWarning,
+                          stacklevel=3)
+
+    def _auto_tune(self, demos):
+        """``auto=True``: tune γ, μ1, d, the width and the initial centre, then *set* them.
+
+        The search (:func:`periodic_ds.tuning.tune`, Optuna, in memory) fits
+        on all but a held-out part of the demonstration and scores the
+        held-out part; the chosen values replace this estimator's
+        hyperparameters (``level`` is fixed to 1, so ``rate`` is ``d/c``) and
+        the search is summarised in ``tuning_``.
+        """
+        from .tuning import SEARCH_SPACE, tune
+
+        skip = set(SEARCH_SPACE) | {"auto", "auto_trials", "epochs", "verbose", "level"}
+        fixed = {k: v for k, v in self.get_params().items() if k not in skip}
+        res = tune(demos, n_trials=int(self.auto_trials), storage="memory", random_state=self.random_state,
+                   epochs=max(100, int(self.epochs) // 2), base_params={**fixed, "n_init": 1})
+        self.set_params(level=1.0, **{k: res.best_params[k] for k in SEARCH_SPACE})
+        self.tuning_ = {k: v for k, v in res.to_dict().items() if k != "trials"}
 
     def _set_energy(self, energy, data):
         """Install a trained energy (as float64) and the quantities derived from it."""
@@ -244,7 +349,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
         _, g = energy.energy_and_gradient(data.x.double())
         t = tangent_directions(g, 1.0)
         self.orientation_ = 1.0 if float((t * data.xdot.double()).sum()) >= 0 else -1.0
-        self.center_ = energy.center.detach().cpu().numpy().astype(float) * self.scale_ + self.offset_
+        self.center_ = self.from_plane(energy.center.detach().cpu().numpy().astype(float) * self.scale_
+                                       + self.offset_)
 
     def _rollout_check(self, t_max=None, dt=None):
         """Validation of a candidate energy by rollouts (used to choose among restarts).
@@ -252,7 +358,10 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Rolls out from the demonstration's first point, 8 points on the border
         of a box 1.5x the demonstration's extent and a 3x3 grid inside it, for
         ``max(10 s, 3.5 periods)``, and
-        checks the last 1.5 periods against the demonstration: mean distance below
+        checks the last 1.5 periods against the demonstration (for more than two
+        dimensions, their projections onto the periodic plane: the energy decides
+        only those, and a tracked coordinate that varies from loop to loop
+        would hide the choice): mean distance below
         1.5% and worst below 5% of the bounding-box diagonal, the
         demonstration covered within 5%, no stall (windowed speed above 30% of
         the demonstrated median).  ``score`` adds the relative excesses.
@@ -263,7 +372,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         t_max = max(10.0, 3.5 * period) if t_max is None else t_max
         dt = min(0.05, period / 100) if dt is None else dt
         summary, *_ = reproduce(self, t_max=t_max, dt=dt, n_starts=8, n_grid=3,
-                                settle_fraction=min(0.5, 1.5 * period / t_max))
+                                settle_fraction=min(0.5, 1.5 * period / t_max), in_plane=True)
         w = summary["worst_over_starts"]
         mean, worst, cover, speed = w["mean"], w["worst"], w["coverage_worst"], w["min_speed"]
         excess = (max(0, mean / 0.015 - 1) + max(0, worst / 0.05 - 1) + max(0, cover / 0.05 - 1)
@@ -283,7 +392,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         if n is not None:
             return n * self.dt_, True
         seg = np.linalg.norm(np.diff(first, axis=0), axis=-1)
-        return seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(first), 1.0), False
+        return seg.sum() / max(np.median(seg) / self.dt_, 1e-12) / max(_turns(self.to_plane(first)), 1.0), False
 
     def _calibrate_rhythm(self, max_gain=2.0):
         """Speed gain that gives the settled loop the demonstrated period.
@@ -320,8 +429,14 @@ class PeriodicDS(BaseEstimator, nn.Module):
         for name in ("mu1", "mu2", "mu3", "band"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        if int(self.epochs) < 1 or int(self.n_init) < 1 or int(self.width) < 1:
-            raise ValueError("epochs, n_init and width must be positive integers")
+        if int(self.epochs) < 1 or int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
+            raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
+        if not float(self.track_gain) > 0:
+            raise ValueError(f"track_gain must be positive, got {self.track_gain!r}")
+        if not (isinstance(self.plane, str) and self.plane == "pca"):
+            pair = np.asarray(self.plane)
+            if isinstance(self.plane, str) or pair.shape != (2,) or pair.dtype.kind not in "iu" or pair[0] == pair[1]:
+                raise ValueError(f"plane must be 'pca' or two distinct coordinate indices, got {self.plane!r}")
 
     def _initial_center(self, npos):
         ci = self.center_init
@@ -334,42 +449,89 @@ class PeriodicDS(BaseEstimator, nn.Module):
                 return _inner_point(npos)
             raise ValueError(f"center_init must be 'inner', 'centroid', 'mean' or a point, got {ci!r}")
         c = np.asarray(ci, float).reshape(-1)
-        if c.shape != (2,) or not np.all(np.isfinite(c)):
-            raise ValueError(f"center_init must be a finite point of shape (2,), got {ci!r}")
-        return (c - self.offset_) / self.scale_
+        d = self.n_features_in_
+        if c.shape != (d,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"center_init must be a finite point of shape ({d},), got {ci!r}")
+        return (self.to_plane(c) - self.offset_) / self.scale_
 
     # --------------------------------------------------------- evaluation
     def _require_fitted(self):
         if not hasattr(self, "energy_"):
             raise NotFittedError("this PeriodicDS is not fitted yet: call fit(demonstrations) first")
 
-    def _to_tensor(self, x, name="x"):
+    def _check_x(self, x, name="x") -> np.ndarray:
         self._require_fitted()
         arr = np.asarray(x, dtype=float)
-        if arr.ndim < 1 or arr.shape[-1] != 2:
-            raise ValueError(f"{name} must have shape (..., 2), got {arr.shape}")
+        d = self.n_features_in_
+        if arr.ndim < 1 or arr.shape[-1] != d:
+            raise ValueError(f"{name} must have shape (..., {d}), got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} contains NaN or infinite values")
-        return torch.as_tensor((arr - self.offset_) / self.scale_, dtype=torch.float64)
+        return arr
+
+    def _frame_coords(self, x: np.ndarray) -> np.ndarray:
+        """``y = (x − frame_origin_) @ frame_basis_`` (the identity for planar models)."""
+        if self.n_features_in_ == 2:  # planar data is never rotated
+            return x
+        with np.errstate(over="ignore", invalid="ignore"):
+            return (x - self.frame_origin_) @ self.frame_basis_
+
+    def _to_tensor(self, x, name="x"):
+        """Normalised periodic pair ``p_n`` of ``x (..., D)`` as a float64 tensor ``(..., 2)``."""
+        y = self._frame_coords(self._check_x(x, name))
+        return torch.as_tensor((y[..., :2] - self.offset_) / self.scale_, dtype=torch.float64)
+
+    def to_plane(self, x) -> np.ndarray:
+        """The periodic pair ``p`` of states ``x``, ``(..., D) -> (..., 2)`` (user units, frame axes)."""
+        y = self._frame_coords(self._check_x(x))
+        return np.array(y[..., :2], dtype=float)
+
+    def from_plane(self, p, offset=0.0) -> np.ndarray:
+        """States on the tracked surface above plane points, ``(..., 2) -> (..., D)``.
+
+        ``z = f(p) + offset`` (eq. 16's target plus an optional offset, user
+        units, broadcast against ``(..., D − 2)``); the identity for planar
+        models.
+        """
+        self._require_fitted()
+        p = np.asarray(p, float)
+        if p.ndim < 1 or p.shape[-1] != 2:
+            raise ValueError(f"p must have shape (..., 2), got {p.shape}")
+        if self.n_features_in_ == 2:
+            return p.copy()
+        z = self.tracker_.predict((p - self.offset_) / self.scale_) + np.asarray(offset, float)
+        return self._frame_coords_inverse(np.concatenate([p, z], axis=-1))
+
+    def _frame_coords_inverse(self, y):
+        return y @ self.frame_basis_.T + self.frame_origin_
 
     def energy(self, x) -> np.ndarray:
-        """Energy ``V(x)``, ``(..., 2) -> (...)`` (dimensionless)."""
+        """Energy ``V(x)``, ``(..., D) -> (...)`` (dimensionless; a function of ``p`` only)."""
         with torch.no_grad():
-            return self.energy_(self._to_tensor(x)).numpy().astype(float)
+            v = self.energy_(self._to_tensor(x)).numpy().astype(float)
+        return np.where(np.isnan(v), np.inf, v)  # the input is finite: NaN here is an overflow
 
     def energy_gradient(self, x) -> np.ndarray:
-        """``∇V(x)`` in user units (1/length), ``(..., 2) -> (..., 2)``."""
+        """``∇V(x)`` in user units (1/length), ``(..., D) -> (..., D)``."""
         _, g = self.energy_.energy_and_gradient(self._to_tensor(x))
-        return g.numpy().astype(float) / self.scale_
+        return self._embed_plane(g.numpy().astype(float) / self.scale_)
+
+    def _embed_plane(self, v2):
+        """A planar vector ``(..., 2)`` (frame axes) as a state-space vector ``(..., D)``."""
+        return v2 @ self.frame_basis_[:, :2].T
 
     def nominal_velocity(self, x) -> np.ndarray:
-        """The original system ``o(x)`` (GP mean) in user units, ``(..., 2) -> (..., 2)``."""
-        self._require_fitted()
-        xn = (np.asarray(x, float) - self.offset_) / self.scale_
-        return self.gp_.predict(xn)[..., :2] * self.scale_
+        """The original system ``o(x)`` (GP mean) in user units, ``(..., D) -> (..., D)``.
+
+        For more than two dimensions, the periodic pair's ``o(p)`` with zero
+        tracked components (the tracked coordinates have no original system;
+        eq. 16 is their whole dynamics).
+        """
+        xn = self._to_tensor(x).numpy()
+        return self._embed_plane(self.gp_.predict(xn)[..., :2] * self.scale_)
 
     def _field(self, xn: torch.Tensor, create_graph: bool = False):
-        """Corrected velocity in normalised units and the feasibility mask."""
+        """Corrected planar velocity in normalised units and the feasibility mask."""
         v, g = self.energy_.energy_and_gradient(xn, create_graph=create_graph)
         pred = self.gp_.predict_torch(xn)
         o = pred[..., :2]
@@ -380,45 +542,75 @@ class PeriodicDS(BaseEstimator, nn.Module):
             o = tangential_floor(o, tan, self.speed_gain_ * speed, exact=self.tangential == "speed")
         b = -(self.rate / self.level_) * v + self.rate
         w, feasible = project_velocity(o, g, b, vmax)
-        # Far beyond the data V may overflow; head back towards the centre.
-        xbar = xn - self.energy_.center
-        r = xbar.norm(dim=-1, keepdim=True)
-        far = (r > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
-        home = -vmax * xbar / torch.where(r > 0, r, torch.ones_like(r))
-        w = torch.where(far, torch.nan_to_num(home, nan=0.0), w)
+        # Far beyond the data V may overflow; head back towards the centre.  The
+        # direction is taken from x̄ / max|x̄ᵢ| so that it survives ‖x̄‖² overflowing.
+        xbar = torch.clamp(torch.nan_to_num(xn - self.energy_.center), -1e300, 1e300)
+        amax = xbar.abs().amax(dim=-1, keepdim=True)
+        unit = xbar / torch.where(amax > 0, amax, torch.ones_like(amax))
+        un = unit.norm(dim=-1, keepdim=True)
+        far = (amax * un > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
+        home = -vmax * unit / torch.where(un > 0, un, torch.ones_like(un))
+        w = torch.where(far, home, w)
         return w, feasible & ~far[..., 0]
 
-    def velocity(self, x) -> np.ndarray:
-        """Corrected velocity ``o(x) + u(x)`` in user units, ``(..., 2) -> (..., 2)``.
+    def _full_field(self, y: torch.Tensor, create_graph: bool = False):
+        """Velocity in frame coordinates ``(..., D)`` (user units) from ``y (..., D)``: eq. 16 on top of the plane."""
+        off = torch.as_tensor(self.offset_, dtype=y.dtype)
+        xn = (y[..., :2] - off) / self.scale_
+        w, ok = self._field(xn, create_graph=create_graph)
+        pdot = w * self.scale_
+        if self.tracker_ is None:
+            return pdot, ok
+        f, jac = _gp_mean_and_jacobian_torch(self.tracker_, xn)
+        zdot = -self.track_gain * (y[..., 2:] - f) + (jac @ w[..., None])[..., 0]
+        zdot = torch.clamp(torch.nan_to_num(zdot), -1e150, 1e150)  # any overflow is scaled away below
+        v = torch.cat([pdot, zdot], dim=-1)
+        n = v.norm(dim=-1, keepdim=True)
+        v = v * torch.clamp(self.max_speed_ / torch.where(n > 0, n, torch.ones_like(n)), max=1.0)
+        return v, ok
 
+    def _velocity_frame(self, x, name="x"):
+        y = self._frame_coords(self._check_x(x, name))
+        if self.n_features_in_ == 2:
+            xn = torch.as_tensor((y - self.offset_) / self.scale_, dtype=torch.float64)
+            w, ok = self._field(xn)
+            return w.detach().numpy().astype(float) * self.scale_, ok.numpy()
+        v, ok = self._full_field(torch.as_tensor(y, dtype=torch.float64))
+        return v.detach().numpy().astype(float), ok.numpy()
+
+    def velocity(self, x) -> np.ndarray:
+        """Corrected velocity ``o(x) + u(x)`` in user units, ``(..., D) -> (..., D)``.
+
+        With more than two dimensions, eq. 16 drives the tracked coordinates.
         Finite and within ``max_speed_`` for every finite ``x``; NaN or
         infinite input raises ``ValueError``.
         """
-        w, _ = self._field(self._to_tensor(x))
-        return w.detach().numpy().astype(float) * self.scale_
+        v, _ = self._velocity_frame(x)
+        return v if self.n_features_in_ == 2 else v @ self.frame_basis_.T
 
     def feasible(self, x) -> np.ndarray:
-        """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., 2) -> (...)``."""
+        """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., D) -> (...)``."""
         _, ok = self._field(self._to_tensor(x))
         return ok.numpy()
 
     def forward(self, t, x: torch.Tensor) -> torch.Tensor:
-        """Vector field for torch ODE solvers: ``(t, x (..., 2)) -> ẋ (..., 2)`` in user units.
+        """Vector field for torch ODE solvers: ``(t, x (..., D)) -> ẋ (..., D)`` in user units.
 
         Differentiable in ``x`` when ``x.requires_grad``.
         """
         self._require_fitted()
         x64 = x.to(torch.float64)
-        off = torch.as_tensor(self.offset_, dtype=torch.float64)
-        w, _ = self._field((x64 - off) / self.scale_, create_graph=x.requires_grad)
-        return (w * self.scale_).to(x.dtype)
+        basis = torch.as_tensor(self.frame_basis_, dtype=torch.float64)
+        y = (x64 - torch.as_tensor(self.frame_origin_, dtype=torch.float64)) @ basis
+        v, _ = self._full_field(y, create_graph=x.requires_grad)
+        return (v @ basis.T).to(x.dtype)
 
     def rollout(self, x0, t_max=30.0, dt=0.02, method="rk4") -> np.ndarray:
         """Integrate the system from one or many start points at once.
 
         Parameters
         ----------
-        x0 : array-like of shape (m, 2) or (2,)
+        x0 : array-like of shape (m, D) or (D,)
         t_max : float
             Duration (s).
         dt : float
@@ -427,13 +619,13 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
         Returns
         -------
-        ndarray of shape (m, n_steps + 1, 2), or (n_steps + 1, 2) for a single
-        start of shape (2,); ``n_steps = round(t_max / dt)``.
+        ndarray of shape (m, n_steps + 1, D), or (n_steps + 1, D) for a single
+        start of shape (D,); ``n_steps = round(t_max / dt)``.
         """
         x0 = np.asarray(x0, float)
         single = x0.ndim == 1
         xs = np.atleast_2d(x0)
-        self._to_tensor(xs, "x0")
+        self._check_x(xs, "x0")
         if not (dt > 0 and t_max > 0 and np.isfinite(dt) and np.isfinite(t_max)):
             raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
         n_steps = int(round(t_max / dt))
@@ -454,13 +646,18 @@ class PeriodicDS(BaseEstimator, nn.Module):
         arrays = {f"energy.{k}": v.detach().cpu().numpy() for k, v in self.energy_.state_dict().items()}
         arrays.update({f"gp.{k}": np.asarray(v, float) for k, v in self.gp_.get_state().items()})
         arrays["offset"] = np.asarray(self.offset_, float)
+        arrays["frame.origin"] = np.asarray(self.frame_origin_, float)
+        arrays["frame.basis"] = np.asarray(self.frame_basis_, float)
+        if self.tracker_ is not None:
+            arrays.update({f"track.{k}": np.asarray(v, float) for k, v in self.tracker_.get_state().items()})
         arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(self.demonstrations_)})
         params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.get_params().items()}
         header = {
             "library_version": __version__, "class": type(self).__name__, "params": params,
             "fitted": {"scale": self.scale_, "orientation": self.orientation_, "max_speed": self.max_speed_,
                        "speed_gain": self.speed_gain_,
-                       "level": self.level_, "dt": self.dt_, "n_demonstrations": len(self.demonstrations_)},
+                       "level": self.level_, "dt": self.dt_, "n_demonstrations": len(self.demonstrations_),
+                       "n_features": int(self.n_features_in_)},
             "training": self.training_,
         }
         return save_arrays(path, arrays, header)
@@ -500,6 +697,20 @@ class PeriodicDS(BaseEstimator, nn.Module):
                 {k[len("gp."):]: v for k, v in arrays.items() if k.startswith("gp.")},
                 max_points=model.gp_max_points)
             model.offset_ = np.asarray(arrays["offset"], float)
+            dim = int(fitted.get("n_features", 2))  # absent in planar files before 3-D support
+            model.n_features_in_ = dim
+            model.frame_origin_ = np.asarray(arrays.get("frame.origin", np.zeros(dim)), float)
+            model.frame_basis_ = np.asarray(arrays.get("frame.basis", np.eye(dim)), float)
+            track = {k[len("track."):]: v for k, v in arrays.items() if k.startswith("track.")}
+            model.tracker_ = (GPVelocityField.from_state(track, max_points=model.track_max_points)
+                              if dim > 2 else None)
+            if model.frame_origin_.shape != (dim,) or model.frame_basis_.shape != (dim, dim) or dim < 2:
+                raise ValueError(f"frame arrays do not match {dim} dimensions")
+            if not np.allclose(model.frame_basis_.T @ model.frame_basis_, np.eye(dim), atol=1e-9):
+                raise ValueError("frame basis is not orthonormal")
+            if dim > 2 and model.tracker_.alpha_.shape[1] != dim - 2:
+                raise ValueError(f"tracker has {model.tracker_.alpha_.shape[1]} outputs for {dim - 2} tracked "
+                                 "coordinates")
             model.scale_ = float(fitted["scale"])
             model.orientation_ = float(fitted["orientation"])
             model.speed_gain_ = float(fitted.get("speed_gain", 1.0))  # absent before 0.1.0 final
@@ -508,8 +719,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
             model.dt_ = float(fitted["dt"])
             model.demonstrations_ = [arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))]
             model.training_ = dict(header.get("training", {}))
-            model.center_ = energy.center.numpy().astype(float) * model.scale_ + model.offset_
-            model.n_features_in_ = 2
+            model.center_ = model.from_plane(energy.center.numpy().astype(float) * model.scale_ + model.offset_)
+            if any(np.shape(d)[-1:] != (dim,) for d in model.demonstrations_):
+                raise ValueError(f"stored demonstrations are not {dim}-D")
         except ModelFileError:
             raise
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
@@ -565,3 +777,44 @@ def _turns(curve):
     """Number of times a closed curve winds around its area centroid."""
     c = area_centroid(curve)
     return abs(float(winding_number(c[None], curve)[0]))
+
+
+def _frame(positions, plane):
+    """Origin ``(D,)`` and orthonormal basis ``(D, D)`` whose first two columns span the periodic plane.
+
+    Planar data keeps the identity.  ``plane="pca"``: principal axes of the
+    positions by decreasing spread, the first axis' largest component made
+    positive and the basis right-handed.  A pair of indices: those axes,
+    then the others in order (the basis is a permutation; it need not be
+    right-handed).
+    """
+    dim = positions.shape[1]
+    if dim == 2:
+        return np.zeros(2), np.eye(2)
+    if isinstance(plane, str):
+        origin = positions.mean(0)
+        _, _, vt = np.linalg.svd(positions - origin, full_matrices=True)
+        basis = vt.T.copy()
+        for k in range(dim):  # a deterministic sign per axis
+            if basis[np.argmax(np.abs(basis[:, k])), k] < 0:
+                basis[:, k] *= -1
+        if np.linalg.det(basis) < 0:
+            basis[:, -1] *= -1
+        return origin, basis
+    pair = [int(i) for i in plane]
+    if not all(0 <= i < dim for i in pair):
+        raise ValueError(f"plane indices {pair} out of range for {dim}-D data")
+    order = pair + [i for i in range(dim) if i not in pair]
+    return np.zeros(dim), np.eye(dim)[:, order]
+
+
+def _gp_mean_and_jacobian_torch(gp, x):
+    """Posterior mean ``(..., k)`` and input Jacobian ``(..., k, d)`` of a fitted GPVelocityField, in torch."""
+    X = torch.as_tensor(gp.X_, dtype=x.dtype)
+    a = torch.as_tensor(gp.alpha_, dtype=x.dtype)
+    diff = X - x[..., None, :]
+    kx = gp.amplitude_**2 * torch.exp(-0.5 * (diff**2).sum(-1) / gp.length_scale_**2)
+    mean = kx @ a + torch.as_tensor(gp.y_mean_, dtype=x.dtype)
+    jac = torch.einsum("...m,mj,...md->...jd", kx, a, diff) / gp.length_scale_**2
+    return mean, jac
+

@@ -18,6 +18,7 @@ __all__ = [
     "plot_energy",
     "plot_vector_field",
     "plot_energy_along",
+    "in_plane",
 ]
 
 
@@ -41,6 +42,17 @@ def _mesh(bounds, n):
     return np.meshgrid(xs, ys)
 
 
+def in_plane(model, points):
+    """Points ``(..., D)`` in the model's periodic plane ``(..., 2)`` (unchanged for planar models)."""
+    points = np.asarray(points, float)
+    return model.to_plane(points) if getattr(model, "n_features_in_", 2) > 2 else points
+
+
+def _plane_points(model, X, Y):
+    P = np.stack([X, Y], axis=-1)
+    return model.from_plane(P) if getattr(model, "n_features_in_", 2) > 2 else P
+
+
 def energy_grid(model, bounds=None, n=200):
     """``V`` on an ``n × n`` grid (one batched call).
 
@@ -49,28 +61,39 @@ def energy_grid(model, bounds=None, n=200):
     model : fitted PeriodicDS
     bounds : array-like (2, 2), optional
         Default: the demonstrations' box, enlarged by a quarter on each side.
+        For a model of more than two dimensions the grid lies in its periodic
+        plane (coordinates of ``model.to_plane``), lifted onto the tracked
+        surface (``model.from_plane``).
     n : int
 
     Returns
     -------
     X, Y, V : ndarrays of shape (n, n)
     """
-    bounds = grid_bounds(np.concatenate(model.demonstrations_)) if bounds is None else np.asarray(bounds)
+    pts = in_plane(model, np.concatenate(model.demonstrations_))
+    bounds = grid_bounds(pts) if bounds is None else np.asarray(bounds)
     X, Y = _mesh(bounds, n)
-    return X, Y, model.energy(np.stack([X, Y], axis=-1))
+    return X, Y, model.energy(_plane_points(model, X, Y))
 
 
 def velocity_grid(model, bounds=None, n=40):
     """Corrected velocity on an ``n × n`` grid (one batched call).
+
+    For a model of more than two dimensions, the grid is in its periodic
+    plane as in :func:`energy_grid` and ``U, W`` are the velocity's
+    components along the plane's axes.
 
     Returns
     -------
     X, Y, U, W : ndarrays of shape (n, n)
         Grid coordinates and the two velocity components.
     """
-    bounds = grid_bounds(np.concatenate(model.demonstrations_)) if bounds is None else np.asarray(bounds)
+    pts = in_plane(model, np.concatenate(model.demonstrations_))
+    bounds = grid_bounds(pts) if bounds is None else np.asarray(bounds)
     X, Y = _mesh(bounds, n)
-    v = model.velocity(np.stack([X, Y], axis=-1))
+    v = model.velocity(_plane_points(model, X, Y))
+    if getattr(model, "n_features_in_", 2) > 2:
+        v = v @ model.frame_basis_[:, :2]
     return X, Y, v[..., 0], v[..., 1]
 
 

@@ -37,8 +37,12 @@ from ._loaders import (
     load_file,
 )
 from ._synthetic import SYNTHETIC_KINDS, synthetic
+from ._checks import check_loop, loop_problems, self_intersections
 
 __all__ = [
+    "check_loop",
+    "loop_problems",
+    "self_intersections",
     "ENV_VAR",
     "MIN_POINTS",
     "SYNTHETIC_KINDS",

@@ -1,0 +1,469 @@
+"""Replaying a Cartesian velocity field on the simulated Panda at 1 kHz.
+
+Each physics step (``opt.timestep``, 1 ms):
+
+1. ``mj_step1`` computes the kinematics at the current joint state, then
+   ``mj_jacSite`` the 6 × 7 Jacobian ``J`` of the end-effector site;
+2. the commanded Cartesian velocity is ``v = f(x)`` at the measured site
+   position ``x`` (base frame, m/s), scaled down to ``‖v‖ ≤ max_speed``;
+3. orientation hold: ``ω = −k_rot · e`` with ``e`` the rotation vector of
+   ``R Rₒ⁻¹`` (``Rₒ`` the site orientation at the start);
+4. joint velocities by damped least squares with a null-space pull towards
+   ``q_home``: ``q̇ = q̇ₙ + Jᵀ (J Jᵀ + λ² I)⁻¹ ([v; ω] − J q̇ₙ)``,
+   ``q̇ₙ = k_null (q_home − q)``;
+5. ``q̇`` is scaled uniformly into the Panda's joint velocity limits, then each
+   joint is clipped so that it only approaches its position limit (less
+   ``limit_margin``) exponentially, at rate ``limit_gain``;
+6. ``q̇`` becomes the target of the joints' velocity servos and ``mj_step2``
+   integrates.
+
+A planar field (a fitted model with ``n_features_in_ == 2``, or
+``planar=True``) gives ``v_xy = f(x_xy)`` and the height is held by
+``v_z = −k_z (z − z_ref)``; ``z_ref`` defaults to the start height.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._panda import EE_SITE, JOINT_VELOCITY_LIMITS, Q_HOME, _require_mujoco, load_panda
+
+__all__ = ["DEFAULT_MAX_SPEED", "SimResult", "PandaVelocityController", "simulate", "as_velocity_function"]
+
+#: Speed bound used for a plain callable when ``max_speed`` is not given, m/s.
+DEFAULT_MAX_SPEED = 0.5
+
+
+@dataclass
+class SimResult:
+    """What one run of :func:`simulate` recorded (every ``record_every`` steps).
+
+    Attributes
+    ----------
+    t : ndarray of shape (n,)
+        Time, s.
+    ee_pos : ndarray of shape (n, 3)
+        Measured end-effector (flange) position, base frame, m.
+    ee_cmd_vel : ndarray of shape (n, 3)
+        Commanded Cartesian velocity after the speed bound, m/s.
+    ee_vel : ndarray of shape (n, 3)
+        Measured end-effector velocity ``J_p q̇``, m/s.
+    q, qdot : ndarray of shape (n, 7)
+        Joint positions (rad) and velocities (rad/s).
+    V : ndarray of shape (n,)
+        Energy of the model along the measured path (NaN for a plain callable).
+    max_cmd_speed : float
+        Largest commanded speed ``‖v‖`` over every step, m/s.
+    speed_bound : float
+        The bound ``max_speed`` that was enforced, m/s.
+    joint_limit_violation : bool
+        Whether any joint left its position range at any step.
+    worst_joint_margin : float
+        Smallest distance of any joint to its position limit over every step,
+        rad (negative: a violation).
+    level : float
+        The model's level ``c`` (NaN for a plain callable).
+    planar : bool
+        Whether the field was planar (``v_z`` from the height hold).
+    z_ref : float
+        Height held by a planar field, m (NaN otherwise).
+    dt : float
+        Physics step, s.
+    n_steps : int
+        Physics steps simulated.
+    wall_time : float
+        Wall-clock seconds of the loop.
+    """
+
+    t: np.ndarray
+    ee_pos: np.ndarray
+    ee_cmd_vel: np.ndarray
+    ee_vel: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    V: np.ndarray
+    max_cmd_speed: float
+    speed_bound: float
+    joint_limit_violation: bool
+    worst_joint_margin: float
+    level: float = float("nan")
+    planar: bool = False
+    z_ref: float = float("nan")
+    dt: float = 0.001
+    n_steps: int = 0
+    wall_time: float = float("nan")
+
+    def tracking_error(self) -> np.ndarray:
+        """Velocity tracking error ``‖ee_vel − ee_cmd_vel‖``, m/s, shape (n,)."""
+        return np.linalg.norm(self.ee_vel - self.ee_cmd_vel, axis=1)
+
+    def summary(self, demonstration=None) -> dict:
+        """Scalar measures of the run; the path ones over its last half.
+
+        Parameters
+        ----------
+        demonstration : array-like of shape (m, 3) or (m, 2), optional
+            Positions in metres, base frame.  With 3 columns the distance of
+            the path to the demonstration polyline is measured in 3-D; with 2
+            columns in x-y, and the height deviation ``|z − z_ref|`` is
+            reported separately.
+
+        Returns
+        -------
+        dict of str to float, int, bool or None
+            NaN values are given as ``None`` (JSON ``null``).
+        """
+        late = self.t >= 0.5 * self.t[-1]
+        err = self.tracking_error()[late]
+        cmd = np.linalg.norm(self.ee_cmd_vel[late], axis=1)
+        out = {
+            "seconds": float(self.n_steps * self.dt),
+            "dt": float(self.dt),
+            "n_steps": int(self.n_steps),
+            "wall_time_s": float(self.wall_time),
+            "real_time_factor": float(self.n_steps * self.dt / self.wall_time) if self.wall_time > 0 else None,
+            "speed_bound": float(self.speed_bound),
+            "max_cmd_speed": float(self.max_cmd_speed),
+            "speed_bound_respected": bool(self.max_cmd_speed <= self.speed_bound * (1 + 1e-9)),
+            "joint_limit_violation": bool(self.joint_limit_violation),
+            "worst_joint_margin_rad": float(self.worst_joint_margin),
+            "planar": bool(self.planar),
+            "z_ref": float(self.z_ref),
+            "level": float(self.level),
+            "tracking_error_mean": float(err.mean()),
+            "tracking_error_max": float(err.max()),
+            "tracking_error_relative": float(err.mean() / cmd.mean()) if cmd.mean() > 0 else None,
+            "mean_cmd_speed": float(cmd.mean()),
+            "max_joint_speed_ratio": float((np.abs(self.qdot) / JOINT_VELOCITY_LIMITS).max()),
+        }
+        if np.isfinite(self.level) and np.all(np.isfinite(self.V[late])):
+            dev = np.abs(self.V[late] - self.level) / abs(self.level)
+            out["V_rel_dev_mean"] = float(dev.mean())
+            out["V_rel_dev_max"] = float(dev.max())
+        if self.planar:
+            dz = np.abs(self.ee_pos[late, 2] - self.z_ref)
+            out["z_deviation_mean"] = float(dz.mean())
+            out["z_deviation_max"] = float(dz.max())
+        if demonstration is not None:
+            from ..geometry import point_to_curve_distance
+
+            demo = np.asarray(demonstration, float)
+            if demo.ndim != 2 or demo.shape[1] not in (2, 3) or len(demo) < 2:
+                raise ValueError(f"demonstration must have shape (m, 2) or (m, 3) with m >= 2, got {demo.shape}")
+            k = demo.shape[1]
+            dist = point_to_curve_distance(self.ee_pos[late, :k], demo)
+            out["path_to_demo_space"] = "xy" if k == 2 else "xyz"
+            out["path_to_demo_mean"] = float(dist.mean())
+            out["path_to_demo_max"] = float(dist.max())
+        return {key: (None if isinstance(v, float) and not np.isfinite(v) else v) for key, v in out.items()}
+
+
+def is_model(field) -> bool:
+    """Whether ``field`` looks like a fitted model (``velocity`` and ``n_features_in_``)."""
+    return hasattr(field, "velocity") and hasattr(field, "n_features_in_")
+
+
+def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
+    """Turn a model or callable into ``x (3,) -> v (3,)``.
+
+    Parameters
+    ----------
+    field : callable or fitted model
+        A callable ``(3,) -> (3,)`` (or ``(2,) -> (2,)`` with ``planar=True``),
+        or a model exposing ``velocity(x)`` and ``n_features_in_``.
+    planar : bool, optional
+        Default: ``n_features_in_ == 2`` for a model, False for a callable.
+    z_ref, k_z : float
+        Height (m) and gain (1/s) of ``v_z = −k_z (z − z_ref)`` for a planar field.
+
+    Returns
+    -------
+    fn : callable
+        ``x (3,) -> v (3,)`` (a fresh array each call).
+    planar : bool
+    """
+    if is_model(field):
+        dim = int(field.n_features_in_)
+        if dim not in (2, 3):
+            raise ValueError(f"the model must have 2 or 3 features, has {dim}")
+        base = field.velocity
+        planar = dim == 2 if planar is None else bool(planar)
+        if planar and dim != 2:
+            raise ValueError("planar=True needs a model with n_features_in_ == 2")
+    elif hasattr(field, "velocity") and hasattr(field, "energy"):
+        raise ValueError(f"this {type(field).__name__} has no n_features_in_: fit it first")
+    elif callable(field):
+        base = field
+        planar = bool(planar)
+    else:
+        raise TypeError(f"field must be callable or a fitted model with velocity(), got {type(field).__name__}")
+    k = 2 if planar else 3
+
+    if planar:
+        def fn(x):
+            vxy = np.asarray(base(x[:2]), dtype=float)
+            if vxy.shape != (2,):
+                raise ValueError(f"the planar velocity field must return shape (2,), got {vxy.shape}")
+            out = np.empty(3)
+            out[:2] = vxy
+            out[2] = -k_z * (x[2] - z_ref)
+            return out
+    else:
+        def fn(x):
+            v = np.asarray(base(x), dtype=float)
+            if v.shape != (3,):
+                raise ValueError(f"the velocity field must return shape (3,), got {v.shape}")
+            return v
+
+    fn.dim = k
+    return fn, planar
+
+
+class PandaVelocityController:
+    """Cartesian velocity control of the simulated Panda (see the module docstring).
+
+    Parameters
+    ----------
+    mj_model : mujoco.MjModel, optional
+        From :func:`periodic_ds.sim.load_panda` (loaded with defaults if None).
+    q_home : array-like of shape (7,)
+        Null-space rest posture, rad.
+    k_rot : float
+        Orientation-hold gain, 1/s.
+    k_null : float
+        Null-space gain towards ``q_home``, 1/s.
+    dls_damping : float
+        ``λ`` of the damped least squares.
+    limit_margin : float
+        Joints stop this far (rad) inside their position limits.
+    limit_gain : float
+        Rate (1/s) at which a joint may approach ``limit − limit_margin``.
+    """
+
+    def __init__(self, mj_model=None, *, q_home=Q_HOME, k_rot=5.0, k_null=1.0, dls_damping=1e-2,
+                 limit_margin=0.05, limit_gain=10.0):
+        mujoco = _require_mujoco()
+        self._mj = mujoco
+        self.model = load_panda() if mj_model is None else mj_model
+        if self.model.nv != 7 or self.model.nu != 7:
+            raise ValueError(f"expected a 7-dof arm with 7 actuators, got nv={self.model.nv}, nu={self.model.nu}")
+        self.data = mujoco.MjData(self.model)
+        self.site_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, EE_SITE)
+        if self.site_id < 0:
+            raise ValueError(f"the model has no site {EE_SITE!r}")
+        self.q_home = np.asarray(q_home, float).reshape(7)
+        self.k_rot, self.k_null = float(k_rot), float(k_null)
+        self.dls_damping = float(dls_damping)
+        self.limit_margin, self.limit_gain = float(limit_margin), float(limit_gain)
+        self.q_lo = self.model.jnt_range[:, 0].copy()
+        self.q_hi = self.model.jnt_range[:, 1].copy()
+        self.qdot_max = JOINT_VELOCITY_LIMITS.copy()
+        self.dt = float(self.model.opt.timestep)
+        self._quat0_inv = np.array([1.0, 0.0, 0.0, 0.0])
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q0=None):
+        """Put the arm at rest at ``q0`` (default ``q_home``) and take the orientation reference there.
+
+        Parameters
+        ----------
+        q0 : array-like of shape (7,), optional
+
+        Returns
+        -------
+        ndarray of shape (3,)
+            The end-effector position at ``q0``, m.
+        """
+        mj = self._mj
+        q0 = self.q_home if q0 is None else np.asarray(q0, float)
+        if q0.shape != (7,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"q0 must be 7 finite joint angles, got {q0!r}")
+        if np.any(q0 < self.q_lo) or np.any(q0 > self.q_hi):
+            raise ValueError(f"q0 is outside the joint limits: {q0} not in [{self.q_lo}, {self.q_hi}]")
+        mj.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = q0
+        self.data.ctrl[:] = 0.0
+        mj.mj_forward(self.model, self.data)
+        quat = np.empty(4)
+        mj.mju_mat2Quat(quat, self.data.site_xmat[self.site_id])
+        mj.mju_negQuat(self._quat0_inv, quat)
+        return self.data.site_xpos[self.site_id].copy()
+
+    @property
+    def ee_position(self) -> np.ndarray:
+        """Current end-effector position (as of the last kinematics pass), m, shape (3,)."""
+        return self.data.site_xpos[self.site_id].copy()
+
+    # -------------------------------------------------------------------- run
+    def run(self, fn, n_steps, *, max_speed, record_every=1, field_every=1):
+        """Step the simulation ``n_steps`` times from the current state.
+
+        Parameters
+        ----------
+        fn : callable
+            ``x (3,) -> v (3,)`` in m/s, base frame.
+        n_steps : int
+        max_speed : float
+            Bound on ``‖v‖``, m/s.
+        record_every : int
+            Record one sample every this many steps.
+        field_every : int
+            Evaluate ``fn`` every this many steps (zero-order hold in between);
+            the inverse kinematics still runs every step.
+
+        Returns
+        -------
+        dict of str to ndarray or float
+            The arrays and scalars of :class:`SimResult` (without ``V``).
+        """
+        mj, m, d = self._mj, self.model, self.data
+        n_steps, record_every, field_every = int(n_steps), int(record_every), int(field_every)
+        if n_steps < 1 or record_every < 1 or field_every < 1:
+            raise ValueError("n_steps, record_every and field_every must be positive integers")
+        if not max_speed > 0:
+            raise ValueError(f"max_speed must be positive, got {max_speed}")
+        n_rec = (n_steps + record_every - 1) // record_every
+        rec_t = np.empty(n_rec)
+        rec_x, rec_v, rec_xd = np.empty((n_rec, 3)), np.empty((n_rec, 3)), np.empty((n_rec, 3))
+        rec_q, rec_qd = np.empty((n_rec, 7)), np.empty((n_rec, 7))
+
+        sid = self.site_id
+        xpos, xmat = d.site_xpos[sid], d.site_xmat[sid]
+        qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+        jac = np.zeros((6, m.nv))
+        jacp, jacr = jac[:3], jac[3:]
+        quat, qerr, rotvec = np.empty(4), np.empty(4), np.empty(3)
+        twist = np.empty(6)
+        lam2_eye = self.dls_damping ** 2 * np.eye(6)
+        qinv = self._quat0_inv
+        q_home, k_null, k_rot = self.q_home, self.k_null, self.k_rot
+        hi_lim, lo_lim = self.q_hi - self.limit_margin, self.q_lo + self.limit_margin
+        q_lo, q_hi, gain = self.q_lo, self.q_hi, self.limit_gain
+        inv_vmax = 1.0 / self.qdot_max
+        vmax, neg_vmax = self.qdot_max, -self.qdot_max
+        solve, clip, norm = np.linalg.solve, np.clip, np.linalg.norm
+        step1, step2, jac_site = mj.mj_step1, mj.mj_step2, mj.mj_jacSite
+        mat2quat, mulquat, quat2vel = mj.mju_mat2Quat, mj.mju_mulQuat, mj.mju_quat2Vel
+        t0_sim = d.time
+        v = np.zeros(3)
+        max_cmd, worst = 0.0, np.inf
+        r = 0
+        wall = time.perf_counter()
+        for k in range(n_steps):
+            step1(m, d)
+            jac_site(m, d, jacp, jacr, sid)
+            if k % field_every == 0:
+                v = fn(xpos.copy())
+                speed = norm(v)
+                if not np.isfinite(speed):
+                    raise ValueError(f"the velocity field returned {v} at x={xpos.tolist()} "
+                                     f"(t={d.time - t0_sim:.3f} s)")
+                if speed > max_speed:
+                    v = v * (max_speed / speed)
+                    speed = max_speed
+                if speed > max_cmd:
+                    max_cmd = speed
+            twist[:3] = v
+            mat2quat(quat, xmat)
+            mulquat(qerr, quat, qinv)
+            if qerr[0] < 0:
+                qerr *= -1.0
+            quat2vel(rotvec, qerr, 1.0)
+            twist[3:] = rotvec
+            twist[3:] *= -k_rot
+            qn = k_null * (q_home - qpos)
+            qd = qn + jac.T @ solve(jac @ jac.T + lam2_eye, twist - jac @ qn)
+            s = (abs(qd) * inv_vmax).max()
+            if s > 1.0:
+                qd /= s
+            qd = clip(qd, clip(gain * (lo_lim - qpos), neg_vmax, 0.0), clip(gain * (hi_lim - qpos), 0.0, vmax))
+            ctrl[:] = qd
+            margin = min((qpos - q_lo).min(), (q_hi - qpos).min())
+            if margin < worst:
+                worst = margin
+            if k % record_every == 0:
+                rec_t[r] = d.time - t0_sim
+                rec_x[r] = xpos
+                rec_v[r] = v
+                rec_xd[r] = jacp @ qvel
+                rec_q[r] = qpos
+                rec_qd[r] = qvel
+                r += 1
+            step2(m, d)
+        wall = time.perf_counter() - wall
+        margin = min((qpos - q_lo).min(), (q_hi - qpos).min())  # the final state too
+        worst = min(worst, margin)
+        return dict(t=rec_t, ee_pos=rec_x, ee_cmd_vel=rec_v, ee_vel=rec_xd, q=rec_q, qdot=rec_qd,
+                    max_cmd_speed=float(max_cmd), speed_bound=float(max_speed),
+                    joint_limit_violation=bool(worst < 0), worst_joint_margin=float(worst),
+                    dt=self.dt, n_steps=n_steps, wall_time=wall)
+
+
+def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, planar=None, z_ref=None,
+             k_z=5.0, field_every=1, controller=None, **controller_kw) -> SimResult:
+    """Replay a Cartesian velocity field on the simulated Panda.
+
+    Parameters
+    ----------
+    field : callable or fitted model
+        A callable ``x (3,) -> ẋ (3,)`` (m, m/s, robot base frame), or a
+        fitted model exposing ``velocity(x)``, ``energy(x)`` (batched
+        ``(..., d) -> (...)``), ``max_speed_``, ``n_features_in_`` (2 or 3) and
+        ``level_``.  A model with 2 features is planar: ``v_xy = f(x_xy)``,
+        ``v_z = −k_z (z − z_ref)``.
+    seconds : float
+        Simulated duration, s (``round(seconds / dt)`` physics steps).
+    max_speed : float, optional
+        Bound on the commanded speed ``‖v‖`` (3-D, after the height hold),
+        m/s; default the model's ``max_speed_``, or
+        :data:`DEFAULT_MAX_SPEED` for a callable.
+    q0 : array-like of shape (7,), optional
+        Start joint angles, rad (default ``Q_HOME``); the arm starts at rest.
+    record_every : int
+        Record one sample every this many physics steps.
+    planar : bool, optional
+        Force a callable to be treated as planar ``(2,) -> (2,)``.
+    z_ref : float, optional
+        Height held by a planar field, m (default: the start height).
+    k_z : float
+        Gain of the height hold, 1/s.
+    field_every : int
+        Evaluate the field every this many physics steps (held in between);
+        1 (default) evaluates it at 1 kHz.
+    controller : PandaVelocityController, optional
+        Reuse a controller (and its compiled model); else a new one is made.
+    **controller_kw
+        Passed to :class:`PandaVelocityController` (``k_rot``, ``k_null``,
+        ``dls_damping``, ``limit_margin``, ``limit_gain``, ``mj_model``).
+
+    Returns
+    -------
+    SimResult
+        With ``V`` the model's energy along the measured path (NaN for a
+        callable).
+    """
+    if not (np.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be positive, got {seconds}")
+    if controller is None:
+        controller = PandaVelocityController(**controller_kw)
+    elif controller_kw:
+        raise TypeError(f"give either controller or its parameters, not both: {sorted(controller_kw)}")
+    x0 = controller.reset(q0)
+    model = field if is_model(field) else None
+    z_hold = float(x0[2] if z_ref is None else z_ref)
+    fn, planar = as_velocity_function(field, planar=planar, z_ref=z_hold, k_z=k_z)
+    if max_speed is None:
+        max_speed = float(model.max_speed_) if model is not None else DEFAULT_MAX_SPEED
+    n_steps = max(1, int(round(seconds / controller.dt)))
+    out = controller.run(fn, n_steps, max_speed=float(max_speed), record_every=record_every,
+                         field_every=field_every)
+    if model is not None:
+        V = np.asarray(model.energy(out["ee_pos"][:, : fn.dim]), float).reshape(-1)
+        level = float(model.level_)
+    else:
+        V = np.full(len(out["t"]), np.nan)
+        level = float("nan")
+    return SimResult(V=V, level=level, planar=planar, z_ref=z_hold if planar else float("nan"), **out)

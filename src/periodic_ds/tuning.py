@@ -1,0 +1,559 @@
+"""Automatic hyperparameters for :class:`~periodic_ds.PeriodicDS` with Optuna.
+
+:func:`tune` searches
+
+==================  ==========================================  ============
+parameter           meaning                                     range
+==================  ==========================================  ============
+``gamma``           ``γ`` of eq. 5                              0.3 – 5, log
+``mu1``             weight of ``J_c + J_t``                     0.03 – 3, log
+``rate``            ``d`` of eq. 11; with ``level = 1`` this    0.5 – 10, log
+                    is the convergence rate ``d/c`` (1/s)
+``width``           hidden width of the four networks           6 … 20
+``center_init``     "inner", "centroid" or "mean"
+==================  ==========================================  ============
+
+and scores each trial on a *held-out* part of the demonstration
+(:func:`split_holdout`: a demonstration is several loops of one shape, so
+the model is fitted on all but its last loop and must reproduce that loop):
+
+``score = mean_rel + ¼ hausdorff_rel + penalty × (number of failed verify checks)``
+
+with ``mean_rel`` and ``hausdorff_rel`` the phase-free distances (mean
+curve distance and Hausdorff, see :func:`holdout_score`) between the
+settled rollout from the held-out loop's first point and that loop, over
+the bounding-box diagonal,
+and the checks those of a small :func:`~periodic_ds.verify.verify` run
+(``penalty = 0.05``: a failed check costs as much as 5 % of the diagonal of
+mean error).  Each trial reports intermediate values to Optuna's
+:class:`~optuna.pruners.MedianPruner`, which stops a trial worse than the
+median of earlier ones at the same step: step 0, the geometric validation
+score of the trained energy (``training_["score"]``: level error, grid
+points on the wrong side, inward gradients; free once trained); step 1,
+the held-out accuracy (one rollout); step 2, the final score with the
+verify penalties (grid and basin rollouts).  Pruning on a *short training*
+would cost a second fit per trial, and a fit's time is dominated by its
+fixed-cost rhythm calibration rollout, so the staged reports save more.
+
+The study lives in an Optuna storage, by default a local SQLite file, so
+several processes (or machines, with a server database URL) can work on one
+study: run ``python -m periodic_ds.tuning --data NAME --storage URL --study
+NAME`` (or ``periodic-ds tune``) in each.  Failed trials (bad data, a
+diverging fit) are recorded with their error and do not stop the study.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .datasets import Demonstration, DemonstrationError, MIN_POINTS, as_demonstrations, estimate_period
+from .geometry import point_to_curve_distance
+from .metrics import bounding_box_diagonal
+
+__all__ = [
+    "SEARCH_SPACE",
+    "DEFAULT_BASE",
+    "TuneResult",
+    "TuningError",
+    "tune",
+    "split_holdout",
+    "holdout_score",
+    "suggest_params",
+    "resolve_storage",
+    "load_demonstrations",
+    "main",
+]
+
+#: The searched hyperparameters: name -> (kind, choices or (low, high)).
+SEARCH_SPACE = {
+    "gamma": ("log", (0.3, 5.0)),
+    "mu1": ("log", (0.03, 3.0)),
+    "rate": ("log", (0.5, 10.0)),
+    "width": ("categorical", (6, 8, 10, 14, 20)),
+    "center_init": ("categorical", ("inner", "centroid", "mean")),
+}
+#: Fixed settings of every trial (overridden by ``base_params``): ``level`` is fixed at 1 so
+#: that ``rate`` is the convergence rate; one training per trial (``n_init=1``).
+DEFAULT_BASE = {"level": 1.0, "n_init": 1, "gp_max_points": 200}
+#: Exceptions that mark a trial as failed (recorded) instead of stopping the study.
+TRIAL_ERRORS = (DemonstrationError, ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError)
+DEFAULT_DB = "periodic_ds_tune.db"
+
+
+def _optuna():
+    """Import Optuna, or explain how to install it."""
+    try:
+        import optuna
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("periodic_ds.tuning needs Optuna: pip install optuna (or the 'tune' extra)") from exc
+    return optuna
+
+
+class TuningError(RuntimeError):
+    """No trial of a study completed (the errors of the failed trials are in the message)."""
+
+
+@dataclass
+class TuneResult:
+    """Outcome of :func:`tune`: the best hyperparameters of the whole study.
+
+    Attributes
+    ----------
+    best_params : dict
+        Keyword arguments for :class:`~periodic_ds.PeriodicDS` (fixed and tuned).
+    best_value : float
+        Its held-out score (lower is better).
+    best_trial : int
+        Its trial number.
+    best_metrics : dict
+        ``mean_rel``, ``hausdorff_rel``, ``penalty``, ``failed`` of the best trial.
+    study_name, storage : str
+    n_complete, n_pruned, n_failed : int
+        Trial counts of the whole study (all workers).
+    trials : list of dict
+        ``number``, ``state``, ``value``, ``params``, ``worker``, ``error`` of each trial.
+    """
+
+    best_params: dict
+    best_value: float
+    best_trial: int
+    best_metrics: dict
+    study_name: str
+    storage: str
+    n_complete: int
+    n_pruned: int
+    n_failed: int
+    trials: list = field(default_factory=list)
+
+    def model(self, **overrides):
+        """A new (unfitted) :class:`~periodic_ds.PeriodicDS` with the best parameters."""
+        from .model import PeriodicDS
+
+        return PeriodicDS(**{**self.best_params, **overrides})
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of every field."""
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    def save(self, path) -> Path:
+        """Write :meth:`to_dict` as JSON (atomically); returns the path."""
+        from .evaluation import write_json
+
+        return write_json(path, self.to_dict())
+
+
+# --------------------------------------------------------------------------
+# data
+# --------------------------------------------------------------------------
+
+
+def split_holdout(demonstration, fraction: float | None = None):
+    """Split a looping demonstration into a training part and a held-out tail.
+
+    Parameters
+    ----------
+    demonstration : Demonstration or ndarray (n, d)
+    fraction : float, optional
+        Held-out share of the samples.  Default: the last period (from
+        :func:`~periodic_ds.datasets.estimate_period`) when the rest still
+        holds 1.25 periods (so its own period can be estimated), else the
+        last 25 %.
+
+    Returns
+    -------
+    train : Demonstration
+        The first samples (positions, velocities and times kept).
+    holdout : ndarray of shape (k, d)
+        The remaining positions, starting at the last training sample.
+
+    Raises
+    ------
+    DemonstrationError
+        If either part would have fewer than ``MIN_POINTS`` samples.
+    """
+    demo = as_demonstrations(demonstration, "split_holdout")[0]
+    n = demo.n_points
+    if fraction is None:
+        period = estimate_period(demo.positions)
+        k = n - period if period is not None and n - period >= max(MIN_POINTS, 1.25 * period) else round(0.75 * n)
+    else:
+        if not 0 < float(fraction) < 1:
+            raise DemonstrationError(f"fraction must be in (0, 1), got {fraction!r}")
+        k = round((1 - float(fraction)) * n)
+    k = int(k)
+    if k < MIN_POINTS or n - k + 1 < MIN_POINTS:
+        raise DemonstrationError(
+            f"demonstration {demo.name!r} of {n} samples is too short to hold out a part: both parts "
+            f"need {MIN_POINTS} samples (training {k}, held out {n - k + 1})")
+    train = Demonstration(demo.positions[:k], demo.velocities[:k], dt=demo.dt, times=demo.times[:k],
+                          name=f"{demo.name}[:{k}]", meta=dict(demo.meta, holdout_from=k))
+    return train, np.array(demo.positions[k - 1:], float)
+
+
+def load_demonstrations(spec: str, data_dir=None) -> list:
+    """Demonstrations from a dataset name, a file, ``"synthetic"`` or ``"synthetic:KIND"``.
+
+    Demonstrations with more than two coordinates keep x-y (tuning is planar).
+    """
+    from . import datasets
+
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        kind = spec.partition(":")[2] or "rose"
+        demos = [datasets.synthetic(kind)]
+    else:
+        path = Path(spec)
+        demo = datasets.load_file(path) if path.suffix and path.exists() else datasets.load(spec, data_dir=data_dir)
+        demos = demo if isinstance(demo, list) else [demo]
+    return [d.select([0, 1]) if d.dim > 2 else d for d in demos]
+
+
+# --------------------------------------------------------------------------
+# scoring
+# --------------------------------------------------------------------------
+
+
+def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | None = None,
+                  verify_grid: int = 60, verify_basin: int = 4, penalty: float = 0.05) -> dict:
+    """Held-out accuracy of a fitted model, plus penalties from :func:`~periodic_ds.verify.verify`.
+
+    Parameters
+    ----------
+    model : fitted PeriodicDS
+    holdouts : list of ndarray (k_i, 2)
+        Held-out loops (from :func:`split_holdout`).
+    t_max, dt : float, optional
+        Rollout from each held-out loop's first point; default ``max(10 s, 4
+        periods)`` (at least 3 periods) and ``min(0.05 s, period / 60)``.  Its
+        last 1.5 periods are the settled loop.
+    verify_grid, verify_basin : int
+        Size of the verify run (grid points and basin starts per axis); a
+        ``verify_grid`` of 0 skips it (no penalties).
+    penalty : float, default 0.05
+        Score added per failed check.
+
+    Returns
+    -------
+    dict
+        ``score``, ``mean_rel``, ``hausdorff_rel`` (worst over holdouts),
+        ``penalty``, ``failed`` (names of failed checks).
+
+    Notes
+    -----
+    The two directions of the phase-free distance: from the held-out samples
+    to the settled loop (the loop reproduces the held-out path) and from the
+    loop to the whole demonstration (training part and held-out part: the
+    loop lies on the demonstrated shape, even where the held-out part is
+    less than a loop).  ``mean_rel`` is the average of the two mean
+    distances (:func:`~periodic_ds.metrics.mean_curve_distance` when the
+    held-out part is the whole loop), ``hausdorff_rel`` the larger maximum
+    (:func:`~periodic_ds.metrics.hausdorff`), both over the bounding-box
+    diagonal.
+    """
+    from .verify import _period, verify
+
+    holdouts = [np.asarray(h, float) for h in holdouts]
+    diag = bounding_box_diagonal(np.concatenate(model.demonstrations_ + holdouts))
+    period = _period(model)
+    t_max = max(10.0, 4.0 * period) if t_max is None else max(float(t_max), 3.0 * period)
+    dt = min(0.05, period / 60) if dt is None else float(dt)
+    starts = np.stack([h[0] for h in holdouts])
+    paths = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float).reshape(len(starts), -1, 2)
+    n_tail = max(2, int(round(min(0.5, 1.5 * period / t_max) * paths.shape[1])))
+    refs = [np.asarray(d, float) for d in model.demonstrations_] + holdouts
+    mean_rel = haus_rel = 0.0
+    for path, hold in zip(paths, holdouts):
+        loop = path[-n_tail:]
+        if not np.isfinite(loop).all():
+            mean_rel = haus_rel = float("inf")
+            break
+        covers = point_to_curve_distance(hold, loop)  # the held-out path lies on the settled loop
+        on = np.min([point_to_curve_distance(loop, r) for r in refs], axis=0)  # the loop lies on the shape
+        mean_rel = max(mean_rel, 0.5 * (covers.mean() + on.mean()) / diag)
+        haus_rel = max(haus_rel, max(covers.max(), on.max()) / diag)
+    failed = []
+    if verify_grid:
+        report = verify(model, grid=int(verify_grid), basin=int(verify_basin), n_rays=24, ray_points=100,
+                        t_max=t_max, dt=dt)
+        failed = report.failed
+    pen = penalty * len(failed)
+    score = mean_rel + 0.25 * haus_rel + pen
+    return {"score": float(score), "mean_rel": float(mean_rel), "hausdorff_rel": float(haus_rel),
+            "penalty": float(pen), "failed": failed}
+
+
+def suggest_params(trial) -> dict:
+    """Draw one point of :data:`SEARCH_SPACE` from an Optuna trial."""
+    out = {}
+    for name, (kind, spec) in SEARCH_SPACE.items():
+        if kind == "log":
+            out[name] = trial.suggest_float(name, spec[0], spec[1], log=True)
+        else:
+            out[name] = trial.suggest_categorical(name, list(spec))
+    return out
+
+
+# --------------------------------------------------------------------------
+# the study
+# --------------------------------------------------------------------------
+
+
+def resolve_storage(storage=None):
+    """An Optuna storage from ``None``, a path, a URL, ``"memory"`` or a storage object.
+
+    ``None`` is the SQLite file ``periodic_ds_tune.db`` in the current
+    folder; a path without ``://`` is an SQLite file; SQLite URLs get a 60 s
+    lock timeout so that several processes can share the file.
+
+    Returns
+    -------
+    storage : optuna.storages.BaseStorage
+    description : str
+        The URL (or ``"memory"``).
+    """
+    optuna = _optuna()
+
+    if isinstance(storage, optuna.storages.BaseStorage):
+        return storage, type(storage).__name__
+    if storage in ("memory", ":memory:"):
+        return optuna.storages.InMemoryStorage(), "memory"
+    url = str(storage if storage is not None else DEFAULT_DB)
+    if "://" not in url:
+        path = Path(url).expanduser().resolve()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        url = f"sqlite:///{path}"
+    kw = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
+    return optuna.storages.RDBStorage(url, engine_kwargs=kw), url
+
+
+def _create_study(name, storage, sampler, pruner, tries=5):
+    optuna = _optuna()
+
+    for k in range(tries):  # two workers creating the same study/schema at once may race
+        try:
+            return optuna.create_study(study_name=name, storage=storage, sampler=sampler, pruner=pruner,
+                                       direction="minimize", load_if_exists=True)
+        except Exception:  # noqa: BLE001 - DuplicatedStudyError, sqlite "database is locked", ...
+            if k == tries - 1:
+                raise
+            time.sleep(0.5 * (k + 1))
+
+
+def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = "periodic-ds",
+         timeout: float | None = None, random_state: int | None = 0, n_jobs: int = 1, base_params=None,
+         epochs: int = 1000, holdout_fraction: float | None = None, prune: bool = True,
+         verify_grid: int = 60, verify_basin: int = 4, penalty: float = 0.05, t_max: float | None = None,
+         dt: float | None = None, show_progress: bool = False) -> TuneResult:
+    """Search PeriodicDS hyperparameters that reproduce a held-out loop best.
+
+    Parameters
+    ----------
+    demonstrations : Demonstration, list of Demonstration, or ndarray (n, 2)
+        Each is split by :func:`split_holdout` (fit on the first part, score
+        on the held-out tail).
+    n_trials : int, default 30
+        Trials run by *this* call (other workers add their own).
+    storage : str, path, optuna storage or None
+        See :func:`resolve_storage`; default the SQLite file
+        ``periodic_ds_tune.db`` in the current folder.  ``"memory"`` keeps
+        the study in this process.
+    study_name : str
+        Trials of earlier calls and other processes with the same storage
+        and name are part of the study (``load_if_exists``).
+    timeout : float, optional
+        Stop starting trials after this many seconds.
+    random_state : int or None, default 0
+        Seed of the TPE sampler and of every fit.  Give each parallel worker
+        its own seed (or None), else they draw the same points.
+    n_jobs : int, default 1
+        Threads of this process (Optuna's ``n_jobs``); prefer processes.
+    base_params : dict, optional
+        Fixed PeriodicDS parameters, over :data:`DEFAULT_BASE` (e.g.
+        ``{"gp_max_points": 150}``); tuned ones take precedence.
+    epochs : int, default 1000
+        Adam epochs of each trial's fit.
+    holdout_fraction : float, optional
+        See :func:`split_holdout`.
+    prune : bool, default True
+        Let the MedianPruner stop unpromising trials at the intermediate
+        steps (see the module notes).
+    verify_grid, verify_basin, penalty, t_max, dt
+        See :func:`holdout_score`.
+    show_progress : bool
+        Optuna's progress bar.
+
+    Returns
+    -------
+    TuneResult
+        Best parameters of the whole study (all workers so far).
+
+    Raises
+    ------
+    DemonstrationError
+        Demonstrations too short to hold out a loop.
+    TuningError
+        No trial of the study has completed.
+    """
+    optuna = _optuna()
+
+    demos = as_demonstrations(demonstrations, "tune", dim=2)
+    splits = [split_holdout(d, holdout_fraction) for d in demos]
+    train = [s[0] for s in splits]
+    holdouts = [s[1] for s in splits]
+    base = {**DEFAULT_BASE, **(base_params or {})}
+    base.setdefault("random_state", 0 if random_state is None else int(random_state))
+    store, url = resolve_storage(storage)
+    sampler = optuna.samplers.TPESampler(seed=random_state, n_startup_trials=min(5, max(1, n_trials)))
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0) if prune else \
+        optuna.pruners.NopPruner()
+    study = _create_study(study_name, store, sampler, pruner)
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    score_kw = dict(verify_grid=verify_grid, verify_basin=verify_basin, penalty=penalty)
+
+    def objective(trial):
+        from .model import PeriodicDS
+
+        params = {**base, **suggest_params(trial), "level": 1.0}
+        trial.set_user_attr("worker", worker)
+        trial.set_user_attr("fixed_params", {k: v for k, v in params.items() if k not in SEARCH_SPACE})
+        try:
+            with warnings.catch_warnings(record=True) as rec:
+                warnings.simplefilter("always")
+                try:
+                    model = PeriodicDS(**{**params, "epochs": int(epochs)}).fit(train)
+                    # step 0: the geometric validation of the trained V (free: no rollout)
+                    _report(trial, model.training_["score"], 0, prune)
+                    # step 1: held-out accuracy (one rollout per held-out loop)
+                    acc = holdout_score(model, holdouts, t_max=t_max, dt=dt, verify_grid=0)
+                    _report(trial, acc["score"], 1, prune)
+                    # step 2: plus the verify penalties (grid and basin rollouts)
+                    res = holdout_score(model, holdouts, t_max=t_max, dt=dt, **score_kw)
+                finally:
+                    seen = _warning_lines(rec)
+                    if seen:
+                        trial.set_user_attr("warnings", seen)
+        except TRIAL_ERRORS as exc:
+            trial.set_user_attr("error", f"{type(exc).__name__}: {exc}"[:500])
+            raise
+        if not np.isfinite(res["score"]):
+            trial.set_user_attr("error", "non-finite score (the rollout diverged)")
+            raise RuntimeError("non-finite held-out score")
+        for k in ("mean_rel", "hausdorff_rel", "penalty", "failed"):
+            trial.set_user_attr(k, res[k])
+        return res["score"]
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.optimize(objective, n_trials=int(n_trials), timeout=timeout, n_jobs=int(n_jobs),
+                       catch=TRIAL_ERRORS, show_progress_bar=show_progress)
+    return _result(study, url, base)
+
+
+def _report(trial, value, step, prune):
+    optuna = _optuna()
+
+    value = float(value)
+    if not np.isfinite(value):
+        raise RuntimeError(f"non-finite intermediate score at step {step}")
+    trial.report(value, step)
+    if prune and trial.should_prune():
+        raise optuna.TrialPruned(f"intermediate score {value:.4g} at step {step} worse than the median")
+
+
+def _warning_lines(rec) -> list:
+    out = []
+    for w in rec:
+        line = f"{w.category.__name__}: {str(w.message)[:200]}"
+        if line not in out and "ConvergenceWarning" not in line:
+            out.append(line)
+    return out[:5]
+
+
+def _result(study, url, base) -> TuneResult:
+    optuna = _optuna()
+
+    S = optuna.trial.TrialState
+    trials = study.get_trials(deepcopy=False)
+    rows = [{"number": t.number, "state": t.state.name, "value": t.value, "params": dict(t.params),
+             "worker": t.user_attrs.get("worker"), "error": t.user_attrs.get("error") or t.system_attrs.get(
+                 "fail_reason"), "mean_rel": t.user_attrs.get("mean_rel"),
+             "hausdorff_rel": t.user_attrs.get("hausdorff_rel"), "failed": t.user_attrs.get("failed")}
+            for t in trials]
+    done = [t for t in trials if t.state == S.COMPLETE]
+    counts = {s: sum(t.state == s for t in trials) for s in (S.COMPLETE, S.PRUNED, S.FAIL)}
+    if not done:
+        errors = sorted({r["error"] for r in rows if r["error"]})
+        raise TuningError(f"no trial of study {study.study_name!r} completed ({counts[S.PRUNED]} pruned, "
+                          f"{counts[S.FAIL]} failed); errors: {errors[:5]}")
+    best = min(done, key=lambda t: t.value)
+    fixed = best.user_attrs.get("fixed_params", base)
+    params = {**fixed, **best.params, "level": 1.0}
+    params.pop("epochs", None)
+    metrics = {k: best.user_attrs.get(k) for k in ("mean_rel", "hausdorff_rel", "penalty", "failed")}
+    return TuneResult(best_params=params, best_value=float(best.value), best_trial=best.number,
+                      best_metrics=metrics, study_name=study.study_name, storage=url,
+                      n_complete=counts[S.COMPLETE], n_pruned=counts[S.PRUNED], n_failed=counts[S.FAIL],
+                      trials=rows)
+
+
+# --------------------------------------------------------------------------
+# worker entry point: python -m periodic_ds.tuning
+# --------------------------------------------------------------------------
+
+
+def main(argv=None) -> int:
+    """Run trials of a study from the command line (one worker); returns the exit code.
+
+    ``python -m periodic_ds.tuning --data NAME --storage URL --study NAME
+    --trials N [--epochs E] [--seed S] [--timeout T] [--base JSON]
+    [--output FILE] [--worker]``.  Exit code 0 when the study has a completed
+    trial, 2 on bad data or when none completed.
+    """
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m periodic_ds.tuning", description=main.__doc__.splitlines()[0])
+    p.add_argument("--data", required=True, help="dataset name, file, 'synthetic' or 'synthetic:KIND'")
+    p.add_argument("--storage", default=None, help="Optuna storage URL or SQLite path")
+    p.add_argument("--study", default="periodic-ds", help="study name")
+    p.add_argument("--trials", type=int, default=10, help="trials run by this worker")
+    p.add_argument("--epochs", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=None, help="sampler seed (give each worker its own)")
+    p.add_argument("--timeout", type=float, default=None)
+    p.add_argument("--base", default="{}", help="JSON of fixed PeriodicDS parameters")
+    p.add_argument("--verify-grid", type=int, default=60)
+    p.add_argument("--verify-basin", type=int, default=4)
+    p.add_argument("--no-prune", action="store_true")
+    p.add_argument("--output", default=None, help="write the best parameters (JSON) here")
+    p.add_argument("--worker", action="store_true", help="only print one summary line")
+    a = p.parse_args(argv)
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("PERIODIC_DS_THREADS", "1")))
+    try:
+        demos = load_demonstrations(a.data)
+        res = tune(demos, n_trials=a.trials, storage=a.storage, study_name=a.study, timeout=a.timeout,
+                   random_state=a.seed, base_params=json.loads(a.base), epochs=a.epochs, prune=not a.no_prune,
+                   verify_grid=a.verify_grid, verify_basin=a.verify_basin)
+    except (DemonstrationError, TuningError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}")
+        return 2
+    if a.output:
+        res.save(a.output)
+    print(f"worker {socket.gethostname()}:{os.getpid()} done; study {res.study_name!r}: "
+          f"{res.n_complete} complete, {res.n_pruned} pruned, {res.n_failed} failed; "
+          f"best {res.best_value:.4g} (trial {res.best_trial})")
+    if not a.worker:
+        print(json.dumps(res.best_params, indent=2))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,241 @@
+"""The simulated Panda (periodic_ds.sim): model, controller, outputs, CLI.
+
+Needs MuJoCo and pybullet (``pip install 'periodic-ds[sim]'``); skipped otherwise.
+Every run is a few simulated seconds (about 50 µs of wall time per 1 ms step).
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco", reason="MuJoCo is not installed: pip install 'periodic-ds[sim]'")
+pytest.importorskip("pybullet_data", reason="pybullet (the Panda URDF and meshes) is not installed: "
+                                            "pip install 'periodic-ds[sim]'")
+
+import mujoco  # noqa: E402
+
+from periodic_ds import sim  # noqa: E402
+
+CENTER = np.array([0.45, 0.0, 0.59])
+RADIUS, SPEED, GAIN = 0.05, 0.1, 5.0
+TOL = 2e-3  # m: how close the settled end effector must stay to the commanded circle
+
+
+def circle_xy(x):
+    """Limit cycle in x-y: ``(..., 2) -> (..., 2)``, a 5 cm circle around CENTER at 0.1 m/s."""
+    d = np.asarray(x, float) - CENTER[:2]
+    r = np.linalg.norm(d, axis=-1, keepdims=True)
+    u = d / np.maximum(r, 1e-9)
+    tangent = np.concatenate([-u[..., 1:], u[..., :1]], axis=-1)
+    return -GAIN * (r - RADIUS) * u + SPEED * tangent
+
+
+def circle_3d(x):
+    """The same circle in the plane z = 0.59, ``(3,) -> (3,)``."""
+    v = np.empty(3)
+    v[:2] = circle_xy(x[:2])
+    v[2] = -GAIN * (x[2] - CENTER[2])
+    return v
+
+
+class FakePlanarModel:
+    """What simulate() needs from a fitted 2-D model, with an analytic V (= 1 on the circle)."""
+
+    n_features_in_ = 2
+    level_ = 1.0
+    max_speed_ = 0.2
+
+    def velocity(self, x):
+        return circle_xy(x)
+
+    def energy(self, x):
+        return (np.linalg.norm(np.asarray(x, float) - CENTER[:2], axis=-1) / RADIUS) ** 2
+
+
+def circle_polyline(n=400):
+    th = np.linspace(0.0, 2 * np.pi, n)
+    return np.column_stack([CENTER[0] + RADIUS * np.cos(th), CENTER[1] + RADIUS * np.sin(th)])
+
+
+@pytest.fixture(scope="module")
+def controller():
+    return sim.PandaVelocityController()
+
+
+@pytest.fixture(scope="module")
+def circle_run(controller):
+    return sim.simulate(circle_3d, 6.0, controller=controller)
+
+
+def test_model_structure_and_home_pose():
+    m = sim.load_panda()
+    assert (m.nq, m.nv, m.nu) == (7, 7, 7)
+    assert m.opt.timestep == pytest.approx(1e-3)
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 1], sim.JOINT_VELOCITY_LIMITS)
+    assert np.all(m.body_gravcomp[1:] == 1.0)
+    assert np.all(m.dof_damping > 0)
+    ee = sim.site_position(m, sim.Q_HOME)
+    # Measured residual: 0.30 mm (site at (0.30689, 0, 0.59028)).
+    assert np.linalg.norm(ee - sim.HOME_EE) < 1e-3, ee
+
+
+def test_circle_is_followed(circle_run):
+    res = circle_run
+    late = res.t >= 3.0
+    d = res.ee_pos[late] - CENTER
+    radial = np.abs(np.hypot(d[:, 0], d[:, 1]) - RADIUS)
+    assert radial.max() < TOL, radial.max()
+    assert np.abs(d[:, 2]).max() < TOL
+    speed = np.linalg.norm(res.ee_vel[late], axis=1)
+    assert np.abs(speed - SPEED).max() < 0.1 * SPEED
+    summary = res.summary(np.column_stack([circle_polyline(), np.full(400, CENTER[2])]))
+    assert summary["path_to_demo_space"] == "xyz"
+    assert summary["path_to_demo_max"] < TOL
+    assert summary["tracking_error_relative"] < 0.05
+    assert "V_rel_dev_mean" not in summary  # no energy for a plain callable
+    assert np.all(np.isnan(res.V))
+
+
+def test_recorded_shapes(circle_run):
+    res = circle_run
+    n = len(res.t)
+    assert n == res.n_steps == 6000
+    assert res.ee_pos.shape == res.ee_cmd_vel.shape == res.ee_vel.shape == (n, 3)
+    assert res.q.shape == res.qdot.shape == (n, 7)
+    assert res.V.shape == (n,)
+    np.testing.assert_allclose(np.diff(res.t), 1e-3)
+
+
+def test_orientation_held(controller, circle_run):
+    m, data = controller.model, mujoco.MjData(controller.model)
+    mats = []
+    for q in (circle_run.q[0], circle_run.q[-1]):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(m, data)
+        mats.append(data.site(sim.EE_SITE).xmat.reshape(3, 3).copy())
+    cos = (np.trace(mats[0].T @ mats[1]) - 1) / 2
+    assert np.arccos(np.clip(cos, -1, 1)) < 0.01  # rad
+
+
+def test_speed_bound_never_exceeded(controller):
+    bound = 0.05
+    res = sim.simulate(lambda x: np.array([0.0, 1.0, 0.0]), 1.0, max_speed=bound, controller=controller)
+    cmd = np.linalg.norm(res.ee_cmd_vel, axis=1)
+    assert cmd.max() <= bound * (1 + 1e-12)
+    assert res.max_cmd_speed <= bound * (1 + 1e-12) and res.speed_bound == bound
+    assert cmd.max() == pytest.approx(bound)
+    assert np.linalg.norm(res.ee_vel[res.t > 0.2], axis=1).max() < 1.05 * bound
+    assert res.summary()["speed_bound_respected"]
+
+
+def test_joint_limits_respected(controller):
+    # Pushes out of reach and down: the arm stretches into its joint limits.
+    res = sim.simulate(lambda x: np.array([0.4, 0.1, -0.4]), 4.0, controller=controller, record_every=5)
+    assert not res.joint_limit_violation
+    assert res.worst_joint_margin > 0
+    lo, hi = controller.q_lo, controller.q_hi
+    assert np.all(res.q >= lo) and np.all(res.q <= hi)
+    assert np.all(np.abs(res.qdot) <= 1.05 * sim.JOINT_VELOCITY_LIMITS)
+    assert np.all(np.isfinite(res.ee_pos))
+
+
+def test_planar_model_holds_height(controller):
+    model = FakePlanarModel()
+    res = sim.simulate(model, 5.0, controller=controller, record_every=2)
+    assert res.planar and res.z_ref == pytest.approx(sim.site_position(controller.model, sim.Q_HOME)[2])
+    assert res.speed_bound == model.max_speed_ and res.max_cmd_speed <= model.max_speed_
+    summary = res.summary(circle_polyline())
+    assert summary["path_to_demo_space"] == "xy"
+    assert summary["path_to_demo_max"] < TOL
+    assert summary["z_deviation_max"] < 1e-3
+    assert summary["V_rel_dev_max"] < 0.1
+    np.testing.assert_allclose(res.V, model.energy(res.ee_pos[:, :2]))
+    assert res.level == 1.0
+
+
+def test_planar_z_ref(controller):
+    res = sim.simulate(FakePlanarModel(), 3.0, z_ref=0.55, controller=controller, record_every=10)
+    assert abs(res.ee_pos[-1, 2] - 0.55) < 1e-3
+
+
+def test_bad_fields_raise(controller):
+    with pytest.raises(ValueError, match="returned"):
+        sim.simulate(lambda x: np.full(3, np.nan), 0.01, controller=controller)
+    with pytest.raises(ValueError, match="shape"):
+        sim.simulate(lambda x: np.zeros(2), 0.01, controller=controller)
+    with pytest.raises(TypeError):
+        sim.simulate(object(), 0.01, controller=controller)
+    with pytest.raises(ValueError, match="joint limits"):
+        sim.simulate(circle_3d, 0.01, q0=np.full(7, 3.5), controller=controller)
+
+
+def test_write_outputs(tmp_path, controller):
+    res = sim.simulate(FakePlanarModel(), 0.5, controller=controller, record_every=10)
+    files = sim.write_outputs(res, tmp_path / "out", demonstration=circle_polyline())
+    assert set(files) == {"trajectory", "summary", "path3d", "energy", "tracking"}
+    with np.load(files["trajectory"]) as z:
+        assert set(sim.TRAJECTORY_KEYS) <= set(z.files)
+        n = len(res.t)
+        assert z["t"].shape == (n,) and z["V"].shape == (n,)
+        assert z["ee_pos"].shape == z["ee_cmd_vel"].shape == (n, 3)
+        assert z["q"].shape == (n, 7)
+        np.testing.assert_array_equal(z["ee_pos"], res.ee_pos)
+    summary = json.loads(files["summary"].read_text())
+    assert summary["planar"] is True and "path_to_demo_mean" in summary
+    for key in ("path3d", "energy", "tracking"):
+        assert files[key].name == f"{key}.png" and files[key].read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(f.name for f in files.values())
+
+
+def test_check_reachable():
+    sim.check_reachable(circle_polyline())
+    with pytest.raises(ValueError, match="workspace"):
+        sim.check_reachable(np.array([[-1.3, -1.2], [1.0, 1.0]]))  # drawing units, not metres
+
+
+def test_cli_simulate(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from periodic_ds import cli
+
+    model = FakePlanarModel()
+    model.demonstrations_ = [circle_polyline()]
+    monkeypatch.setattr(cli, "_load_model", lambda path: model)
+    out = tmp_path / "cli"
+    r = CliRunner().invoke(cli.app, ["simulate", "fake.safetensors", "--seconds", "0.3", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "path_to_demo_mean" in r.output
+    assert (out / "trajectory.npz").is_file() and (out / "summary.json").is_file()
+
+    model.demonstrations_ = [np.array([[-1.3, -1.2], [1.0, 1.0]])]
+    r = CliRunner().invoke(cli.app, ["simulate", "fake.safetensors", "--seconds", "0.3", "-o", str(out)])
+    assert r.exit_code == 2 and "workspace" in r.output
+
+
+def test_render_frames_offscreen(tmp_path):
+    """Rendering runs in a child process: MUJOCO_GL must be set before mujoco is imported."""
+    script = textwrap.dedent(f"""
+        import sys, numpy as np
+        from periodic_ds import sim
+        res = sim.simulate(lambda x: np.array([0.0, 0.05, 0.0]), 0.05, record_every=10)
+        try:
+            files = sim.render_frames(res, {str(tmp_path)!r}, n_frames=2, width=64, height=48)
+        except RuntimeError as exc:
+            print("NO-GL", exc)
+            sys.exit(0)
+        print("OK", files["frames"])
+    """)
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=os.pathsep.join(
+        [str(Path(sim.__file__).parents[2])] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    if proc.stdout.startswith("NO-GL"):
+        pytest.skip(f"no offscreen OpenGL (EGL) here: {proc.stdout.strip()}")
+    frames = tmp_path / "frames.png"
+    assert frames.read_bytes()[:4] == b"\x89PNG"
