@@ -42,11 +42,14 @@ from periodic_ds.geometry import point_to_curve_distance  # noqa: E402
 from periodic_ds.sim import HOME_EE, render_frames, simulate, write_outputs  # noqa: E402
 
 SHAPES = ["U_shape", "T_shape", "Z_shape", "J_shape"]
+#: extra runs: label -> (dataset, hyperparameters); the paper's choice of periodic pair for the 3-D letters
+VARIANTS = {"U_shape_xy": ("U_shape", {"plane": (0, 1)}), "T_shape_xy": ("T_shape", {"plane": (0, 1)})}
 LIMITS = {"mean_mm": 2.0, "worst_mm": 6.0, "V_rel": 0.02}
 
 
-def check(name, out, seconds, render, refit):
-    folder = out / name
+def check(label, out, seconds, render, refit):
+    name, params = VARIANTS.get(label, (label, {}))
+    folder = out / label
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "model.safetensors"
     demo = datasets.load(name)
@@ -55,12 +58,12 @@ def check(name, out, seconds, render, refit):
         model = PeriodicDS.load(path)
         fit_s = None
     else:
-        model = PeriodicDS(random_state=0).fit(demo)
+        model = PeriodicDS(random_state=0, **params).fit(demo)
         model.save(path)
         fit_s = time.perf_counter() - t0
     result = simulate(model, seconds=seconds)
     demo_pos = model.demonstrations_[0]
-    write_outputs(result, folder, demo_pos, extra_summary={"dataset": name, "fit_s": fit_s})
+    write_outputs(result, folder, demo_pos, extra_summary={"dataset": name, "params": params, "fit_s": fit_s})
     summary = result.summary(demo_pos)
     if render:
         try:
@@ -90,7 +93,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/sim"))
     ap.add_argument("--seconds", type=float, default=30.0)
-    ap.add_argument("--shapes", nargs="*", default=SHAPES)
+    ap.add_argument("--shapes", nargs="*", default=SHAPES + list(VARIANTS),
+                    help=f"datasets and variants (default all: {', '.join(SHAPES + list(VARIANTS))})")
     ap.add_argument("--render", action="store_true", help="Also write a frame strip (needs EGL).")
     ap.add_argument("--refit", action="store_true", help="Refit even where a model file exists.")
     args = ap.parse_args(argv)
@@ -108,7 +112,7 @@ def main(argv=None):
         f"{os.cpu_count()} cores. Measured over the last half of the run. Limits: mean ≤ {LIMITS['mean_mm']} mm, "
         f"worst ≤ {LIMITS['worst_mm']} mm, max |V−c|/c ≤ {100 * LIMITS['V_rel']:.0f}%, speed bound and joint "
         "limits respected. \"ideal\" is the learned system integrated kinematically from the same start "
-        "(no robot).",
+        "(no robot). `*_xy` rows use the paper's periodic pair (x, y) instead of the default PCA plane.",
         "",
         "| shape | space | robot mean (mm) | robot worst (mm) | ideal mean (mm) | ideal worst (mm) | "
         "mean abs(V−c)/c | max abs(V−c)/c | max cmd speed / bound (m/s) | min joint margin (rad) | "

@@ -104,3 +104,144 @@ def test_training_reduces_loss_and_is_seeded():
 def test_paper_loss_has_no_shape_terms():
     _, terms = energy_loss(NeumEnergy(2).double(), _circle_data(), mu3=0.0)
     assert "Js" not in terms and set(terms) == {"J1", "Jc", "Jt", "Jtheta", "J"}
+
+
+# ---------------------------------------------------------------- fast path
+from periodic_ds.energy import _fast  # noqa: E402
+from periodic_ds.energy._fast import FlatEnergy  # noqa: E402
+from periodic_ds.energy._train import _fast_loss, _numpy_data  # noqa: E402
+
+KERNELS = ["numpy"] + (["numba"] if _fast._kernels() is not None else [])
+
+
+@pytest.fixture(params=KERNELS)
+def kernels(request, monkeypatch):
+    """Run a test with the NumPy path and, when numba is installed, with the fused kernels."""
+    monkeypatch.setenv("PERIODIC_DS_NO_NUMBA", "1" if request.param == "numpy" else "0")
+    assert (_fast._kernels() is not None) == (request.param == "numba")
+    return request.param
+
+
+def _flat_grad(energy):
+    return np.concatenate([p.grad.detach().numpy().ravel() if p.grad is not None else np.zeros(p.numel())
+                           for p in energy.parameters()])
+
+
+def _to_flat_layout(energy, vec):
+    """A vector in torch's parameter order -> FlatEnergy's layout."""
+    tmp = NeumEnergy(2, width=energy.width, eta=energy.eta).double()
+    torch.nn.utils.vector_to_parameters(torch.as_tensor(vec), tmp.parameters())
+    return FlatEnergy.from_module(tmp).flat
+
+
+def test_flat_energy_round_trip():
+    e = _random_energy(3)
+    before = {k: v.clone() for k, v in e.state_dict().items()}
+    fe = FlatEnergy.from_module(e)
+    assert fe.size == sum(p.numel() for p in e.parameters())
+    fe.flat *= 1.0  # same values written back
+    fe.to_module(e)
+    assert set(e.state_dict()) == set(before)
+    for k, v in e.state_dict().items():
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+    mask = fe.trainable_mask(e)
+    assert mask.all()
+    e.center.requires_grad_(False)
+    assert FlatEnergy.from_module(e).trainable_mask(e).sum() == fe.size - 2
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_closed_form_gradient_matches_autograd(seed, rng, kernels):
+    e = _random_energy(seed)
+    fe = FlatEnergy.from_module(e)
+    x = torch.as_tensor(np.concatenate([rng.uniform(-3, 3, size=(500, 2)), e.center.detach().numpy()[None] + 1e-4]))
+    v_ref, g_ref = e.energy_and_gradient(x)
+    v, g = _fast.energy_and_gradient(fe, x.numpy())
+    np.testing.assert_allclose(v, v_ref.detach().numpy(), rtol=1e-12)
+    np.testing.assert_allclose(g, g_ref.numpy(), rtol=1e-10, atol=1e-12 * np.abs(g_ref.numpy()).max())
+
+
+def _rose_data(dtype=torch.float64):
+    from periodic_ds import datasets
+
+    d = datasets.synthetic("rose", n_loops=2, points_per_loop=150, noise=0.002, random_state=1)
+    x = np.asarray(d.positions)
+    off = x.mean(0)
+    s = float(np.sqrt(((x - off) ** 2).sum(-1).mean()))
+    return EnergyTrainingSet.build([(x - off) / s], [np.asarray(d.velocities) / s], dtype=dtype)
+
+
+@pytest.mark.parametrize("loss_kw", [{}, {"mu3": 0.0}, {"use_trend": False, "gamma": 2.0, "mu2": 0.01},
+                                     {"margin": 0.2, "radial_step": 0.1, "level": 1.5}])
+def test_fast_loss_and_gradient_match_autograd(loss_kw, kernels):
+    data = _rose_data()
+    e = _random_energy(4, center=data.x.mean(0).numpy() + 0.05)
+    gen = torch.Generator().manual_seed(0)
+    gi = torch.randperm(len(data.grid), generator=gen)[:300]
+    bi = torch.randperm(len(data.band), generator=gen)[:200]
+    loss, terms = energy_loss(e, data, grid_index=gi, band_index=bi, **loss_kw)
+    loss.backward()
+    ref = _to_flat_layout(e, _flat_grad(e))
+    fe = FlatEnergy.from_module(e)
+    grad = np.zeros(fe.size)
+    value = _fast_loss(fe, _numpy_data(data, np.float64), grid_index=gi.numpy(), band_index=bi.numpy(), grad=grad,
+                       **loss_kw)
+    assert value == pytest.approx(terms["J"], rel=1e-13)
+    np.testing.assert_allclose(grad, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("learn_center", [True, False])
+def test_fast_training_follows_the_reference_trajectory(learn_center, kernels):
+    """float64: same subsets, same Adam steps -> the same loss history and weights up to rounding."""
+    data = _rose_data()
+    runs = {}
+    for backend in ("torch", "fast"):
+        torch.manual_seed(5)
+        e = NeumEnergy(2, center=data.x.mean(0).numpy()).double()
+        e.center.requires_grad_(learn_center)
+        terms = train_energy(e, data, epochs=25, backend=backend, grid_batch=400, band_batch=300)
+        runs[backend] = (terms, torch.nn.utils.parameters_to_vector(e.parameters()).detach().numpy())
+    (t_ref, p_ref), (t_fast, p_fast) = runs["torch"], runs["fast"]
+    np.testing.assert_allclose(t_fast["history"], t_ref["history"], rtol=1e-11)
+    np.testing.assert_allclose(p_fast, p_ref, rtol=1e-10, atol=1e-12)
+    for k in ("J", "J1", "Jc", "Jt", "Js"):
+        assert t_fast[k] == pytest.approx(t_ref[k], rel=1e-10)
+    if not learn_center:  # the frozen centre is left untouched by both
+        np.testing.assert_array_equal(p_fast[:2], p_ref[:2])
+        torch.manual_seed(5)
+        np.testing.assert_array_equal(p_fast[:2], NeumEnergy(2, center=data.x.mean(0).numpy()).center.detach().numpy())
+
+
+def test_fast_training_float32_stays_close(kernels):
+    data = _rose_data(torch.float32)
+    hist = {}
+    for backend in ("torch", "fast"):
+        torch.manual_seed(6)
+        e = NeumEnergy(2).float()
+        hist[backend] = train_energy(e, data, epochs=10, backend=backend)["history"]
+    np.testing.assert_allclose(hist["fast"], hist["torch"], rtol=2e-5)
+
+
+def test_backend_choice(monkeypatch):
+    data = _circle_data()
+    with pytest.raises(ValueError, match="backend"):
+        train_energy(NeumEnergy(2).double(), data, epochs=1, backend="jax")
+    monkeypatch.setenv("PERIODIC_DS_TRAIN_BACKEND", "torch")
+    torch.manual_seed(0)
+    a = train_energy(NeumEnergy(2).double(), data, epochs=3)["history"]
+    monkeypatch.setenv("PERIODIC_DS_TRAIN_BACKEND", "fast")
+    torch.manual_seed(0)
+    b = train_energy(NeumEnergy(2).double(), data, epochs=3)["history"]
+    np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+def test_training_set_subsamples_long_demonstrations():
+    a = np.linspace(0, 2 * np.pi * 20, 6000, endpoint=False)
+    x = np.column_stack([np.cos(a), np.sin(a)])
+    v = np.column_stack([-np.sin(a), np.cos(a)])
+    full = EnergyTrainingSet.build([x[:500]], [v[:500]], max_points=2000)
+    assert len(full.x) == 500  # below the cap: unchanged
+    capped = EnergyTrainingSet.build([x[:4000], x[4000:]], [v[:4000], v[4000:]], max_points=1500)
+    assert len(capped.x) == 1500 and len(capped.prev) == 1500 - 2  # pairs stay within each demonstration
+    np.testing.assert_allclose(capped.x[0].numpy(), x[0])
+    assert len(EnergyTrainingSet.build([x], [v], max_points=None).x) == 6000

@@ -1,6 +1,7 @@
 """The GP original system o(x): closed-form prediction and Jacobian."""
 
 import numpy as np
+import pytest
 import torch
 
 from periodic_ds.dynamics import GPVelocityField
@@ -53,3 +54,23 @@ def test_subsamples_long_demonstrations(rng):
     x, y = _data(rng, n=500)
     gp = GPVelocityField(max_points=100).fit(x, y)
     assert gp.X_.shape == (100, 2)
+
+
+def test_single_thread_fit_is_the_same_fit(rng):
+    """The fit runs with BLAS limited to one thread (speed); the result is scikit-learn's usual fit."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    x, y = _data(rng, n=200)
+    gp = GPVelocityField(random_state=0).fit(x, y, center_y=[False, False, True])
+    ym = np.where([False, False, True], y.mean(0), 0.0)
+    scale = np.sqrt(np.mean((y - ym) ** 2))
+    ext = float(np.ptp(x, axis=0).max())
+    kernel = ConstantKernel(1.0, (1e-2, 1e2)) * RBF(0.1 * ext, (1e-3 * ext, 10 * ext)) + WhiteKernel(1e-2, (1e-8, 1.0))
+    ref = GaussianProcessRegressor(kernel, random_state=0).fit(x, (y - ym) / scale)
+    k = ref.kernel_
+    assert gp.length_scale_ == pytest.approx(k.k1.k2.length_scale, rel=1e-6)
+    assert gp.amplitude_ == pytest.approx(np.sqrt(k.k1.k1.constant_value) * scale, rel=1e-6)
+    assert gp.noise_ == pytest.approx(np.sqrt(k.k2.noise_level) * scale, rel=1e-5)
+    q = rng.uniform(-1.2, 1.2, size=(40, 2))
+    np.testing.assert_allclose(gp.predict(q), ref.predict(q) * scale + ym, rtol=1e-6, atol=1e-8)

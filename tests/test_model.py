@@ -226,3 +226,20 @@ def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):
     path = m.rollout(rose.positions[0], t_max=6 * estimate_period(rose.positions) * rose.dt, dt=0.02)
     rep = estimate_loop_period(path[len(path) // 3:], 0.02)
     assert abs(rep / (estimate_period(rose.positions) * rose.dt) - 1) < 0.03
+
+
+def test_fast_velocity_matches_the_torch_reference(small_model, rng):
+    """The run-time kernel (numba or NumPy) against the autograd formulation, feasible and infeasible states."""
+    m = small_model
+    x = m.center_ + rng.uniform(-4, 4, size=(3000, 2)) * m.scale_
+    x = np.vstack([x, m.center_[None], m.demonstrations_[0][::7]])
+    fast, ok_fast = m._velocity_fast(x)
+    ref, ok_ref = m._velocity_reference(x)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * m.max_speed_)
+    assert (ok_fast == ok_ref).all() and (~ok_ref).any() and ok_ref.any()
+    # rollouts integrate the same field with the same RK4 steps
+    from periodic_ds.integrate import rk4
+
+    starts = m.demonstrations_[0][:3] + 0.2
+    ref_paths = rk4(lambda z: m._velocity_reference(z)[0], starts, 0.02, 200)
+    np.testing.assert_allclose(m.rollout(starts, t_max=4.0, dt=0.02), ref_paths, rtol=0, atol=1e-9)

@@ -158,3 +158,12 @@ def test_from_plane_lifts_onto_the_tracked_surface(model3d, tilted):
     np.testing.assert_allclose(m.to_plane(lifted), p, atol=1e-12)
     # the tracker reproduces the demonstrated height within a small fraction of the size
     assert np.abs(lifted - tilted.positions).max() < 0.01 * bounding_box_diagonal(tilted.positions)
+
+
+def test_fast_velocity_matches_the_torch_reference_3d(model3d, rng):
+    m = model3d
+    x = m.center_ + rng.uniform(-3, 3, size=(2000, 3)) * m.scale_
+    fast, ok_fast = m._velocity_fast(x)
+    ref, ok_ref = m._velocity_reference(x)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * m.max_speed_)
+    assert (ok_fast == ok_ref).all()

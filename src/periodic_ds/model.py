@@ -15,7 +15,6 @@ from .datasets._checks import check_loop
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import EnergyTrainingSet, NeumEnergy, train_energy
 from .geometry import angular_backtracking, area_centroid, winding_number
-from .integrate import rk4
 
 __all__ = ["PeriodicDS", "NotFittedError"]
 
@@ -356,7 +355,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
         """Validation of a candidate energy by rollouts (used to choose among restarts).
 
         Rolls out from the demonstration's first point, 8 points on the border
-        of a box 1.5x the demonstration's extent and a 3x3 grid inside it, for
+        of a box 1.5x the demonstration's extent and a 4x4 grid inside it (the
+        starts of ``benchmarks/core_check.py``; with a 3x3 grid a trap at one
+        corner of star2's box went unseen), for
         ``max(10 s, 3.5 periods)``, and
         checks the last 1.5 periods against the demonstration (for more than two
         dimensions, their projections onto the periodic plane: the energy decides
@@ -370,8 +371,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
         period, _ = self._demo_period()
         t_max = max(10.0, 3.5 * period) if t_max is None else t_max
-        dt = min(0.05, period / 100) if dt is None else dt
-        summary, *_ = reproduce(self, t_max=t_max, dt=dt, n_starts=8, n_grid=3,
+        dt = min(0.02, period / 100) if dt is None else dt  # a coarser step stepped over a trap of star2
+        summary, *_ = reproduce(self, t_max=t_max, dt=dt, n_starts=8, n_grid=4,
                                 settle_fraction=min(0.5, 1.5 * period / t_max), in_plane=True)
         w = summary["worst_over_starts"]
         mean, worst, cover, speed = w["mean"], w["worst"], w["coverage_worst"], w["min_speed"]
@@ -569,29 +570,59 @@ class PeriodicDS(BaseEstimator, nn.Module):
         v = v * torch.clamp(self.max_speed_ / torch.where(n > 0, n, torch.ones_like(n)), max=1.0)
         return v, ok
 
-    def _velocity_frame(self, x, name="x"):
-        y = self._frame_coords(self._check_x(x, name))
+    def _runtime(self):
+        """The :class:`periodic_ds.runtime.RuntimeState` of the fitted model.
+
+        Built on first use and rebuilt whenever a fitted attribute it copies
+        changes (``speed_gain_`` after the rhythm calibration, say).
+        """
+        from .runtime import export_runtime
+
+        self._require_fitted()
+        key = (self.energy_, self.gp_, self.tracker_, self.speed_gain_, self.orientation_, float(self.rate),
+               self.level_, self.max_speed_, self.tangential, float(self.track_gain), self.scale_,
+               tuple(np.asarray(self.offset_, float)))
+        cache = self.__dict__.get("_runtime_cache")
+        if cache is None or any(a is not b and a != b for a, b in zip(cache[0], key)):
+            state = export_runtime(self.energy_, self.gp_, orientation=self.orientation_, speed_gain=self.speed_gain_,
+                                   rate=float(self.rate), level=self.level_, vmax_n=self.max_speed_ / self.scale_,
+                                   tangential=self.tangential, track_gp=self.tracker_,
+                                   k_track=float(self.track_gain), frame=self, vmax=self.max_speed_)
+            self.__dict__["_runtime_cache"] = cache = (key, state)
+        return cache[1]
+
+    def _velocity_reference(self, x):
+        """The torch path of :meth:`velocity` (autograd for ``∇V``): the reference the fast kernel is tested against."""
+        y = self._frame_coords(self._check_x(x))
         if self.n_features_in_ == 2:
             xn = torch.as_tensor((y - self.offset_) / self.scale_, dtype=torch.float64)
             w, ok = self._field(xn)
             return w.detach().numpy().astype(float) * self.scale_, ok.numpy()
         v, ok = self._full_field(torch.as_tensor(y, dtype=torch.float64))
-        return v.detach().numpy().astype(float), ok.numpy()
+        return v.detach().numpy().astype(float) @ self.frame_basis_.T, ok.numpy()
+
+    def _velocity_fast(self, x):
+        from .runtime import field_full
+
+        y = self._frame_coords(self._check_x(x))
+        v, ok = field_full(self._runtime(), y)
+        return (v if self.n_features_in_ == 2 else v @ self.frame_basis_.T), ok
 
     def velocity(self, x) -> np.ndarray:
         """Corrected velocity ``o(x) + u(x)`` in user units, ``(..., D) -> (..., D)``.
 
         With more than two dimensions, eq. 16 drives the tracked coordinates.
         Finite and within ``max_speed_`` for every finite ``x``; NaN or
-        infinite input raises ``ValueError``.
+        infinite input raises ``ValueError``.  Evaluated by the compiled
+        run-time kernel of :mod:`periodic_ds.runtime` (NumPy where numba is
+        absent), which agrees with the torch formulation (:meth:`forward`) to
+        floating-point rounding.
         """
-        v, _ = self._velocity_frame(x)
-        return v if self.n_features_in_ == 2 else v @ self.frame_basis_.T
+        return self._velocity_fast(x)[0]
 
     def feasible(self, x) -> np.ndarray:
         """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., D) -> (...)``."""
-        _, ok = self._field(self._to_tensor(x))
-        return ok.numpy()
+        return self._velocity_fast(x)[1]
 
     def forward(self, t, x: torch.Tensor) -> torch.Tensor:
         """Vector field for torch ODE solvers: ``(t, x (..., D)) -> ẋ (..., D)`` in user units.
@@ -628,8 +659,14 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self._check_x(xs, "x0")
         if not (dt > 0 and t_max > 0 and np.isfinite(dt) and np.isfinite(t_max)):
             raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
+        if method not in ("rk4", "euler"):
+            raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
+        from .runtime import rollout as rollout_kernel
+
         n_steps = int(round(t_max / dt))
-        traj = rk4(self.velocity, xs, dt, n_steps, method=method)
+        traj = rollout_kernel(self._runtime(), self._frame_coords(xs), dt, n_steps, method=method)
+        if self.n_features_in_ > 2:
+            traj = self._frame_coords_inverse(traj)
         return traj[0] if single else traj
 
 

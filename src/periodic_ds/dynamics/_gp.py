@@ -4,6 +4,12 @@ scikit-learn fits the kernel hyperparameters by maximising the marginal
 likelihood; prediction and the input Jacobian are then evaluated from the
 cached weights ``α = (K + σ_n² I)⁻¹ y`` in closed form, batched (the
 prediction is exactly scikit-learn's posterior mean).
+
+The fit runs with BLAS limited to one thread: its matrices (at most
+``max_points`` = 400 square) are too small for threads to pay off, and on a
+shared 2-core machine OpenBLAS's threads made each Cholesky factorisation
+8-80x slower (25-270 ms instead of 3 ms; a fit of 15 likelihood evaluations
+took 0.7-6 s instead of 0.3 s).  The result is the same up to rounding.
 """
 
 from __future__ import annotations
@@ -12,6 +18,17 @@ import numpy as np
 import torch
 
 __all__ = ["GPVelocityField"]
+
+
+def _single_thread_blas():
+    """Context limiting BLAS/OpenMP libraries to one thread (no-op without threadpoolctl)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
+        from contextlib import nullcontext
+
+        return nullcontext()
+    return threadpool_limits(1)
 
 
 class GPVelocityField:
@@ -80,7 +97,8 @@ class GPVelocityField:
         )
         gp = GaussianProcessRegressor(kernel, normalize_y=False, n_restarts_optimizer=self.n_restarts,
                                       random_state=self.random_state)
-        gp.fit(X, (Y - self.y_mean_) / scale)
+        with _single_thread_blas():
+            gp.fit(X, (Y - self.y_mean_) / scale)
         k = gp.kernel_
         self.X_ = np.ascontiguousarray(X)  # same layout as after loading: bitwise-equal predictions
         # back to the outputs' units: K scales by scale², so α = K⁻¹ y scales by 1 / scale

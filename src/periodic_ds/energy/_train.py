@@ -14,6 +14,26 @@ from ._neum import NeumEnergy
 __all__ = ["EnergyTrainingSet", "energy_loss", "train_energy"]
 
 
+#: default cap on the demonstrated samples of the loss (every built-in data set has fewer than 1300)
+MAX_POINTS = 2000
+
+
+def _subsample(xs, vs, max_points):
+    """Keep at most ``max_points`` samples in total, evenly in time within each demonstration."""
+    total = sum(len(p) for p in xs)
+    if max_points is None or total <= max_points:
+        return xs, vs
+    if max_points < 2 * len(xs):
+        raise ValueError(f"max_points={max_points} leaves fewer than 2 samples per demonstration")
+    out_x, out_v = [], []
+    for p, v in zip(xs, vs):
+        n = max(2, int(round(len(p) * max_points / total)))
+        idx = np.linspace(0, len(p) - 1, min(n, len(p))).round().astype(int)
+        out_x.append(p[idx])
+        out_v.append(v[idx])
+    return out_x, out_v
+
+
 @dataclass
 class EnergyTrainingSet:
     """Everything the loss needs, precomputed once (normalised units).
@@ -59,19 +79,26 @@ class EnergyTrainingSet:
     orientation: float
 
     @classmethod
-    def build(cls, positions, velocities, *, center=None, band=0.05, grid_size=64, dtype=torch.float64):
+    def build(cls, positions, velocities, *, center=None, band=0.05, grid_size=64, dtype=torch.float64,
+              max_points=MAX_POINTS):
         """Prepare the tensors from lists of ``(n_k, 2)`` arrays (normalised units).
 
         ``center`` (2,) is the initial centre, used for ``grid_radial``
-        (default: the mean of the positions).
+        (default: the mean of the positions).  ``max_points`` caps the number
+        of demonstrated samples of the loss (``None``: all): longer
+        demonstrations are subsampled evenly in time, each in proportion to
+        its length (the epoch cost grows linearly with the samples; a
+        repeated loop adds little information).  The grid's distance test
+        and inside/outside signs still use every sample.
         """
-        xs = [np.asarray(p, float) for p in positions]
-        vs = [np.asarray(v, float) for v in velocities]
+        xs_all = [np.asarray(p, float) for p in positions]
+        vs_all = [np.asarray(v, float) for v in velocities]
+        xs, vs = _subsample(xs_all, vs_all, max_points)
         x = np.concatenate(xs)
         xdot = np.concatenate(vs)
         offsets = np.cumsum([0] + [len(p) for p in xs])
         prev = np.concatenate([np.arange(o, o + len(p) - 1) for o, p in zip(offsets, xs)])
-        area = sum(signed_area(p) for p in xs)
+        area = sum(signed_area(p) for p in xs_all)
         orientation = 1.0 if area >= 0 else -1.0
         normals = outward_normals(xdot, orientation)
         ok = np.linalg.norm(normals, axis=1) > 0
@@ -85,11 +112,11 @@ class EnergyTrainingSet:
             axes = [np.linspace(lo[k] - margin * ext[k], hi[k] + margin * ext[k], size) for k in range(2)]
             grids.append(np.stack(np.meshgrid(*axes, indexing="xy"), axis=-1).reshape(-1, 2))
         grid = np.concatenate(grids)
-        grid = grid[cKDTree(x).query(grid)[0] > 2 * band]
-        c0 = x.mean(0) if center is None else np.asarray(center, float)
+        grid = grid[cKDTree(np.concatenate(xs_all)).query(grid)[0] > 2 * band]
+        c0 = np.concatenate(xs_all).mean(0) if center is None else np.asarray(center, float)
         inside = np.zeros(len(grid), bool)
         radial = np.ones(len(grid), bool)
-        for p in xs:  # a handful of demonstrations, each vectorised
+        for p in xs_all:  # a handful of demonstrations, each vectorised
             curve = p[:: max(1, len(p) // 400)]
             inside_p = np.abs(winding_number(grid, curve)) >= 0.5
             before, beyond = ray_crossings(c0, grid, curve)
@@ -182,8 +209,170 @@ def energy_loss(energy: NeumEnergy, data: EnergyTrainingSet, *, level=1.0, gamma
     return loss, {k: float(t.detach()) for k, t in terms.items()}
 
 
+def _numpy_data(data: EnergyTrainingSet, dtype):
+    """The training set as NumPy arrays (once per training)."""
+    n = lambda t: np.ascontiguousarray(t.detach().cpu().numpy(), dtype)  # noqa: E731
+    xdot = n(data.xdot)
+    return dict(
+        x=n(data.x), xdot=xdot, xdot_norm=np.sqrt(xdot[:, 0] ** 2 + xdot[:, 1] ** 2),
+        normals=n(data.normals), prev=data.prev.cpu().numpy(), curr=data.curr.cpu().numpy(),
+        band=n(data.band), band_sign=n(data.band_sign), grid=n(data.grid), grid_sign=n(data.grid_sign),
+        grid_radial=data.grid_radial.cpu().numpy().astype(bool),
+    )
+
+
+def _fast_loss(fe, D, *, level=1.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, margin=0.05, radial_step=0.05,
+               use_trend=True, grid_index=None, band_index=None, grad=None):
+    """:func:`energy_loss` and its parameter gradient, by :mod:`._fast` (no autograd).
+
+    Same terms as :func:`energy_loss`, evaluated on the same points; returns the
+    loss (a float) and fills ``grad`` (flat, layout of ``fe``) when given.  The
+    terms and their adjoints run in the numba kernels when the forward pass
+    used them, else as the NumPy expressions below (same formulas).
+    """
+    from ._fast import backward, forward
+
+    def _dot2(a, b):
+        return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+
+    dt = fe.dtype
+    eps = float(np.finfo(dt).eps)
+    x = D["x"]
+    nd = len(x)
+    center = fe.views["center"]
+    pts = [x]
+    if mu3 > 0:
+        gi = slice(None) if grid_index is None else grid_index
+        bi = slice(None) if band_index is None else band_index
+        grid, gsign, radial = D["grid"][gi], D["grid_sign"][gi], D["grid_radial"][gi]
+        band, bsign = D["band"][bi], D["band_sign"][bi]
+        gr = grid[radial]
+        out = gr - center
+        on = np.sqrt(_dot2(out, out))
+        back = gr - radial_step * out / np.maximum(on, 1e-12)[:, None]
+        nb, ng, nr = len(band), len(grid), len(back)
+        pts += [band, grid, back]
+    X = np.concatenate(pts) if len(pts) > 1 else x
+    V, g, cache = forward(fe, X, nd)
+    v = V[:nd]
+    want = grad is not None
+    if cache.get("fused"):  # numba kernels: same terms and adjoints as below
+        from ._fast import _kernels
+
+        K = _kernels()
+        Vbar = np.empty(len(X), dt)
+        gbar = np.empty((nd, 2), dt)
+        c_b = np.zeros(2, dt)
+        j1, jc, jt, jn = K.loss_data(v, g, D["xdot"], D["xdot_norm"], D["normals"], x, center, D["prev"], D["curr"],
+                                     float(gamma), float(mu1), float(mu3), float(level), eps, bool(use_trend), want,
+                                     Vbar, gbar, c_b)
+        wflat = fe.flat * fe.weight_mask
+        jw = float(np.dot(wflat, fe.flat))
+        loss = j1 + mu1 * (jc + jt) + mu2 * jw
+        if mu3 > 0:
+            jb, jg, jr = K.loss_side(V, nd, nb, ng, bsign, gsign, np.flatnonzero(radial), float(level),
+                                     float(margin), float(mu3), want, Vbar)
+            loss += mu3 * (jn + jb + jg + jr)
+        if want:
+            backward(fe, cache, Vbar, gbar, out=grad)
+            grad += (2.0 * mu2) * wflat
+            grad[:2] += c_b
+        return float(loss)
+    # J1: cos² between ∇V and the demonstrated velocity
+    gn = np.sqrt(_dot2(g, g))
+    den = gn * D["xdot_norm"] + eps
+    gx = _dot2(g, D["xdot"])
+    cos = gx / den
+    t1 = np.tanh(gamma * cos * cos)
+    j1 = float(t1.sum()) / nd
+    dv = v - level
+    jc = float(np.dot(dv, dv)) / nd
+    loss = j1
+    if want:
+        Vbar = np.zeros(len(X), dt)
+        cos_b = (1.0 - t1 * t1) * (2.0 * gamma / nd) * cos
+        gbar = (cos_b / den)[:, None] * D["xdot"]
+        ghat = g / np.where(gn > 0, gn, 1.0)[:, None]
+        gn_b = -cos_b * gx * D["xdot_norm"] / (den * den)
+        Vbar[:nd] += (2.0 * mu1 / nd) * dv
+        c_b = np.zeros(2, dt)
+    jt = 0.0
+    if use_trend:
+        rc_vec = x - center
+        rc = np.sqrt(_dot2(rc_vec, rc_vec))
+        prev, curr = D["prev"], D["curr"]
+        delta = (v[curr] - v[prev]) - (rc[curr] - rc[prev])
+        jt = float(np.dot(delta, delta)) / len(delta) if len(delta) else float("nan")
+        if want and len(delta):
+            db = (2.0 * mu1 / len(delta)) * delta
+            w = np.bincount(curr, db, nd) - np.bincount(prev, db, nd)
+            Vbar[:nd] += w
+            # r = ‖x − c‖: ∂r/∂c = −(x − c)/r (zero where r = 0, as torch's norm)
+            c_b += (w / np.where(rc > 0, rc, 1.0)) @ rc_vec
+    P = fe.views
+    jw = float(sum(np.vdot(P[k], P[k]) for k in fe.WEIGHTS))
+    loss = j1 + mu1 * (jc + jt) + mu2 * jw
+    if mu3 > 0:
+        ng_den = gn + eps
+        gnv = _dot2(g, D["normals"])
+        cos_n = gnv / ng_den
+        neg = -cos_n
+        jn = float(np.maximum(neg, 0.0).mean())
+        vb, vg, vr = V[nd:nd + nb], V[nd + nb:nd + nb + ng], V[nd + nb + ng:]
+        ub = bsign * (level - vb) + margin * level
+        ug = gsign * (level - vg) + margin * level
+        hb, hg = np.maximum(ub, 0.0), np.maximum(ug, 0.0)
+        jb = float(np.mean(hb * hb)) if nb else 0.0
+        jg = float(np.mean(hg * hg)) if ng else 0.0
+        qr = vr - vg[radial]
+        hr = np.maximum(qr, 0.0)
+        jr = float(np.mean(hr * hr)) if nr else 0.0
+        loss += mu3 * (jn + jb + jg + jr)
+        if want:
+            cn_b = np.where(neg > 0, -mu3 / nd, 0.0).astype(dt)
+            gbar += (cn_b / ng_den)[:, None] * D["normals"]
+            gn_b -= cn_b * gnv / (ng_den * ng_den)
+            if nb:
+                Vbar[nd:nd + nb] = (-2.0 * mu3 / nb) * hb * bsign
+            if ng:
+                Vbar[nd + nb:nd + nb + ng] = (-2.0 * mu3 / ng) * hg * gsign
+            if nr:
+                wr = (2.0 * mu3 / nr) * hr
+                Vbar[nd + nb + ng:] = wr
+                sub = Vbar[nd + nb:nd + nb + ng]
+                sub[np.flatnonzero(radial)] -= wr
+    if want:
+        gbar += gn_b[:, None] * ghat
+        backward(fe, cache, Vbar, gbar, out=grad)
+        G = fe.view(grad)
+        for k in fe.WEIGHTS:
+            G[k] += (2.0 * mu2) * P[k]
+        G["center"] += c_b
+    return loss
+
+
+def _adam_step(flat, grad, m, v, step, lr, mask, beta1=0.9, beta2=0.999, eps=1e-8):
+    """One step of torch's Adam (single-tensor form, same formulas) on a flat vector."""
+    if mask is not None:
+        grad = np.where(mask, grad, 0)
+    m += (1.0 - beta1) * (grad - m)  # exp_avg.lerp_(grad, 1 - beta1)
+    v *= beta2
+    v += (1.0 - beta2) * grad * grad
+    bc1 = 1.0 - beta1**step
+    bc2 = 1.0 - beta2**step
+    denom = np.sqrt(v) / (bc2**0.5) + eps
+    upd = m / denom * (lr / bc1)
+    if mask is not None:
+        upd = np.where(mask, upd, 0)
+    flat -= upd
+
+
+#: environment variable that selects the training backend ("fast" or "torch")
+BACKEND_ENV = "PERIODIC_DS_TRAIN_BACKEND"
+
+
 def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr=0.01, progress=False,
-                 desc="learning V", grid_batch=512, band_batch=512, **loss_kw):
+                 desc="learning V", grid_batch=512, band_batch=512, backend=None, **loss_kw):
     """Full-batch Adam on :func:`energy_loss`; returns the final terms.
 
     Parameters
@@ -198,6 +387,14 @@ def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr
     grid_batch, band_batch : int
         Grid and band points of ``J_grid`` and ``J_band`` drawn afresh (from
         torch's global generator) each epoch; the final terms use all.
+    backend : {"fast", "torch"}, optional
+        "fast" (default) evaluates the same loss and its exact gradient with
+        the hand-written NumPy forward/backward of :mod:`._fast` and runs
+        Adam on a flat vector (about 10x faster on a CPU); "torch" is the
+        reference: autograd's double backward through :func:`energy_loss` and
+        ``torch.optim.Adam``.  Both draw the same subsets from torch's global
+        generator and agree up to floating-point rounding.  Default: the
+        ``PERIODIC_DS_TRAIN_BACKEND`` environment variable, else "fast".
     **loss_kw
         Passed to :func:`energy_loss`.
 
@@ -206,22 +403,50 @@ def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr
     dict
         The loss terms after the last step (``history`` holds ``J`` per epoch).
     """
+    import os
+
     from tqdm.auto import tqdm
 
-    opt = torch.optim.Adam(energy.parameters(), lr=lr)
+    backend = backend or os.environ.get(BACKEND_ENV, "fast")
+    if backend not in ("fast", "torch"):
+        raise ValueError(f"backend must be 'fast' or 'torch', got {backend!r}")
     history = np.empty(epochs)
     bar = tqdm(range(epochs), desc=desc, disable=not progress, leave=False)
-    for i in bar:
-        opt.zero_grad(set_to_none=True)
-        gi = torch.randperm(len(data.grid))[:grid_batch] if len(data.grid) > grid_batch else None
-        bi = torch.randperm(len(data.band))[:band_batch] if len(data.band) > band_batch else None
-        loss, _ = energy_loss(energy, data, grid_index=gi, band_index=bi, **loss_kw)
-        loss.backward()
-        opt.step()
-        history[i] = float(loss.detach())
-        if progress and i % 50 == 0:
-            bar.set_postfix(loss=f"{history[i]:.4f}")
+    if backend == "torch":
+        opt = torch.optim.Adam(energy.parameters(), lr=lr)
+        for i in bar:
+            opt.zero_grad(set_to_none=True)
+            gi = torch.randperm(len(data.grid))[:grid_batch] if len(data.grid) > grid_batch else None
+            bi = torch.randperm(len(data.band))[:band_batch] if len(data.band) > band_batch else None
+            loss, _ = energy_loss(energy, data, grid_index=gi, band_index=bi, **loss_kw)
+            loss.backward()
+            opt.step()
+            history[i] = float(loss.detach())
+            if progress and i % 50 == 0:
+                bar.set_postfix(loss=f"{history[i]:.4f}")
+    else:
+        from ._fast import FlatEnergy
+
+        from threadpoolctl import threadpool_limits
+
+        fe = FlatEnergy.from_module(energy)
+        mask = fe.trainable_mask(energy)
+        mask = None if mask.all() else mask
+        D = _numpy_data(data, fe.dtype)
+        grad = np.zeros(fe.size, fe.dtype)
+        m = np.zeros(fe.size, fe.dtype)
+        v = np.zeros(fe.size, fe.dtype)
+        n_grid, n_band = len(data.grid), len(data.band)
+        # the matrices are tiny: BLAS threads only add synchronisation (and compete on a shared machine)
+        with threadpool_limits(1, user_api="blas"):
+            for i in bar:
+                gi = torch.randperm(n_grid)[:grid_batch].numpy() if n_grid > grid_batch else None
+                bi = torch.randperm(n_band)[:band_batch].numpy() if n_band > band_batch else None
+                history[i] = _fast_loss(fe, D, grid_index=gi, band_index=bi, grad=grad, **loss_kw)
+                _adam_step(fe.flat, grad, m, v, i + 1, lr, mask)
+                if progress and i % 50 == 0:
+                    bar.set_postfix(loss=f"{history[i]:.4f}")
+        fe.to_module(energy)
     _, terms = energy_loss(energy, data, **loss_kw)
     terms["history"] = history
     return terms
-

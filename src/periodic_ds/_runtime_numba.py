@@ -1,0 +1,679 @@
+"""Numba kernels of :mod:`periodic_ds.runtime` (imported only when numba is installed).
+
+The states are processed in blocks of up to ``BLOCK`` points with the point
+index innermost, so that the compiler vectorises across states (SIMD): the
+energy and its gradient in closed form (forward-mode tangents through the four
+networks), the GP posterior mean, the tangential term, the closed-form
+projection of eqs. 10-11 with its infeasible branches, the far guard and the
+tracking of eq. 16.  ``exp`` and ``tanh`` use a vectorisable exponential
+(Cody-Waite reduction, degree-13 polynomial, exponent built from bits; within
+1 ulp of libm) because calls to libm do not vectorise.  The formulas are those
+of the torch reference (:meth:`periodic_ds.PeriodicDS._field`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+# indices into the packed scalars (see runtime.export_runtime)
+ETA, LN_EPS, GP_AMP2, GP_LS2, ORIENT, GAIN, RATE, LEVEL, VMAX_N, MODE = range(10)
+OFF0, OFF1, SCALE, VMAX, TR_AMP2, TR_LS2, K_TRACK = range(10, 17)
+
+BLOCK = 32
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_LOG2E = 1.4426950408889634
+_TINY = 2.2250738585072014e-308  # torch.finfo(float64).tiny
+
+# scalar rows of the block workspace R (each of length BLOCK)
+(R_XB0, R_XB1, R_R2, R_MEAN, R_MT0, R_MT1, R_VAR, R_S, R_DM0, R_DM1, R_TH, R_TH0, R_TH1, R_CS, R_SN,
+ R_Y0, R_Y1, R_RY2, R_R, R_YH0, R_YH1, R_LAM, R_LR, R_LP, R_A0, R_A1, R_A2, R_T, R_E, N_R) = range(30)
+# feature rows of the block workspace F (each (H, BLOCK))
+(F_H, F_HT0, F_HT1, F_A, F_AT0, F_AT1, F_ACC, F_ACC0, F_ACC1, F_P, F_PT, F_P2, F_P2T, F_PRE, N_F) = range(15)
+N_OUT = 12  # direction-network outputs (3 nets x 2) and their angular derivatives
+
+
+@njit(cache=True, inline="always")
+def _poly_exp(r):
+    """``e^r`` for ``|r| <= ln2/2`` (Taylor, degree 13: truncation < 1e-17)."""
+    p = 1.0 / 6227020800.0
+    p = p * r + 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p
+
+
+@njit(cache=True, inline="always")
+def _expneg_parts(t):
+    """``exp(−t) = mantissa · 2^−k`` for ``t >= 0``: returns the mantissa and the bits of ``2^−k``."""
+    x = min(t, 708.0)
+    kf = math.floor(x * _LOG2E + 0.5)
+    r = (kf * _LN2_HI - x) + kf * _LN2_LO
+    return _poly_exp(r), (np.int64(1023) - np.int64(kf)) << 52
+
+
+@njit(cache=True)
+def _tanh_rows(src, dst, ib, H, n):
+    """``dst[k, :n] = tanh(src[k, :n])`` for ``k < H`` (``ib``: int64 scratch of the same shape)."""
+    fb = ib.view(np.float64)
+    for k in range(H):
+        s = src[k]
+        d = dst[k]
+        b = ib[k]
+        for p in range(n):
+            m, bits = _expneg_parts(2.0 * abs(s[p]))
+            d[p] = m
+            b[p] = bits
+    for k in range(H):
+        s = src[k]
+        d = dst[k]
+        f = fb[k]
+        for p in range(n):
+            e = d[p] * f[p]
+            t = (1.0 - e) / (1.0 + e)
+            d[p] = t if s[p] >= 0.0 else -t
+
+
+@njit(cache=True)
+def workspace(H, nq=0):
+    """Scratch arrays of one block: feature rows, scalar rows, outputs, int scratch, GP accumulators."""
+    F = np.empty((N_F, H, BLOCK))
+    R = np.empty((N_R, BLOCK))
+    O = np.empty((N_OUT, BLOCK))
+    IB = np.empty((max(H, N_OUT), BLOCK), np.int64)
+    ACC = np.empty((3 + 3 * max(nq, 1), BLOCK))
+    return F, R, O, IB, ACC
+
+
+@njit(cache=True)
+def energy_block(E, H, eta, ln_eps, x0, x1, n, F, R, O, IB, V, g0, g1):
+    """``V`` and ``∇V`` at the ``n <= BLOCK`` points ``(x0[p], x1[p])`` into ``V, g0, g1``."""
+    # ---- layout of the flat parameters (energy._fast.FlatEnergy)
+    oW1 = 2
+    ob1 = oW1 + 3 * H
+    og = ob1 + H
+    obl = og + H
+    oW2 = obl + H
+    ob2 = oW2 + H * H
+    oW3 = ob2 + H
+    ob3 = oW3 + H
+    oWa = ob3 + 1
+    oba = oWa + 6 * H
+    oWb = oba + 3 * H
+    obb = oWb + 3 * H * H
+    oWc = obb + 3 * H
+    obc = oWc + 6 * H
+    c0 = E[0]
+    c1 = E[1]
+    xb0 = R[R_XB0]
+    xb1 = R[R_XB1]
+    r2 = R[R_R2]
+    mean = R[R_MEAN]
+    mt0 = R[R_MT0]
+    mt1 = R[R_MT1]
+    for p in range(n):
+        a = x0[p] - c0
+        b = x1[p] - c1
+        xb0[p] = a
+        xb1[p] = b
+        r2[p] = a * a + b * b
+        mean[p] = 0.0
+        mt0[p] = 0.0
+        mt1[p] = 0.0
+    # ---- rotation network, layer 1 and LayerNorm, with the tangents ∂/∂x0, ∂/∂x1
+    h = F[F_H]
+    ht0 = F[F_HT0]
+    ht1 = F[F_HT1]
+    for k in range(H):
+        w0 = E[oW1 + 3 * k]
+        w1 = E[oW1 + 3 * k + 1]
+        w2 = E[oW1 + 3 * k + 2]
+        bk = E[ob1 + k]
+        hk = h[k]
+        h0 = ht0[k]
+        h1 = ht1[k]
+        for p in range(n):
+            v = w0 * r2[p] + w1 * xb0[p] + w2 * xb1[p] + bk
+            t0 = 2.0 * xb0[p] * w0 + w1
+            t1 = 2.0 * xb1[p] * w0 + w2
+            hk[p] = v
+            h0[p] = t0
+            h1[p] = t1
+            mean[p] += v
+            mt0[p] += t0
+            mt1[p] += t1
+    var = R[R_VAR]
+    dm0 = R[R_DM0]
+    dm1 = R[R_DM1]
+    for p in range(n):
+        mean[p] /= H
+        mt0[p] /= H
+        mt1[p] /= H
+        var[p] = 0.0
+        dm0[p] = 0.0
+        dm1[p] = 0.0
+    for k in range(H):
+        hk = h[k]
+        h0 = ht0[k]
+        h1 = ht1[k]
+        for p in range(n):
+            d = hk[p] - mean[p]
+            e0 = h0[p] - mt0[p]
+            e1 = h1[p] - mt1[p]
+            hk[p] = d
+            h0[p] = e0
+            h1[p] = e1
+            var[p] += d * d
+            dm0[p] += d * e0
+            dm1[p] += d * e1
+    s = R[R_S]
+    for p in range(n):
+        s[p] = 1.0 / math.sqrt(var[p] / H + ln_eps)
+        dm0[p] /= H
+        dm1[p] /= H
+    pre = F[F_PRE]
+    for k in range(H):
+        gk = E[og + k]
+        bk = E[obl + k]
+        hk = h[k]
+        pk = pre[k]
+        for p in range(n):
+            pk[p] = hk[p] * s[p] * gk + bk
+    a = F[F_A]
+    _tanh_rows(pre, a, IB, H, n)
+    at0 = F[F_AT0]
+    at1 = F[F_AT1]
+    for k in range(H):
+        gk = E[og + k]
+        ak = a[k]
+        hk = h[k]
+        h0 = ht0[k]
+        h1 = ht1[k]
+        a0 = at0[k]
+        a1 = at1[k]
+        for p in range(n):
+            sp = s[p]
+            s3 = sp * sp * sp
+            dk = (1.0 - ak[p] * ak[p]) * gk
+            a0[p] = (sp * h0[p] - s3 * dm0[p] * hk[p]) * dk
+            a1[p] = (sp * h1[p] - s3 * dm1[p] * hk[p]) * dk
+    # ---- layer 2 and the angle θ
+    acc = F[F_ACC]
+    acc0 = F[F_ACC0]
+    acc1 = F[F_ACC1]
+    for k in range(H):
+        bk = E[ob2 + k]
+        c = acc[k]
+        t0 = acc0[k]
+        t1 = acc1[k]
+        for p in range(n):
+            c[p] = bk
+            t0[p] = 0.0
+            t1[p] = 0.0
+        for j in range(H):
+            w = E[oW2 + H * k + j]
+            aj = a[j]
+            a0 = at0[j]
+            a1 = at1[j]
+            for p in range(n):
+                c[p] += w * aj[p]
+                t0[p] += w * a0[p]
+                t1[p] += w * a1[p]
+    a2 = F[F_P]
+    _tanh_rows(acc, a2, IB, H, n)
+    th = R[R_TH]
+    th0 = R[R_TH0]
+    th1 = R[R_TH1]
+    for p in range(n):
+        th[p] = E[ob3]
+        th0[p] = 0.0
+        th1[p] = 0.0
+    for k in range(H):
+        w3 = E[oW3 + k]
+        ak = a2[k]
+        t0 = acc0[k]
+        t1 = acc1[k]
+        for p in range(n):
+            d2 = w3 * (1.0 - ak[p] * ak[p])
+            th[p] += w3 * ak[p]
+            th0[p] += d2 * t0[p]
+            th1[p] += d2 * t1[p]
+    cs = R[R_CS]
+    sn = R[R_SN]
+    y0 = R[R_Y0]
+    y1 = R[R_Y1]
+    ry2 = R[R_RY2]
+    rr = R[R_R]
+    yh0 = R[R_YH0]
+    yh1 = R[R_YH1]
+    for p in range(n):  # libm sin/cos (exact reference rounding; 2 calls per point)
+        c = math.cos(th[p])
+        sv = math.sin(th[p])
+        cs[p] = c
+        sn[p] = sv
+        v0 = c * xb0[p] + sv * xb1[p]
+        v1 = c * xb1[p] - sv * xb0[p]
+        y0[p] = v0
+        y1[p] = v1
+        q = v0 * v0 + v1 * v1
+        ry2[p] = q
+        rv = math.sqrt(q + _TINY)
+        rr[p] = rv
+        yh0[p] = v0 / rv
+        yh1[p] = v1 / rv
+    # ---- direction networks: outputs o[net, comp] (O rows 0..5) and ∂o/∂φ along ŷ⊥ (rows 6..11)
+    pq = F[F_PRE]
+    p1 = F[F_P]
+    p1t = F[F_PT]
+    p2 = F[F_P2]
+    p2t = F[F_P2T]
+    for net in range(3):
+        for k in range(H):
+            wa0 = E[oWa + net * 2 * H + 2 * k]
+            wa1 = E[oWa + net * 2 * H + 2 * k + 1]
+            bk = E[oba + net * H + k]
+            q = pq[k]
+            qt = p1t[k]
+            for p in range(n):
+                q[p] = wa0 * yh0[p] + wa1 * yh1[p] + bk
+                qt[p] = wa1 * yh0[p] - wa0 * yh1[p]  # Wa · ŷ⊥, ŷ⊥ = (−ŷ1, ŷ0)
+        _tanh_rows(pq, p1, IB, H, n)
+        for k in range(H):
+            pk = p1[k]
+            qt = p1t[k]
+            for p in range(n):
+                qt[p] *= 1.0 - pk[p] * pk[p]
+        for k in range(H):
+            bk = E[obb + net * H + k]
+            c = acc[k]
+            t0 = acc0[k]
+            for p in range(n):
+                c[p] = bk
+                t0[p] = 0.0
+            for j in range(H):
+                w = E[oWb + net * H * H + H * k + j]
+                pj = p1[j]
+                ptj = p1t[j]
+                for p in range(n):
+                    c[p] += w * pj[p]
+                    t0[p] += w * ptj[p]
+        _tanh_rows(acc, p2, IB, H, n)
+        for k in range(H):
+            pk = p2[k]
+            t0 = acc0[k]
+            q = p2t[k]
+            for p in range(n):
+                q[p] = (1.0 - pk[p] * pk[p]) * t0[p]
+        for i in range(2):
+            ob = E[obc + 2 * net + i]
+            oo = O[2 * net + i]
+            ot = O[6 + 2 * net + i]
+            for p in range(n):
+                oo[p] = ob
+                ot[p] = 0.0
+            for k in range(H):
+                wc = E[oWc + net * 2 * H + H * i + k]
+                pk = p2[k]
+                q = p2t[k]
+                for p in range(n):
+                    oo[p] += wc * pk[p]
+                    ot[p] += wc * q[p]
+    # ---- radial scaling λ, V and ∇V (closed form, see energy._fast)
+    for p in range(n):
+        rv = rr[p]
+        lam = 0.0
+        Lr = 0.0
+        Lp = 0.0
+        for i in range(2):
+            ow = O[i, p]
+            oa = O[2 + i, p]
+            bt = O[4 + i, p]
+            if ow > 20.0:  # torch softplus threshold
+                om = ow + 1e-6
+                sw = 1.0
+            else:
+                zw = math.exp(ow)
+                om = math.log1p(zw) + 1e-6
+                sw = zw / (zw + 1.0)
+            if oa > 20.0:
+                al = oa + 1e-6
+                sa = 1.0
+            else:
+                za = math.exp(oa)
+                al = math.log1p(za) + 1e-6
+                sa = za / (za + 1.0)
+            tz = math.tanh(al * rv + bt)
+            tb = math.tanh(bt)
+            brk = tz - tb
+            dz = 1.0 - tz * tz
+            db = 1.0 - tb * tb
+            om_p = sw * O[6 + i, p]
+            al_p = sa * O[8 + i, p]
+            be_p = O[10 + i, p]
+            lam += om * brk
+            Lr += om * al * dz
+            Lp += om_p * brk + om * (dz * (al_p * rv + be_p) - db * be_p)
+        q = ry2[p]
+        lam += eta * q
+        V[p] = lam * lam * q
+        A = 2.0 * lam * q
+        Lpr = Lp / rv
+        e0 = -yh1[p]
+        e1 = yh0[p]
+        v0 = y0[p]
+        v1 = y1[p]
+        B = 2.0 * lam * lam
+        G0 = A * (Lr * yh0[p] + Lpr * e0 + 2.0 * eta * v0) + B * v0
+        G1 = A * (Lr * yh1[p] + Lpr * e1 + 2.0 * eta * v1) + B * v1
+        Gp = G1 * v0 - G0 * v1
+        g0[p] = cs[p] * G0 - sn[p] * G1 - Gp * th0[p]
+        g1[p] = sn[p] * G0 + cs[p] * G1 - Gp * th1[p]
+
+
+@njit(cache=True)
+def gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, jac):
+    """GP posterior mean at ``n`` points into ``out[j, p]`` (``j < k``) and, with ``jac``, the input
+    Jacobian into ``out[k + 2j + d, p]`` (``GPVelocityField.predict`` / ``jacobian``)."""
+    k = alpha.shape[1]
+    nrow = 3 * k if jac else k
+    for j in range(nrow):
+        for p in range(n):
+            out[j, p] = 0.0
+    mant = out[nrow]  # scratch row
+    bits = IB[0]
+    fb = IB.view(np.float64)[0]
+    # t = d²/(2ℓ²) by one multiplication (a division per pair costs as much as the rest of the loop): within
+    # ~1.5 ulp of the reference's (0.5 d²)/ℓ², so each kernel value moves by < 1 ulp of amplitude² · t e^{-t}
+    c = 0.5 / ls2
+    for i in range(X.shape[0]):
+        X0 = X[i, 0]
+        X1 = X[i, 1]
+        for p in range(n):
+            d0 = x0[p] - X0
+            d1 = x1[p] - X1
+            m, b = _expneg_parts((d0 * d0 + d1 * d1) * c)
+            mant[p] = m
+            bits[p] = b
+        for j in range(k):
+            aj = alpha[i, j]
+            o = out[j]
+            if jac:
+                o0 = out[k + 2 * j]
+                o1 = out[k + 2 * j + 1]
+                for p in range(n):
+                    ka = amp2 * (mant[p] * fb[p]) * aj
+                    o[p] += ka
+                    o0[p] += ka * (X0 - x0[p])
+                    o1[p] += ka * (X1 - x1[p])
+            else:
+                for p in range(n):
+                    o[p] += amp2 * (mant[p] * fb[p]) * aj
+    for j in range(k):
+        for p in range(n):
+            out[j, p] += y_mean[j]
+            if jac:
+                out[k + 2 * j, p] /= ls2
+                out[k + 2 * j + 1, p] /= ls2
+
+
+@njit(cache=True)
+def field_block(E, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
+    """Corrected velocity (normalised units) and feasibility at ``n`` normalised points."""
+    V = R[R_A0]
+    g0 = R[R_A1]
+    g1 = R[R_A2]
+    energy_block(E, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
+    gp_block(gpX, gpA, gpM, S[GP_AMP2], S[GP_LS2], x0, x1, n, ACC, IB, False)
+    vmax = S[VMAX_N]
+    mode = S[MODE]
+    orient = S[ORIENT]
+    gain = S[GAIN]
+    kb = S[RATE] / S[LEVEL]
+    rate = S[RATE]
+    c0 = E[0]
+    c1 = E[1]
+    for p in range(n):
+        a0 = g0[p]
+        a1 = g1[p]
+        o0 = ACC[0, p]
+        o1 = ACC[1, p]
+        g2 = a0 * a0 + a1 * a1
+        gn = math.sqrt(g2)
+        if mode > 0.5:  # "floor" (1) or "speed" (2): tangential_floor
+            if gn > 1e-12:
+                t0 = orient * -a1 / gn
+                t1 = orient * a0 / gn
+            else:
+                t0 = 0.0
+                t1 = 0.0
+            sp = gain * min(max(ACC[2, p], 0.0), vmax)
+            gap = sp - (o0 * t0 + o1 * t1)
+            if mode < 1.5 and gap < 0.0:
+                gap = 0.0
+            o0 = o0 + gap * t0
+            o1 = o1 + gap * t1
+        b = -kb * V[p] + rate
+        # projection onto {g·w = b} ∩ {‖w‖ <= v̄} (dynamics.project_velocity)
+        has_grad = gn > 1e-12
+        sg2 = g2 if has_grad else 1.0
+        sgn = gn if has_grad else 1.0
+        ok = has_grad and abs(b) <= vmax * gn
+        if ok:
+            pc = b / sg2
+            q0 = pc * a0
+            q1 = pc * a1
+            tc = (o0 * a0 + o1 * a1) / sg2
+            u0 = o0 - tc * a0
+            u1 = o1 - tc * a1
+            rho2 = vmax * vmax - (q0 * q0 + q1 * q1)
+            rho = math.sqrt(rho2) if rho2 > 0.0 else 0.0
+            tn = math.sqrt(u0 * u0 + u1 * u1)
+            shrink = rho / tn if tn > rho else 1.0
+            v0 = q0 + shrink * u0
+            v1 = q1 + shrink * u1
+        elif has_grad:
+            sb = 1.0 if b > 0.0 else (-1.0 if b < 0.0 else 0.0)
+            f = vmax * sb / sgn
+            v0 = f * a0
+            v1 = f * a1
+        else:
+            on = math.sqrt(o0 * o0 + o1 * o1)
+            f = vmax / on if on > vmax else 1.0
+            v0 = o0 * f
+            v1 = o1 * f
+        # far guard
+        # (direction from x̄ / max|x̄ᵢ|, which survives ‖x̄‖² overflowing)
+        xb0 = x0[p] - c0
+        xb1 = x1[p] - c1
+        if math.isnan(xb0):
+            xb0 = 0.0
+        if math.isnan(xb1):
+            xb1 = 0.0
+        xb0 = min(max(xb0, -1e300), 1e300)
+        xb1 = min(max(xb1, -1e300), 1e300)
+        am = max(abs(xb0), abs(xb1))
+        u0 = xb0 / am if am > 0.0 else 0.0
+        u1 = xb1 / am if am > 0.0 else 0.0
+        un = math.sqrt(u0 * u0 + u1 * u1)
+        if am * un > 1e3 or not (math.isfinite(v0) and math.isfinite(v1)):
+            den = un if un > 0.0 else 1.0
+            v0 = -vmax * u0 / den
+            v1 = -vmax * u1 / den
+            ok = False
+        w0[p] = v0
+        w1[p] = v1
+        feas[p] = ok
+
+
+@njit(cache=True)
+def full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
+    """Velocity of eq. 16 in user units at the rows ``y[:n]`` (``(n, 2 + q)``) into ``v[:n]``."""
+    scale = S[SCALE]
+    pn0 = R[R_T]
+    pn1 = R[R_E]
+    for p in range(n):
+        pn0[p] = (y[p, 0] - S[OFF0]) / scale
+        pn1[p] = (y[p, 1] - S[OFF1]) / scale
+    w0 = O[0]  # O is free again after field_block's energy part: use rows 0, 1
+    w1 = O[1]
+    field_block(E, H, S, gpX, gpA, gpM, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
+    nq = trA.shape[1]
+    if nq > 0:
+        gp_block(trX, trA, trM, S[TR_AMP2], S[TR_LS2], pn0, pn1, n, ACC, IB, True)
+    k = S[K_TRACK]
+    vmax = S[VMAX]
+    for p in range(n):
+        a = w0[p] * scale
+        b = w1[p] * scale
+        v[p, 0] = a
+        v[p, 1] = b
+        nv2 = a * a + b * b
+        for j in range(nq):
+            z = -k * (y[p, 2 + j] - ACC[j, p]) + (ACC[nq + 2 * j, p] * w0[p] + ACC[nq + 2 * j + 1, p] * w1[p])
+            v[p, 2 + j] = z
+            nv2 += z * z
+        nv = math.sqrt(nv2)
+        if nv > vmax:
+            f = vmax / nv
+            for j in range(2 + nq):
+                v[p, j] *= f
+
+
+@njit(cache=True)
+def field_batch(E, H, S, gpX, gpA, gpM, xn, w, feas):
+    F, R, O, IB, ACC = workspace(H)
+    m = xn.shape[0]
+    x0 = np.empty(BLOCK)
+    x1 = np.empty(BLOCK)
+    w0 = np.empty(BLOCK)
+    w1 = np.empty(BLOCK)
+    fb = np.empty(BLOCK, np.bool_)
+    for s in range(0, m, BLOCK):
+        n = min(BLOCK, m - s)
+        for p in range(n):
+            x0[p] = xn[s + p, 0]
+            x1[p] = xn[s + p, 1]
+        field_block(E, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
+        for p in range(n):
+            w[s + p, 0] = w0[p]
+            w[s + p, 1] = w1[p]
+            feas[s + p] = fb[p]
+
+
+@njit(cache=True, parallel=True)
+def field_batch_parallel(E, H, S, gpX, gpA, gpM, xn, w, feas, chunk):
+    m = xn.shape[0]
+    nchunks = (m + chunk - 1) // chunk
+    for c in prange(nchunks):
+        lo = c * chunk
+        hi = min(m, lo + chunk)
+        field_batch(E, H, S, gpX, gpA, gpM, xn[lo:hi], w[lo:hi], feas[lo:hi])
+
+
+@njit(cache=True)
+def full_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
+    nq = trA.shape[1]
+    F, R, O, IB, ACC = workspace(H, nq)
+    m = y.shape[0]
+    dim = 2 + nq
+    yb = np.empty((BLOCK, dim))
+    vb = np.empty((BLOCK, dim))
+    fb = np.empty(BLOCK, np.bool_)
+    for s in range(0, m, BLOCK):
+        n = min(BLOCK, m - s)
+        for p in range(n):
+            for j in range(dim):
+                yb[p, j] = y[s + p, j]
+        full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
+        for p in range(n):
+            for j in range(dim):
+                v[s + p, j] = vb[p, j]
+            feas[s + p] = fb[p]
+
+
+@njit(cache=True)
+def rollout_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4, out):
+    """Fixed-step RK4 (or Euler) of :func:`full_block` from the rows of ``y0``, into ``out (m, n+1, dim)``.
+
+    Same arithmetic as :func:`periodic_ds.integrate.rk4`; the starts advance together in blocks.
+    """
+    nq = trA.shape[1]
+    dim = 2 + nq
+    F, R, O, IB, ACC = workspace(H, nq)
+    x = np.empty((BLOCK, dim))
+    xt = np.empty((BLOCK, dim))
+    k1 = np.empty((BLOCK, dim))
+    k2 = np.empty((BLOCK, dim))
+    k3 = np.empty((BLOCK, dim))
+    k4 = np.empty((BLOCK, dim))
+    fb = np.empty(BLOCK, np.bool_)
+    m = y0.shape[0]
+    for s in range(0, m, BLOCK):
+        n = min(BLOCK, m - s)
+        for p in range(n):
+            for j in range(dim):
+                x[p, j] = y0[s + p, j]
+                out[s + p, 0, j] = x[p, j]
+        for it in range(n_steps):
+            full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
+            if rk4:
+                for p in range(n):
+                    for j in range(dim):
+                        xt[p, j] = x[p, j] + 0.5 * dt * k1[p, j]
+                full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2, fb)
+                for p in range(n):
+                    for j in range(dim):
+                        xt[p, j] = x[p, j] + 0.5 * dt * k2[p, j]
+                full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3, fb)
+                for p in range(n):
+                    for j in range(dim):
+                        xt[p, j] = x[p, j] + dt * k3[p, j]
+                full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4, fb)
+                for p in range(n):
+                    for j in range(dim):
+                        x[p, j] = x[p, j] + (dt / 6.0) * (k1[p, j] + 2.0 * k2[p, j] + 2.0 * k3[p, j] + k4[p, j])
+            else:
+                for p in range(n):
+                    for j in range(dim):
+                        x[p, j] = x[p, j] + dt * k1[p, j]
+            for p in range(n):
+                for j in range(dim):
+                    out[s + p, it + 1, j] = x[p, j]
+
+
+@njit(cache=True)
+def energy_batch(E, H, eta, ln_eps, x, V, g):
+    F, R, O, IB, ACC = workspace(H)
+    m = x.shape[0]
+    x0 = np.empty(BLOCK)
+    x1 = np.empty(BLOCK)
+    vb = np.empty(BLOCK)
+    g0 = np.empty(BLOCK)
+    g1 = np.empty(BLOCK)
+    for s in range(0, m, BLOCK):
+        n = min(BLOCK, m - s)
+        for p in range(n):
+            x0[p] = x[s + p, 0]
+            x1[p] = x[s + p, 1]
+        energy_block(E, H, eta, ln_eps, x0, x1, n, F, R, O, IB, vb, g0, g1)
+        for p in range(n):
+            V[s + p] = vb[p]
+            g[s + p, 0] = g0[p]
+            g[s + p, 1] = g1[p]
+
+
+VERSION = numba.__version__

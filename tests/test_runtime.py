@@ -1,0 +1,240 @@
+"""The run-time kernel (periodic_ds.runtime) against the torch reference, on both backends."""
+
+import numpy as np
+import pytest
+import torch
+
+from periodic_ds import runtime
+from periodic_ds.dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
+from periodic_ds.integrate import rk4
+
+BACKENDS = ["numpy"] + (["numba"] if runtime.numba_available() else [])
+
+
+def _state(model, **kw):
+    args = dict(orientation=model.orientation_, speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
+                vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential, frame=model)
+    args.update(kw)
+    return runtime.export_runtime(model.energy_, model.gp_, **args)
+
+
+def _reference(model, xn, vmax_n, tangential, speed_gain=None, rate=None):
+    """PeriodicDS._field's formulas in torch, with the speed bound and tangential mode as parameters."""
+    speed_gain = model.speed_gain_ if speed_gain is None else speed_gain
+    rate = model.rate if rate is None else rate
+    xn = torch.as_tensor(xn, dtype=torch.float64)
+    v, g = model.energy_.energy_and_gradient(xn)
+    pred = model.gp_.predict_torch(xn)
+    o = pred[..., :2]
+    if tangential in ("floor", "speed"):
+        tan = tangent_directions(g, model.orientation_)
+        speed = torch.clamp(pred[..., 2], min=0.0, max=vmax_n)
+        o = tangential_floor(o, tan, speed_gain * speed, exact=tangential == "speed")
+    b = -(rate / model.level_) * v + rate
+    w, feasible = project_velocity(o, g, b, vmax_n)
+    xbar = xn - model.energy_.center
+    r = xbar.norm(dim=-1, keepdim=True)
+    far = (r > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
+    home = -vmax_n * xbar / torch.where(r > 0, r, torch.ones_like(r))
+    w = torch.where(far, torch.nan_to_num(home, nan=0.0), w)
+    return w.detach().numpy(), (feasible & ~far[..., 0]).numpy()
+
+
+def _points(model, rng, n=400):
+    c = model.energy_.center.detach().numpy()
+    demo = (model.demonstrations_[0] - model.offset_) / model.scale_
+    return np.concatenate([
+        rng.uniform(-2.5, 2.5, size=(n, 2)),
+        demo[rng.choice(len(demo), n // 4)] + rng.normal(scale=0.03, size=(n // 4, 2)),
+        c + rng.normal(scale=1e-3, size=(8, 2)),
+        [c, c + [2e3, 0.0], c + [0.0, -5e4]],  # the centre, and two far points
+    ])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_field_matches_the_model(small_model, rng, backend):
+    state = _state(small_model)
+    xn = _points(small_model, rng)
+    w, ok = runtime.field(state, xn, backend=backend)
+    ref_w, ref_ok = small_model._field(torch.as_tensor(xn))
+    ref_w = ref_w.detach().numpy()
+    np.testing.assert_allclose(w, ref_w, rtol=1e-11, atol=1e-11 * np.abs(ref_w).max())
+    np.testing.assert_array_equal(ok, ref_ok.numpy())
+    assert not ok[-2:].any()  # far guard
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("tangential", ["speed", "floor", "none"])
+@pytest.mark.parametrize("vmax_scale", [1.0, 0.05])
+def test_field_all_branches(small_model, rng, backend, tangential, vmax_scale):
+    """Tangential modes, and a speed bound small enough that many states are infeasible."""
+    vmax_n = vmax_scale * small_model.max_speed_ / small_model.scale_
+    state = _state(small_model, tangential=tangential, vmax_n=vmax_n, speed_gain=1.3, rate=2.0)
+    xn = _points(small_model, rng)
+    w, ok = runtime.field(state, xn, backend=backend)
+    ref_w, ref_ok = _reference(small_model, xn, vmax_n, tangential, speed_gain=1.3, rate=2.0)
+    np.testing.assert_allclose(w, ref_w, rtol=1e-11, atol=1e-11 * np.abs(ref_w).max())
+    np.testing.assert_array_equal(ok, ref_ok)
+    if vmax_scale < 1:
+        assert (~ok).sum() > 10 and ok.sum() > 0
+    assert np.all(np.linalg.norm(w, axis=-1) <= vmax_n * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_energy_and_gradient(small_model, rng, backend):
+    state = _state(small_model)
+    x = rng.uniform(-3, 3, size=(300, 2))
+    V, g = runtime.energy_and_gradient(state, x, backend=backend)
+    Vr, gr = small_model.energy_.energy_and_gradient(torch.as_tensor(x))
+    np.testing.assert_allclose(V, Vr.detach().numpy(), rtol=1e-12)
+    np.testing.assert_allclose(g, gr.numpy(), rtol=1e-11, atol=1e-12 * np.abs(gr.numpy()).max())
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_shapes_and_single_state(small_model, rng, backend):
+    state = _state(small_model)
+    xn = rng.normal(size=(3, 4, 2))
+    w, ok = runtime.field(state, xn, backend=backend)
+    assert w.shape == (3, 4, 2) and ok.shape == (3, 4) and ok.dtype == bool
+    w1, ok1 = runtime.field(state, xn[1, 2], backend=backend)
+    assert w1.shape == (2,) and ok1.shape == ()
+    np.testing.assert_allclose(w1, w[1, 2], rtol=1e-14, atol=1e-15)
+    with pytest.raises(ValueError, match="shape"):
+        runtime.field(state, np.zeros((4, 3)))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_field_full_planar_is_the_velocity(small_model, rng, backend):
+    state = _state(small_model)
+    x = small_model.offset_ + small_model.scale_ * rng.uniform(-2, 2, size=(100, 2))
+    v, ok = runtime.field_full(state, x, backend=backend)
+    ref = small_model.velocity(x)
+    np.testing.assert_allclose(v, ref, rtol=1e-11, atol=1e-11 * np.abs(ref).max())
+    np.testing.assert_array_equal(ok, small_model.feasible(x))
+
+
+def _tracking(model, rng, k_track=2.5, vmax=None):
+    demo = model.demonstrations_[0]
+    pn = (demo - model.offset_) / model.scale_
+    z = np.column_stack([np.sin(3 * pn[:, 0]) + 0.2, 0.5 * pn[:, 1] ** 2])  # two tracked coordinates
+    track = GPVelocityField(max_points=120, random_state=0).fit(pn, z, center_y=[True, False])
+    vmax = 0.6 * model.max_speed_ if vmax is None else vmax
+    state = _state(model, track_gp=track, k_track=k_track, vmax=vmax)
+    y = np.column_stack([demo[::7], z[::7] + rng.normal(scale=0.3, size=(len(demo[::7]), 2))])
+    return state, track, y
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_field_full_tracking(small_model, rng, backend):
+    """Eq. 16: ż = −k (z − f(p)) + (∂f/∂p) ṗ/scale, then one uniform scaling to the speed bound."""
+    state, track, y = _tracking(small_model, rng)
+    assert state.q == 2
+    v, ok = runtime.field_full(state, y, backend=backend)
+    pn = (y[:, :2] - small_model.offset_) / small_model.scale_
+    w, ref_ok = small_model._field(torch.as_tensor(pn))
+    w = w.detach().numpy()
+    zdot = -2.5 * (y[:, 2:] - track.predict(pn)) + np.einsum("mjd,md->mj", track.jacobian(pn), w)
+    ref = np.concatenate([w * small_model.scale_, zdot], axis=1)
+    nv = np.linalg.norm(ref, axis=1, keepdims=True)
+    ref = np.where(nv > state.vmax, ref * state.vmax / nv, ref)
+    np.testing.assert_allclose(v, ref, rtol=1e-11, atol=1e-11 * np.abs(ref).max())
+    np.testing.assert_array_equal(ok, ref_ok.numpy())
+    assert (nv[:, 0] > state.vmax).any()  # the bound was exercised
+    assert np.all(np.linalg.norm(v, axis=1) <= state.vmax * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("method", ["rk4", "euler"])
+def test_rollout_matches_rk4_of_the_field(small_model, rng, backend, method):
+    state, _, y = _tracking(small_model, rng)
+    y0 = y[:5]
+    out = runtime.rollout(state, y0, 0.02, 40, method=method, backend=backend)
+    ref = rk4(lambda s: runtime.field_full(state, s, backend="numpy")[0], y0, 0.02, 40, method=method)
+    assert out.shape == (5, 41, 4)
+    np.testing.assert_allclose(out, ref, rtol=1e-10, atol=1e-10)
+    single = runtime.rollout(state, y0[0], 0.02, 40, method=method, backend=backend)
+    np.testing.assert_allclose(single, out[0], rtol=1e-13, atol=1e-13)
+
+
+def test_planar_rollout_matches_the_model(small_model):
+    state = _state(small_model)
+    x0 = small_model.demonstrations_[0][[0, 30]]
+    ref = small_model.rollout(x0, t_max=1.0, dt=0.02)
+    np.testing.assert_allclose(runtime.rollout(state, x0, 0.02, 50), ref, rtol=1e-10, atol=1e-10)
+
+
+def test_numba_can_be_disabled(small_model, rng, monkeypatch):
+    state = _state(small_model)
+    xn = rng.normal(size=(20, 2))
+    monkeypatch.setenv(runtime.NO_NUMBA_ENV, "1")
+    assert not runtime.numba_available()
+    assert runtime.warmup(state) == 0.0
+    with pytest.raises(RuntimeError, match="numba"):
+        runtime.field(state, xn, backend="numba")
+    w, _ = runtime.field(state, xn)  # auto -> NumPy
+    ref, _ = small_model._field(torch.as_tensor(xn))
+    np.testing.assert_allclose(w, ref.detach().numpy(), rtol=1e-11, atol=1e-12)
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba not installed")
+def test_parallel_batches_agree(small_model, rng, monkeypatch):
+    state = _state(small_model)
+    xn = rng.uniform(-2, 2, size=(3000, 2))
+    monkeypatch.setattr(runtime, "PARALLEL_MIN", 1000)
+    w_par, ok_par = runtime.field(state, xn)
+    monkeypatch.setattr(runtime, "PARALLEL_MIN", 10**9)
+    w_ser, ok_ser = runtime.field(state, xn)
+    np.testing.assert_array_equal(w_par, w_ser)
+    np.testing.assert_array_equal(ok_par, ok_ser)
+
+
+def test_state_is_plain_numpy(small_model):
+    state = _state(small_model)
+    for name, value in state._asdict().items():
+        assert not isinstance(value, torch.Tensor), name
+        if isinstance(value, np.ndarray):
+            assert value.dtype == np.float64 and value.flags.c_contiguous, name
+    assert state.q == 0
+    np.testing.assert_array_equal(state.center, small_model.energy_.center.numpy())
+
+
+def test_export_validates(small_model):
+    with pytest.raises(ValueError, match="tangential"):
+        _state(small_model, tangential="sideways")
+    with pytest.raises(ValueError, match="vmax_n"):
+        _state(small_model, vmax_n=0.0)
+    with pytest.raises(ValueError, match="scale"):
+        _state(small_model, frame=(np.zeros(2), -1.0))
+
+
+def test_works_without_numba_installed(tmp_path):
+    """With numba not importable, both the run-time kernel and the training fall back to NumPy."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys; sys.modules['numba'] = None\n"
+        "import numpy as np, torch\n"
+        "from periodic_ds import runtime\n"
+        "from periodic_ds.energy import NeumEnergy, EnergyTrainingSet, train_energy, _fast\n"
+        "assert not runtime.numba_available() and _fast._kernels() is None\n"
+        "a = np.linspace(0, 2 * np.pi, 80, endpoint=False)\n"
+        "x = np.column_stack([np.cos(a), np.sin(a)]); v = np.column_stack([-x[:, 1], x[:, 0]])\n"
+        "data = EnergyTrainingSet.build([x], [v], grid_size=16)\n"
+        "torch.manual_seed(0); e = NeumEnergy(2).double()\n"
+        "train_energy(e, data, epochs=3)\n"
+        "V, g = runtime.energy_and_gradient(runtime.export_runtime(e, type('G', (), dict(X_=x, alpha_=np.zeros((80, 3)),"
+        " y_mean_=np.zeros(3), amplitude_=1.0, length_scale_=0.3))(), orientation=1.0, speed_gain=1.0, rate=3.0,"
+        " level=1.0, vmax_n=2.0, tangential='speed'), x)\n"
+        "Vr, gr = e.energy_and_gradient(torch.as_tensor(x))\n"
+        "assert np.allclose(V, Vr.detach().numpy(), rtol=1e-12) and np.allclose(g, gr.numpy(), rtol=1e-10, atol=1e-12)\n"
+        "print('ok')\n"
+    )
+    src = str(Path(runtime.__file__).resolve().parents[1])
+    env = dict(os.environ, PYTHONPATH=src + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop(runtime.NO_NUMBA_ENV, None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("ok")
