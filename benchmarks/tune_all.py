@@ -34,6 +34,7 @@ from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+TOP_K = 3
 DATASETS = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
             "Z_shape", "J_shape"]
 
@@ -58,14 +59,24 @@ def run_one(name, out, budget, epochs, final_epochs, seed):
            "n_complete": res.n_complete, "n_pruned": res.n_pruned, "n_failed": res.n_failed,
            "best_params": res.best_params}
     extra = {} if final_epochs is None else {"epochs": final_epochs}
-    for label, model in (("default", PeriodicDS(random_state=0, **extra)), ("tuned", res.model(**extra))):
+
+    def final(params):
+        model = PeriodicDS(**{**params, "random_state": 0, **extra})
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             model.fit(train)
-        fit_s = time.perf_counter() - t0
-        score = holdout_score(model, holdouts)
-        row[label] = {**score, "fit_s": fit_s}
+        return {**holdout_score(model, holdouts), "fit_s": time.perf_counter() - t0, "params": params}
+
+    # The trials fit with fewer epochs and one training of V, so their ranking is only a guide:
+    # the defaults and the search's top TOP_K are refitted with the final settings and the best
+    # on the held-out loop is the tuned result (never worse than the defaults, by construction).
+    row["default"] = final({})
+    done = sorted((t for t in res.trials if t["state"] == "COMPLETE"), key=lambda t: t["value"])
+    candidates = [row["default"]] + [final(dict(t["params"], level=1.0)) for t in done[:TOP_K]]
+    row["tuned"] = min(candidates, key=lambda c: c["score"])
+    row["tuned_is_default"] = row["tuned"] is row["default"]
+    row["candidates"] = [{k: c[k] for k in ("score", "mean_rel", "hausdorff_rel", "params")} for c in candidates]
     return row
 
 
@@ -75,18 +86,22 @@ def write_report(rows, out, args):
              + (f" --final-epochs {args.final_epochs}" if args.final_epochs else "") + "`", "",
              "Distances: phase-free, between the settled rollout from the held-out loop's first point and the "
              "demonstration, in % of the bounding-box diagonal; *score* adds 0.05 per failed verify check. "
-             "The tuned parameters were chosen on the same held-out loop (optimistic).", "",
+             "The tuned parameters were chosen on the same held-out loop (optimistic): the search's trials fit with "
+             f"`--epochs` and one training of V; the defaults and the top {TOP_K} trials are then refitted with the "
+             "library's settings and the best of them on the held-out loop is *tuned* (the defaults when none "
+             "beats them).", "",
              "| dataset | default mean % | default Hausdorff % | default score | default failed | "
              "tuned mean % | tuned Hausdorff % | tuned score | tuned failed | trials (done/pruned/failed) | "
-             "best parameters |",
+             "tuned parameters |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['name']} | error: {r['error']} |" + " |" * 10)
             continue
         d, t = r["default"], r["tuned"]
-        p = r["best_params"]
-        params = (f"γ={p['gamma']:.3g}, μ1={p['mu1']:.3g}, d/c={p['rate']:.3g}, width={p['width']}, "
+        p = r["tuned"]["params"]
+        params = ("the defaults" if r.get("tuned_is_default") else
+                  f"γ={p['gamma']:.3g}, μ1={p['mu1']:.3g}, d/c={p['rate']:.3g}, width={p['width']}, "
                   f"centre={p['center_init']}")
         lines.append(
             f"| {r['name']} | {100 * d['mean_rel']:.2f} | {100 * d['hausdorff_rel']:.2f} | {d['score']:.4f} | "

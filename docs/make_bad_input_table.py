@@ -207,7 +207,7 @@ def main(quick: bool = False):
         ("demonstration that does not close into a loop", lambda: fit_shape("open stroke (does not close)")),
         ("10⁶ points", million),
         ("mixed dimensions", lambda: PeriodicDS(epochs=2).fit([rose, Demonstration(np.c_[circle, circle[:, :1]])])),
-        ("3-D demonstration to PeriodicDS", lambda: PeriodicDS(epochs=2).fit(Demonstration(np.c_[circle, t]))),
+        ("3-D demonstration that drifts (a helix)", lambda: PeriodicDS(epochs=2).fit(Demonstration(np.c_[circle, t]))),
         ("not periodic (trim_approach)", lambda: Demonstration(np.c_[t, t ** 2]).trim_approach()),
         ("unknown dataset name", lambda: datasets.load("Qshape")),
         ("missing data folder", lambda: datasets.data_dir(tmp / "nowhere")),

@@ -113,3 +113,13 @@ def test_cli_tune_writes_best_params(tmp_path):
     assert (out / "tune.db").exists() and json.loads((out / "tune_result.json").read_text())["n_complete"] == 1
     res = CliRunner().invoke(app, ["tune", str(tmp_path / "missing.csv"), "-o", str(out)])
     assert res.exit_code == 2
+
+
+def test_default_params_match_the_estimator():
+    """The first trial of a study is the estimator's defaults (so tuning matches or improves on them)."""
+    from periodic_ds import PeriodicDS
+    from periodic_ds.tuning import DEFAULT_PARAMS, SEARCH_SPACE
+
+    assert set(DEFAULT_PARAMS) == set(SEARCH_SPACE)
+    params = PeriodicDS().get_params()
+    assert all(params[k] == v for k, v in DEFAULT_PARAMS.items())

@@ -92,7 +92,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         (of the whole state, in every dimension).
     gp_max_points : int, default=400
         Subsample size for the GP of ``o(x)``.
-    n_init : int, default=3
+    n_init : int, default=5
         Most independent trainings of ``V`` (restarts from new random
         weights).  With ``n_init > 1`` each candidate is validated by rollouts
         (:meth:`_rollout_check`: settled loops on the demonstration, covering
@@ -174,7 +174,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
-                 tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=3, band=0.05,
+                 tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, auto=False, auto_trials=20, dtype="float32",
                  random_state=None, verbose=False):
         nn.Module.__init__(self)
@@ -282,20 +282,22 @@ class PeriodicDS(BaseEstimator, nn.Module):
             timings["energy_s"].append(time.perf_counter() - t0)
             terms.update(_validation_score(energy, data, self.level))
             self._set_energy(energy, data)
+            # the rhythm is calibrated per candidate, so the rollout check sees the final system
+            self.speed_gain_ = 1.0
+            if self.tangential == "speed":
+                self.speed_gain_ = self._calibrate_rhythm()
             if self.n_init > 1:
                 t0 = time.perf_counter()
                 terms.update(self._rollout_check())
                 timings["validation_s"].append(time.perf_counter() - t0)
             scores.append(float(terms["score"]))
             if best is None or terms["score"] < best[1]["score"]:
-                best = (self.energy_, terms)
+                best = (self.energy_, terms, self.speed_gain_)
             if terms.get("passed", False):
                 break
-        energy, terms = best
+        energy, terms, self.speed_gain_ = best
         self._set_energy(energy, data)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
-        if self.tangential == "speed":  # measured with speed_gain_ = 1, set above
-            self.speed_gain_ = self._calibrate_rhythm()
         self.training_["attempts"] = len(scores)
         self.training_["attempt_scores"] = scores
         self.fit_times_ = timings
@@ -578,17 +580,21 @@ class PeriodicDS(BaseEstimator, nn.Module):
         """
         from .runtime import export_runtime
 
-        self._require_fitted()
-        key = (self.energy_, self.gp_, self.tracker_, self.speed_gain_, self.orientation_, float(self.rate),
-               self.level_, self.max_speed_, self.tangential, float(self.track_gain), self.scale_,
-               tuple(np.asarray(self.offset_, float)))
-        cache = self.__dict__.get("_runtime_cache")
-        if cache is None or any(a is not b and a != b for a, b in zip(cache[0], key)):
+        d = self.__dict__
+        try:  # ids are safe keys: the cache holds the objects, so no id can be reused while it is cached
+            key = (id(self._modules["energy_"]), id(d["gp_"]), id(d["tracker_"]), id(d["offset_"]), d["speed_gain_"],
+                   d["orientation_"], d["rate"], d["level_"], d["max_speed_"], d["tangential"], d["track_gain"],
+                   d["scale_"])
+        except KeyError:
+            self._require_fitted()
+            raise
+        cache = d.get("_runtime_cache")
+        if cache is None or cache[0] != key:
             state = export_runtime(self.energy_, self.gp_, orientation=self.orientation_, speed_gain=self.speed_gain_,
                                    rate=float(self.rate), level=self.level_, vmax_n=self.max_speed_ / self.scale_,
                                    tangential=self.tangential, track_gp=self.tracker_,
                                    k_track=float(self.track_gain), frame=self, vmax=self.max_speed_)
-            self.__dict__["_runtime_cache"] = cache = (key, state)
+            d["_runtime_cache"] = cache = (key, state, (self.energy_, self.gp_, self.tracker_, self.offset_))
         return cache[1]
 
     def _velocity_reference(self, x):
@@ -602,11 +608,14 @@ class PeriodicDS(BaseEstimator, nn.Module):
         return v.detach().numpy().astype(float) @ self.frame_basis_.T, ok.numpy()
 
     def _velocity_fast(self, x):
-        from .runtime import field_full
+        from .runtime import field, field_full
 
         y = self._frame_coords(self._check_x(x))
+        if self.n_features_in_ == 2:  # field() has the multi-threaded kernel for large batches
+            w, ok = field(self._runtime(), (y - self.offset_) / self.scale_)
+            return w * self.scale_, ok
         v, ok = field_full(self._runtime(), y)
-        return (v if self.n_features_in_ == 2 else v @ self.frame_basis_.T), ok
+        return v @ self.frame_basis_.T, ok
 
     def velocity(self, x) -> np.ndarray:
         """Corrected velocity ``o(x) + u(x)`` in user units, ``(..., D) -> (..., D)``.

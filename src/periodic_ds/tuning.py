@@ -73,6 +73,9 @@ __all__ = [
 ]
 
 #: The searched hyperparameters: name -> (kind, choices or (low, high)).
+#: the estimator's defaults for the searched hyperparameters (the first trial of every new study)
+DEFAULT_PARAMS = {"gamma": 1.5, "mu1": 0.3, "rate": 3.0, "width": 10, "center_init": "inner"}
+
 SEARCH_SPACE = {
     "gamma": ("log", (0.3, 5.0)),
     "mu1": ("log", (0.03, 3.0)),
@@ -165,7 +168,9 @@ def split_holdout(demonstration, fraction: float | None = None):
         Held-out share of the samples.  Default: the last period (from
         :func:`~periodic_ds.datasets.estimate_period`) when the rest still
         holds 1.25 periods (so its own period can be estimated), else the
-        last 25 %.
+        last 25 %, else the last 15 %: the first of these whose training part
+        passes :func:`~periodic_ds.datasets.loop_problems` (``fit`` refuses
+        the others).
 
     Returns
     -------
@@ -182,8 +187,16 @@ def split_holdout(demonstration, fraction: float | None = None):
     demo = as_demonstrations(demonstration, "split_holdout")[0]
     n = demo.n_points
     if fraction is None:
+        from .datasets import loop_problems
+
         period = estimate_period(demo.positions)
-        k = n - period if period is not None and n - period >= max(MIN_POINTS, 1.25 * period) else round(0.75 * n)
+        candidates = [round(0.75 * n), round(0.85 * n)]
+        if period is not None and n - period >= max(MIN_POINTS, 1.25 * period):
+            candidates.insert(0, n - period)
+        # the training part must itself be a loop that fit accepts (a hand-drawn S may not
+        # come back near its start within 1.4 loops): hold out less if it is not
+        k = next((c for c in candidates if c >= MIN_POINTS and not loop_problems(demo.positions[:c, :2])),
+                 candidates[0])
     else:
         if not 0 < float(fraction) < 1:
             raise DemonstrationError(f"fraction must be in (0, 1), got {fraction!r}")
@@ -414,6 +427,9 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
     pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0) if prune else \
         optuna.pruners.NopPruner()
     study = _create_study(study_name, store, sampler, pruner)
+    if not study.trials:  # the first trial of a new study is the library's defaults, so tuning can only match or gain
+        defaults = {name: DEFAULT_PARAMS[name] for name in SEARCH_SPACE}
+        study.enqueue_trial(defaults, skip_if_exists=True)
     worker = f"{socket.gethostname()}:{os.getpid()}"
     score_kw = dict(verify_grid=verify_grid, verify_basin=verify_basin, penalty=penalty)
 

@@ -38,8 +38,12 @@ TARGETS = {
     "gp_fit_s": 1.0,
     "control_step_2d_s": 50e-6,
     "control_step_3d_s": 50e-6,
+    "velocity_public_2d_s": 50e-6,
+    "velocity_public_3d_s": 50e-6,
     "grid_velocity_s": 50e-3,
+    "grid_velocity_public_s": 50e-3,
     "rollout_16x3000_s": 1.0,
+    "rollout_public_16x3000_s": 1.0,
     "scale_fit_10k_s": 60.0,
 }
 
@@ -177,7 +181,8 @@ def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     out["control_step_2d"] = _timeit(lambda: runtime.field(state, x1), repeats, 2000)
     y1 = y3[7:8]
     out["control_step_3d"] = _timeit(lambda: runtime.field_full(state3, y1), repeats, 2000)
-    out["velocity_single_reference"] = _timeit(lambda: model.velocity(demo[7]), 3, 50)
+    out["velocity_single_public"] = _timeit(lambda: model.velocity(demo[7]), repeats, 2000)
+    out["velocity_single_reference"] = _timeit(lambda: model._velocity_reference(demo[7]), 3, 50)
     lo, hi = demo.min(0), demo.max(0)
     ext = hi - lo
     axes = [np.linspace(lo[k] - 0.25 * ext[k], hi[k] + 0.25 * ext[k], 200) for k in range(2)]
@@ -185,20 +190,27 @@ def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     gn = (grid - model.offset_) / model.scale_
     out["grid_velocity"] = _timeit(lambda: runtime.field(state, gn), repeats)
     out["grid_velocity_numpy"] = _timeit(lambda: runtime.field(state, gn, backend="numpy"), 1)
-    out["grid_velocity_reference"] = _timeit(lambda: model.velocity(grid), 1)
+    out["grid_velocity_public"] = _timeit(lambda: model.velocity(grid), repeats)
+    out["grid_velocity_reference"] = _timeit(lambda: model._velocity_reference(grid), 1)
     rng = np.random.default_rng(0)
     x0 = grid[rng.choice(len(grid), 16, replace=False)]
     dt = 0.01
     out["rollout_16x3000"] = _timeit(lambda: runtime.rollout(state, x0, dt, 3000), max(1, repeats // 2))
-    ref = _timeit(lambda: model.rollout(x0, t_max=30 * dt, dt=dt), 1)
+    out["rollout_16x3000_public"] = _timeit(lambda: model.rollout(x0, t_max=3000 * dt, dt=dt), max(1, repeats // 2))
+    from ..integrate import rk4
+
+    ref = _timeit(lambda: rk4(lambda z: model._velocity_reference(z)[0], x0, dt, 30), 1)
     out["rollout_reference_s_extrapolated"] = ref["median_s"] * 100
     c2, c3 = out["control_step_2d"]["median_s"], out["control_step_3d"]["median_s"]
-    echo(f"control step, 1 state: 2-D {1e6 * c2:.1f} µs, 3-D (q=1) {1e6 * c3:.1f} µs (torch velocity "
+    echo(f"control step, 1 state: kernel 2-D {1e6 * c2:.1f} µs, 3-D (q=1) {1e6 * c3:.1f} µs; "
+         f"PeriodicDS.velocity 2-D {1e6 * out['velocity_single_public']['median_s']:.1f} µs (torch reference "
          f"{1e6 * out['velocity_single_reference']['median_s']:.0f} µs) load {out['control_step_3d']['load_average']}")
-    echo(f"velocity, 200x200 grid: {1e3 * out['grid_velocity']['median_s']:.0f} ms (NumPy fallback "
-         f"{1e3 * out['grid_velocity_numpy']['median_s']:.0f} ms, torch "
+    echo(f"velocity, 200x200 grid: kernel {1e3 * out['grid_velocity']['median_s']:.0f} ms, PeriodicDS.velocity "
+         f"{1e3 * out['grid_velocity_public']['median_s']:.0f} ms (NumPy fallback "
+         f"{1e3 * out['grid_velocity_numpy']['median_s']:.0f} ms, torch reference "
          f"{1e3 * out['grid_velocity_reference']['median_s']:.0f} ms) load {out['grid_velocity']['load_average']}")
-    echo(f"16 rollouts x 3000 RK4 steps: {out['rollout_16x3000']['median_s']:.2f} s (torch ~"
+    echo(f"16 rollouts x 3000 RK4 steps: kernel {out['rollout_16x3000']['median_s']:.2f} s, PeriodicDS.rollout "
+         f"{out['rollout_16x3000_public']['median_s']:.2f} s (torch reference ~"
          f"{out['rollout_reference_s_extrapolated']:.0f} s) load {out['rollout_16x3000']['load_average']}")
     return out
 
@@ -300,13 +312,15 @@ def run(output=None, quick=False, repeats=3, echo=print) -> dict:
     # fitted models for the run-time figures: RShape (2-D) and U_shape (planar part + tracked z)
     model = PeriodicDS(epochs=epochs, n_init=1, random_state=0).fit(datasets.load("RShape"))
     u = datasets.load("U_shape")
-    m3 = PeriodicDS(epochs=min(epochs, 500), n_init=1, random_state=0).fit(u.select([0, 1]))
-    y3 = np.asarray(u.positions, float)
-    track = GPVelocityField(random_state=0).fit((y3[:, :2] - m3.offset_) / m3.scale_, y3[:, 2:], center_y=[True])
+    m3 = PeriodicDS(epochs=min(epochs, 500), n_init=1, random_state=0).fit(u)  # periodic plane + tracked z
     state = export_model(model)
-    vmax3 = 2.0 * float(np.linalg.norm(np.asarray(u.velocities, float), axis=-1).max())
-    state3 = export_model(m3, track_gp=track, k_track=2.0, vmax=vmax3)
+    state3 = m3._runtime()
+    y3 = m3._frame_coords(np.asarray(u.positions, float))
     res["runtime"] = bench_runtime(model, state, state3, y3, repeats=3 if quick else repeats + 2, echo=echo)
+    x3 = np.asarray(u.positions[7], float)
+    res["runtime"]["velocity_single_public_3d"] = _timeit(lambda: m3.velocity(x3), repeats, 2000)
+    echo(f"PeriodicDS.velocity, 1 state, 3-D U_shape model: "
+         f"{1e6 * res['runtime']['velocity_single_public_3d']['median_s']:.1f} µs")
     res["compile"] = None if quick else bench_compile(echo=echo)
     res["scale_10k"] = bench_scale(epochs=epochs, quick=quick, echo=echo)
     rt = res["runtime"]
@@ -315,6 +329,10 @@ def run(output=None, quick=False, repeats=3, echo=print) -> dict:
         "gp_fit_s": res["gp_fit"]["median_s"],
         "control_step_2d_s": rt["control_step_2d"]["median_s"],
         "control_step_3d_s": rt["control_step_3d"]["median_s"],
+        "velocity_public_2d_s": rt["velocity_single_public"]["median_s"],
+        "velocity_public_3d_s": rt["velocity_single_public_3d"]["median_s"],
+        "grid_velocity_public_s": rt["grid_velocity_public"]["median_s"],
+        "rollout_public_16x3000_s": rt["rollout_16x3000_public"]["median_s"],
         "grid_velocity_s": rt["grid_velocity"]["median_s"],
         "rollout_16x3000_s": rt["rollout_16x3000"]["median_s"],
         "scale_fit_10k_s": res["scale_10k"]["fit_s"] * (2000 / epochs if quick else 1.0),
