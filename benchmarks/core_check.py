@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import time
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -79,7 +80,7 @@ def main(argv=None):
     params = dict(epochs=args.epochs, random_state=args.seed)
     if args.paper:
         params.update(mu3=0.0, tangential="none", n_init=1)
-    with ProcessPoolExecutor(args.jobs) as ex:
+    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as ex:
         results = list(ex.map(run_one, args.datasets, [out] * len(args.datasets), [params] * len(args.datasets)))
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
     lines = [

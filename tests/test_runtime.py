@@ -238,3 +238,29 @@ def test_works_without_numba_installed(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("ok")
+
+
+def test_fork_after_a_parallel_kernel_is_safe():
+    """A process forked after a multi-threaded batch can still run the kernel (no GNU OpenMP abort)."""
+    import multiprocessing
+
+    import pytest
+
+    from periodic_ds import runtime
+
+    if not runtime.numba_available():
+        pytest.skip("numba is not installed: no threads to fork from")
+    state = runtime._dummy_state()
+    pts = np.random.default_rng(0).uniform(-2, 2, size=(runtime.PARALLEL_MIN + 10, 2))
+    runtime.field(state, pts)  # the parallel kernel
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        # the parallel kernel again, in the child (a killed child would leave apply() waiting forever)
+        out = pool.apply_async(_child_field, (pts,)).get(timeout=120)
+    np.testing.assert_allclose(out, runtime.field(state, pts)[0])
+
+
+def _child_field(x):
+    from periodic_ds import runtime
+
+    return runtime.field(runtime._dummy_state(), x)[0]

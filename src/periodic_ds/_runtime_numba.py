@@ -15,9 +15,18 @@ from __future__ import annotations
 
 import math
 
+import os
+
 import numba
 import numpy as np
 from numba import njit, prange
+
+# GNU OpenMP, numba's default threading layer here, kills any child that a process forks after
+# a parallel kernel ran ("fork() called from a process already using GNU OpenMP"), which breaks
+# multiprocessing's default start method on Linux.  Numba's own work queue is fork-safe; a user
+# who sets NUMBA_THREADING_LAYER keeps their choice.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
 
 # indices into the packed scalars (see runtime.export_runtime)
 ETA, LN_EPS, GP_AMP2, GP_LS2, ORIENT, GAIN, RATE, LEVEL, VMAX_N, MODE = range(10)

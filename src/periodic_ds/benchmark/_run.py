@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -183,7 +184,7 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
     results = {}
     # heavy tasks first so that the pool stays busy
     order = sorted(specs, key=lambda s: s["method"] in ("dmp", "gp"))
-    with ProcessPoolExecutor(max(1, jobs)) as ex:
+    with ProcessPoolExecutor(max(1, jobs), mp_context=multiprocessing.get_context("spawn")) as ex:
         futures = {ex.submit(_task, s): s["id"] for s in order}
         from concurrent.futures import as_completed
 
