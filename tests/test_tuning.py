@@ -123,3 +123,16 @@ def test_default_params_match_the_estimator():
     assert set(DEFAULT_PARAMS) == set(SEARCH_SPACE)
     params = PeriodicDS().get_params()
     assert all(params[k] == v for k, v in DEFAULT_PARAMS.items())
+
+
+def test_auto_sets_the_tuned_hyperparameters(rose):
+    """``PeriodicDS(auto=True)`` searches first, then fits with (and keeps) the chosen values."""
+    pytest.importorskip("optuna")
+    from periodic_ds import PeriodicDS
+    from periodic_ds.tuning import SEARCH_SPACE
+
+    m = PeriodicDS(auto=True, auto_trials=3, epochs=60, n_init=1, gp_max_points=80, random_state=0).fit(rose)
+    assert m.tuning_["n_complete"] + m.tuning_["n_pruned"] + m.tuning_["n_failed"] == 3
+    params = m.get_params()
+    assert {k: params[k] for k in SEARCH_SPACE} == {k: m.tuning_["best_params"][k] for k in SEARCH_SPACE}
+    assert np.isfinite(m.velocity(m.demonstrations_[0][:5])).all()

@@ -241,7 +241,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         vel = [np.asarray(d.velocities, float) for d in demos]
         allpos = np.concatenate(pos)
         self.n_features_in_ = dim
-        self.frame_origin_, self.frame_basis_ = _frame(allpos, self.plane)
+        self.frame_origin_, self.frame_basis_ = origin, basis
         ys = [(p - self.frame_origin_) @ self.frame_basis_ for p in pos]
         yvel = [v @ self.frame_basis_ for v in vel]
         plane = np.concatenate([y[:, :2] for y in ys])
