@@ -17,6 +17,25 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def _radial_slopes(o, M, p, rv, sp_w, sp_a, sig_w, sig_a, tz, tb):
+    """``∂λ/∂r`` and ``∂λ/∂φ`` (before the η term) at data point ``p``, for the forward pass and its adjoint."""
+    Lr = 0.0
+    Lp = 0.0
+    for i in range(2):
+        om = sp_w[i, p] + 1e-6
+        al = sp_a[i, p] + 1e-6
+        dz = 1.0 - tz[i, p] * tz[i, p]
+        db = 1.0 - tb[i, p] * tb[i, p]
+        om_p = sig_w[i, p] * o[0, i, M + p]
+        al_p = sig_a[i, p] * o[1, i, M + p]
+        be_p = o[2, i, M + p]
+        Pp = al_p * rv + be_p
+        Lr += om * al * dz
+        Lp += om_p * (tz[i, p] - tb[i, p]) + om * (dz * Pp - db * be_p)
+    return Lr, Lp
+
+
 @njit(cache=True)
 def head_forward(o, M, nd, sp_w, sp_a, sig_w, sig_a, tz, tb, r, ry2, y, yh, cs, sn, thd, eta, lam_out, V_out, g_out):
     """λ, ``V`` at all ``M`` points and ``∇V`` at the first ``nd`` (see ``_fast.forward``)."""
@@ -29,19 +48,7 @@ def head_forward(o, M, nd, sp_w, sp_a, sig_w, sig_a, tz, tb, r, ry2, y, yh, cs, 
         V_out[p] = lam * lam * ry2[p]
     for p in range(nd):
         rv = r[p]
-        Lr = 0.0
-        Lp = 0.0
-        for i in range(2):
-            om = sp_w[i, p] + 1e-6
-            al = sp_a[i, p] + 1e-6
-            dz = 1.0 - tz[i, p] * tz[i, p]
-            db = 1.0 - tb[i, p] * tb[i, p]
-            om_p = sig_w[i, p] * o[0, i, M + p]
-            al_p = sig_a[i, p] * o[1, i, M + p]
-            be_p = o[2, i, M + p]
-            Pp = al_p * rv + be_p
-            Lr += om * al * dz
-            Lp += om_p * (tz[i, p] - tb[i, p]) + om * (dz * Pp - db * be_p)
+        Lr, Lp = _radial_slopes(o, M, p, rv, sp_w, sp_a, sig_w, sig_a, tz, tb)
         lam = lam_out[p]
         q = ry2[p]
         A = 2.0 * lam * q
@@ -98,18 +105,7 @@ def head_backward(o, M, nd, sp_w, sp_a, sig_w, sig_a, big_w, big_a, tz, tb, r, r
             e0 = -yh1
             e1 = yh0
             # recompute the forward quantities of this point
-            Lr = 0.0
-            Lp = 0.0
-            for i in range(2):
-                om = sp_w[i, p] + 1e-6
-                al = sp_a[i, p] + 1e-6
-                dz = 1.0 - tz[i, p] * tz[i, p]
-                db = 1.0 - tb[i, p] * tb[i, p]
-                om_p = sig_w[i, p] * o[0, i, M + p]
-                al_p = sig_a[i, p] * o[1, i, M + p]
-                be_p = o[2, i, M + p]
-                Lr += om * al * dz
-                Lp += om_p * (tz[i, p] - tb[i, p]) + om * (dz * (al_p * rv + be_p) - db * be_p)
+            Lr, Lp = _radial_slopes(o, M, p, rv, sp_w, sp_a, sig_w, sig_a, tz, tb)
             A = 2.0 * lam * q
             Lpr = Lp / rv
             Q0 = Lr * yh0 + Lpr * e0 + 2.0 * eta * y0
