@@ -74,3 +74,12 @@ def test_single_thread_fit_is_the_same_fit(rng):
     assert gp.noise_ == pytest.approx(np.sqrt(k.k2.noise_level) * scale, rel=1e-5)
     q = rng.uniform(-1.2, 1.2, size=(40, 2))
     np.testing.assert_allclose(gp.predict(q), ref.predict(q) * scale + ym, rtol=1e-6, atol=1e-8)
+
+
+def test_torch_mean_and_jacobian_match_numpy(rng):
+    X, Y = _data(rng)
+    gp = GPVelocityField(random_state=0).fit(X, Y)
+    x = rng.normal(size=(7, X.shape[1]))
+    mean, jac = gp.predict_and_jacobian_torch(torch.as_tensor(x))
+    np.testing.assert_allclose(mean.numpy(), gp.predict(x), rtol=1e-10, atol=1e-12)  # summation order differs
+    np.testing.assert_allclose(jac.numpy(), gp.jacobian(x), rtol=1e-10, atol=1e-12)

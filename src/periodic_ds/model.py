@@ -564,7 +564,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         pdot = w * self.scale_
         if self.tracker_ is None:
             return pdot, ok
-        f, jac = _gp_mean_and_jacobian_torch(self.tracker_, xn)
+        f, jac = self.tracker_.predict_and_jacobian_torch(xn)
         zdot = -self.track_gain * (y[..., 2:] - f) + (jac @ w[..., None])[..., 0]
         zdot = torch.clamp(torch.nan_to_num(zdot), -1e150, 1e150)  # any overflow is scaled away below
         v = torch.cat([pdot, zdot], dim=-1)
@@ -852,15 +852,3 @@ def _frame(positions, plane):
         raise ValueError(f"plane indices {pair} out of range for {dim}-D data")
     order = pair + [i for i in range(dim) if i not in pair]
     return np.zeros(dim), np.eye(dim)[:, order]
-
-
-def _gp_mean_and_jacobian_torch(gp, x):
-    """Posterior mean ``(..., k)`` and input Jacobian ``(..., k, d)`` of a fitted GPVelocityField, in torch."""
-    X = torch.as_tensor(gp.X_, dtype=x.dtype)
-    a = torch.as_tensor(gp.alpha_, dtype=x.dtype)
-    diff = X - x[..., None, :]
-    kx = gp.amplitude_**2 * torch.exp(-0.5 * (diff**2).sum(-1) / gp.length_scale_**2)
-    mean = kx @ a + torch.as_tensor(gp.y_mean_, dtype=x.dtype)
-    jac = torch.einsum("...m,mj,...md->...jd", kx, a, diff) / gp.length_scale_**2
-    return mean, jac
-

@@ -152,3 +152,12 @@ class GPVelocityField:
         d2 = ((x[..., None, :] - X) ** 2).sum(-1)
         kx = self.amplitude_**2 * torch.exp(-0.5 * d2 / self.length_scale_**2)
         return kx @ a + torch.as_tensor(self.y_mean_, dtype=x.dtype)
+
+    def predict_and_jacobian_torch(self, x: torch.Tensor):
+        """Posterior mean ``(..., k)`` and input Jacobian ``(..., k, d)`` in torch (as :meth:`jacobian`)."""
+        X = torch.as_tensor(self.X_, dtype=x.dtype)
+        a = torch.as_tensor(self.alpha_, dtype=x.dtype)
+        diff = X - x[..., None, :]
+        kx = self.amplitude_**2 * torch.exp(-0.5 * (diff**2).sum(-1) / self.length_scale_**2)
+        mean = kx @ a + torch.as_tensor(self.y_mean_, dtype=x.dtype)
+        return mean, torch.einsum("...m,mj,...md->...jd", kx, a, diff) / self.length_scale_**2
