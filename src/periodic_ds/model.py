@@ -229,21 +229,20 @@ class PeriodicDS(BaseEstimator, nn.Module):
         if dim < 2:
             raise DemonstrationError(f"{type(self).__name__} needs demonstrations of at least 2 dimensions, "
                                      f"got {dim}-D")
-        origin, basis = _frame(np.concatenate([d.positions for d in demos]), self.plane)
-        for d in demos:  # a figure eight, a line or an open stroke has no loop to learn
-            check_loop(((d.positions - origin) @ basis)[:, :2], name=d.name)
+        pos = [np.asarray(d.positions, float) for d in demos]
+        vel = [np.asarray(d.velocities, float) for d in demos]
+        origin, basis = _frame(np.concatenate(pos), self.plane)
+        ys = [(p - origin) @ basis for p in pos]
+        for d, y in zip(demos, ys):  # a figure eight, a line or an open stroke has no loop to learn
+            check_loop(y[:, :2], name=d.name)
         if self.auto:
             self._auto_tune(demos)
         dtype = _DTYPES[self.dtype]
         rng = np.random.default_rng(self.random_state)
 
-        pos = [np.asarray(d.positions, float) for d in demos]
-        vel = [np.asarray(d.velocities, float) for d in demos]
-        allpos = np.concatenate(pos)
         self.n_features_in_ = dim
         self.frame_origin_, self.frame_basis_ = origin, basis
-        ys = [(p - self.frame_origin_) @ self.frame_basis_ for p in pos]
-        yvel = [v @ self.frame_basis_ for v in vel]
+        yvel = [v @ basis for v in vel]
         plane = np.concatenate([y[:, :2] for y in ys])
         self.offset_ = plane.mean(0)
         self.scale_ = float(np.sqrt(((plane - self.offset_) ** 2).sum(-1).mean()))
@@ -600,12 +599,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
     def _velocity_reference(self, x):
         """The torch path of :meth:`velocity` (autograd for ``∇V``): the reference the fast kernel is tested against."""
         y = self._frame_coords(self._check_x(x))
-        if self.n_features_in_ == 2:
-            xn = torch.as_tensor((y - self.offset_) / self.scale_, dtype=torch.float64)
-            w, ok = self._field(xn)
-            return w.detach().numpy().astype(float) * self.scale_, ok.numpy()
         v, ok = self._full_field(torch.as_tensor(y, dtype=torch.float64))
-        return v.detach().numpy().astype(float) @ self.frame_basis_.T, ok.numpy()
+        v = v.detach().numpy().astype(float)
+        return (v if self.n_features_in_ == 2 else v @ self.frame_basis_.T), ok.numpy()
 
     def _velocity_fast(self, x):
         from .runtime import field, field_full
