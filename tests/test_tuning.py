@@ -115,14 +115,16 @@ def test_cli_tune_writes_best_params(tmp_path):
     assert res.exit_code == 2
 
 
-def test_default_params_match_the_estimator():
-    """The first trial of a study is the estimator's defaults (so tuning matches or improves on them)."""
+def test_first_trial_of_a_new_study_is_the_defaults(rose, tmp_path):
+    """Every new study starts from the estimator's defaults (so tuning matches or improves on them)."""
+    pytest.importorskip("optuna")
     from periodic_ds import PeriodicDS
-    from periodic_ds.tuning import DEFAULT_PARAMS, SEARCH_SPACE
+    from periodic_ds.tuning import SEARCH_SPACE, tune
 
-    assert set(DEFAULT_PARAMS) == set(SEARCH_SPACE)
-    params = PeriodicDS().get_params()
-    assert all(params[k] == v for k, v in DEFAULT_PARAMS.items())
+    res = tune(rose, n_trials=1, storage="memory", epochs=40, random_state=0,
+               base_params={"n_init": 1, "gp_max_points": 80})
+    defaults = PeriodicDS().get_params()
+    assert res.trials[0]["params"] == {k: defaults[k] for k in SEARCH_SPACE}
 
 
 def test_auto_sets_the_tuned_hyperparameters(rose):

@@ -67,15 +67,13 @@ __all__ = [
     "split_holdout",
     "holdout_score",
     "suggest_params",
+    "default_params",
     "resolve_storage",
     "load_demonstrations",
     "main",
 ]
 
 #: The searched hyperparameters: name -> (kind, choices or (low, high)).
-#: the estimator's defaults for the searched hyperparameters (the first trial of every new study)
-DEFAULT_PARAMS = {"gamma": 1.5, "mu1": 0.3, "rate": 3.0, "width": 10, "center_init": "inner"}
-
 SEARCH_SPACE = {
     "gamma": ("log", (0.3, 5.0)),
     "mu1": ("log", (0.03, 3.0)),
@@ -302,6 +300,14 @@ def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | No
             "penalty": float(pen), "failed": failed}
 
 
+def default_params() -> dict:
+    """The estimator's defaults for the searched hyperparameters (the first trial of every new study)."""
+    from .model import PeriodicDS
+
+    params = PeriodicDS().get_params()
+    return {name: params[name] for name in SEARCH_SPACE}
+
+
 def suggest_params(trial) -> dict:
     """Draw one point of :data:`SEARCH_SPACE` from an Optuna trial."""
     out = {}
@@ -428,7 +434,7 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
         optuna.pruners.NopPruner()
     study = _create_study(study_name, store, sampler, pruner)
     if not study.trials:  # the first trial of a new study is the library's defaults, so tuning can only match or gain
-        defaults = {name: DEFAULT_PARAMS[name] for name in SEARCH_SPACE}
+        defaults = default_params()
         study.enqueue_trial(defaults, skip_if_exists=True)
     worker = f"{socket.gethostname()}:{os.getpid()}"
     score_kw = dict(verify_grid=verify_grid, verify_basin=verify_basin, penalty=penalty)
