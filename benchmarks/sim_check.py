@@ -63,8 +63,8 @@ def check(label, out, seconds, render, refit):
         fit_s = time.perf_counter() - t0
     result = simulate(model, seconds=seconds)
     demo_pos = model.demonstrations_[0]
-    write_outputs(result, folder, demo_pos, extra_summary={"dataset": name, "params": params, "fit_s": fit_s})
-    summary = result.summary(demo_pos)
+    files = write_outputs(result, folder, demo_pos, extra_summary={"dataset": name, "params": params, "fit_s": fit_s})
+    summary = json.loads(files["summary"].read_text())  # the summary it computed, not a second one
     if render:
         try:
             render_frames(result, folder)
