@@ -258,3 +258,14 @@ def test_killed_save_keeps_the_old_file(model_file, tmp_path):
     assert subprocess.run([sys.executable, "-c", code], env=env, timeout=120).returncode == 9
     assert target.read_bytes() == good
     PeriodicDS.load(target)
+
+
+def test_saved_files_get_the_umask_permissions(model_file, tmp_path):
+    """Atomic saving goes through a temporary file, but the result is not owner-only."""
+    model, _, _ = model_file
+    old = os.umask(0o027)
+    try:
+        path = model.save(tmp_path / "m.safetensors")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o640

@@ -1,5 +1,7 @@
 """PeriodicDS end to end on a small synthetic loop: safety, convergence, I/O, errors."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -215,6 +217,33 @@ def test_restarts_are_validated_by_rollouts(rose):
     assert 1 <= t["attempts"] <= 2
     assert {"check_mean", "check_worst", "check_coverage", "check_min_speed", "passed"} <= set(t)
     assert t["passed"] == (t["score"] == 0)
+
+
+@pytest.mark.parametrize("qualities, kept, attempts", [
+    ([0.9, 0.5, None], 0.5, 3),   # the passing candidate closest to the demonstration, not the first to pass
+    ([None, 0.2, 0.1], 0.2, 2),   # a candidate within a third of every limit ends the restarts
+    ([None, None, None], None, 3),  # none passes: the smallest excess
+])
+def test_restart_selection(rose, monkeypatch, qualities, kept, attempts):
+    script = iter(qualities)
+    scores = iter([3.0, 1.0, 2.0])
+
+    def check(self, *args, **kwargs):
+        q, s = next(script), next(scores)
+        return {"check_mean": 0.0, "check_worst": 0.0, "check_coverage": 0.0, "check_min_speed": 1.0,
+                "passed": q is not None, "score": 0.0 if q is not None else s, "quality": q or 2.0}
+
+    monkeypatch.setattr(PeriodicDS, "_rollout_check", check)
+    expect = pytest.warns(RuntimeWarning, match="none of 3") if kept is None else warnings.catch_warnings()
+    with expect:
+        warnings.simplefilter("ignore") if kept is not None else None
+        m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none").fit(rose)
+    t = m.training_
+    assert t["attempts"] == attempts
+    if kept is None:
+        assert t["score"] == 1.0 and not t["passed"]
+    else:
+        assert t["passed"] and t["quality"] == kept
 
 
 def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):

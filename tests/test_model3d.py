@@ -167,3 +167,40 @@ def test_fast_velocity_matches_the_torch_reference_3d(model3d, rng):
     ref, ok_ref = m._velocity_reference(x)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * m.max_speed_)
     assert (ok_fast == ok_ref).all()
+
+
+def test_band_samples_copy_heights_across_the_path():
+    from periodic_ds.model import _band_samples
+
+    t = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    p = np.column_stack([np.cos(t), np.sin(t)])
+    p = np.vstack([p, p[-1:]])  # a repeated last sample: its (one-sided) difference is zero
+    z = np.column_stack([np.sin(3 * np.arange(51)), np.arange(51.0)])
+    bp, bz = _band_samples([p], [z], 0.1)
+    n, k = len(p), len(p) - 1  # copies for every sample but the last
+    assert bp.shape == (n + 2 * k, 2) and bz.shape == (n + 2 * k, 2)
+    np.testing.assert_array_equal(bp[:n], p)
+    plus, minus = bp[n:n + k], bp[n + k:]
+    np.testing.assert_allclose(np.linalg.norm(plus - p[:k], axis=1), 0.1, rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(minus - p[:k], axis=1), 0.1, rtol=1e-12)
+    # on a circle the normal is radial (up to the one-sided differences at the ends)
+    np.testing.assert_allclose(np.abs(np.linalg.norm(plus, axis=1) - 1), 0.1, atol=1e-3)
+    np.testing.assert_allclose(np.linalg.norm(plus, axis=1) + np.linalg.norm(minus, axis=1), 2.0, atol=1e-3)
+    np.testing.assert_array_equal(bz[n:n + k], z[:k])
+    np.testing.assert_array_equal(bz[n + k:], z[:k])
+    bp0, bz0 = _band_samples([p], [z], 0.0)
+    np.testing.assert_array_equal(bp0, p)
+    np.testing.assert_array_equal(bz0, z)
+
+
+def test_tracker_keeps_the_height_across_the_band(model3d):
+    """With ``track_band``, ``f`` at ``p ± band·n`` is the demonstrated height at ``p``."""
+    m = model3d
+    y = m._frame_coords(m.demonstrations_[0])
+    pn = (y[:, :2] - m.offset_) / m.scale_
+    t = np.gradient(pn, axis=0)
+    n = np.column_stack([-t[:, 1], t[:, 0]]) / np.linalg.norm(t, axis=1, keepdims=True)
+    span = np.ptp(y[:, 2])
+    for side in (1, -1):
+        f = m.tracker_.predict(pn + side * m.track_band * n)[:, 0]
+        assert np.abs(f - y[:, 2]).max() < 0.05 * span

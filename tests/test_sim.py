@@ -218,6 +218,27 @@ def test_cli_simulate(tmp_path, monkeypatch):
     assert r.exit_code == 2 and "workspace" in r.output
 
 
+def test_cli_simulate_measures_against_given_data(tmp_path, monkeypatch):
+    """``--data``: the distances are to that demonstration, not to what the model learned from."""
+    from typer.testing import CliRunner
+
+    from periodic_ds import cli
+
+    model = FakePlanarModel()
+    model.demonstrations_ = [circle_polyline()]
+    monkeypatch.setattr(cli, "_load_model", lambda path: model)
+    wider = CENTER[:2] + (circle_polyline() - CENTER[:2]) * (RADIUS + 0.005) / RADIUS  # 5 mm outside
+    np.save(tmp_path / "wider.npy", wider)
+    means = {}
+    for label, extra in [("own", []), ("wider", ["--data", str(tmp_path / "wider.npy")])]:
+        out = tmp_path / label
+        r = CliRunner().invoke(cli.app, ["simulate", "m.safetensors", "--seconds", "2", "-o", str(out)] + extra)
+        assert r.exit_code == 0, r.output
+        means[label] = json.loads((out / "summary.json").read_text())["path_to_demo_mean"]
+    assert means["own"] < 0.002
+    assert 0.003 < means["wider"] < 0.007
+
+
 def test_render_frames_offscreen(tmp_path):
     """Rendering runs in a child process: MUJOCO_GL must be set before mujoco is imported."""
     script = textwrap.dedent(f"""

@@ -75,6 +75,8 @@ def fit(
     xy_only: bool = typer.Option(False, help="Keep only x-y of 3-D data (default: learn all coordinates, "
                                              "the periodic plane by PCA and the rest tracked, eq. 16)."),
     track_gain: float = typer.Option(5.0, help="k of eq. 16 for tracked coordinates (1/s)."),
+    laps: str = typer.Option("auto", help="Learn from 'all' laps, the 'medoid' lap, or 'auto' (medoid for 3-D "
+                                          "data, all for planar)."),
     quiet: bool = typer.Option(False, help="No progress bar."),
 ):
     """Learn a model from a demonstration and save it."""
@@ -84,7 +86,7 @@ def fit(
 
     try:
         demos = [datasets.synthetic()] if data == "synthetic" else _load_demo(data, data_dir, xy_only)
-        kw = dict(mu3=0.0, tangential="none") if paper else {}
+        kw = dict(mu3=0.0, tangential="none", laps="all") if paper else dict(laps=laps)
         model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
                            **kw).fit(demos)
         model.save(output)
@@ -225,6 +227,10 @@ def simulate(
     render: bool = typer.Option(False, "--render/--no-render", help="Also render frames offscreen (MUJOCO_GL=egl)."),
     field_every: int = typer.Option(1, help="Evaluate the model every N physics steps of 1 ms (held between)."),
     max_speed: Optional[float] = typer.Option(None, help="Speed bound (m/s); default the model's."),
+    data: Optional[str] = typer.Option(None, help="Demonstration to measure the path against (dataset name or "
+                                                  "file); default: what the model learned from, which is one "
+                                                  "lap for a 3-D model with laps='auto'."),
+    data_dir: Optional[Path] = typer.Option(None, help="Data folder for --data."),
 ):
     """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
 
@@ -240,8 +246,8 @@ def simulate(
     try:
         from . import sim
 
-        demo = model.demonstrations_[0]
-        sim.check_reachable(demo, z=sim.HOME_EE[2])
+        demo = model.demonstrations_[0] if data is None else _load_demo(data, data_dir, False)[0].positions
+        sim.check_reachable(model.demonstrations_[0], z=sim.HOME_EE[2])
         result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every)
         files = sim.write_outputs(result, output, demonstration=demo)
         if render:

@@ -35,7 +35,9 @@ def atomic_write(path, write) -> Path:
     """Call ``write(tmp_path)`` then move the temporary file onto ``path``.
 
     The temporary file lives in the same folder (so the final ``os.replace`` is
-    atomic) and is removed if ``write`` fails.
+    atomic) and is removed if ``write`` fails.  The result gets the permissions
+    a plain ``open(path, "w")`` would give (``0o666`` less the umask), not the
+    owner-only ``0o600`` of :func:`tempfile.mkstemp`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -43,6 +45,7 @@ def atomic_write(path, write) -> Path:
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -50,6 +53,12 @@ def atomic_write(path, write) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)  # reading the umask means setting it; put it back at once
+    os.umask(mask)
+    return mask
 
 
 def _digest(arrays: dict, header: dict | None = None) -> str:

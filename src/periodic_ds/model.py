@@ -10,7 +10,7 @@ import torch
 from sklearn.base import BaseEstimator
 from torch import nn
 
-from .datasets import DemonstrationError, as_demonstrations, estimate_period
+from .datasets import Demonstration, DemonstrationError, as_demonstrations, estimate_period, medoid_lap, split_laps
 from .datasets._checks import check_loop
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import EnergyTrainingSet, NeumEnergy, train_energy
@@ -19,6 +19,10 @@ from .geometry import angular_backtracking, area_centroid, winding_number
 __all__ = ["PeriodicDS", "NotFittedError"]
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
+_CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
+#: a passing candidate within this fraction of every distance limit ends the restarts
+_GOOD_ENOUGH = 1 / 3
 
 
 class NotFittedError(ValueError, AttributeError):
@@ -96,9 +100,16 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Most independent trainings of ``V`` (restarts from new random
         weights).  With ``n_init > 1`` each candidate is validated by rollouts
         (:meth:`_rollout_check`: settled loops on the demonstration, covering
-        it, without stall); the first that passes is kept, else the one with
-        the smallest excess.  With ``n_init = 1`` no rollouts are made and
-        ``training_`` reports a geometric score only.
+        it, without stall).  Among the candidates that pass, the one whose
+        settled loops lie closest to the demonstration is kept (``quality``:
+        the larger of their mean and worst distances, relative to the limits);
+        the restarts stop early at a candidate within a third of both
+        limits.  If none passes, the one with the smallest excess is kept.
+        On the robot's "T" (before ``track_band``), the first candidate
+        to pass (worst 3.5 % of the diagonal) drew 9.4 mm from the
+        demonstration at worst, the best of five (1.2 %) 3.2 mm.  With
+        ``n_init = 1`` no rollouts are made and ``training_`` reports a
+        geometric score only.
     band : float, default=0.05
         Offset of the points just inside/outside the loop used by ``J_s``, in
         normalised units (the demonstration's RMS radius is 1).
@@ -118,6 +129,36 @@ class PeriodicDS(BaseEstimator, nn.Module):
         scale along the loop than its velocity, and an even subsample of 400
         of the robot's "T" doubles the mean distance of the lifted
         demonstration to itself (2.5 mm against 1.3 mm with all 1087 points).
+        The band copies (``track_band``) count.
+    track_band : float, default=0.03
+        ``f`` is also fitted to the demonstrated heights copied to ``±
+        track_band`` along the planar normal of the path (normalised units: the
+        RMS radius is 1; ``0`` fits the samples only).  Without the copies a GP
+        on one lap overshot 3 mm outside a corner of the robot's "T" by 12 mm;
+        with them its worst distance to the demonstration on the simulated Panda
+        is 3.6 mm (see :func:`_band_samples`).
+    laps : {"auto", "all", "medoid"}, default="auto"
+        Which demonstrated laps the model learns from.  "all" learns the
+        energy, ``o`` and ``f`` from every sample (the paper's choice).
+        "medoid" cuts each demonstration into whole periods
+        (:func:`~periodic_ds.datasets.split_laps`, period of the periodic
+        pair) and learns from the one lap closest to all the others
+        (:func:`~periodic_ds.datasets.medoid_lap`, distances in all
+        coordinates); with fewer than two laps to choose from it learns from
+        all samples.  "auto" is "medoid" for demonstrations with tracked
+        coordinates and "all" for planar ones.
+
+        Why: eq. 16 needs each tracked coordinate to be a *function* of the
+        periodic pair.  Laps that pass over nearly the same planar path at
+        different heights (up to 35 mm apart on the robot's "U" and "T")
+        break that: the GP ``f`` then interpolates between the laps, so the
+        reference height along the settled loop switches from one lap's to
+        another's, and the planar level set settles between laps.  One lap
+        gives a single-valued ``f`` and a loop that is a demonstrated motion:
+        on the simulated Panda the mean / worst distance to the demonstration
+        (every lap) goes from 6.6 / 33 mm ("all") to 0.8 / 4.2 mm on "U" and
+        from 3.9 / 10 mm to 0.6 / 3.3 mm on "T" (``benchmarks/reports/sim``).  Planar laps have no such ambiguity and
+        averaging them smooths the drawing, so "auto" keeps them all.
     auto : bool, default=False
         Tune ``gamma``, ``mu1``, ``rate``, ``width`` and ``center_init`` first
         (Optuna, ``auto_trials`` trials scored on a held-out part of the
@@ -169,13 +210,20 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Wall-clock seconds: ``original_system_s`` (GP fit), ``energy_s`` and
         ``validation_s`` (one entry per training of ``V``).
     demonstrations_ : list of ndarray (n_k, D)
-        Demonstrated positions (user units), for plots and checks.
+        The demonstrated positions the model learned from (user units), for
+        plots and checks: the chosen lap when ``laps`` selects one.
+    laps_ : dict
+        What ``laps`` did: ``mode`` ("all" or "medoid"), ``n_laps`` (whole laps
+        found) and, for "medoid", the chosen lap (``demonstration``,
+        ``start``, ``stop``: sample indices into the given demonstration) and
+        each candidate's ``cost`` (mean distance to the other laps, user
+        units).
     """
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
                  tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
-                 plane="pca", track_gain=5.0, track_max_points=1500, auto=False, auto_trials=20, dtype="float32",
+                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto", auto=False, auto_trials=20, dtype="float32",
                  random_state=None, verbose=False):
         nn.Module.__init__(self)
         self.level = level
@@ -199,6 +247,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.plane = plane
         self.track_gain = track_gain
         self.track_max_points = track_max_points
+        self.track_band = track_band
+        self.laps = laps
         self.auto = auto
         self.auto_trials = auto_trials
         self.dtype = dtype
@@ -235,8 +285,13 @@ class PeriodicDS(BaseEstimator, nn.Module):
         ys = [(p - origin) @ basis for p in pos]
         for d, y in zip(demos, ys):  # a figure eight, a line or an open stroke has no loop to learn
             check_loop(y[:, :2], name=d.name)
-        if self.auto:
+        if self.auto:  # on all the data: each trial applies ``laps`` to its own training part
             self._auto_tune(demos)
+        demos, self.laps_ = self._select_laps(demos, ys)
+        if self.laps_["mode"] == "medoid":
+            pos = [np.asarray(d.positions, float) for d in demos]
+            vel = [np.asarray(d.velocities, float) for d in demos]
+            ys = [(p - origin) @ basis for p in pos]
         dtype = _DTYPES[self.dtype]
         rng = np.random.default_rng(self.random_state)
 
@@ -256,8 +311,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
             np.concatenate(npos), targets, center_y=[False, False, True])
         self.tracker_ = None
         if dim > 2:  # eq. 16: the tracked coordinates as a function of the periodic pair
+            tp, tz = _band_samples(npos, [y[:, 2:] for y in ys], float(self.track_band))
             self.tracker_ = GPVelocityField(max_points=self.track_max_points, random_state=self.random_state).fit(
-                np.concatenate(npos), np.concatenate([y[:, 2:] for y in ys]), center_y=[True] * (dim - 2))
+                tp, tz, center_y=[True] * (dim - 2))
         timings = {"original_system_s": time.perf_counter() - t0, "energy_s": [], "validation_s": []}
         self.speed_gain_ = 1.0
         self.max_speed_ = float(self.speed_factor * np.linalg.norm(np.concatenate(vel), axis=-1).max())
@@ -290,11 +346,12 @@ class PeriodicDS(BaseEstimator, nn.Module):
                 terms.update(self._rollout_check())
                 timings["validation_s"].append(time.perf_counter() - t0)
             scores.append(float(terms["score"]))
-            if best is None or terms["score"] < best[1]["score"]:
-                best = (self.energy_, terms, self.speed_gain_)
-            if terms.get("passed", False):
+            key = (float(terms["score"]), float(terms.get("quality", 0.0)))
+            if best is None or key < best[3]:
+                best = (self.energy_, terms, self.speed_gain_, key)
+            if terms.get("passed", False) and terms["quality"] <= _GOOD_ENOUGH:
                 break
-        energy, terms, self.speed_gain_ = best
+        energy, terms, self.speed_gain_, _ = best
         self._set_energy(energy, data)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_["attempts"] = len(scores)
@@ -309,6 +366,31 @@ class PeriodicDS(BaseEstimator, nn.Module):
                 f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
                 "kept the closest. More epochs or n_init may help.", RuntimeWarning, stacklevel=2)
         return self
+
+    def _select_laps(self, demos, ys):
+        """Apply ``laps``: the demonstrations to learn from, and what was done (``laps_``).
+
+        Candidates are the whole laps of every demonstration (its period
+        measured on the periodic pair ``ys[k][:, :2]``); a demonstration in
+        which no period is found is one candidate as a whole.
+        """
+        mode = self.laps if self.laps != "auto" else ("medoid" if demos[0].dim > 2 else "all")
+        cands = []
+        for j, (d, y) in enumerate(zip(demos, ys)):
+            period = estimate_period(y[:, :2])
+            sl = split_laps(y, period=period) if period is not None else []
+            cands += [(j, s) for s in sl] if sl else [(j, slice(0, len(y)))]
+        info = {"mode": "all", "n_laps": len(cands)}
+        if mode == "all" or len(cands) < 2:
+            return demos, info
+        k, cost = medoid_lap([ys[j][s] for j, s in cands])
+        j, s = cands[k]
+        d = demos[j]
+        lap = Demonstration(d.positions[s], d.velocities[s], dt=d.dt, times=d.times[s],
+                            name=f"{d.name}[{s.start}:{s.stop}]", meta=dict(d.meta))
+        info.update(mode="medoid", demonstration=int(j), start=int(s.start), stop=int(s.stop),
+                    cost=[float(c) for c in cost])
+        return [lap], info
 
     def _warn_if_unsafe(self):
         """Run :func:`periodic_ds.verify.quick_check` (grid checks, no rollouts) and warn on failure."""
@@ -366,7 +448,11 @@ class PeriodicDS(BaseEstimator, nn.Module):
         would hide the choice): mean distance below
         1.5% and worst below 5% of the bounding-box diagonal, the
         demonstration covered within 5%, no stall (windowed speed above 30% of
-        the demonstrated median).  ``score`` adds the relative excesses.
+        the demonstrated median).  ``score`` adds the relative excesses;
+        ``quality`` is the larger of the mean and worst distances of the
+        settled loops, each relative to its limit (``≤ 1`` when they pass).
+        Coverage is left out of it: it measures the demonstration's farthest
+        sample, a lap drawn wide, more than the drawn loop.
         """
         from .evaluation import reproduce
 
@@ -377,10 +463,11 @@ class PeriodicDS(BaseEstimator, nn.Module):
                                 settle_fraction=min(0.5, 1.5 * period / t_max), in_plane=True)
         w = summary["worst_over_starts"]
         mean, worst, cover, speed = w["mean"], w["worst"], w["coverage_worst"], w["min_speed"]
-        excess = (max(0, mean / 0.015 - 1) + max(0, worst / 0.05 - 1) + max(0, cover / 0.05 - 1)
-                  + max(0, 1 - speed / 0.3))
+        lim = _CHECK_LIMITS
+        rel = (mean / lim["mean"], worst / lim["worst"], cover / lim["coverage"])
+        excess = sum(max(0.0, r - 1) for r in rel) + max(0.0, 1 - speed / lim["min_speed"])
         return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
-                "passed": bool(excess == 0), "score": float(excess)}
+                "passed": bool(excess == 0), "score": float(excess), "quality": float(max(rel[:2]))}
 
     def _demo_period(self):
         """Period (s) of the first demonstration, and whether it was measured.
@@ -390,6 +477,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
         the median speed (``measured = False``).
         """
         first = self.demonstrations_[0]
+        laps = getattr(self, "laps_", None) or {}
+        if laps.get("mode") == "medoid":  # one whole lap: too short for estimate_period
+            return (laps["stop"] - laps["start"]) * self.dt_, True
         n = estimate_period(first)
         if n is not None:
             return n * self.dt_, True
@@ -433,8 +523,12 @@ class PeriodicDS(BaseEstimator, nn.Module):
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
         if int(self.epochs) < 1 or int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
             raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
+        if not float(self.track_band) >= 0:
+            raise ValueError(f"track_band must be non-negative, got {self.track_band!r}")
         if not float(self.track_gain) > 0:
             raise ValueError(f"track_gain must be positive, got {self.track_gain!r}")
+        if not (isinstance(self.laps, str) and self.laps in ("auto", "all", "medoid")):
+            raise ValueError(f"laps must be 'auto', 'all' or 'medoid', got {self.laps!r}")
         if not (isinstance(self.plane, str) and self.plane == "pca"):
             pair = np.asarray(self.plane)
             if isinstance(self.plane, str) or pair.shape != (2,) or pair.dtype.kind not in "iu" or pair[0] == pair[1]:
@@ -699,7 +793,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
             "fitted": {"scale": self.scale_, "orientation": self.orientation_, "max_speed": self.max_speed_,
                        "speed_gain": self.speed_gain_,
                        "level": self.level_, "dt": self.dt_, "n_demonstrations": len(self.demonstrations_),
-                       "n_features": int(self.n_features_in_)},
+                       "n_features": int(self.n_features_in_), "laps": self.laps_},
             "training": self.training_,
         }
         return save_arrays(path, arrays, header)
@@ -760,6 +854,10 @@ class PeriodicDS(BaseEstimator, nn.Module):
             model.level_ = float(fitted["level"])
             model.dt_ = float(fitted["dt"])
             model.demonstrations_ = [arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))]
+            model.laps_ = dict(fitted.get("laps") or {"mode": "all", "n_laps": None})  # absent before laps
+            if model.laps_.get("mode") not in ("all", "medoid") or (
+                    model.laps_["mode"] == "medoid" and not int(model.laps_["stop"]) > int(model.laps_["start"])):
+                raise ValueError(f"invalid laps record {model.laps_!r}")
             model.training_ = dict(header.get("training", {}))
             model.center_ = model.from_plane(energy.center.numpy().astype(float) * model.scale_ + model.offset_)
             if any(np.shape(d)[-1:] != (dim,) for d in model.demonstrations_):
@@ -771,6 +869,42 @@ class PeriodicDS(BaseEstimator, nn.Module):
         if not (model.scale_ > 0 and model.max_speed_ > 0 and np.all(np.isfinite(model.offset_))):
             raise ModelFileError(f"{path}: invalid normalisation or speed bound")
         return model
+
+
+def _band_samples(npos, zs, band):
+    """Training samples of the tracker ``f``: each demonstrated ``(p, z)`` and, when ``band > 0``, ``z`` again at
+    ``p ± band·n`` (``n`` the planar unit normal of the path there).
+
+    Samples on a curve leave a GP free across it: fitted to one lap with a
+    short length scale, ``f`` overshot by 12 mm 3 mm outside a corner of the
+    robot's "T".  The copies ask ``f`` to keep the demonstrated height across a
+    band about the loop, which the settled loop never leaves by more than a
+    few mm.  Where the path does not move (repeated samples) no copies are made.
+
+    Parameters
+    ----------
+    npos : list of ndarray (n_k, 2)
+        Normalised periodic pair of each demonstration.
+    zs : list of ndarray (n_k, m)
+        Tracked coordinates.
+    band : float
+        Offset in normalised units (the RMS radius is 1).
+
+    Returns
+    -------
+    p : ndarray (N, 2)
+    z : ndarray (N, m)
+    """
+    ps, out = [np.concatenate(npos)], [np.concatenate(zs)]
+    if band > 0:
+        for p, z in zip(npos, zs):
+            t = np.gradient(p, axis=0) if len(p) > 1 else np.zeros_like(p)
+            norm = np.linalg.norm(t, axis=-1)
+            keep = norm > 1e-12 * max(1.0, float(np.abs(p).max()))
+            nrm = np.column_stack([-t[keep, 1], t[keep, 0]]) / norm[keep, None]
+            ps += [p[keep] + band * nrm, p[keep] - band * nrm]
+            out += [z[keep], z[keep]]
+    return np.concatenate(ps), np.concatenate(out)
 
 
 def _inner_point(npos, n=48, max_curve=400):

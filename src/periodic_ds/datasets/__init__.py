@@ -38,6 +38,7 @@ from ._loaders import (
 )
 from ._synthetic import SYNTHETIC_KINDS, synthetic
 from ._checks import check_loop, loop_problems, self_intersections
+from ._laps import medoid_lap, split_laps
 
 __all__ = [
     "check_loop",
@@ -60,5 +61,7 @@ __all__ = [
     "is_periodic",
     "load",
     "load_file",
+    "medoid_lap",
+    "split_laps",
     "synthetic",
 ]

@@ -414,6 +414,26 @@ class Demonstration:
             dropped_rows=dropped,
         )
 
+    def laps(self, period: int | None = None) -> list[Demonstration]:
+        """Whole laps of one period each (see :func:`~periodic_ds.datasets.split_laps`).
+
+        Parameters
+        ----------
+        period : int, optional
+            Samples per lap; estimated when omitted.
+
+        Returns
+        -------
+        list of Demonstration
+            Consecutive laps, named ``"<name>[lap k]"``, with their time
+            stamps; empty when the demonstration does not repeat.
+        """
+        from ._laps import split_laps
+
+        return [self._derive(self._positions[s], self._velocities[s], self._times[s], self._dt,
+                             name=f"{self._name}[lap {k}]", lap=k)
+                for k, s in enumerate(split_laps(self._positions, period=period))]
+
     def approach_length(self, tol: float = 0.03, period: int | None = None) -> int:
         """Number of leading samples before the first loop (see :func:`approach_length`)."""
         return approach_length(self._positions, tol=tol, period=period, name=self._name)
