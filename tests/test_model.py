@@ -1,5 +1,6 @@
 """PeriodicDS end to end on a small synthetic loop: safety, convergence, I/O, errors."""
 
+import types
 import warnings
 
 import numpy as np
@@ -219,6 +220,16 @@ def test_restarts_are_validated_by_rollouts(rose):
     assert t["passed"] == (t["score"] == 0)
 
 
+class _FakeReport(types.SimpleNamespace):
+    """Stands in for a quick_check report."""
+
+    def __init__(self, passed):
+        super().__init__(passed=passed, checks=[])
+
+    def summary(self):
+        return {"passed": self.passed}
+
+
 @pytest.mark.parametrize("qualities, kept, attempts", [
     ([0.9, 0.5, None], 0.5, 3),   # the passing candidate closest to the demonstration, not the first to pass
     ([None, 0.2, 0.1], 0.2, 2),   # a candidate within a third of every limit ends the restarts
@@ -234,6 +245,7 @@ def test_restart_selection(rose, monkeypatch, qualities, kept, attempts):
                 "passed": q is not None, "score": 0.0 if q is not None else s, "quality": q or 2.0}
 
     monkeypatch.setattr(PeriodicDS, "_rollout_check", check)
+    monkeypatch.setattr("periodic_ds.verify.quick_check", lambda model: _FakeReport(True))
     expect = pytest.warns(RuntimeWarning, match="none of 3") if kept is None else warnings.catch_warnings()
     with expect:
         warnings.simplefilter("ignore") if kept is not None else None
@@ -244,6 +256,23 @@ def test_restart_selection(rose, monkeypatch, qualities, kept, attempts):
         assert t["score"] == 1.0 and not t["passed"]
     else:
         assert t["passed"] and t["quality"] == kept
+
+
+def test_restart_selection_prefers_candidates_that_pass_the_grid_checks(rose, monkeypatch):
+    quality = iter([0.1, 0.6, 0.5])
+    grid_ok = iter([False, True, True])
+
+    def check(self, *args, **kwargs):
+        return {"check_mean": 0.0, "check_worst": 0.0, "check_coverage": 0.0, "check_min_speed": 1.0,
+                "passed": True, "score": 0.0, "quality": next(quality)}
+
+    monkeypatch.setattr(PeriodicDS, "_rollout_check", check)
+    monkeypatch.setattr("periodic_ds.verify.quick_check", lambda model: _FakeReport(next(grid_ok, True)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none").fit(rose)
+    t = m.training_
+    assert t["attempts"] == 3 and t["quick_check_passed"] and t["quality"] == 0.5
 
 
 def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):

@@ -177,17 +177,16 @@ def test_band_samples_copy_heights_across_the_path():
     p = np.vstack([p, p[-1:]])  # a repeated last sample: its (one-sided) difference is zero
     z = np.column_stack([np.sin(3 * np.arange(51)), np.arange(51.0)])
     bp, bz = _band_samples([p], [z], 0.1)
-    n, k = len(p), len(p) - 1  # copies for every sample but the last
-    assert bp.shape == (n + 2 * k, 2) and bz.shape == (n + 2 * k, 2)
+    n, k = len(p), len(p) - 1  # a copy of every sample but the last
+    assert bp.shape == (n + k, 2) and bz.shape == (n + k, 2)
     np.testing.assert_array_equal(bp[:n], p)
-    plus, minus = bp[n:n + k], bp[n + k:]
-    np.testing.assert_allclose(np.linalg.norm(plus - p[:k], axis=1), 0.1, rtol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(minus - p[:k], axis=1), 0.1, rtol=1e-12)
-    # on a circle the normal is radial (up to the one-sided differences at the ends)
-    np.testing.assert_allclose(np.abs(np.linalg.norm(plus, axis=1) - 1), 0.1, atol=1e-3)
-    np.testing.assert_allclose(np.linalg.norm(plus, axis=1) + np.linalg.norm(minus, axis=1), 2.0, atol=1e-3)
-    np.testing.assert_array_equal(bz[n:n + k], z[:k])
-    np.testing.assert_array_equal(bz[n + k:], z[:k])
+    copies = bp[n:]
+    np.testing.assert_allclose(np.linalg.norm(copies - p[:k], axis=1), 0.1, rtol=1e-12)
+    # on a circle the normal is radial (up to the one-sided differences at the ends); sides alternate
+    radius = np.linalg.norm(copies, axis=1)
+    np.testing.assert_allclose(radius[2:-1:2], 0.9, atol=1e-3)  # n is the tangent turned +90°: inward here
+    np.testing.assert_allclose(radius[1:-1:2], 1.1, atol=1e-3)
+    np.testing.assert_array_equal(bz[n:], z[:k])
     bp0, bz0 = _band_samples([p], [z], 0.0)
     np.testing.assert_array_equal(bp0, p)
     np.testing.assert_array_equal(bz0, z)

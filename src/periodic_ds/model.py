@@ -100,11 +100,15 @@ class PeriodicDS(BaseEstimator, nn.Module):
         Most independent trainings of ``V`` (restarts from new random
         weights).  With ``n_init > 1`` each candidate is validated by rollouts
         (:meth:`_rollout_check`: settled loops on the demonstration, covering
-        it, without stall).  Among the candidates that pass, the one whose
-        settled loops lie closest to the demonstration is kept (``quality``:
-        the larger of their mean and worst distances, relative to the limits);
-        the restarts stop early at a candidate within a third of both
-        limits.  If none passes, the one with the smallest excess is kept.
+        it, without stall) and by the grid checks of
+        :func:`periodic_ds.verify.quick_check` (no spurious critical point
+        near the loop, ...).  Among the candidates that pass the rollouts,
+        those that also pass the grid checks come first, and of them the one
+        whose settled loops lie closest to the demonstration is kept
+        (``quality``: the larger of their mean and worst distances, relative
+        to the limits); the restarts stop early at a candidate that passes
+        both within a third of both limits.  If none passes the rollouts, the
+        one with the smallest excess is kept.
         On the robot's "T" (before ``track_band``), the first candidate
         to pass (worst 3.5 % of the diagonal) drew 9.4 mm from the
         demonstration at worst, the best of five (1.2 %) 3.2 mm.  With
@@ -342,14 +346,18 @@ class PeriodicDS(BaseEstimator, nn.Module):
             if self.tangential == "speed":
                 self.speed_gain_ = self._calibrate_rhythm()
             if self.n_init > 1:
+                from .verify import quick_check
+
                 t0 = time.perf_counter()
                 terms.update(self._rollout_check())
+                terms["quick_check_passed"] = bool(quick_check(self).passed)
                 timings["validation_s"].append(time.perf_counter() - t0)
             scores.append(float(terms["score"]))
-            key = (float(terms["score"]), float(terms.get("quality", 0.0)))
+            # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
+            key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
             if best is None or key < best[3]:
                 best = (self.energy_, terms, self.speed_gain_, key)
-            if terms.get("passed", False) and terms["quality"] <= _GOOD_ENOUGH:
+            if key[0] == 0 and not key[1] and key[2] <= _GOOD_ENOUGH:
                 break
         energy, terms, self.speed_gain_, _ = best
         self._set_energy(energy, data)
@@ -873,13 +881,18 @@ class PeriodicDS(BaseEstimator, nn.Module):
 
 def _band_samples(npos, zs, band):
     """Training samples of the tracker ``f``: each demonstrated ``(p, z)`` and, when ``band > 0``, ``z`` again at
-    ``p ± band·n`` (``n`` the planar unit normal of the path there).
+    ``p + (−1)^i band·n`` (``n`` the planar unit normal of the path at sample ``i``).
 
     Samples on a curve leave a GP free across it: fitted to one lap with a
     short length scale, ``f`` overshot by 12 mm 3 mm outside a corner of the
     robot's "T".  The copies ask ``f`` to keep the demonstrated height across a
     band about the loop, which the settled loop never leaves by more than a
-    few mm.  Where the path does not move (repeated samples) no copies are made.
+    few mm.  They alternate sides from one sample to the next: samples lie a
+    small fraction of the GP's length scale apart, so this holds both sides
+    as well as a copy on each side (measured on "U" and "T": the same paths
+    within 0.1 mm) with half the copies, and the cost of every evaluation of
+    ``f`` grows with its samples.  Where the path does not move (repeated
+    samples) no copy is made.
 
     Parameters
     ----------
@@ -901,9 +914,10 @@ def _band_samples(npos, zs, band):
             t = np.gradient(p, axis=0) if len(p) > 1 else np.zeros_like(p)
             norm = np.linalg.norm(t, axis=-1)
             keep = norm > 1e-12 * max(1.0, float(np.abs(p).max()))
+            side = np.where(np.arange(int(keep.sum())) % 2 == 0, 1.0, -1.0)[:, None]
             nrm = np.column_stack([-t[keep, 1], t[keep, 0]]) / norm[keep, None]
-            ps += [p[keep] + band * nrm, p[keep] - band * nrm]
-            out += [z[keep], z[keep]]
+            ps.append(p[keep] + band * side * nrm)
+            out.append(z[keep])
     return np.concatenate(ps), np.concatenate(out)
 
 
