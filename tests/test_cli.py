@@ -45,6 +45,23 @@ def test_fit_rollout_plot(tmp_path):
     assert (tmp_path / "figs" / "vector_field.png").exists()
 
 
+def test_fit_3d_laps_option(tmp_path):
+    demo = datasets.synthetic("ellipse", n_loops=3, points_per_loop=60, noise=0.0)
+    z = np.repeat([0.0, 0.05, 0.3], 60)[: len(demo.positions)]  # three laps at three heights
+    data = tmp_path / "e3.csv"
+    np.savetxt(data, np.column_stack([demo.positions, z]), delimiter=",")
+    for laps, mode in [("auto", "medoid"), ("all", "all")]:
+        model = tmp_path / f"{laps}.safetensors"
+        res = runner.invoke(app, ["fit", str(data), "-o", str(model), "--epochs", "20", "--quiet", "--laps", laps,
+                                     "--n-init", "1"])
+        assert res.exit_code == 0, res.output
+        m = PeriodicDS.load(model)
+        assert m.laps_["mode"] == mode and m.n_features_in_ == 3
+        assert ("medoid of 3 laps, samples 60-120" in res.output) == (mode == "medoid")
+    res = runner.invoke(app, ["fit", str(data), "-o", str(tmp_path / "x.safetensors"), "--laps", "some"])
+    assert res.exit_code == 2 and "laps" in res.output
+
+
 def test_errors_are_reported_not_raised(tmp_path):
     bad = tmp_path / "bad.txt"
     bad.write_text("1 2\n3 4\n")

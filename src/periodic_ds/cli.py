@@ -77,6 +77,8 @@ def fit(
     track_gain: float = typer.Option(5.0, help="k of eq. 16 for tracked coordinates (1/s)."),
     laps: str = typer.Option("auto", help="Learn from 'all' laps, the 'medoid' lap, or 'auto' (medoid for 3-D "
                                           "data, all for planar)."),
+    n_init: int = typer.Option(5, "--n-init", help="Most trainings of V, each checked by rollouts (1: one "
+                                                   "training, no rollout check; faster)."),
     quiet: bool = typer.Option(False, help="No progress bar."),
 ):
     """Learn a model from a demonstration and save it."""
@@ -88,12 +90,15 @@ def fit(
         demos = [datasets.synthetic()] if data == "synthetic" else _load_demo(data, data_dir, xy_only)
         kw = dict(mu3=0.0, tangential="none", laps="all") if paper else dict(laps=laps)
         model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
-                           **kw).fit(demos)
+                           n_init=n_init, **kw).fit(demos)
         model.save(output)
     except (FileNotFoundError, ValueError) as exc:
         _fail(exc)
+    laps = model.laps_
+    lap = (f"; learned from the medoid of {laps['n_laps']} laps, samples {laps['start']}-{laps['stop']}"
+           if laps["mode"] == "medoid" else "")
     typer.echo(f"wrote {output}  (centre {model.center_.round(4).tolist()}, "
-               f"mean |V-c| on demo {model.training_['level_error']:.4f})")
+               f"mean |V-c| on demo {model.training_['level_error']:.4f}{lap})")
 
 
 @app.command()
