@@ -23,7 +23,27 @@ def test_split_laps_whole_periods():
     x = _circle_laps([0.0, 0.0, 0.0], extra=30)[:, :2]
     laps = split_laps(x)
     assert [(s.start, s.stop) for s in laps] == [(0, N), (N, 2 * N), (2 * N, 3 * N)]  # the partial lap is left out
-    assert split_laps(x, period=120) == [slice(0, 120), slice(120, 240)]  # 300 samples
+    # a rough period is enough: the cuts are the returns to the first sample
+    assert split_laps(x, period=100) == laps
+
+
+def test_split_laps_follow_laps_of_different_durations():
+    """Laps of 80, 100 and 90 samples: every lap closes, which multiples of one period would not."""
+    laps = [np.column_stack([np.cos(t), np.sin(t)]) for t in
+            (np.arange(m) / m * 2 * np.pi for m in (80, 100, 90))]
+    x = np.vstack(laps + [laps[0][:10]])
+    cut = split_laps(x, period=90)
+    assert [(s.start, s.stop) for s in cut] == [(0, 80), (80, 180), (180, 270)]
+    for s in cut:  # the last sample of each lap is one step from its first
+        step = np.linalg.norm(np.diff(x[s], axis=0), axis=1).max()
+        assert np.linalg.norm(x[s.stop - 1] - x[s.start]) <= 1.01 * step
+
+
+def test_split_laps_stop_where_the_trajectory_drifts_away():
+    t = np.arange(400) / 100 * 2 * np.pi
+    x = np.column_stack([np.cos(t), np.sin(t)])
+    x[250:, 0] += np.linspace(0, 3, 150)  # drifts off during the third lap
+    assert [(s.start, s.stop) for s in split_laps(x, period=100)] == [(0, 100), (100, 200)]
 
 
 def test_split_laps_without_repeat_is_empty():
@@ -40,7 +60,7 @@ def test_medoid_of_laps_at_three_heights():
     """Identical curves shifted by h: the lap-to-lap distance is |h_i - h_j| exactly."""
     h = np.array([0.0, 0.01, 0.05])
     x = _circle_laps(h)
-    index, cost = medoid_lap([x[s] for s in split_laps(x, period=N)])
+    index, cost = medoid_lap([x[s] for s in split_laps(x[:, :2], period=N)])
     expected = np.array([np.mean([abs(a - b) for b in h if b != a]) for a in h])  # 0.03, 0.025, 0.045
     np.testing.assert_allclose(cost, expected, atol=1e-12)
     assert index == 1
@@ -67,9 +87,13 @@ def test_demonstration_laps_keep_times_and_names():
 
 @pytest.fixture(scope="module")
 def uneven():
-    """Three laps of one circle at heights 0, 0.03, 0.12 (and radii 1, 1.02, 1.06), then a partial lap."""
-    x = _circle_laps([0.0, 0.03, 0.12], radius=[1.0, 1.02, 1.06], extra=20)
-    return Demonstration(x, dt=0.05, name="uneven")
+    """Three laps of a circle that meet at angle 0 and part elsewhere: heights up to 0, 0.03 and 0.12,
+    radii up to 1, 1.02 and 1.06 (``· sin²(θ/2)``, so the recording is continuous), then a partial lap."""
+    t = np.arange(N) / N * 2 * np.pi
+    bump = np.sin(t / 2) ** 2
+    laps = [np.column_stack([(1 + dr * bump) * np.cos(t), (1 + dr * bump) * np.sin(t), h * bump])
+            for h, dr in [(0.0, 0.0), (0.03, 0.02), (0.12, 0.06)]]
+    return Demonstration(np.vstack(laps + [laps[-1][:20]]), dt=0.05, name="uneven")
 
 
 def _fit(demo, laps):
@@ -121,3 +145,20 @@ def test_laps_record_survives_save_and_load(uneven, tmp_path):
     m2 = PeriodicDS.load(m.save(tmp_path / "m.safetensors"))
     assert m2.laps_ == m.laps_
     assert m2._demo_period() == m._demo_period()
+
+
+def test_consistent_anchor_cuts_where_the_laps_meet(uneven):
+    x = uneven.positions[N // 2:]  # the recording now starts where the laps are farthest apart
+    default = split_laps(x, period=N)
+    assert default[0].start == 0
+    cut = split_laps(x, period=N, anchor="consistent")
+    assert cut[0].start == N // 2  # angle 0, where the laps coincide
+    for s in cut:
+        assert np.linalg.norm(x[s.stop - 1] - x[s.start]) < np.linalg.norm(x[s.start + 1] - x[s.start]) * 1.5
+    assert np.linalg.norm(x[default[0].stop - 1] - x[0]) > 0.05  # a lap cut at angle π ends beside its start
+
+
+@pytest.mark.parametrize("anchor", ["best", -1, 10**6, 1.5])
+def test_bad_anchor(uneven, anchor):
+    with pytest.raises(DemonstrationError, match="anchor"):
+        split_laps(uneven.positions, period=N, anchor=anchor)

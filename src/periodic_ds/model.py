@@ -144,9 +144,11 @@ class PeriodicDS(BaseEstimator, nn.Module):
     laps : {"auto", "all", "medoid"}, default="auto"
         Which demonstrated laps the model learns from.  "all" learns the
         energy, ``o`` and ``f`` from every sample (the paper's choice).
-        "medoid" cuts each demonstration into whole periods
-        (:func:`~periodic_ds.datasets.split_laps`, period of the periodic
-        pair) and learns from the one lap closest to all the others
+        "medoid" cuts each demonstration into whole laps
+        (:func:`~periodic_ds.datasets.split_laps`, period measured on the
+        periodic pair, cuts where the laps lie closest together in all
+        coordinates, so the lap ends close to its start in height too) and
+        learns from the one lap closest to all the others
         (:func:`~periodic_ds.datasets.medoid_lap`, distances in all
         coordinates); with fewer than two laps to choose from it learns from
         all samples.  "auto" is "medoid" for demonstrations with tracked
@@ -227,8 +229,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
                  tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
-                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto", auto=False, auto_trials=20, dtype="float32",
-                 random_state=None, verbose=False):
+                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto", auto=False,
+                 auto_trials=20, dtype="float32", random_state=None, verbose=False):
         nn.Module.__init__(self)
         self.level = level
         self.rate = rate
@@ -379,14 +381,15 @@ class PeriodicDS(BaseEstimator, nn.Module):
         """Apply ``laps``: the demonstrations to learn from, and what was done (``laps_``).
 
         Candidates are the whole laps of every demonstration (its period
-        measured on the periodic pair ``ys[k][:, :2]``); a demonstration in
+        measured on the periodic pair ``ys[k][:, :2]``, cut at the sample
+        where its laps agree best in all coordinates); a demonstration in
         which no period is found is one candidate as a whole.
         """
         mode = self.laps if self.laps != "auto" else ("medoid" if demos[0].dim > 2 else "all")
         cands = []
         for j, (d, y) in enumerate(zip(demos, ys)):
             period = estimate_period(y[:, :2])
-            sl = split_laps(y, period=period) if period is not None else []
+            sl = split_laps(y, period=period, anchor="consistent") if period is not None else []
             cands += [(j, s) for s in sl] if sl else [(j, slice(0, len(y)))]
         info = {"mode": "all", "n_laps": len(cands)}
         if mode == "all" or len(cands) < 2:

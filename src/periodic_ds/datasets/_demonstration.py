@@ -415,7 +415,7 @@ class Demonstration:
         )
 
     def laps(self, period: int | None = None) -> list[Demonstration]:
-        """Whole laps of one period each (see :func:`~periodic_ds.datasets.split_laps`).
+        """Whole laps, from one return to the first sample to the next (:func:`~periodic_ds.datasets.split_laps`).
 
         Parameters
         ----------

@@ -3,7 +3,7 @@
 A recording of a periodic skill holds several laps, and they differ: on the
 robot's "U" and "T" the height of one lap differs from another's by up to
 35 mm at the same place of the letter.  :func:`split_laps` cuts a recording
-into whole periods and :func:`medoid_lap` picks the lap closest to all the
+into whole laps and :func:`medoid_lap` picks the lap closest to all the
 others, the one a model with a single-valued reference should reproduce (see
 ``PeriodicDS(laps=...)``).
 """
@@ -20,25 +20,43 @@ from ._demonstration import DemonstrationError, _positions_2d, estimate_period
 __all__ = ["split_laps", "medoid_lap"]
 
 
-def split_laps(positions: Any, *, period: int | None = None) -> list[slice]:
-    """Cut a looping trajectory into whole laps of one period each.
+def split_laps(positions: Any, *, period: int | None = None, anchor: int | str = 0, window: float = 0.25,
+               tol: float = 0.1) -> list[slice]:
+    """Cut a looping trajectory into whole laps that each close on themselves.
 
-    Lap ``k`` is ``positions[k * period:(k + 1) * period]``; a partial lap at
-    the end is left out.  A lap starts wherever the recording does (not at a
-    particular point of the shape), which is all a closed loop needs.
+    A lap runs from one return of the trajectory to the *anchor* sample to the
+    next: the cut after a cut at ``t`` is the sample nearest the anchor within
+    ``t + period ± window·period``.  Cutting at plain multiples of the period
+    would not do: the laps of a hand-drawn recording differ in duration, and
+    on the robot's "U" and "T" a lap cut that way ends 25-47 mm short of its
+    start.  Laps drawn side by side do not pass through the same points, so a
+    lap ends a little beside its own start; ``anchor="consistent"`` cuts where
+    the laps lie closest together, which makes that step smallest.  Samples
+    before the first cut and a partial lap at the end are left out.
 
     Parameters
     ----------
     positions : array_like, shape (n, d) or Demonstration
     period : int, optional
-        Samples per lap; estimated with
+        Samples per lap, roughly; estimated with
         :func:`~periodic_ds.datasets.estimate_period` when omitted.
+    anchor : int or "consistent", default 0
+        Index of the sample the laps start at (in the first period), or
+        "consistent": the sample of the first period nearest to the
+        trajectory's other laps (samples at least half a period away in time).
+    window : float, default 0.25
+        Half-width of the search for the next return, as a fraction of
+        ``period``.
+    tol : float, default 0.1
+        A return farther than ``tol`` times the bounding-box diagonal from the
+        anchor ends the cutting (the trajectory has stopped repeating).
 
     Returns
     -------
     list of slice
-        One slice per whole lap, in order; empty when no period is found (the
-        trajectory does not repeat, or holds less than 1.25 laps).
+        One slice per whole lap, in order; lap ``k`` ends one sample before
+        lap ``k + 1`` starts.  Empty when no period is found (the trajectory
+        does not repeat, or holds less than 1.25 laps).
     """
     x = _positions_2d(positions)
     if period is None:
@@ -47,8 +65,44 @@ def split_laps(positions: Any, *, period: int | None = None) -> list[slice]:
             return []
     if isinstance(period, (bool, np.bool_)) or not isinstance(period, (int, np.integer)) or period < 2:
         raise DemonstrationError(f"period must be an integer of at least 2 samples, got {period!r}")
-    period = int(period)
-    return [slice(k, k + period) for k in range(0, len(x) - period + 1, period)]
+    period, n = int(period), len(x)
+    half = max(1, int(window * period))
+    if isinstance(anchor, str):
+        if anchor != "consistent":
+            raise DemonstrationError(f"anchor must be a sample index or 'consistent', got {anchor!r}")
+        anchor = _consistent_anchor(x, period)
+    if isinstance(anchor, (bool, np.bool_)) or not isinstance(anchor, (int, np.integer)) or not 0 <= anchor < n:
+        raise DemonstrationError(f"anchor must be a sample index in [0, {n}), got {anchor!r}")
+    first = int(anchor)
+    dist = np.linalg.norm(x - x[first], axis=-1)
+    limit = tol * float(np.linalg.norm(np.ptp(x[: period + 1], axis=0)))  # the first lap's size: drift inflates all
+    step = float(np.median(np.linalg.norm(np.diff(x, axis=0), axis=-1))) if n > 1 else 0.0
+    cuts = [first]
+    while True:
+        lo, hi = cuts[-1] + period - half, cuts[-1] + period + half + 1
+        if lo >= n - 1:
+            break
+        j = lo + int(np.argmin(dist[lo:min(hi, n)]))
+        if hi > n and j == n - 1:  # still approaching the anchor where the recording ends
+            if dist[j] <= 1.5 * step:  # ... one step short of it: the recording ends with a whole lap
+                cuts.append(n)
+            break
+        if dist[j] > limit:  # the trajectory no longer comes back
+            break
+        cuts.append(j)
+    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+def _consistent_anchor(x: np.ndarray, period: int) -> int:
+    """The sample of the first period nearest to a sample at least ``period / 2`` away in time."""
+    from scipy.spatial import cKDTree
+
+    m = min(period, len(x))
+    k = min(len(x), 4 * max(1, period // 8) + 8)  # enough neighbours to get past the sample's own stroke
+    dist, idx = cKDTree(x).query(x[:m], k=k)
+    far = np.abs(idx - np.arange(m)[:, None]) >= period / 2
+    gap = np.where(far, dist, np.inf).min(axis=1)
+    return int(np.argmin(gap)) if np.isfinite(gap).any() else 0
 
 
 def medoid_lap(laps: Sequence[Any]) -> tuple[int, np.ndarray]:
