@@ -162,8 +162,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
         another's, and the planar level set settles between laps.  One lap
         gives a single-valued ``f`` and a loop that is a demonstrated motion:
         on the simulated Panda the mean / worst distance to the demonstration
-        (every lap) goes from 6.6 / 33 mm ("all") to 0.8 / 4.2 mm on "U" and
-        from 3.9 / 10 mm to 0.6 / 3.3 mm on "T" (``benchmarks/reports/sim``).  Planar laps have no such ambiguity and
+        (every lap) goes from 6.5 / 33 mm ("all") to 1.1 / 3.8 mm on "U" and
+        from 3.8 / 10 mm to 0.4 / 2.1 mm on "T" (``benchmarks/reports/sim``).  Planar laps have no such ambiguity and
         averaging them smooths the drawing, so "auto" keeps them all.
     auto : bool, default=False
         Tune ``gamma``, ``mu1``, ``rate``, ``width`` and ``center_init`` first
