@@ -46,10 +46,10 @@ def test_fit_rollout_plot(tmp_path):
 
 
 def test_fit_3d_laps_option(tmp_path):
-    demo = datasets.synthetic("ellipse", n_loops=3, points_per_loop=60, noise=0.0)
-    z = np.repeat([0.0, 0.05, 0.3], 60)[: len(demo.positions)]  # three laps at three heights
-    data = tmp_path / "e3.csv"
-    np.savetxt(data, np.column_stack([demo.positions, z]), delimiter=",")
+    t = np.arange(60) / 60 * 2 * np.pi
+    laps = [np.column_stack([2 * np.cos(t), np.sin(t), h * np.sin(t / 2) ** 2]) for h in (0.0, 0.05, 0.3)]
+    data = tmp_path / "e3.csv"  # three laps of an ellipse that meet at angle 0 and part in height elsewhere
+    np.savetxt(data, np.vstack(laps), delimiter=",")
     for laps, mode in [("auto", "medoid"), ("all", "all")]:
         model = tmp_path / f"{laps}.safetensors"
         res = runner.invoke(app, ["fit", str(data), "-o", str(model), "--epochs", "20", "--quiet", "--laps", laps,
