@@ -163,8 +163,9 @@ class PeriodicDS(BaseEstimator, nn.Module):
         gives a single-valued ``f`` and a loop that is a demonstrated motion:
         on the simulated Panda the mean / worst distance to the demonstration
         (every lap) goes from 6.5 / 33 mm ("all") to 1.1 / 3.8 mm on "U" and
-        from 3.8 / 10 mm to 0.4 / 2.1 mm on "T" (``benchmarks/reports/sim``).  Planar laps have no such ambiguity and
-        averaging them smooths the drawing, so "auto" keeps them all.
+        from 3.8 / 10 mm to 0.4 / 2.1 mm on "T" (``benchmarks/reports/sim``).
+        Planar laps have no such ambiguity and averaging them smooths the
+        drawing, so "auto" keeps them all.
     auto : bool, default=False
         Tune ``gamma``, ``mu1``, ``rate``, ``width`` and ``center_init`` first
         (Optuna, ``auto_trials`` trials scored on a held-out part of the
