@@ -10,7 +10,7 @@ import torch
 from sklearn.base import BaseEstimator
 from torch import nn
 
-from .datasets import Demonstration, DemonstrationError, as_demonstrations, estimate_period, medoid_lap, split_laps
+from .datasets import DemonstrationError, as_demonstrations, estimate_period, medoid_lap, split_laps
 from .datasets._checks import check_loop
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import EnergyTrainingSet, NeumEnergy, train_energy
@@ -294,11 +294,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
             check_loop(y[:, :2], name=d.name)
         if self.auto:  # on all the data: each trial applies ``laps`` to its own training part
             self._auto_tune(demos)
-        demos, self.laps_ = self._select_laps(demos, ys)
-        if self.laps_["mode"] == "medoid":
-            pos = [np.asarray(d.positions, float) for d in demos]
-            vel = [np.asarray(d.velocities, float) for d in demos]
-            ys = [(p - origin) @ basis for p in pos]
+        keep, self.laps_ = self._select_laps(demos, ys)
+        pos, vel, ys = ([a[j][s] for j, s in keep] for a in (pos, vel, ys))
         dtype = _DTYPES[self.dtype]
         rng = np.random.default_rng(self.random_state)
 
@@ -326,7 +323,7 @@ class PeriodicDS(BaseEstimator, nn.Module):
         self.max_speed_ = float(self.speed_factor * np.linalg.norm(np.concatenate(vel), axis=-1).max())
         self.level_ = float(self.level)
         self.demonstrations_ = pos
-        self.dt_ = float(np.median([d.dt for d in demos]))
+        self.dt_ = float(np.median([demos[j].dt for j, _ in keep]))
 
         c0 = self._initial_center(npos)
         data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=dtype)
@@ -379,7 +376,8 @@ class PeriodicDS(BaseEstimator, nn.Module):
         return self
 
     def _select_laps(self, demos, ys):
-        """Apply ``laps``: the demonstrations to learn from, and what was done (``laps_``).
+        """Apply ``laps``: the samples to learn from, as ``(demonstration index, slice)`` pairs, and what was done
+        (``laps_``).
 
         Candidates are the whole laps of every demonstration (its period
         measured on the periodic pair ``ys[k][:, :2]``, cut at the sample
@@ -394,15 +392,12 @@ class PeriodicDS(BaseEstimator, nn.Module):
             cands += [(j, s) for s in sl] if sl else [(j, slice(0, len(y)))]
         info = {"mode": "all", "n_laps": len(cands)}
         if mode == "all" or len(cands) < 2:
-            return demos, info
+            return [(j, slice(None)) for j in range(len(demos))], info
         k, cost = medoid_lap([ys[j][s] for j, s in cands])
         j, s = cands[k]
-        d = demos[j]
-        lap = Demonstration(d.positions[s], d.velocities[s], dt=d.dt, times=d.times[s],
-                            name=f"{d.name}[{s.start}:{s.stop}]", meta=dict(d.meta))
         info.update(mode="medoid", demonstration=int(j), start=int(s.start), stop=int(s.stop),
                     cost=[float(c) for c in cost])
-        return [lap], info
+        return [(j, s)], info
 
     def _warn_if_unsafe(self):
         """Run :func:`periodic_ds.verify.quick_check` (grid checks, no rollouts) and warn on failure."""
