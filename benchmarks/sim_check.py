@@ -74,12 +74,20 @@ def check(label, out, seconds, render, refit):
             render_frames(result, folder)
         except Exception as exc:  # rendering is optional: record why it did not happen
             summary["render_error"] = f"{type(exc).__name__}: {exc}"
-    # the ideal kinematic rollout from the home position (the paper's "simulation" curves)
-    start = HOME_EE if model.n_features_in_ == 3 else HOME_EE[:2]
-    ideal = model.rollout(start, t_max=seconds, dt=0.01)
-    d = point_to_curve_distance(ideal[len(ideal) // 2:], demo_pos)
-    summary.update({"ideal_mean": float(d.mean()), "ideal_max": float(d.max())})
+    ideal = ideal_rollout(model, demo_pos, seconds)
+    summary.update({"ideal_mean": ideal["mean"], "ideal_max": ideal["worst"]})
     return summary
+
+
+def ideal_rollout(model, demo_pos, seconds):
+    """The learned system integrated kinematically from the home position (the paper's "simulation" curves):
+    distance of the last half to the demonstration (mean, worst) and the largest ``|V − c| / c`` there."""
+    start = HOME_EE if model.n_features_in_ == 3 else HOME_EE[:2]
+    path = model.rollout(start, t_max=seconds, dt=0.01)
+    half = path[len(path) // 2:]
+    d = point_to_curve_distance(half, np.asarray(demo_pos)[:, :model.n_features_in_])
+    vdev = np.abs(model.energy(half) - model.level_) / model.level_
+    return {"mean": float(d.mean()), "worst": float(d.max()), "V_rel_dev_max": float(vdev.max())}
 
 
 def seed_sweep(name, seeds, seconds):
@@ -88,12 +96,7 @@ def seed_sweep(name, seeds, seconds):
     rows = []
     for seed in seeds:
         model = PeriodicDS(random_state=seed).fit(demo)
-        start = HOME_EE if model.n_features_in_ == 3 else HOME_EE[:2]
-        path = model.rollout(start, t_max=seconds, dt=0.01)
-        half = path[len(path) // 2:]
-        d = point_to_curve_distance(half, demo.positions[:, :model.n_features_in_])
-        vdev = np.abs(model.energy(half) - model.level_) / model.level_
-        rows.append({"seed": seed, "mean": float(d.mean()), "worst": float(d.max()), "V_rel_dev_max": float(vdev.max()),
+        rows.append({"seed": seed, **ideal_rollout(model, demo.positions, seconds),
                      "attempts": model.training_.get("attempts"), "passed": model.training_.get("passed")})
     return rows
 
