@@ -191,6 +191,23 @@ def _dot2(a, b):
     return a[0] * b[0] + a[1] * b[1]
 
 
+def _tanh_tangents(q, M, nd, nt, K):
+    """A tanh layer with its tangents: ``p[..., :M] = tanh(q[..., :M])``, ``E = 1 − p²`` of shape ``(B, H, M)``
+    and the ``nt`` tangent blocks ``p[..., M + t nd + i] = q[..., M + t nd + i] E[..., i]``; ``q`` is
+    ``(B, H, M + nt nd)``.  The compiled :func:`tanh_tail` does the tail when ``K`` is given."""
+    B, H = q.shape[:2]
+    p = np.empty_like(q)
+    p[..., :M] = np.tanh(q[..., :M])
+    if K is not None:
+        E = np.empty((B, H, M), q.dtype)
+        K.tanh_tail(p, q, E, M, nd, nt, _ones(H, q.dtype))
+    else:
+        E = 1.0 - p[..., :M] * p[..., :M]
+        if nd:
+            p[..., M:] = (q[..., M:].reshape(B, H, nt, nd) * E[:, :, None, :nd]).reshape(B, H, nt * nd)
+    return p, E
+
+
 def _softplus(o):
     """torch's softplus (beta 1, threshold 20) and its derivative; ``big`` masks ``o > 20`` (or is None)."""
     if np.any(o > 20.0):
@@ -296,15 +313,7 @@ def forward(fe: FlatEnergy, X, nd: int, grad: bool = True):
         a1[:, M:] = (nh[:, M:].reshape(H, 2, nd) * gam[:, :, None] * D1[:, None, :nd]).reshape(H, 2 * nd)
     h2 = P["W2"] @ a1
     h2[:, :M] += P["b2"][:, None]
-    a2 = np.empty_like(h2)
-    a2[:, :M] = np.tanh(h2[:, :M])
-    if K is not None:
-        D2 = np.empty((H, M), dt)
-        K.tanh_tail(a2[None], h2[None], D2[None], M, nd, 2, _ones(H, dt))
-    else:
-        D2 = 1.0 - a2[:, :M] * a2[:, :M]
-        if nd:
-            a2[:, M:] = (h2[:, M:].reshape(H, 2, nd) * D2[:, None, :nd]).reshape(H, 2 * nd)
+    a2, D2 = (v[0] for v in _tanh_tangents(h2[None], M, nd, 2, K))
     th_all = P["W3"][0] @ a2
     th_all[:M] += P["b3"][0]
     th = th_all[:M]
@@ -323,26 +332,10 @@ def forward(fe: FlatEnergy, X, nd: int, grad: bool = True):
         Yin[1, M:] = yh[0, :nd]
     q1 = np.matmul(P["Wa"], Yin)  # (3, H, M + nd)
     q1[:, :, :M] += P["ba"][:, :, None]
-    p1 = np.empty_like(q1)
-    p1[:, :, :M] = np.tanh(q1[:, :, :M])
-    if K is not None:
-        E1 = np.empty((3, H, M), dt)
-        K.tanh_tail(p1, q1, E1, M, nd, 1, _ones(H, dt))
-    else:
-        E1 = 1.0 - p1[:, :, :M] * p1[:, :, :M]
-        if nd:
-            np.multiply(q1[:, :, M:], E1[:, :, :nd], out=p1[:, :, M:])
+    p1, E1 = _tanh_tangents(q1, M, nd, 1, K)
     q2 = np.matmul(P["Wb"], p1)
     q2[:, :, :M] += P["bb"][:, :, None]
-    p2 = np.empty_like(q2)
-    p2[:, :, :M] = np.tanh(q2[:, :, :M])
-    if K is not None:
-        E2 = np.empty((3, H, M), dt)
-        K.tanh_tail(p2, q2, E2, M, nd, 1, _ones(H, dt))
-    else:
-        E2 = 1.0 - p2[:, :, :M] * p2[:, :, :M]
-        if nd:
-            np.multiply(q2[:, :, M:], E2[:, :, :nd], out=p2[:, :, M:])
+    p2, E2 = _tanh_tangents(q2, M, nd, 1, K)
     o = np.matmul(P["Wc"], p2)  # (3, 2, M + nd)
     o[:, :, :M] += P["bc"][:, :, None]
     sp_w, sig_w, big_w = _softplus(o[0, :, :M])
