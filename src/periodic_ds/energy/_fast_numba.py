@@ -340,24 +340,25 @@ def loss_data(v, g, xdot, xdn, normals, x, center, prev, curr, gamma, mu1, mu3, 
     return j1 / nd, jc / nd, jt, jn / nd
 
 
+@njit(cache=True, inline="always")
+def _side_hinges(V, o, n, sign, level, margin, mu3, want, Vbar):
+    """``Σ relu(s (c − V) + m c)²`` over ``V[o:o + n]``, and its adjoint (weighted ``mu3 / n``) into ``Vbar``."""
+    j = 0.0
+    for p in range(n):
+        u = sign[p] * (level - V[o + p]) + margin * level
+        h = u if u > 0.0 else 0.0
+        j += h * h
+        if want:
+            Vbar[o + p] = (-2.0 * mu3 / n) * h * sign[p]
+    return j
+
+
 @njit(cache=True)
 def loss_side(V, nd, nb, ng, bsign, gsign, radial_idx, level, margin, mu3, want, Vbar):
     """J_band, J_grid, J_radial and their adjoints (``Vbar[nd:]``)."""
-    jb = 0.0
-    for p in range(nb):
-        u = bsign[p] * (level - V[nd + p]) + margin * level
-        h = u if u > 0.0 else 0.0
-        jb += h * h
-        if want:
-            Vbar[nd + p] = (-2.0 * mu3 / nb) * h * bsign[p]
-    jg = 0.0
+    jb = _side_hinges(V, nd, nb, bsign, level, margin, mu3, want, Vbar)
     o = nd + nb
-    for p in range(ng):
-        u = gsign[p] * (level - V[o + p]) + margin * level
-        h = u if u > 0.0 else 0.0
-        jg += h * h
-        if want:
-            Vbar[o + p] = (-2.0 * mu3 / ng) * h * gsign[p]
+    jg = _side_hinges(V, o, ng, gsign, level, margin, mu3, want, Vbar)
     nr = radial_idx.shape[0]
     jr = 0.0
     ob = nd + nb + ng
