@@ -345,28 +345,30 @@ class PeriodicDS(BaseEstimator, nn.Module):
             self.speed_gain_ = 1.0
             if self.tangential == "speed":
                 self.speed_gain_ = self._calibrate_rhythm()
+            grid_report = None
             if self.n_init > 1:
                 from .verify import quick_check
 
                 t0 = time.perf_counter()
                 terms.update(self._rollout_check())
-                terms["quick_check_passed"] = bool(quick_check(self).passed)
+                grid_report = quick_check(self)
+                terms["quick_check_passed"] = bool(grid_report.passed)
                 timings["validation_s"].append(time.perf_counter() - t0)
             scores.append(float(terms["score"]))
             # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
             key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
             if best is None or key < best[3]:
-                best = (self.energy_, terms, self.speed_gain_, key)
+                best = (self.energy_, terms, self.speed_gain_, key, grid_report)
             if key[0] == 0 and not key[1] and key[2] <= _GOOD_ENOUGH:
                 break
-        energy, terms, self.speed_gain_, _ = best
+        energy, terms, self.speed_gain_, _, grid_report = best
         self._set_energy(energy, data)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_["attempts"] = len(scores)
         self.training_["attempt_scores"] = scores
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
-        self._warn_if_unsafe()
+        self._warn_if_unsafe(grid_report)
         if self.n_init > 1 and not terms.get("passed", False):
             warnings.warn(
                 f"none of {len(scores)} trainings of V passed the rollout check (settled loop mean "
@@ -399,11 +401,12 @@ class PeriodicDS(BaseEstimator, nn.Module):
                     cost=[float(c) for c in cost])
         return [(j, s)], info
 
-    def _warn_if_unsafe(self):
-        """Run :func:`periodic_ds.verify.quick_check` (grid checks, no rollouts) and warn on failure."""
+    def _warn_if_unsafe(self, rep=None):
+        """Warn when :func:`periodic_ds.verify.quick_check` (grid checks, no rollouts) fails; ``rep``: its report
+        on this very model, if the restarts already made it."""
         from .verify import quick_check
 
-        rep = quick_check(self)
+        rep = quick_check(self) if rep is None else rep
         self.training_["quick_check"] = rep.summary()
         if not rep.passed:
             warnings.warn("the learned model fails the quick verify checks: "
