@@ -499,3 +499,24 @@ def test_load_file_errors(tmp_path):
         D.load_file(tmp_path / "ok.txt", columns={"position": [0, 5]})
     with pytest.raises(DemonstrationError, match="unknown keys"):
         D.load_file(tmp_path / "ok.txt", columns={"pos": [0, 1]})
+
+
+def test_load_spec_reads_files_synthetic_kinds_and_names(tmp_path):
+    path = tmp_path / "loop.csv"
+    pos = D.synthetic("ellipse", n_loops=2, points_per_loop=40).positions
+    np.savetxt(path, pos, delimiter=",")
+    (from_file,) = D.load_spec(str(path))
+    np.testing.assert_allclose(from_file.positions, pos)
+    (rose,) = D.load_spec("synthetic")
+    np.testing.assert_array_equal(rose.positions, D.synthetic("rose").positions)
+    (ellipse,) = D.load_spec("synthetic:ellipse")
+    np.testing.assert_array_equal(ellipse.positions, D.synthetic("ellipse").positions)
+    with pytest.raises(D.DemonstrationError, match="unknown dataset 'Qshape'"):
+        D.load_spec("Qshape", data_dir=tmp_path)
+
+
+@needs_data
+def test_load_spec_gives_a_list_for_every_dataset():
+    assert len(D.load_spec("IShape_3demos")) == 3
+    (star2,) = D.load_spec("star2")
+    assert star2.positions.shape[1] == 2

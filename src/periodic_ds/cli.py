@@ -22,12 +22,7 @@ def _setup():
 def _load_demo(data: str, data_dir: Optional[Path], xy_only: bool):
     from . import datasets
 
-    path = Path(data)
-    if path.suffix and path.exists():
-        demo = datasets.load_file(path)
-    else:
-        demo = datasets.load(data, data_dir=data_dir)
-    demos = demo if isinstance(demo, list) else [demo]
+    demos = datasets.load_spec(data, data_dir=data_dir)
     if xy_only:
         demos = [d.select([0, 1]) if d.dim > 2 else d for d in demos]
     return demos
@@ -66,7 +61,8 @@ def datasets_cmd(data_dir: Optional[Path] = typer.Option(None, help="Data folder
 
 @app.command()
 def fit(
-    data: str = typer.Argument(..., help="Dataset name (see `datasets`), 'synthetic', or a txt/csv/npy file."),
+    data: str = typer.Argument(..., help="Dataset name (see `datasets`), 'synthetic[:KIND]', or a txt/csv/npy "
+                                         "file."),
     output: Path = typer.Option(..., "-o", "--output", help="Model file to write (.safetensors)."),
     epochs: int = typer.Option(2000, help="Adam epochs for V."),
     seed: int = typer.Option(0, help="random_state."),
@@ -83,11 +79,10 @@ def fit(
 ):
     """Learn a model from a demonstration and save it."""
     _setup()
-    from . import datasets
     from .model import PeriodicDS
 
     try:
-        demos = [datasets.synthetic()] if data == "synthetic" else _load_demo(data, data_dir, xy_only)
+        demos = _load_demo(data, data_dir, xy_only)
         kw = dict(mu3=0.0, tangential="none", laps="all") if paper else dict(laps=laps)
         model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
                            n_init=n_init, **kw).fit(demos)
@@ -243,8 +238,6 @@ def simulate(
     planar model draws at the home-pose height.
     """
     _setup()
-    import json
-
     if render:
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; read when mujoco is first imported
     model = _load_model(model_path)
@@ -262,7 +255,7 @@ def simulate(
                 typer.secho(f"warning: not rendered: {exc}", fg=typer.colors.YELLOW, err=True)
     except (ImportError, FileNotFoundError, ValueError) as exc:
         _fail(exc)
-    typer.echo(json.dumps(result.summary(demo), indent=2))
+    typer.echo(files["summary"].read_text().rstrip())  # the summary write_outputs computed, not a second one
     for f in files.values():
         typer.echo(f"wrote {f}")
 

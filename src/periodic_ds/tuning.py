@@ -216,14 +216,7 @@ def load_demonstrations(spec: str, data_dir=None) -> list:
     """
     from . import datasets
 
-    if spec == "synthetic" or spec.startswith("synthetic:"):
-        kind = spec.partition(":")[2] or "rose"
-        demos = [datasets.synthetic(kind)]
-    else:
-        path = Path(spec)
-        demo = datasets.load_file(path) if path.suffix and path.exists() else datasets.load(spec, data_dir=data_dir)
-        demos = demo if isinstance(demo, list) else [demo]
-    return [d.select([0, 1]) if d.dim > 2 else d for d in demos]
+    return [d.select([0, 1]) if d.dim > 2 else d for d in datasets.load_spec(spec, data_dir=data_dir)]
 
 
 # --------------------------------------------------------------------------

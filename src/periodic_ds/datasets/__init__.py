@@ -35,6 +35,7 @@ from ._loaders import (
     info,
     load,
     load_file,
+    load_spec,
 )
 from ._synthetic import SYNTHETIC_KINDS, synthetic
 from ._checks import check_loop, loop_problems, self_intersections
@@ -61,6 +62,7 @@ __all__ = [
     "is_periodic",
     "load",
     "load_file",
+    "load_spec",
     "medoid_lap",
     "split_laps",
     "synthetic",

@@ -33,6 +33,7 @@ __all__ = [
     "info",
     "load",
     "load_file",
+    "load_spec",
 ]
 
 #: Environment variable that names the data folder.
@@ -719,3 +720,28 @@ def load(
             raise AssertionError(ds.layout)
     out = [_prepare(d, ds, drop_approach, keep_xy, step) for d in raws]
     return out[0] if len(out) == 1 else out
+
+
+def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None) -> list[Demonstration]:
+    """Demonstrations named by one string, as the command line takes them.
+
+    Parameters
+    ----------
+    spec : str
+        A txt/csv/npy file that exists (:func:`load_file`), ``"synthetic"``
+        or ``"synthetic:KIND"`` (:func:`~periodic_ds.datasets.synthetic`,
+        default kind "rose"), else a dataset name (:func:`load`).
+    data_dir : path-like, optional
+        Data folder for a dataset name.
+
+    Returns
+    -------
+    list of Demonstration
+    """
+    from ._synthetic import synthetic
+
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        return [synthetic(spec.partition(":")[2] or "rose")]
+    path = Path(spec)
+    demo = load_file(path) if path.suffix and path.exists() else load(spec, data_dir=data_dir)
+    return demo if isinstance(demo, list) else [demo]
