@@ -224,9 +224,12 @@ def _save(fig, path):
     return path
 
 
-def write_json(path, obj):
-    """Write ``obj`` as indented JSON, atomically."""
-    text = json.dumps(obj, indent=2, default=_jsonable)
+def write_json(path, obj, *, allow_nan=True):
+    """Write ``obj`` as indented JSON, atomically (NumPy arrays and scalars as lists and numbers).
+
+    ``allow_nan=False`` refuses NaN and infinities (``ValueError``) instead of writing the non-standard
+    ``NaN`` / ``Infinity`` tokens."""
+    text = json.dumps(obj, indent=2, default=_jsonable, allow_nan=allow_nan)
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text + "\n"))
 
 

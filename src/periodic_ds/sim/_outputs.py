@@ -7,12 +7,12 @@ interrupted run never leaves a half-written file.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
+from ..evaluation import write_json
 from ..io import atomic_write
 from ._figures import demonstration_3d, plot_energy, plot_path3d, plot_tracking, tracking_data
 
@@ -25,11 +25,6 @@ TRAJECTORY_KEYS = ("t", "ee_pos", "ee_cmd_vel", "q", "V")
 def _save_figure(fig, path, dpi):
     fig.tight_layout()
     return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
-
-
-def _write_json(path, obj):
-    text = json.dumps(obj, indent=2, allow_nan=False)
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(text + "\n"))
 
 
 def _write_npz(path, arrays):
@@ -75,7 +70,7 @@ def write_outputs(result, outdir, demonstration=None, *, dpi=110, extra_summary=
     summary = result.summary(demonstration)
     if extra_summary:
         summary["extra"] = extra_summary
-    files["summary"] = _write_json(out / "summary.json", summary)
+    files["summary"] = write_json(out / "summary.json", summary, allow_nan=False)
 
     z = result.z_ref if np.isfinite(result.z_ref) else float(np.mean(result.ee_pos[:, 2]))
     demo3 = None if demonstration is None else demonstration_3d(demonstration, z)
