@@ -110,6 +110,7 @@ def test_paper_loss_has_no_shape_terms():
 from periodic_ds.energy import _fast  # noqa: E402
 from periodic_ds.energy._fast import FlatEnergy  # noqa: E402
 from periodic_ds.energy._train import _fast_loss, _numpy_data  # noqa: E402
+from tolerances import KERNEL_RTOL, assert_same_formula  # noqa: E402
 
 KERNELS = ["numpy"] + (["numba"] if _fast._kernels() is not None else [])
 
@@ -157,8 +158,8 @@ def test_closed_form_gradient_matches_autograd(seed, rng, kernels):
     x = torch.as_tensor(np.concatenate([rng.uniform(-3, 3, size=(500, 2)), e.center.detach().numpy()[None] + 1e-4]))
     v_ref, g_ref = e.energy_and_gradient(x)
     v, g = _fast.energy_and_gradient(fe, x.numpy())
-    np.testing.assert_allclose(v, v_ref.detach().numpy(), rtol=1e-12)
-    np.testing.assert_allclose(g, g_ref.numpy(), rtol=1e-10, atol=1e-12 * np.abs(g_ref.numpy()).max())
+    assert_same_formula(v, v_ref.detach().numpy())
+    assert_same_formula(g, g_ref.numpy())
 
 
 def _rose_data(dtype=torch.float64):
@@ -186,8 +187,8 @@ def test_fast_loss_and_gradient_match_autograd(loss_kw, kernels):
     grad = np.zeros(fe.size)
     value = _fast_loss(fe, _numpy_data(data, np.float64), grid_index=gi.numpy(), band_index=bi.numpy(), grad=grad,
                        **loss_kw)
-    assert value == pytest.approx(terms["J"], rel=1e-13)
-    np.testing.assert_allclose(grad, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+    assert value == pytest.approx(float(terms["J"]), rel=KERNEL_RTOL)
+    assert_same_formula(grad, ref)
 
 
 @pytest.mark.parametrize("learn_center", [True, False])
@@ -202,10 +203,10 @@ def test_fast_training_follows_the_reference_trajectory(learn_center, kernels):
         terms = train_energy(e, data, epochs=25, backend=backend, grid_batch=400, band_batch=300)
         runs[backend] = (terms, torch.nn.utils.parameters_to_vector(e.parameters()).detach().numpy())
     (t_ref, p_ref), (t_fast, p_fast) = runs["torch"], runs["fast"]
-    np.testing.assert_allclose(t_fast["history"], t_ref["history"], rtol=1e-11)
-    np.testing.assert_allclose(p_fast, p_ref, rtol=1e-10, atol=1e-12)
+    assert_same_formula(t_fast["history"], t_ref["history"])
+    assert_same_formula(p_fast, p_ref)
     for k in ("J", "J1", "Jc", "Jt", "Js"):
-        assert t_fast[k] == pytest.approx(t_ref[k], rel=1e-10)
+        assert t_fast[k] == pytest.approx(t_ref[k], rel=KERNEL_RTOL)
     if not learn_center:  # the frozen centre is left untouched by both
         np.testing.assert_array_equal(p_fast[:2], p_ref[:2])
         torch.manual_seed(5)
@@ -232,7 +233,7 @@ def test_backend_choice(monkeypatch):
     monkeypatch.setenv("PERIODIC_DS_TRAIN_BACKEND", "fast")
     torch.manual_seed(0)
     b = train_energy(NeumEnergy(2).double(), data, epochs=3)["history"]
-    np.testing.assert_allclose(a, b, rtol=1e-12)
+    assert_same_formula(a, b)
 
 
 def test_training_set_subsamples_long_demonstrations():

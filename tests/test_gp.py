@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from periodic_ds.dynamics import GPVelocityField
+from tolerances import assert_same_formula
 
 
 def _data(rng, n=120):
@@ -25,7 +26,7 @@ def test_prediction_matches_sklearn(rng):
     ref = GaussianProcessRegressor(kern, optimizer=None).fit(x, y - gp.y_mean_)
     q = rng.uniform(-1.5, 1.5, size=(50, 2))
     np.testing.assert_allclose(gp.predict(q), ref.predict(q) + gp.y_mean_, rtol=1e-5, atol=1e-6)  # jitter differs
-    np.testing.assert_allclose(gp.predict_torch(torch.as_tensor(q)).numpy(), gp.predict(q), rtol=1e-10, atol=1e-12)
+    assert_same_formula(gp.predict_torch(torch.as_tensor(q)).numpy(), gp.predict(q))
     assert gp.predict(q[:3].reshape(3, 1, 2)).shape == (3, 1, 3)
 
 
@@ -81,5 +82,5 @@ def test_torch_mean_and_jacobian_match_numpy(rng):
     gp = GPVelocityField(random_state=0).fit(X, Y)
     x = rng.normal(size=(7, X.shape[1]))
     mean, jac = gp.predict_and_jacobian_torch(torch.as_tensor(x))
-    np.testing.assert_allclose(mean.numpy(), gp.predict(x), rtol=1e-10, atol=1e-12)  # summation order differs
-    np.testing.assert_allclose(jac.numpy(), gp.jacobian(x), rtol=1e-10, atol=1e-12)
+    assert_same_formula(mean.numpy(), gp.predict(x))  # summation order differs
+    assert_same_formula(jac.numpy(), gp.jacobian(x))

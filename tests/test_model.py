@@ -9,6 +9,7 @@ import torch
 
 from periodic_ds import Demonstration, ModelFileError, PeriodicDS, datasets
 from periodic_ds.metrics import bounding_box_diagonal, loop_errors, min_speed, tail
+from tolerances import assert_same_formula, rollout_atol
 
 
 def test_fit_returns_self_and_learned_state(rose):
@@ -28,7 +29,7 @@ def test_sklearn_params_and_torch_module(small_model):
     assert isinstance(small_model, torch.nn.Module)
     x = torch.tensor([[0.3, 0.1], [1.0, -0.5]], dtype=torch.float64)
     out = small_model(0.0, x)
-    np.testing.assert_allclose(out.detach().numpy(), small_model.velocity(x.numpy()), rtol=1e-12)
+    assert_same_formula(out.detach().numpy(), small_model.velocity(x.numpy()))
 
 
 def test_energy_zero_at_center_positive_elsewhere(small_model, rng):
@@ -293,11 +294,12 @@ def test_fast_velocity_matches_the_torch_reference(small_model, rng):
     x = np.vstack([x, m.center_[None], m.demonstrations_[0][::7]])
     fast, ok_fast = m._velocity_fast(x)
     ref, ok_ref = m._velocity_reference(x)
-    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * m.max_speed_)
+    assert_same_formula(fast, ref)
     assert (ok_fast == ok_ref).all() and (~ok_ref).any() and ok_ref.any()
     # rollouts integrate the same field with the same RK4 steps
     from periodic_ds.integrate import rk4
 
     starts = m.demonstrations_[0][:3] + 0.2
     ref_paths = rk4(lambda z: m._velocity_reference(z)[0], starts, 0.02, 200)
-    np.testing.assert_allclose(m.rollout(starts, t_max=4.0, dt=0.02), ref_paths, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(m.rollout(starts, t_max=4.0, dt=0.02), ref_paths, rtol=0,
+                               atol=rollout_atol(4.0, m.max_speed_))

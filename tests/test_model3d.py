@@ -7,6 +7,7 @@ import torch
 from periodic_ds import Demonstration, ModelFileError, PeriodicDS
 from periodic_ds.geometry import point_to_curve_distance
 from periodic_ds.metrics import bounding_box_diagonal
+from tolerances import assert_same_formula
 
 
 def _rotation(axis, angle):
@@ -102,7 +103,7 @@ def test_velocity_is_eq16(model3d, rng):
     # the periodic pair moves exactly as the planar system of its projection
     xn = torch.as_tensor((y[:, :2] - m.offset_) / m.scale_)
     w, _ = m._field(xn)
-    np.testing.assert_allclose(vy[:, :2], w.detach().numpy() * m.scale_, rtol=1e-12)
+    assert_same_formula(vy[:, :2], w.detach().numpy() * m.scale_)  # compiled kernel against torch
 
 
 def test_energy_and_gradient_3d(model3d, rng):
@@ -133,7 +134,7 @@ def test_bounded_and_finite_everywhere_3d(model3d, scale, rng):
 
 def test_forward_matches_velocity_3d(model3d, tilted):
     x = torch.as_tensor(tilted.positions[::30] + 0.01)
-    np.testing.assert_allclose(model3d(0.0, x).detach().numpy(), model3d.velocity(x.numpy()), rtol=1e-10, atol=1e-14)
+    assert_same_formula(model3d(0.0, x).detach().numpy(), model3d.velocity(x.numpy()))
 
 
 def test_save_load_roundtrip_3d(model3d, tilted, tmp_path):
@@ -165,7 +166,7 @@ def test_fast_velocity_matches_the_torch_reference_3d(model3d, rng):
     x = m.center_ + rng.uniform(-3, 3, size=(2000, 3)) * m.scale_
     fast, ok_fast = m._velocity_fast(x)
     ref, ok_ref = m._velocity_reference(x)
-    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10 * m.max_speed_)
+    assert_same_formula(fast, ref)
     assert (ok_fast == ok_ref).all()
 
 

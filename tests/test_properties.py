@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from periodic_ds import PeriodicDS, datasets
 from periodic_ds.dynamics import project_velocity
+from tolerances import assert_same_formula
 
 finite = st.floats(min_value=-1e300, max_value=1e300, allow_nan=False, allow_infinity=False)
 any_finite = st.floats(allow_nan=False, allow_infinity=False)  # up to ±1.797e308
@@ -102,7 +103,7 @@ def test_exact_special_points_and_batches(tiny):
     _check(model, pts)
     batch = np.random.default_rng(0).normal(size=(3, 4, 2)) * model.scale_ + c
     v = _check(model, batch)
-    np.testing.assert_allclose(v.reshape(-1, 2), model.velocity(batch.reshape(-1, 2)), rtol=1e-12, atol=1e-15)
+    assert_same_formula(v.reshape(-1, 2), model.velocity(batch.reshape(-1, 2)))  # batch shapes may take another kernel
 
 
 @settings(max_examples=40, deadline=None)

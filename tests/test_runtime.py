@@ -7,6 +7,7 @@ import torch
 from periodic_ds import runtime
 from periodic_ds.dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from periodic_ds.integrate import rk4
+from tolerances import assert_same_formula, rollout_atol
 
 BACKENDS = ["numpy"] + (["numba"] if runtime.numba_available() else [])
 
@@ -58,7 +59,7 @@ def test_field_matches_the_model(small_model, rng, backend):
     w, ok = runtime.field(state, xn, backend=backend)
     ref_w, ref_ok = small_model._field(torch.as_tensor(xn))
     ref_w = ref_w.detach().numpy()
-    np.testing.assert_allclose(w, ref_w, rtol=1e-11, atol=1e-11 * np.abs(ref_w).max())
+    assert_same_formula(w, ref_w)
     np.testing.assert_array_equal(ok, ref_ok.numpy())
     assert not ok[-2:].any()  # far guard
 
@@ -73,11 +74,11 @@ def test_field_all_branches(small_model, rng, backend, tangential, vmax_scale):
     xn = _points(small_model, rng)
     w, ok = runtime.field(state, xn, backend=backend)
     ref_w, ref_ok = _reference(small_model, xn, vmax_n, tangential, speed_gain=1.3, rate=2.0)
-    np.testing.assert_allclose(w, ref_w, rtol=1e-11, atol=1e-11 * np.abs(ref_w).max())
+    assert_same_formula(w, ref_w)
     np.testing.assert_array_equal(ok, ref_ok)
     if vmax_scale < 1:
         assert (~ok).sum() > 10 and ok.sum() > 0
-    assert np.all(np.linalg.norm(w, axis=-1) <= vmax_n * (1 + 1e-12))
+    assert np.all(np.linalg.norm(w, axis=-1) <= vmax_n * (1 + 1e-12))  # a rescaled vector's norm is exact to a few ulps (u ≈ 1.1e-16)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -86,8 +87,8 @@ def test_energy_and_gradient(small_model, rng, backend):
     x = rng.uniform(-3, 3, size=(300, 2))
     V, g = runtime.energy_and_gradient(state, x, backend=backend)
     Vr, gr = small_model.energy_.energy_and_gradient(torch.as_tensor(x))
-    np.testing.assert_allclose(V, Vr.detach().numpy(), rtol=1e-12)
-    np.testing.assert_allclose(g, gr.numpy(), rtol=1e-11, atol=1e-12 * np.abs(gr.numpy()).max())
+    assert_same_formula(V, Vr.detach().numpy())
+    assert_same_formula(g, gr.numpy())
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -98,7 +99,7 @@ def test_shapes_and_single_state(small_model, rng, backend):
     assert w.shape == (3, 4, 2) and ok.shape == (3, 4) and ok.dtype == bool
     w1, ok1 = runtime.field(state, xn[1, 2], backend=backend)
     assert w1.shape == (2,) and ok1.shape == ()
-    np.testing.assert_allclose(w1, w[1, 2], rtol=1e-14, atol=1e-15)
+    assert_same_formula(w1, w[1, 2])  # one state or a batch: another code path
     with pytest.raises(ValueError, match="shape"):
         runtime.field(state, np.zeros((4, 3)))
 
@@ -109,7 +110,7 @@ def test_field_full_planar_is_the_velocity(small_model, rng, backend):
     x = small_model.offset_ + small_model.scale_ * rng.uniform(-2, 2, size=(100, 2))
     v, ok = runtime.field_full(state, x, backend=backend)
     ref = small_model.velocity(x)
-    np.testing.assert_allclose(v, ref, rtol=1e-11, atol=1e-11 * np.abs(ref).max())
+    assert_same_formula(v, ref)
     np.testing.assert_array_equal(ok, small_model.feasible(x))
 
 
@@ -137,10 +138,10 @@ def test_field_full_tracking(small_model, rng, backend):
     ref = np.concatenate([w * small_model.scale_, zdot], axis=1)
     nv = np.linalg.norm(ref, axis=1, keepdims=True)
     ref = np.where(nv > state.vmax, ref * state.vmax / nv, ref)
-    np.testing.assert_allclose(v, ref, rtol=1e-11, atol=1e-11 * np.abs(ref).max())
+    assert_same_formula(v, ref)
     np.testing.assert_array_equal(ok, ref_ok.numpy())
     assert (nv[:, 0] > state.vmax).any()  # the bound was exercised
-    assert np.all(np.linalg.norm(v, axis=1) <= state.vmax * (1 + 1e-12))
+    assert np.all(np.linalg.norm(v, axis=1) <= state.vmax * (1 + 1e-12))  # a rescaled vector's norm is exact to a few ulps (u ≈ 1.1e-16)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -151,16 +152,17 @@ def test_rollout_matches_rk4_of_the_field(small_model, rng, backend, method):
     out = runtime.rollout(state, y0, 0.02, 40, method=method, backend=backend)
     ref = rk4(lambda s: runtime.field_full(state, s, backend="numpy")[0], y0, 0.02, 40, method=method)
     assert out.shape == (5, 41, 4)
-    np.testing.assert_allclose(out, ref, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(out, ref, rtol=0, atol=rollout_atol(0.8, state.vmax))
     single = runtime.rollout(state, y0[0], 0.02, 40, method=method, backend=backend)
-    np.testing.assert_allclose(single, out[0], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(single, out[0], rtol=0, atol=rollout_atol(0.8, state.vmax))
 
 
 def test_planar_rollout_matches_the_model(small_model):
     state = _state(small_model)
     x0 = small_model.demonstrations_[0][[0, 30]]
     ref = small_model.rollout(x0, t_max=1.0, dt=0.02)
-    np.testing.assert_allclose(runtime.rollout(state, x0, 0.02, 50), ref, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(runtime.rollout(state, x0, 0.02, 50), ref, rtol=0,
+                               atol=rollout_atol(1.0, small_model.max_speed_))
 
 
 def test_numba_can_be_disabled(small_model, rng, monkeypatch):
@@ -173,7 +175,7 @@ def test_numba_can_be_disabled(small_model, rng, monkeypatch):
         runtime.field(state, xn, backend="numba")
     w, _ = runtime.field(state, xn)  # auto -> NumPy
     ref, _ = small_model._field(torch.as_tensor(xn))
-    np.testing.assert_allclose(w, ref.detach().numpy(), rtol=1e-11, atol=1e-12)
+    assert_same_formula(w, ref.detach().numpy())
 
 
 @pytest.mark.skipif("numba" not in BACKENDS, reason="numba not installed")
@@ -229,7 +231,8 @@ def test_works_without_numba_installed(tmp_path):
         " y_mean_=np.zeros(3), amplitude_=1.0, length_scale_=0.3))(), orientation=1.0, speed_gain=1.0, rate=3.0,"
         " level=1.0, vmax_n=2.0, tangential='speed'), x)\n"
         "Vr, gr = e.energy_and_gradient(torch.as_tensor(x))\n"
-        "assert np.allclose(V, Vr.detach().numpy(), rtol=1e-12) and np.allclose(g, gr.numpy(), rtol=1e-10, atol=1e-12)\n"
+        "tol = 1e7 * np.finfo(float).eps / 2  # tests/tolerances.py: KERNEL_RTOL\n"
+        "assert np.allclose(V, Vr.detach().numpy(), rtol=tol) and np.allclose(g, gr.numpy(), rtol=tol, atol=tol * abs(gr.numpy()).max())\n"
         "print('ok')\n"
     )
     src = str(Path(runtime.__file__).resolve().parents[1])
