@@ -7,8 +7,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from periodic_ds.plotting import (  # noqa: E402
-from tolerances import assert_same_formula
     default_starts, energy_grid, grid_bounds, plot_energy, plot_energy_along, plot_vector_field, velocity_grid)
+from tolerances import assert_same_formula  # noqa: E402
 
 
 def test_grids_agree_with_pointwise_evaluation(small_model):
