@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from periodic_ds import Demonstration, NotFittedError, datasets
+from periodic_ds import Demonstration, datasets
 from periodic_ds.baselines import GPPeriodic, RhythmicDMP, StarShapeWarning
 from periodic_ds.baselines._dmp import _autocorrelation_period
+from periodic_ds.errors import NotFittedError
 from periodic_ds.geometry import point_to_curve_distance
 
 PERIOD_SAMPLES = 200

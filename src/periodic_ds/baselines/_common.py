@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..datasets import as_demonstrations as as_demo_list
-from ..model import NotFittedError
+from ..errors import NotFittedError
 
 __all__ = ["NotFittedError", "as_demo_list", "check_points", "check_rollout_args", "require_fitted"]
 

@@ -1,0 +1,39 @@
+"""The package's exception classes, in one place.
+
+This module imports nothing from the package, so every other module may
+import from it.
+
+* :class:`DemonstrationError` -- invalid demonstration data or arguments
+  (:mod:`periodic_ds.datasets`).
+* :class:`ModelFileError` -- a model file that cannot be read
+  (:mod:`periodic_ds.io`).
+* :class:`NotFittedError` -- a model used before ``fit``.
+* :class:`TuningError` -- no trial of a tuning study completed
+  (:mod:`periodic_ds.tuning`).
+"""
+
+from __future__ import annotations
+
+__all__ = ["DemonstrationError", "ModelFileError", "NotFittedError", "TuningError"]
+
+
+class DemonstrationError(ValueError):
+    """Invalid demonstration data or arguments.
+
+    Raised for every bad input of the :mod:`periodic_ds.datasets` subpackage
+    (wrong shape, NaN values, too few points, non-monotone time stamps, a file
+    that cannot be parsed, an unknown dataset name, ...). The message names the
+    problem and, where it applies, the offending row or line.
+    """
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be read: missing, truncated, tampered or too new."""
+
+
+class NotFittedError(ValueError, AttributeError):
+    """A model (or baseline) used before its ``fit``."""
+
+
+class TuningError(RuntimeError):
+    """No trial of a study completed (the errors of the failed trials are in the message)."""
