@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from periodic_ds import Demonstration, PeriodicDS
-from periodic_ds.datasets import DemonstrationError, medoid_lap, split_laps
+from periodic_ds.datasets import DemonstrationError, demonstration_period, medoid_lap, split_laps
 from periodic_ds.geometry import point_to_curve_distance
 
 N = 90  # samples per lap
@@ -43,7 +43,7 @@ def test_split_laps_stop_where_the_trajectory_drifts_away():
     t = np.arange(400) / 100 * 2 * np.pi
     x = np.column_stack([np.cos(t), np.sin(t)])
     x[250:, 0] += np.linspace(0, 3, 150)  # drifts off during the third lap
-    assert [(s.start, s.stop) for s in split_laps(x, period=100)] == [(0, 100), (100, 200)]
+    assert [(s.start, s.stop) for s in split_laps(x, period=100, anchor=0)] == [(0, 100), (100, 200)]
 
 
 def test_split_laps_without_repeat_is_empty():
@@ -105,7 +105,6 @@ def test_auto_learns_the_medoid_lap_of_3d_data(uneven):
     assert m.laps_["mode"] == "medoid" and m.laps_["n_laps"] == 3
     assert (m.laps_["start"], m.laps_["stop"]) == (N, 2 * N)
     np.testing.assert_array_equal(m.demonstrations_[0], uneven.positions[N:2 * N])
-    assert m._demo_period() == pytest.approx((N * uneven.dt, True))
     # the settled loop is the medoid lap, in all three coordinates
     lap = uneven.positions[N:2 * N]
     path = m.rollout(uneven.positions[0] + [0.3, 0.0, 0.05], t_max=40.0, dt=0.02)
@@ -144,18 +143,44 @@ def test_laps_record_survives_save_and_load(uneven, tmp_path):
     m = _fit(uneven, "auto")
     m2 = PeriodicDS.load(m.save(tmp_path / "m.safetensors"))
     assert m2.laps_ == m.laps_
-    assert m2._demo_period() == m._demo_period()
+
+
+def test_demonstration_period_of_the_medoid_lap(uneven):
+    """The medoid lap (samples N..2N, one whole lap: too short to estimate a repeat in) lasts N·dt."""
+    lap = uneven.positions[N:2 * N]
+    assert demonstration_period([lap], uneven.dt, lap=(N, 2 * N)) == pytest.approx((N * uneven.dt, True))
+    # the whole recording repeats every N samples: the same period, measured
+    assert demonstration_period([uneven.positions], uneven.dt) == pytest.approx((N * uneven.dt, True))
 
 
 def test_consistent_anchor_cuts_where_the_laps_meet(uneven):
     x = uneven.positions[N // 2:]  # the recording now starts where the laps are farthest apart
-    default = split_laps(x, period=N)
-    assert default[0].start == 0
+    at_start = split_laps(x, period=N, anchor=0)
+    assert at_start[0].start == 0
     cut = split_laps(x, period=N, anchor="consistent")
+    assert split_laps(x, period=N) == cut  # the default
     assert cut[0].start == N // 2  # angle 0, where the laps coincide
     for s in cut:
         assert np.linalg.norm(x[s.stop - 1] - x[s.start]) < np.linalg.norm(x[s.start + 1] - x[s.start]) * 1.5
-    assert np.linalg.norm(x[default[0].stop - 1] - x[0]) > 0.05  # a lap cut at angle π ends beside its start
+    assert np.linalg.norm(x[at_start[0].stop - 1] - x[0]) > 0.05  # a lap cut at angle π ends beside its start
+
+
+def test_demonstration_laps_cut_where_the_fit_cuts(uneven):
+    """Demonstration.laps() defaults to the fit's cut (anchor="consistent"); the anchor stays selectable."""
+    demo = Demonstration(uneven.positions[N // 2:], dt=uneven.dt, name="u")  # starts at angle π
+    laps = demo.laps(period=N)
+    starts = [int(round(lap.times[0] / demo.dt)) for lap in laps]
+    assert starts == [s.start for s in split_laps(demo.positions, period=N, anchor="consistent")]
+    assert starts[0] == N // 2  # angle 0, where the three laps meet
+    first = np.array([lap.positions[0] for lap in laps])
+    assert np.allclose(first, [1.0, 0.0, 0.0], atol=1e-12)  # every lap starts at the same phase
+    # consecutive laps tile the recording: each starts where the previous one ended
+    for a, b in zip(laps[:-1], laps[1:]):
+        assert b.times[0] == pytest.approx(a.times[-1] + demo.dt)
+    assert sum(len(lap) for lap in laps) == len(laps) * N
+    assert sum(lap.duration + demo.dt for lap in laps) == pytest.approx(len(laps) * N * demo.dt)
+    other = demo.laps(period=N, anchor=0)
+    assert other[0].times[0] == 0.0 and np.allclose(other[0].positions[0], demo.positions[0])
 
 
 @pytest.mark.parametrize("anchor", ["best", -1, 10**6, 1.5])

@@ -17,6 +17,7 @@ __all__ = [
     "signed_area",
     "area_centroid",
     "winding_number",
+    "turns",
     "outward_normals",
     "point_to_curve_distance",
     "angular_backtracking",
@@ -81,6 +82,26 @@ def winding_number(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
     dot = (a * b).sum(-1)
     w = np.arctan2(cross, dot).sum(-1) / (2 * np.pi)
     return w.reshape(p.shape[:-1])
+
+
+def turns(curve: np.ndarray) -> float:
+    """Number of times a closed polyline winds around its area centroid.
+
+    ``|w(c)|`` with ``c`` = :func:`area_centroid` and ``w`` =
+    :func:`winding_number`; a curve drawn ``k`` times around a convex loop
+    gives ``k``.
+
+    Parameters
+    ----------
+    curve : ndarray of shape (n, 2)
+        Closed by its last-to-first segment.
+
+    Returns
+    -------
+    float
+    """
+    curve = np.asarray(curve, dtype=float)
+    return abs(float(winding_number(area_centroid(curve)[None], curve)[0]))
 
 
 def outward_normals(velocities: np.ndarray, orientation: float) -> np.ndarray:

@@ -7,14 +7,17 @@ curve, covers all of it, and keeps moving.  Phase-free measures:
 order-aware :func:`frechet` and :func:`dtw` (best over one period, see
 :func:`period_slice`).  Time-aligned measures of the paper, which compare
 samples taken at equal times: :func:`rmse`, :func:`swept_error_area`.
-Timing and convergence: :func:`estimate_loop_period`, :func:`period_error`,
-:func:`time_to_converge`, :func:`basin_coverage`.
+Timing and convergence: :func:`estimate_loop_period` (re-exported from
+:mod:`periodic_ds.datasets`, where the period estimators live), :func:`period_error`,
+:func:`time_to_converge`, :func:`basin_coverage`.  The rollouts of the checks:
+:func:`rollout_horizon` (how long) and :func:`check_dt` (the step).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .datasets import estimate_loop_period
 from .geometry import point_to_curve_distance
 
 __all__ = [
@@ -30,6 +33,8 @@ __all__ = [
     "dtw",
     "period_slice",
     "estimate_loop_period",
+    "rollout_horizon",
+    "check_dt",
     "period_error",
     "time_to_converge",
     "basin_coverage",
@@ -489,50 +494,51 @@ def period_slice(trajectory, dt: float, period: float, *, start: float | None = 
     return traj[..., s : s + p + 1, :]
 
 
-def estimate_loop_period(trajectory, dt: float, *, start: int = 0) -> float:
-    """Period in seconds of a settled periodic trajectory.
+def _check_period(period) -> float:
+    p = float(period)
+    if not (np.isfinite(p) and p > 0):
+        raise ValueError(f"period must be a positive finite number of seconds, got {period!r}")
+    return p
 
-    The integer period ``L`` (samples) comes from
-    :func:`periodic_ds.datasets.estimate_period` (minimum of the normalised
-    mean squared lag difference ``r(L)``, first run below 0.3); it is then
-    refined to a fraction of a sample by fitting a parabola through the mean
-    squared lag differences ``msd(L−1), msd(L), msd(L+1)``, where
-    ``msd(L) = mean_t ||y_{t+L} − y_t||²``::
 
-        T = dt · (L + ½ (msd(L−1) − msd(L+1)) / (msd(L−1) − 2 msd(L) + msd(L+1)))
+def rollout_horizon(period: float, periods: float = 4.0, minimum: float = 10.0) -> float:
+    """Duration (s) of a check's rollout that must settle and then show several periods.
 
-    (the correction is kept only when it lies within ``±1`` sample).
+    ::
+
+        t_max = max(minimum, periods · period)
 
     Parameters
     ----------
-    trajectory : ndarray of shape (n, d)
-        Should hold at least 1.25 periods after ``start`` and be settled
-        (pass e.g. ``tail(rollout, 0.5)``).
-    dt : float
-        Sample step (s).
-    start : int, default 0
-        First sample used.
+    period : float
+        The demonstrated period (s), positive.
+    periods : float, default 4.0
+        Number of periods the rollout covers at least.
+    minimum : float, default 10.0
+        Shortest rollout (s), so that a fast loop still has time to settle.
 
     Returns
     -------
     float
-        The period in seconds, or ``nan`` when no repeating pattern is found.
     """
-    from .datasets import estimate_period  # lazy: keep metrics importable on its own
+    return float(max(float(minimum), float(periods) * _check_period(period)))
 
-    y = _positions(trajectory)[int(start):]
-    lag = estimate_period(y)
-    if lag is None:
-        return float("nan")
-    refined = float(lag)
-    if 2 <= lag <= len(y) - 3:
-        msd = [np.mean(np.sum((y[l:] - y[:-l]) ** 2, axis=-1)) for l in (lag - 1, lag, lag + 1)]
-        curv = msd[0] - 2 * msd[1] + msd[2]
-        if curv > 0:
-            shift = 0.5 * (msd[0] - msd[2]) / curv
-            if abs(shift) <= 1.0:
-                refined += shift
-    return refined * dt
+
+def check_dt(period: float) -> float:
+    """Integration step (s) of a check's rollout: ``min(0.02, period / 100)``.
+
+    At least 100 steps per period, and never coarser than 0.02 s.
+
+    Parameters
+    ----------
+    period : float
+        The demonstrated period (s), positive.
+
+    Returns
+    -------
+    float
+    """
+    return float(min(0.02, _check_period(period) / 100.0))
 
 
 def period_error(reproduction, demonstration, dt_rep: float, dt_demo: float, *,

@@ -5,7 +5,10 @@ data folder that is *not* part of the package: by default
 ``<project root>/../shared/datasets``, or the folder named by ``data_dir=`` or
 the ``PERIODIC_DS_DATA`` environment variable (see :func:`data_dir`).
 :func:`synthetic` makes a procedural periodic demonstration that needs no
-files.
+files.  The period of a looping motion: :func:`estimate_period` (samples),
+:func:`estimate_period_seconds` (seconds, sub-sample) and
+:func:`demonstration_period` (the rule the fit uses); laps:
+:func:`split_laps`, :func:`medoid_lap`.
 
 Examples
 --------
@@ -16,14 +19,14 @@ Examples
 >>> circle = datasets.load("circle")   # doctest: +SKIP
 """
 
+from ..errors import DemonstrationError
+from ._period import demonstration_period, estimate_loop_period, estimate_period, estimate_period_seconds
 from ._demonstration import (
     MIN_POINTS,
     Demonstration,
-    DemonstrationError,
     approach_length,
     as_demonstrations,
     closure_error,
-    estimate_period,
     is_periodic,
 )
 from ._loaders import (
@@ -57,7 +60,10 @@ __all__ = [
     "available",
     "closure_error",
     "data_dir",
+    "demonstration_period",
+    "estimate_loop_period",
     "estimate_period",
+    "estimate_period_seconds",
     "info",
     "is_periodic",
     "load",

@@ -23,7 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from ._demonstration import DemonstrationError, _positions_2d, closure_error, estimate_period
+from ..errors import DemonstrationError
+from ._arrays import _positions_2d
+from ._demonstration import closure_error
+from ._period import estimate_period
 
 __all__ = ["loop_problems", "check_loop", "self_intersections"]
 

@@ -1,9 +1,10 @@
 """The :class:`Demonstration` container and the periodicity helpers.
 
 A demonstration is a sampled trajectory ``x(t_k)`` of shape ``(n, d)`` with its
-velocities. The helpers in this module estimate the period of a repeated
-(looping) motion, measure whether a trajectory returns to its start, and find
-the *approach* segment that robot recordings have before their first loop.
+velocities. The helpers in this module measure whether a trajectory returns
+to its start and find the *approach* segment that robot recordings have
+before their first loop; the period is estimated in :mod:`._period` and laps
+are cut in :mod:`._laps`.
 """
 
 from __future__ import annotations
@@ -15,13 +16,25 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..errors import DemonstrationError
+from ._arrays import (
+    _as_float_array,
+    _check_finite_rows,
+    _frozen,
+    _positions_2d,
+    _positive_int,
+    _validate_dt,
+    _validate_times,
+)
+from ._laps import split_laps
+from ._period import estimate_period
+
 __all__ = [
     "MIN_POINTS",
     "Demonstration",
-    "DemonstrationError",
     "approach_length",
+    "as_demonstrations",
     "closure_error",
-    "estimate_period",
     "is_periodic",
 ]
 
@@ -30,81 +43,6 @@ MIN_POINTS = 20
 
 #: Default sampling period (seconds) when neither ``dt`` nor ``times`` is given.
 DEFAULT_DT = 0.02
-
-
-class DemonstrationError(ValueError):
-    """Invalid demonstration data or arguments.
-
-    Raised for every bad input of the :mod:`periodic_ds.datasets` subpackage
-    (wrong shape, NaN values, too few points, non-monotone time stamps, a file
-    that cannot be parsed, an unknown dataset name, ...). The message names the
-    problem and, where it applies, the offending row or line.
-    """
-
-
-# --------------------------------------------------------------------------
-# array validation helpers
-# --------------------------------------------------------------------------
-
-
-def _as_float_array(value: Any, what: str) -> np.ndarray:
-    """Convert ``value`` to a float64 array or raise :class:`DemonstrationError`."""
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # ragged nested lists, exotic objects
-        raise DemonstrationError(f"{what} could not be converted to an array: {exc}") from exc
-    if arr.dtype.kind not in "iuf":
-        raise DemonstrationError(
-            f"{what} must be a real numeric array, got dtype {arr.dtype!s}"
-        )
-    return np.array(arr, dtype=np.float64, copy=True)
-
-
-def _check_finite_rows(arr: np.ndarray, what: str) -> None:
-    """Raise if a row of a 2-D array holds NaN or inf, naming the first bad row."""
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        rows = np.flatnonzero(bad.any(axis=1)) if arr.ndim == 2 else np.flatnonzero(bad)
-        kind = "NaN" if np.isnan(arr[bad]).any() else "inf"
-        raise DemonstrationError(
-            f"{what} contain {kind} values at row {rows[0]} "
-            f"({rows.size} bad row{'s' if rows.size > 1 else ''} in total)"
-        )
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    arr.setflags(write=False)
-    return arr
-
-
-def _validate_times(times: Any, n: int) -> np.ndarray:
-    t = _as_float_array(times, "times")
-    if t.ndim != 1 or t.shape[0] != n:
-        raise DemonstrationError(
-            f"times must have shape ({n},) to match positions, got shape {t.shape}"
-        )
-    _check_finite_rows(t, "times")
-    steps = np.diff(t)
-    bad = np.flatnonzero(steps <= 0)
-    if bad.size:
-        k = int(bad[0]) + 1
-        reason = "duplicated timestamp" if steps[bad[0]] == 0 else "time goes backwards"
-        raise DemonstrationError(
-            f"times must be strictly increasing: times[{k}] = {t[k]!r} is not greater "
-            f"than times[{k - 1}] = {t[k - 1]!r} ({reason} at row {k})"
-        )
-    return t
-
-
-def _validate_dt(dt: Any) -> float:
-    try:
-        value = float(dt)
-    except (TypeError, ValueError) as exc:
-        raise DemonstrationError(f"dt must be a positive finite number, got {dt!r}") from exc
-    if not np.isfinite(value) or value <= 0:
-        raise DemonstrationError(f"dt must be a positive finite number, got {dt!r}")
-    return value
 
 
 # --------------------------------------------------------------------------
@@ -414,13 +352,21 @@ class Demonstration:
             dropped_rows=dropped,
         )
 
-    def laps(self, period: int | None = None) -> list[Demonstration]:
-        """Whole laps, from one return to the first sample to the next (:func:`~periodic_ds.datasets.split_laps`).
+    def laps(self, period: int | None = None, anchor: int | str = "consistent") -> list[Demonstration]:
+        """Whole laps, cut by :func:`~periodic_ds.datasets.split_laps`.
+
+        The default cut is the one the fit uses: each lap starts where the
+        laps lie closest together (``anchor="consistent"``), so consecutive
+        laps meet at one phase of the motion.
 
         Parameters
         ----------
         period : int, optional
-            Samples per lap; estimated when omitted.
+            Samples per lap, roughly; estimated with
+            :func:`~periodic_ds.datasets.estimate_period` when omitted.
+        anchor : int or "consistent", default "consistent"
+            Sample index the laps start at, or "consistent" (see
+            :func:`~periodic_ds.datasets.split_laps`).
 
         Returns
         -------
@@ -428,11 +374,9 @@ class Demonstration:
             Consecutive laps, named ``"<name>[lap k]"``, with their time
             stamps; empty when the demonstration does not repeat.
         """
-        from ._laps import split_laps
-
         return [self._derive(self._positions[s], self._velocities[s], self._times[s], self._dt,
                              name=f"{self._name}[lap {k}]", lap=k)
-                for k, s in enumerate(split_laps(self._positions, period=period))]
+                for k, s in enumerate(split_laps(self._positions, period=period, anchor=anchor))]
 
     def approach_length(self, tol: float = 0.03, period: int | None = None) -> int:
         """Number of leading samples before the first loop (see :func:`approach_length`)."""
@@ -481,100 +425,9 @@ class Demonstration:
         return self._derive(self._positions + o, self._velocities, self._times, self._dt)
 
 
-def _positive_int(value: Any, what: str) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise DemonstrationError(f"{what} must be a positive integer, got {value!r}")
-    if value < 1:
-        raise DemonstrationError(f"{what} must be a positive integer, got {value!r}")
-    return int(value)
-
-
 # --------------------------------------------------------------------------
 # periodicity helpers
 # --------------------------------------------------------------------------
-
-
-def _positions_2d(positions: Any) -> np.ndarray:
-    if isinstance(positions, Demonstration):
-        return positions.positions
-    x = _as_float_array(positions, "positions")
-    if x.ndim == 1:
-        x = x[:, None]
-    if x.ndim != 2:
-        raise DemonstrationError(f"positions must be a 2-D array, got shape {x.shape}")
-    _check_finite_rows(x, "positions")
-    return x
-
-
-def _normalised_lag_msd(y: np.ndarray) -> np.ndarray:
-    """Mean squared lag difference, normalised to about 1 for unrelated samples.
-
-    ``r[L] = mean_t |y[t+L] - y[t]|^2 / (2 mean_t |y[t] - mean(y)|^2)`` for
-    ``L = 0 .. m-1``, computed with an FFT correlation (O(m log m)).
-    """
-    y = y - y.mean(axis=0)
-    m = y.shape[0]
-    nfft = 1 << int(np.ceil(np.log2(2 * m)))
-    spec = np.fft.rfft(y, nfft, axis=0)
-    corr = np.fft.irfft(spec * np.conj(spec), nfft, axis=0)[:m].sum(axis=1)
-    sq = np.einsum("ij,ij->i", y, y)
-    csum = np.concatenate(([0.0], np.cumsum(sq)))
-    lags = np.arange(m)
-    head = csum[m - lags]  # sum_{t < m-L} |y_t|^2
-    tail = csum[m] - csum[lags]  # sum_{t >= L} |y_t|^2
-    msd = (head + tail - 2.0 * corr) / (m - lags)
-    scale = 2.0 * sq.mean()
-    return msd / scale if scale > 0 else np.full(m, np.inf)
-
-
-def estimate_period(
-    positions: Any, *, start: int = 0, max_fraction: float = 0.8
-) -> int | None:
-    """Estimate the period (in samples) of a looping trajectory.
-
-    Rule: on ``y = positions[start:]`` compute the normalised mean
-    squared lag difference ``r(L) = mean |y[t+L] - y[t]|^2 / (2 var(y))``,
-    which is 0 for an exact repeat and about 1 for unrelated samples. After
-    ``r`` first exceeds 0.5 (the motion has moved away), the lags with
-    ``r < 0.3`` form runs; the period is the minimiser of the first run (the
-    fundamental period, not one of its multiples, which can score lower when
-    loops drift). Lags are searched up to
-    ``max_fraction`` of ``len(y)``, so ``y`` must hold at least
-    ``1 / max_fraction`` (default 1.25) periods.
-
-    Parameters
-    ----------
-    positions : array_like, shape (n, d) or Demonstration
-        The trajectory.
-    start : int, default 0
-        First sample used; :func:`approach_length` uses ``n // 2`` to leave
-        out the approach segment of robot recordings.
-    max_fraction : float, default 0.8
-        Largest lag searched, as a fraction of ``n - start``.
-
-    Returns
-    -------
-    int or None
-        The period in samples, or None when no repeating pattern is found.
-    """
-    x = _positions_2d(positions)
-    y = x[int(start) :]
-    m = y.shape[0]
-    if m < 8:
-        return None
-    r = _normalised_lag_msd(y)
-    lag_max = max(2, int(max_fraction * m))
-    above = np.flatnonzero(r[:lag_max] > 0.5)
-    if above.size == 0:
-        return None
-    low = r < 0.3
-    low[: above[0]] = False
-    low[lag_max:] = False
-    idx = np.flatnonzero(low)
-    if idx.size == 0:
-        return None
-    first_run = idx[: int(np.argmax(np.diff(np.append(idx, idx[-1] + 2)) > 1)) + 1]
-    return int(first_run[np.argmin(r[first_run])])
 
 
 def _diagonal(x: np.ndarray) -> float:

@@ -1,11 +1,12 @@
 """Laps of a looping demonstration, and the most typical one (batched NumPy).
 
-A recording of a periodic skill holds several laps, and they differ: on the
-robot's "U" and "T" the height of one lap differs from another's by up to
-35 mm at the same place of the letter.  :func:`split_laps` cuts a recording
-into whole laps and :func:`medoid_lap` picks the lap closest to all the
-others, the one a model with a single-valued reference should reproduce (see
-``PeriodicDS(laps=...)``).
+A recording of a periodic skill holds several laps, and they differ from
+each other (in 3-D, e.g. in height at the same place of the curve).
+:func:`split_laps` cuts a recording into whole laps and :func:`medoid_lap`
+picks the lap closest to all the others, the one a model with a
+single-valued reference should reproduce (see ``PeriodicDS(laps=...)``).
+:meth:`Demonstration.laps <periodic_ds.datasets.Demonstration.laps>` and the
+fit cut with the same default, ``anchor="consistent"``.
 """
 
 from __future__ import annotations
@@ -13,26 +14,29 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from ..errors import DemonstrationError
 from ..geometry import point_to_curve_distance
-from ._demonstration import DemonstrationError, _positions_2d, estimate_period
+from ._arrays import _positions_2d
+from ._period import estimate_period
 
 __all__ = ["split_laps", "medoid_lap"]
 
 
-def split_laps(positions: Any, *, period: int | None = None, anchor: int | str = 0, window: float = 0.25,
-               tol: float = 0.1) -> list[slice]:
+def split_laps(positions: Any, *, period: int | None = None, anchor: int | str = "consistent",
+               window: float = 0.25, tol: float = 0.1) -> list[slice]:
     """Cut a looping trajectory into whole laps that each close on themselves.
 
     A lap runs from one return of the trajectory to the *anchor* sample to the
     next: the cut after a cut at ``t`` is the sample nearest the anchor within
-    ``t + period ± window·period``.  Cutting at plain multiples of the period
-    would not do: the laps of a hand-drawn recording differ in duration, and
-    on the robot's "U" and "T" a lap cut that way ends 25-47 mm short of its
-    start.  Laps drawn side by side do not pass through the same points, so a
-    lap ends a little beside its own start; ``anchor="consistent"`` cuts where
-    the laps lie closest together, which makes that step smallest.  Samples
-    before the first cut and a partial lap at the end are left out.
+    ``t + period ± window·period``, so laps of different durations each
+    close on themselves (cuts at plain multiples of the period would not).
+    Laps drawn side by side do not pass through the same points, so a lap
+    ends a little beside its own start; ``anchor="consistent"`` (the default)
+    cuts where the laps lie closest together, which makes that step
+    smallest.  Samples before the first cut and a partial lap at the end are
+    left out.
 
     Parameters
     ----------
@@ -40,10 +44,10 @@ def split_laps(positions: Any, *, period: int | None = None, anchor: int | str =
     period : int, optional
         Samples per lap, roughly; estimated with
         :func:`~periodic_ds.datasets.estimate_period` when omitted.
-    anchor : int or "consistent", default 0
-        Index of the sample the laps start at (in the first period), or
-        "consistent": the sample of the first period nearest to the
-        trajectory's other laps (samples at least half a period away in time).
+    anchor : int or "consistent", default "consistent"
+        Index of the sample the laps start at, or "consistent": the sample of
+        the first period nearest to the trajectory's other laps (samples at
+        least half a period away in time).
     window : float, default 0.25
         Half-width of the search for the next return, as a fraction of
         ``period``.
@@ -95,8 +99,6 @@ def split_laps(positions: Any, *, period: int | None = None, anchor: int | str =
 
 def _consistent_anchor(x: np.ndarray, period: int) -> int:
     """The sample of the first period nearest to a sample at least ``period / 2`` away in time."""
-    from scipy.spatial import cKDTree
-
     m = min(period, len(x))
     k = min(len(x), 4 * max(1, period // 8) + 8)  # enough neighbours to get past the sample's own stroke
     dist, idx = cKDTree(x).query(x[:m], k=k)

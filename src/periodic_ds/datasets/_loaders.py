@@ -16,13 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from ._demonstration import (
-    MIN_POINTS,
-    Demonstration,
-    DemonstrationError,
-    _positive_int,
-    approach_length,
-)
+from ..errors import DemonstrationError
+from ._arrays import _positive_int
+from ._demonstration import MIN_POINTS, Demonstration, approach_length
+from ._synthetic import synthetic
 
 __all__ = [
     "ENV_VAR",
@@ -738,8 +735,6 @@ def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None) -> l
     -------
     list of Demonstration
     """
-    from ._synthetic import synthetic
-
     if spec == "synthetic" or spec.startswith("synthetic:"):
         return [synthetic(spec.partition(":")[2] or "rose")]
     path = Path(spec)

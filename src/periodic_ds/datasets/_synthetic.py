@@ -6,7 +6,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ._demonstration import Demonstration, DemonstrationError, _positive_int, _validate_dt
+from ..errors import DemonstrationError
+from ._arrays import _positive_int, _validate_dt
+from ._demonstration import Demonstration
 
 __all__ = ["SYNTHETIC_KINDS", "synthetic"]
 
