@@ -106,21 +106,14 @@ def test_paper_loss_has_no_shape_terms():
     assert "Js" not in terms and set(terms) == {"J1", "Jc", "Jt", "Jtheta", "J"}
 
 
-# ---------------------------------------------------------------- fast path
+# ------------------------------------------------------- compiled training tier
+from periodic_ds import runtime  # noqa: E402
+from periodic_ds._backend import BACKENDS  # noqa: E402
+from periodic_ds._runtime_numba import LAYOUT_BLOCKS  # noqa: E402
 from periodic_ds.energy import _fast  # noqa: E402
-from periodic_ds.energy._fast import FlatEnergy  # noqa: E402
-from periodic_ds.energy._train import _fast_loss, _numpy_data  # noqa: E402
+from periodic_ds.energy._fast import FlatEnergy, energy_layout, layout_offsets  # noqa: E402
+from periodic_ds.energy._train import _compiled_loss, _numpy_data  # noqa: E402
 from tolerances import KERNEL_RTOL, assert_same_formula  # noqa: E402
-
-KERNELS = ["numpy"] + (["numba"] if _fast._kernels() is not None else [])
-
-
-@pytest.fixture(params=KERNELS)
-def kernels(request, monkeypatch):
-    """Run a test with the NumPy path and, when numba is installed, with the fused kernels."""
-    monkeypatch.setenv("PERIODIC_DS_NO_NUMBA", "1" if request.param == "numpy" else "0")
-    assert (_fast._kernels() is not None) == (request.param == "numba")
-    return request.param
 
 
 def _flat_grad(energy):
@@ -151,15 +144,49 @@ def test_flat_energy_round_trip():
     assert FlatEnergy.from_module(e).trainable_mask(e).sum() == fe.size - 2
 
 
+@pytest.mark.parametrize("width", [1, 4, 10])
+def test_one_layout_for_training_and_runtime(width):
+    """energy_layout tiles the flat vector in order; the run-time kernel gets its offsets from it."""
+    e = NeumEnergy(2, width=width).double()
+    lay = energy_layout(width)
+    assert list(lay)[0] == "center" and set(LAYOUT_BLOCKS) == set(lay)
+    stop = 0
+    for s, shape in lay.values():
+        assert s.start == stop and s.stop - s.start == int(np.prod(shape))
+        stop = s.stop
+    assert stop == sum(p.numel() for p in e.parameters()) == FlatEnergy(width, 0.1).size
+    np.testing.assert_array_equal(layout_offsets(width, LAYOUT_BLOCKS), [lay[n][0].start for n in LAYOUT_BLOCKS])
+
+
+@pytest.mark.parametrize("width", [1, 3, 10])
+def test_runtime_energy_matches_autograd_for_any_width(width, rng):
+    """The run-time V/∇V kernel (offsets from energy_layout) against the torch reference, at several widths."""
+    e = _random_energy(width, center=(0.1, 0.2)) if width == 10 else NeumEnergy(2, width=width, center=(0.1, 0.2))
+    e = e.double()
+    gp = type("GP", (), dict(X_=np.zeros((1, 2)), alpha_=np.zeros((1, 3)), y_mean_=np.zeros(3), amplitude_=1.0,
+                             length_scale_=1.0))()
+    state = runtime.export_runtime(e, gp, orientation=1.0, speed_gain=1.0, rate=1.0, level=1.0, vmax_n=1.0,
+                                   tangential="speed")
+    x = rng.uniform(-3, 3, size=(300, 2))
+    V, g = runtime.energy_and_gradient(state, x)
+    Vr, gr = e.energy_and_gradient(torch.as_tensor(x))
+    assert_same_formula(V, Vr.detach().numpy())
+    assert_same_formula(g, gr.numpy())
+
+
 @pytest.mark.parametrize("seed", range(3))
-def test_closed_form_gradient_matches_autograd(seed, rng, kernels):
+def test_closed_form_gradient_matches_autograd(seed, rng):
     e = _random_energy(seed)
     fe = FlatEnergy.from_module(e)
     x = torch.as_tensor(np.concatenate([rng.uniform(-3, 3, size=(500, 2)), e.center.detach().numpy()[None] + 1e-4]))
     v_ref, g_ref = e.energy_and_gradient(x)
-    v, g = _fast.energy_and_gradient(fe, x.numpy())
+    v, g, _ = _fast.forward(fe, x.numpy(), len(x))
     assert_same_formula(v, v_ref.detach().numpy())
     assert_same_formula(g, g_ref.numpy())
+    nd = 100  # ∇V at the first nd points only, V at all
+    v2, g2, _ = _fast.forward(fe, x.numpy(), nd)
+    assert_same_formula(v2, v_ref.detach().numpy())
+    assert_same_formula(g2, g_ref.numpy()[:nd])
 
 
 def _rose_data(dtype=torch.float64):
@@ -174,7 +201,7 @@ def _rose_data(dtype=torch.float64):
 
 @pytest.mark.parametrize("loss_kw", [{}, {"mu3": 0.0}, {"use_trend": False, "gamma": 2.0, "mu2": 0.01},
                                      {"margin": 0.2, "radial_step": 0.1, "level": 1.5}])
-def test_fast_loss_and_gradient_match_autograd(loss_kw, kernels):
+def test_compiled_loss_and_gradient_match_autograd(loss_kw):
     data = _rose_data()
     e = _random_energy(4, center=data.x.mean(0).numpy() + 0.05)
     gen = torch.Generator().manual_seed(0)
@@ -185,24 +212,24 @@ def test_fast_loss_and_gradient_match_autograd(loss_kw, kernels):
     ref = _to_flat_layout(e, _flat_grad(e))
     fe = FlatEnergy.from_module(e)
     grad = np.zeros(fe.size)
-    value = _fast_loss(fe, _numpy_data(data, np.float64), grid_index=gi.numpy(), band_index=bi.numpy(), grad=grad,
+    value = _compiled_loss(fe, _numpy_data(data, np.float64), grid_index=gi.numpy(), band_index=bi.numpy(), grad=grad,
                        **loss_kw)
     assert value == pytest.approx(float(terms["J"]), rel=KERNEL_RTOL)
     assert_same_formula(grad, ref)
 
 
 @pytest.mark.parametrize("learn_center", [True, False])
-def test_fast_training_follows_the_reference_trajectory(learn_center, kernels):
+def test_compiled_training_follows_the_reference_trajectory(learn_center):
     """float64: same subsets, same Adam steps -> the same loss history and weights up to rounding."""
     data = _rose_data()
     runs = {}
-    for backend in ("torch", "fast"):
+    for backend in ("torch", "compiled"):
         torch.manual_seed(5)
         e = NeumEnergy(2, center=data.x.mean(0).numpy()).double()
         e.center.requires_grad_(learn_center)
         terms = train_energy(e, data, epochs=25, backend=backend, grid_batch=400, band_batch=300)
         runs[backend] = (terms, torch.nn.utils.parameters_to_vector(e.parameters()).detach().numpy())
-    (t_ref, p_ref), (t_fast, p_fast) = runs["torch"], runs["fast"]
+    (t_ref, p_ref), (t_fast, p_fast) = runs["torch"], runs["compiled"]
     assert_same_formula(t_fast["history"], t_ref["history"])
     assert_same_formula(p_fast, p_ref)
     for k in ("J", "J1", "Jc", "Jt", "Js"):
@@ -213,27 +240,30 @@ def test_fast_training_follows_the_reference_trajectory(learn_center, kernels):
         np.testing.assert_array_equal(p_fast[:2], NeumEnergy(2, center=data.x.mean(0).numpy()).center.detach().numpy())
 
 
-def test_fast_training_float32_stays_close(kernels):
+def test_compiled_training_float32_stays_close():
     data = _rose_data(torch.float32)
     hist = {}
-    for backend in ("torch", "fast"):
+    for backend in ("torch", "compiled"):
         torch.manual_seed(6)
         e = NeumEnergy(2).float()
         hist[backend] = train_energy(e, data, epochs=10, backend=backend)["history"]
-    np.testing.assert_allclose(hist["fast"], hist["torch"], rtol=2e-5)
+    np.testing.assert_allclose(hist["compiled"], hist["torch"], rtol=2e-5)
 
 
-def test_backend_choice(monkeypatch):
+def test_backend_choice():
+    """One vocabulary (periodic_ds._backend): "compiled" (default) or "torch"; the old names are refused."""
     data = _circle_data()
-    with pytest.raises(ValueError, match="backend"):
-        train_energy(NeumEnergy(2).double(), data, epochs=1, backend="jax")
-    monkeypatch.setenv("PERIODIC_DS_TRAIN_BACKEND", "torch")
-    torch.manual_seed(0)
-    a = train_energy(NeumEnergy(2).double(), data, epochs=3)["history"]
-    monkeypatch.setenv("PERIODIC_DS_TRAIN_BACKEND", "fast")
-    torch.manual_seed(0)
-    b = train_energy(NeumEnergy(2).double(), data, epochs=3)["history"]
-    assert_same_formula(a, b)
+    assert BACKENDS == ("compiled", "torch")
+    for bad in ("jax", "fast", "numpy", None):
+        with pytest.raises(ValueError, match="backend"):
+            train_energy(NeumEnergy(2).double(), data, epochs=1, backend=bad)
+    hist = {}
+    for backend in (None, *BACKENDS):
+        torch.manual_seed(0)
+        kw = {} if backend is None else {"backend": backend}
+        hist[backend] = train_energy(NeumEnergy(2).double(), data, epochs=3, **kw)["history"]
+    np.testing.assert_array_equal(hist[None], hist["compiled"])
+    assert_same_formula(hist["compiled"], hist["torch"])
 
 
 def test_training_set_subsamples_long_demonstrations():

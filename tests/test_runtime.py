@@ -1,4 +1,4 @@
-"""The run-time kernel (periodic_ds.runtime) against the torch reference, on both backends."""
+"""The compiled run-time kernel (periodic_ds.runtime) against the torch reference."""
 
 import numpy as np
 import pytest
@@ -9,12 +9,11 @@ from periodic_ds.dynamics import GPVelocityField, project_velocity, tangent_dire
 from periodic_ds.integrate import rk4
 from tolerances import assert_same_formula, rollout_atol
 
-BACKENDS = ["numpy"] + (["numba"] if runtime.numba_available() else [])
-
 
 def _state(model, **kw):
     args = dict(orientation=model.orientation_, speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
-                vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential, frame=model)
+                vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential, offset=model.offset_,
+                scale=model.scale_)
     args.update(kw)
     return runtime.export_runtime(model.energy_, model.gp_, **args)
 
@@ -52,11 +51,10 @@ def _points(model, rng, n=400):
     ])
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_field_matches_the_model(small_model, rng, backend):
+def test_field_matches_the_model(small_model, rng):
     state = _state(small_model)
     xn = _points(small_model, rng)
-    w, ok = runtime.field(state, xn, backend=backend)
+    w, ok = runtime.field(state, xn)
     ref_w, ref_ok = small_model._field(torch.as_tensor(xn))
     ref_w = ref_w.detach().numpy()
     assert_same_formula(w, ref_w)
@@ -64,51 +62,48 @@ def test_field_matches_the_model(small_model, rng, backend):
     assert not ok[-2:].any()  # far guard
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("tangential", ["speed", "floor", "none"])
 @pytest.mark.parametrize("vmax_scale", [1.0, 0.05])
-def test_field_all_branches(small_model, rng, backend, tangential, vmax_scale):
+def test_field_all_branches(small_model, rng, tangential, vmax_scale):
     """Tangential modes, and a speed bound small enough that many states are infeasible."""
     vmax_n = vmax_scale * small_model.max_speed_ / small_model.scale_
     state = _state(small_model, tangential=tangential, vmax_n=vmax_n, speed_gain=1.3, rate=2.0)
     xn = _points(small_model, rng)
-    w, ok = runtime.field(state, xn, backend=backend)
+    w, ok = runtime.field(state, xn)
     ref_w, ref_ok = _reference(small_model, xn, vmax_n, tangential, speed_gain=1.3, rate=2.0)
     assert_same_formula(w, ref_w)
     np.testing.assert_array_equal(ok, ref_ok)
     if vmax_scale < 1:
         assert (~ok).sum() > 10 and ok.sum() > 0
-    assert np.all(np.linalg.norm(w, axis=-1) <= vmax_n * (1 + 1e-12))  # a rescaled vector's norm is exact to a few ulps (u ≈ 1.1e-16)
+    # a rescaled vector's norm is exact to a few ulps (u ≈ 1.1e-16)
+    assert np.all(np.linalg.norm(w, axis=-1) <= vmax_n * (1 + 1e-12))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_energy_and_gradient(small_model, rng, backend):
+def test_energy_and_gradient(small_model, rng):
     state = _state(small_model)
     x = rng.uniform(-3, 3, size=(300, 2))
-    V, g = runtime.energy_and_gradient(state, x, backend=backend)
+    V, g = runtime.energy_and_gradient(state, x)
     Vr, gr = small_model.energy_.energy_and_gradient(torch.as_tensor(x))
     assert_same_formula(V, Vr.detach().numpy())
     assert_same_formula(g, gr.numpy())
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_shapes_and_single_state(small_model, rng, backend):
+def test_shapes_and_single_state(small_model, rng):
     state = _state(small_model)
     xn = rng.normal(size=(3, 4, 2))
-    w, ok = runtime.field(state, xn, backend=backend)
+    w, ok = runtime.field(state, xn)
     assert w.shape == (3, 4, 2) and ok.shape == (3, 4) and ok.dtype == bool
-    w1, ok1 = runtime.field(state, xn[1, 2], backend=backend)
+    w1, ok1 = runtime.field(state, xn[1, 2])
     assert w1.shape == (2,) and ok1.shape == ()
     assert_same_formula(w1, w[1, 2])  # one state or a batch: another code path
     with pytest.raises(ValueError, match="shape"):
         runtime.field(state, np.zeros((4, 3)))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_field_full_planar_is_the_velocity(small_model, rng, backend):
+def test_field_full_planar_is_the_velocity(small_model, rng):
     state = _state(small_model)
     x = small_model.offset_ + small_model.scale_ * rng.uniform(-2, 2, size=(100, 2))
-    v, ok = runtime.field_full(state, x, backend=backend)
+    v, ok = runtime.field_full(state, x)
     ref = small_model.velocity(x)
     assert_same_formula(v, ref)
     np.testing.assert_array_equal(ok, small_model.feasible(x))
@@ -125,35 +120,40 @@ def _tracking(model, rng, k_track=2.5, vmax=None):
     return state, track, y
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_field_full_tracking(small_model, rng, backend):
+def _full_reference(model, state, track, y):
+    """Eq. 16 in torch: the model's torch field, the tracking GP's torch mean and Jacobian, one uniform scaling."""
+    y = torch.as_tensor(np.asarray(y, float))
+    pn = (y[..., :2] - torch.as_tensor(model.offset_)) / model.scale_
+    w, ok = model._field(pn)
+    f, jac = track.predict_and_jacobian_torch(pn)
+    zdot = -state.k_track * (y[..., 2:] - f) + (jac @ w[..., None])[..., 0]
+    ref = torch.cat([w * model.scale_, zdot], dim=-1).detach().numpy()
+    nv = np.linalg.norm(ref, axis=-1, keepdims=True)
+    return np.where(nv > state.vmax, ref * state.vmax / nv, ref), ok.numpy(), nv[..., 0]
+
+
+def test_field_full_tracking(small_model, rng):
     """Eq. 16: ż = −k (z − f(p)) + (∂f/∂p) ṗ/scale, then one uniform scaling to the speed bound."""
     state, track, y = _tracking(small_model, rng)
     assert state.q == 2
-    v, ok = runtime.field_full(state, y, backend=backend)
-    pn = (y[:, :2] - small_model.offset_) / small_model.scale_
-    w, ref_ok = small_model._field(torch.as_tensor(pn))
-    w = w.detach().numpy()
-    zdot = -2.5 * (y[:, 2:] - track.predict(pn)) + np.einsum("mjd,md->mj", track.jacobian(pn), w)
-    ref = np.concatenate([w * small_model.scale_, zdot], axis=1)
-    nv = np.linalg.norm(ref, axis=1, keepdims=True)
-    ref = np.where(nv > state.vmax, ref * state.vmax / nv, ref)
+    v, ok = runtime.field_full(state, y)
+    ref, ref_ok, nv = _full_reference(small_model, state, track, y)
     assert_same_formula(v, ref)
-    np.testing.assert_array_equal(ok, ref_ok.numpy())
-    assert (nv[:, 0] > state.vmax).any()  # the bound was exercised
-    assert np.all(np.linalg.norm(v, axis=1) <= state.vmax * (1 + 1e-12))  # a rescaled vector's norm is exact to a few ulps (u ≈ 1.1e-16)
+    np.testing.assert_array_equal(ok, ref_ok)
+    assert (nv > state.vmax).any()  # the bound was exercised
+    # a rescaled vector's norm is exact to a few ulps (u ≈ 1.1e-16)
+    assert np.all(np.linalg.norm(v, axis=1) <= state.vmax * (1 + 1e-12))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("method", ["rk4", "euler"])
-def test_rollout_matches_rk4_of_the_field(small_model, rng, backend, method):
-    state, _, y = _tracking(small_model, rng)
+def test_rollout_matches_rk4_of_the_torch_field(small_model, rng, method):
+    state, track, y = _tracking(small_model, rng)
     y0 = y[:5]
-    out = runtime.rollout(state, y0, 0.02, 40, method=method, backend=backend)
-    ref = rk4(lambda s: runtime.field_full(state, s, backend="numpy")[0], y0, 0.02, 40, method=method)
+    out = runtime.rollout(state, y0, 0.02, 40, method=method)
+    ref = rk4(lambda s: _full_reference(small_model, state, track, s)[0], y0, 0.02, 40, method=method)
     assert out.shape == (5, 41, 4)
     np.testing.assert_allclose(out, ref, rtol=0, atol=rollout_atol(0.8, state.vmax))
-    single = runtime.rollout(state, y0[0], 0.02, 40, method=method, backend=backend)
+    single = runtime.rollout(state, y0[0], 0.02, 40, method=method)
     np.testing.assert_allclose(single, out[0], rtol=0, atol=rollout_atol(0.8, state.vmax))
 
 
@@ -165,20 +165,35 @@ def test_planar_rollout_matches_the_model(small_model):
                                atol=rollout_atol(1.0, small_model.max_speed_))
 
 
-def test_numba_can_be_disabled(small_model, rng, monkeypatch):
+def test_backend_is_compiled_only(small_model, rng):
+    """One vocabulary (periodic_ds._backend); the torch tier is the model's own torch path, not served here."""
     state = _state(small_model)
-    xn = rng.normal(size=(20, 2))
-    monkeypatch.setenv(runtime.NO_NUMBA_ENV, "1")
-    assert not runtime.numba_available()
-    assert runtime.warmup(state) == 0.0
-    with pytest.raises(RuntimeError, match="numba"):
-        runtime.field(state, xn, backend="numba")
-    w, _ = runtime.field(state, xn)  # auto -> NumPy
-    ref, _ = small_model._field(torch.as_tensor(xn))
-    assert_same_formula(w, ref.detach().numpy())
+    xn = rng.normal(size=(5, 2))
+    y = small_model.offset_ + xn
+    for call in (lambda b: runtime.field(state, xn, backend=b), lambda b: runtime.field_full(state, y, backend=b),
+                 lambda b: runtime.energy_and_gradient(state, xn, backend=b),
+                 lambda b: runtime.rollout(state, y, 0.01, 2, backend=b)):
+        call("compiled")
+        with pytest.raises(ValueError, match="torch reference"):
+            call("torch")
+        for bad in ("numpy", "numba", "auto"):
+            with pytest.raises(ValueError, match="backend"):
+                call(bad)
 
 
-@pytest.mark.skipif("numba" not in BACKENDS, reason="numba not installed")
+def test_kernel_reads_the_layout_it_is_given(small_model, rng):
+    """The kernel takes the parameter offsets from state.layout (energy_layout), none of its own."""
+    state = _state(small_model)
+    xn = rng.uniform(-2, 2, size=(50, 2))
+    pad = 7
+    shifted = state._replace(energy=np.concatenate([np.full(pad, np.nan), state.energy]), layout=state.layout + pad)
+    for fn in (runtime.energy_and_gradient, runtime.field):
+        a, b = fn(state, xn), fn(shifted, xn)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(shifted.center, state.center)
+
+
 def test_parallel_batches_agree(small_model, rng, monkeypatch):
     state = _state(small_model)
     xn = rng.uniform(-2, 2, size=(3000, 2))
@@ -195,7 +210,8 @@ def test_state_is_plain_numpy(small_model):
     for name, value in state._asdict().items():
         assert not isinstance(value, torch.Tensor), name
         if isinstance(value, np.ndarray):
-            assert value.dtype == np.float64 and value.flags.c_contiguous, name
+            assert value.dtype == (np.int64 if name == "layout" else np.float64), name
+            assert value.flags.c_contiguous, name
     assert state.q == 0
     np.testing.assert_array_equal(state.center, small_model.energy_.center.numpy())
 
@@ -206,53 +222,13 @@ def test_export_validates(small_model):
     with pytest.raises(ValueError, match="vmax_n"):
         _state(small_model, vmax_n=0.0)
     with pytest.raises(ValueError, match="scale"):
-        _state(small_model, frame=(np.zeros(2), -1.0))
-
-
-def test_works_without_numba_installed(tmp_path):
-    """With numba not importable, both the run-time kernel and the training fall back to NumPy."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    code = (
-        "import sys; sys.modules['numba'] = None\n"
-        "import numpy as np, torch\n"
-        "from periodic_ds import runtime\n"
-        "from periodic_ds.energy import NeumEnergy, EnergyTrainingSet, train_energy, _fast\n"
-        "assert not runtime.numba_available() and _fast._kernels() is None\n"
-        "a = np.linspace(0, 2 * np.pi, 80, endpoint=False)\n"
-        "x = np.column_stack([np.cos(a), np.sin(a)]); v = np.column_stack([-x[:, 1], x[:, 0]])\n"
-        "data = EnergyTrainingSet.build([x], [v], grid_size=16)\n"
-        "torch.manual_seed(0); e = NeumEnergy(2).double()\n"
-        "train_energy(e, data, epochs=3)\n"
-        "V, g = runtime.energy_and_gradient(runtime.export_runtime(e, type('G', (), dict(X_=x, alpha_=np.zeros((80, 3)),"
-        " y_mean_=np.zeros(3), amplitude_=1.0, length_scale_=0.3))(), orientation=1.0, speed_gain=1.0, rate=3.0,"
-        " level=1.0, vmax_n=2.0, tangential='speed'), x)\n"
-        "Vr, gr = e.energy_and_gradient(torch.as_tensor(x))\n"
-        "tol = 1e7 * np.finfo(float).eps / 2  # tests/tolerances.py: KERNEL_RTOL\n"
-        "assert np.allclose(V, Vr.detach().numpy(), rtol=tol) and np.allclose(g, gr.numpy(), rtol=tol, atol=tol * abs(gr.numpy()).max())\n"
-        "print('ok')\n"
-    )
-    src = str(Path(runtime.__file__).resolve().parents[1])
-    env = dict(os.environ, PYTHONPATH=src + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.pop(runtime.NO_NUMBA_ENV, None)
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().endswith("ok")
+        _state(small_model, offset=np.zeros(2), scale=-1.0)
 
 
 def test_fork_after_a_parallel_kernel_is_safe():
     """A process forked after a multi-threaded batch can still run the kernel (no GNU OpenMP abort)."""
     import multiprocessing
 
-    import pytest
-
-    from periodic_ds import runtime
-
-    if not runtime.numba_available():
-        pytest.skip("numba is not installed: no threads to fork from")
     state = runtime._dummy_state()
     pts = np.random.default_rng(0).uniform(-2, 2, size=(runtime.PARALLEL_MIN + 10, 2))
     runtime.field(state, pts)  # the parallel kernel

@@ -1,4 +1,4 @@
-"""Numba kernels of :mod:`periodic_ds.runtime` (imported only when numba is installed).
+"""Numba kernels of :mod:`periodic_ds.runtime` and of the GP mean (:class:`periodic_ds.dynamics.GPVelocityField`).
 
 The states are processed in blocks of up to ``BLOCK`` points with the point
 index innermost, so that the compiler vectorises across states (SIMD): the
@@ -8,13 +8,21 @@ projection of eqs. 10-11 with its infeasible branches, the far guard and the
 tracking of eq. 16.  ``exp`` and ``tanh`` use a vectorisable exponential
 (Cody-Waite reduction, degree-13 polynomial, exponent built from bits; within
 1 ulp of libm) because calls to libm do not vectorise.  The formulas are those
-of the torch reference (:meth:`periodic_ds.PeriodicDS._field`).
+of the torch reference (eqs. 1-3 for ``V``, 10-11 for the projection, 16 for
+the tracking).
+
+The energy's parameters arrive as the flat vector ``E`` of
+:func:`periodic_ds.energy._fast.energy_layout` with ``L``, the int64 start
+offsets of the blocks :data:`LAYOUT_BLOCKS` in it
+(:func:`periodic_ds.energy._fast.layout_offsets`); no offset is written here.
+
+This module imports nothing of the package, so that both
+:mod:`periodic_ds.runtime` and :mod:`periodic_ds.dynamics` can use it.
 """
 
 from __future__ import annotations
 
 import math
-
 import os
 
 import numba
@@ -31,6 +39,10 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 # indices into the packed scalars (see runtime.export_runtime)
 ETA, LN_EPS, GP_AMP2, GP_LS2, ORIENT, GAIN, RATE, LEVEL, VMAX_N, MODE = range(10)
 OFF0, OFF1, SCALE, VMAX, TR_AMP2, TR_LS2, K_TRACK = range(10, 17)
+
+#: the parameter blocks the energy kernel reads, in the order of the offsets ``L`` it receives
+LAYOUT_BLOCKS = ("center", "W1", "b1", "gamma", "beta_ln", "W2", "b2", "W3", "b3", "Wa", "ba", "Wb", "bb", "Wc", "bc")
+(L_CENTER, L_W1, L_B1, L_GAMMA, L_BETA, L_W2, L_B2, L_W3, L_B3, L_WA, L_BA, L_WB, L_BB, L_WC, L_BC) = range(15)
 
 BLOCK = 32
 _LN2_HI = 6.93147180369123816490e-01
@@ -109,25 +121,27 @@ def workspace(H, nq=0):
 
 
 @njit(cache=True)
-def energy_block(E, H, eta, ln_eps, x0, x1, n, F, R, O, IB, V, g0, g1):
-    """``V`` and ``∇V`` at the ``n <= BLOCK`` points ``(x0[p], x1[p])`` into ``V, g0, g1``."""
-    # ---- layout of the flat parameters (energy._fast.FlatEnergy)
-    oW1 = 2
-    ob1 = oW1 + 3 * H
-    og = ob1 + H
-    obl = og + H
-    oW2 = obl + H
-    ob2 = oW2 + H * H
-    oW3 = ob2 + H
-    ob3 = oW3 + H
-    oWa = ob3 + 1
-    oba = oWa + 6 * H
-    oWb = oba + 3 * H
-    obb = oWb + 3 * H * H
-    oWc = obb + 3 * H
-    obc = oWc + 6 * H
-    c0 = E[0]
-    c1 = E[1]
+def energy_block(E, L, H, eta, ln_eps, x0, x1, n, F, R, O, IB, V, g0, g1):
+    """``V`` and ``∇V`` (eqs. 1-3) at the ``n <= BLOCK`` points ``(x0[p], x1[p])`` into ``V, g0, g1``.
+
+    ``E``: flat parameters; ``L``: start offsets of :data:`LAYOUT_BLOCKS` in ``E`` (blocks row-major).
+    """
+    oW1 = L[L_W1]
+    ob1 = L[L_B1]
+    og = L[L_GAMMA]
+    obl = L[L_BETA]
+    oW2 = L[L_W2]
+    ob2 = L[L_B2]
+    oW3 = L[L_W3]
+    ob3 = L[L_B3]
+    oWa = L[L_WA]
+    oba = L[L_BA]
+    oWb = L[L_WB]
+    obb = L[L_BB]
+    oWc = L[L_WC]
+    obc = L[L_BC]
+    c0 = E[L[L_CENTER]]
+    c1 = E[L[L_CENTER] + 1]
     xb0 = R[R_XB0]
     xb1 = R[R_XB1]
     r2 = R[R_R2]
@@ -440,12 +454,12 @@ def gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, jac):
 
 
 @njit(cache=True)
-def field_block(E, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
+def field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
     """Corrected velocity (normalised units) and feasibility at ``n`` normalised points."""
     V = R[R_A0]
     g0 = R[R_A1]
     g1 = R[R_A2]
-    energy_block(E, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
+    energy_block(E, L, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
     gp_block(gpX, gpA, gpM, S[GP_AMP2], S[GP_LS2], x0, x1, n, ACC, IB, False)
     vmax = S[VMAX_N]
     mode = S[MODE]
@@ -453,8 +467,8 @@ def field_block(E, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fea
     gain = S[GAIN]
     kb = S[RATE] / S[LEVEL]
     rate = S[RATE]
-    c0 = E[0]
-    c1 = E[1]
+    c0 = E[L[L_CENTER]]
+    c1 = E[L[L_CENTER] + 1]
     for p in range(n):
         a0 = g0[p]
         a1 = g1[p]
@@ -529,7 +543,7 @@ def field_block(E, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fea
 
 
 @njit(cache=True)
-def full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
+def full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
     """Velocity of eq. 16 in user units at the rows ``y[:n]`` (``(n, 2 + q)``) into ``v[:n]``."""
     scale = S[SCALE]
     pn0 = R[R_T]
@@ -539,7 +553,7 @@ def full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC, v,
         pn1[p] = (y[p, 1] - S[OFF1]) / scale
     w0 = O[0]  # O is free again after field_block's energy part: use rows 0, 1
     w1 = O[1]
-    field_block(E, H, S, gpX, gpA, gpM, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
+    field_block(E, L, H, S, gpX, gpA, gpM, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
     nq = trA.shape[1]
     if nq > 0:
         gp_block(trX, trA, trM, S[TR_AMP2], S[TR_LS2], pn0, pn1, n, ACC, IB, True)
@@ -563,7 +577,7 @@ def full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC, v,
 
 
 @njit(cache=True)
-def field_batch(E, H, S, gpX, gpA, gpM, xn, w, feas):
+def field_batch(E, L, H, S, gpX, gpA, gpM, xn, w, feas):
     F, R, O, IB, ACC = workspace(H)
     m = xn.shape[0]
     x0 = np.empty(BLOCK)
@@ -576,7 +590,7 @@ def field_batch(E, H, S, gpX, gpA, gpM, xn, w, feas):
         for p in range(n):
             x0[p] = xn[s + p, 0]
             x1[p] = xn[s + p, 1]
-        field_block(E, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
+        field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
         for p in range(n):
             w[s + p, 0] = w0[p]
             w[s + p, 1] = w1[p]
@@ -584,17 +598,17 @@ def field_batch(E, H, S, gpX, gpA, gpM, xn, w, feas):
 
 
 @njit(cache=True, parallel=True)
-def field_batch_parallel(E, H, S, gpX, gpA, gpM, xn, w, feas, chunk):
+def field_batch_parallel(E, L, H, S, gpX, gpA, gpM, xn, w, feas, chunk):
     m = xn.shape[0]
     nchunks = (m + chunk - 1) // chunk
     for c in prange(nchunks):
         lo = c * chunk
         hi = min(m, lo + chunk)
-        field_batch(E, H, S, gpX, gpA, gpM, xn[lo:hi], w[lo:hi], feas[lo:hi])
+        field_batch(E, L, H, S, gpX, gpA, gpM, xn[lo:hi], w[lo:hi], feas[lo:hi])
 
 
 @njit(cache=True)
-def full_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
+def full_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
     nq = trA.shape[1]
     F, R, O, IB, ACC = workspace(H, nq)
     m = y.shape[0]
@@ -607,7 +621,7 @@ def full_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
         for p in range(n):
             for j in range(dim):
                 yb[p, j] = y[s + p, j]
-        full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
+        full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
         for p in range(n):
             for j in range(dim):
                 v[s + p, j] = vb[p, j]
@@ -615,7 +629,7 @@ def full_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
 
 
 @njit(cache=True)
-def rollout_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4, out):
+def rollout_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4, out):
     """Fixed-step RK4 (or Euler) of :func:`full_block` from the rows of ``y0``, into ``out (m, n+1, dim)``.
 
     Same arithmetic as :func:`periodic_ds.integrate.rk4`; the starts advance together in blocks.
@@ -638,20 +652,20 @@ def rollout_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4, o
                 x[p, j] = y0[s + p, j]
                 out[s + p, 0, j] = x[p, j]
         for it in range(n_steps):
-            full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
+            full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
             if rk4:
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + 0.5 * dt * k1[p, j]
-                full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2, fb)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + 0.5 * dt * k2[p, j]
-                full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3, fb)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + dt * k3[p, j]
-                full_block(E, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4, fb)
                 for p in range(n):
                     for j in range(dim):
                         x[p, j] = x[p, j] + (dt / 6.0) * (k1[p, j] + 2.0 * k2[p, j] + 2.0 * k3[p, j] + k4[p, j])
@@ -665,7 +679,7 @@ def rollout_batch(E, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4, o
 
 
 @njit(cache=True)
-def energy_batch(E, H, eta, ln_eps, x, V, g):
+def energy_batch(E, L, H, eta, ln_eps, x, V, g):
     F, R, O, IB, ACC = workspace(H)
     m = x.shape[0]
     x0 = np.empty(BLOCK)
@@ -678,11 +692,37 @@ def energy_batch(E, H, eta, ln_eps, x, V, g):
         for p in range(n):
             x0[p] = x[s + p, 0]
             x1[p] = x[s + p, 1]
-        energy_block(E, H, eta, ln_eps, x0, x1, n, F, R, O, IB, vb, g0, g1)
+        energy_block(E, L, H, eta, ln_eps, x0, x1, n, F, R, O, IB, vb, g0, g1)
         for p in range(n):
             V[s + p] = vb[p]
             g[s + p, 0] = g0[p]
             g[s + p, 1] = g1[p]
+
+
+
+@njit(cache=True)
+def gp_batch(X, alpha, y_mean, amp2, ls2, x, mean, jac, want_jac):
+    """GP posterior mean ``mean (m, k)`` and, with ``want_jac``, its input Jacobian ``jac (m, k, 2)``
+    at the rows of ``x (m, 2)``: ``amp2 exp(−‖x − X_i‖²/2ℓ²) @ alpha + y_mean``, ``ls2 = ℓ²``."""
+    k = alpha.shape[1]
+    m = x.shape[0]
+    nrow = 3 * k if want_jac else k
+    out = np.empty((nrow + 1, BLOCK))
+    IB = np.empty((1, BLOCK), np.int64)
+    x0 = np.empty(BLOCK)
+    x1 = np.empty(BLOCK)
+    for s in range(0, m, BLOCK):
+        n = min(BLOCK, m - s)
+        for p in range(n):
+            x0[p] = x[s + p, 0]
+            x1[p] = x[s + p, 1]
+        gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, want_jac)
+        for p in range(n):
+            for j in range(k):
+                mean[s + p, j] = out[j, p]
+                if want_jac:
+                    jac[s + p, j, 0] = out[k + 2 * j, p]
+                    jac[s + p, j, 1] = out[k + 2 * j + 1, p]
 
 
 VERSION = numba.__version__

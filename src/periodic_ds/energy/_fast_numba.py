@@ -1,12 +1,12 @@
-"""Numba versions of the small-array stretches of :mod:`._fast` (optional, imported lazily).
+"""Numba kernels of the training tier :mod:`._fast`.
 
-The networks' layers stay as NumPy/BLAS operations on ``(features, points)``
-arrays; what is fused here is the per-point arithmetic between them (the
-radial scaling λ, ``V`` and the closed-form ``∇V``, their adjoints, the
-rotation's adjoint and the loss terms), about 200 NumPy calls per epoch on
-small arrays whose cost was mostly call overhead.  Same formulas as the
-NumPy code (tested to agree to rounding); the arithmetic runs in float64
-whatever the storage dtype.
+The networks' layers stay as BLAS products on ``(features, points)`` arrays;
+what is fused here is the per-point arithmetic between them (LayerNorm, the
+tanh derivatives, the radial scaling λ, ``V`` and the closed-form ``∇V`` of
+eqs. 1-3, their adjoints, the rotation's adjoint and the loss terms of
+eqs. 4-7 and ``J_s``).  The formulas are those of the torch reference
+(:class:`periodic_ds.energy.NeumEnergy`, :func:`periodic_ds.energy.energy_loss`);
+the arithmetic runs in float64 whatever the storage dtype.
 """
 
 from __future__ import annotations

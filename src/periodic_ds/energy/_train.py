@@ -7,8 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
+from tqdm.auto import tqdm
 
+from .._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ..geometry import outward_normals, ray_crossings, signed_area, winding_number
+from ._fast import FlatEnergy, backward, forward
+from ._fast_numba import loss_data, loss_side
 from ._neum import NeumEnergy
 
 __all__ = ["EnergyTrainingSet", "energy_loss", "train_energy"]
@@ -221,20 +226,13 @@ def _numpy_data(data: EnergyTrainingSet, dtype):
     )
 
 
-def _fast_loss(fe, D, *, level=1.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, margin=0.05, radial_step=0.05,
-               use_trend=True, grid_index=None, band_index=None, grad=None):
-    """:func:`energy_loss` and its parameter gradient, by :mod:`._fast` (no autograd).
+def _compiled_loss(fe, D, *, level=1.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, margin=0.05, radial_step=0.05,
+                   use_trend=True, grid_index=None, band_index=None, grad=None):
+    """:func:`energy_loss` and its parameter gradient in the compiled tier (:mod:`._fast`, no autograd).
 
     Same terms as :func:`energy_loss`, evaluated on the same points; returns the
-    loss (a float) and fills ``grad`` (flat, layout of ``fe``) when given.  The
-    terms and their adjoints run in the numba kernels when the forward pass
-    used them, else as the NumPy expressions below (same formulas).
+    loss (a float) and fills ``grad`` (flat, layout of ``fe``) when given.
     """
-    from ._fast import backward, forward
-
-    def _dot2(a, b):
-        return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
-
     dt = fe.dtype
     eps = float(np.finfo(dt).eps)
     x = D["x"]
@@ -248,107 +246,32 @@ def _fast_loss(fe, D, *, level=1.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, margi
         band, bsign = D["band"][bi], D["band_sign"][bi]
         gr = grid[radial]
         out = gr - center
-        on = np.sqrt(_dot2(out, out))
+        on = np.sqrt(out[:, 0] ** 2 + out[:, 1] ** 2)
         back = gr - radial_step * out / np.maximum(on, 1e-12)[:, None]
-        nb, ng, nr = len(band), len(grid), len(back)
+        nb, ng = len(band), len(grid)
         pts += [band, grid, back]
     X = np.concatenate(pts) if len(pts) > 1 else x
     V, g, cache = forward(fe, X, nd)
     v = V[:nd]
     want = grad is not None
-    if cache.get("fused"):  # numba kernels: same terms and adjoints as below
-        from ._fast import _kernels
-
-        K = _kernels()
-        Vbar = np.empty(len(X), dt)
-        gbar = np.empty((nd, 2), dt)
-        c_b = np.zeros(2, dt)
-        j1, jc, jt, jn = K.loss_data(v, g, D["xdot"], D["xdot_norm"], D["normals"], x, center, D["prev"], D["curr"],
-                                     float(gamma), float(mu1), float(mu3), float(level), eps, bool(use_trend), want,
-                                     Vbar, gbar, c_b)
-        wflat = fe.flat * fe.weight_mask
-        jw = float(np.dot(wflat, fe.flat))
-        loss = j1 + mu1 * (jc + jt) + mu2 * jw
-        if mu3 > 0:
-            jb, jg, jr = K.loss_side(V, nd, nb, ng, bsign, gsign, np.flatnonzero(radial), float(level),
-                                     float(margin), float(mu3), want, Vbar)
-            loss += mu3 * (jn + jb + jg + jr)
-        if want:
-            backward(fe, cache, Vbar, gbar, out=grad)
-            grad += (2.0 * mu2) * wflat
-            grad[:2] += c_b
-        return float(loss)
-    # J1: cos² between ∇V and the demonstrated velocity
-    gn = np.sqrt(_dot2(g, g))
-    den = gn * D["xdot_norm"] + eps
-    gx = _dot2(g, D["xdot"])
-    cos = gx / den
-    t1 = np.tanh(gamma * cos * cos)
-    j1 = float(t1.sum()) / nd
-    dv = v - level
-    jc = float(np.dot(dv, dv)) / nd
-    loss = j1
-    if want:
-        Vbar = np.zeros(len(X), dt)
-        cos_b = (1.0 - t1 * t1) * (2.0 * gamma / nd) * cos
-        gbar = (cos_b / den)[:, None] * D["xdot"]
-        ghat = g / np.where(gn > 0, gn, 1.0)[:, None]
-        gn_b = -cos_b * gx * D["xdot_norm"] / (den * den)
-        Vbar[:nd] += (2.0 * mu1 / nd) * dv
-        c_b = np.zeros(2, dt)
-    jt = 0.0
-    if use_trend:
-        rc_vec = x - center
-        rc = np.sqrt(_dot2(rc_vec, rc_vec))
-        prev, curr = D["prev"], D["curr"]
-        delta = (v[curr] - v[prev]) - (rc[curr] - rc[prev])
-        jt = float(np.dot(delta, delta)) / len(delta) if len(delta) else float("nan")
-        if want and len(delta):
-            db = (2.0 * mu1 / len(delta)) * delta
-            w = np.bincount(curr, db, nd) - np.bincount(prev, db, nd)
-            Vbar[:nd] += w
-            # r = ‖x − c‖: ∂r/∂c = −(x − c)/r (zero where r = 0, as torch's norm)
-            c_b += (w / np.where(rc > 0, rc, 1.0)) @ rc_vec
-    P = fe.views
-    jw = float(sum(np.vdot(P[k], P[k]) for k in fe.WEIGHTS))
+    Vbar = np.empty(len(X), dt)
+    gbar = np.empty((nd, 2), dt)
+    c_b = np.zeros(2, dt)
+    j1, jc, jt, jn = loss_data(v, g, D["xdot"], D["xdot_norm"], D["normals"], x, center, D["prev"], D["curr"],
+                               float(gamma), float(mu1), float(mu3), float(level), eps, bool(use_trend), want,
+                               Vbar, gbar, c_b)
+    wflat = fe.flat * fe.weight_mask
+    jw = float(np.dot(wflat, fe.flat))
     loss = j1 + mu1 * (jc + jt) + mu2 * jw
     if mu3 > 0:
-        ng_den = gn + eps
-        gnv = _dot2(g, D["normals"])
-        cos_n = gnv / ng_den
-        neg = -cos_n
-        jn = float(np.maximum(neg, 0.0).mean())
-        vb, vg, vr = V[nd:nd + nb], V[nd + nb:nd + nb + ng], V[nd + nb + ng:]
-        ub = bsign * (level - vb) + margin * level
-        ug = gsign * (level - vg) + margin * level
-        hb, hg = np.maximum(ub, 0.0), np.maximum(ug, 0.0)
-        jb = float(np.mean(hb * hb)) if nb else 0.0
-        jg = float(np.mean(hg * hg)) if ng else 0.0
-        qr = vr - vg[radial]
-        hr = np.maximum(qr, 0.0)
-        jr = float(np.mean(hr * hr)) if nr else 0.0
+        jb, jg, jr = loss_side(V, nd, nb, ng, bsign, gsign, np.flatnonzero(radial), float(level),
+                               float(margin), float(mu3), want, Vbar)
         loss += mu3 * (jn + jb + jg + jr)
-        if want:
-            cn_b = np.where(neg > 0, -mu3 / nd, 0.0).astype(dt)
-            gbar += (cn_b / ng_den)[:, None] * D["normals"]
-            gn_b -= cn_b * gnv / (ng_den * ng_den)
-            if nb:
-                Vbar[nd:nd + nb] = (-2.0 * mu3 / nb) * hb * bsign
-            if ng:
-                Vbar[nd + nb:nd + nb + ng] = (-2.0 * mu3 / ng) * hg * gsign
-            if nr:
-                wr = (2.0 * mu3 / nr) * hr
-                Vbar[nd + nb + ng:] = wr
-                sub = Vbar[nd + nb:nd + nb + ng]
-                sub[np.flatnonzero(radial)] -= wr
     if want:
-        gbar += gn_b[:, None] * ghat
         backward(fe, cache, Vbar, gbar, out=grad)
-        G = fe.view(grad)
-        for k in fe.WEIGHTS:
-            G[k] += (2.0 * mu2) * P[k]
-        G["center"] += c_b
-    return loss
+        grad += (2.0 * mu2) * wflat
+        fe.view(grad)["center"][...] += c_b
+    return float(loss)
 
 
 def _adam_step(flat, grad, m, v, step, lr, mask, beta1=0.9, beta2=0.999, eps=1e-8):
@@ -367,12 +290,8 @@ def _adam_step(flat, grad, m, v, step, lr, mask, beta1=0.9, beta2=0.999, eps=1e-
     flat -= upd
 
 
-#: environment variable that selects the training backend ("fast" or "torch")
-BACKEND_ENV = "PERIODIC_DS_TRAIN_BACKEND"
-
-
 def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr=0.01, progress=False,
-                 desc="learning V", grid_batch=512, band_batch=512, backend=None, **loss_kw):
+                 desc="learning V", grid_batch=512, band_batch=512, backend=DEFAULT_BACKEND, **loss_kw):
     """Full-batch Adam on :func:`energy_loss`; returns the final terms.
 
     Parameters
@@ -387,14 +306,13 @@ def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr
     grid_batch, band_batch : int
         Grid and band points of ``J_grid`` and ``J_band`` drawn afresh (from
         torch's global generator) each epoch; the final terms use all.
-    backend : {"fast", "torch"}, optional
-        "fast" (default) evaluates the same loss and its exact gradient with
-        the hand-written NumPy forward/backward of :mod:`._fast` and runs
-        Adam on a flat vector (about 10x faster on a CPU); "torch" is the
+    backend : {"compiled", "torch"}
+        "compiled" (default) evaluates the same loss and its exact gradient
+        with the hand-written forward/backward of :mod:`._fast` (BLAS products
+        and numba kernels) and runs Adam on a flat vector; "torch" is the
         reference: autograd's double backward through :func:`energy_loss` and
         ``torch.optim.Adam``.  Both draw the same subsets from torch's global
-        generator and agree up to floating-point rounding.  Default: the
-        ``PERIODIC_DS_TRAIN_BACKEND`` environment variable, else "fast".
+        generator and agree up to floating-point rounding.
     **loss_kw
         Passed to :func:`energy_loss`.
 
@@ -403,16 +321,10 @@ def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr
     dict
         The loss terms after the last step (``history`` holds ``J`` per epoch).
     """
-    import os
-
-    from tqdm.auto import tqdm
-
-    backend = backend or os.environ.get(BACKEND_ENV, "fast")
-    if backend not in ("fast", "torch"):
-        raise ValueError(f"backend must be 'fast' or 'torch', got {backend!r}")
+    check_backend(backend)
     history = np.empty(epochs)
     bar = tqdm(range(epochs), desc=desc, disable=not progress, leave=False)
-    if backend == "torch":
+    if backend == TORCH:
         opt = torch.optim.Adam(energy.parameters(), lr=lr)
         for i in bar:
             opt.zero_grad(set_to_none=True)
@@ -425,10 +337,6 @@ def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr
             if progress and i % 50 == 0:
                 bar.set_postfix(loss=f"{history[i]:.4f}")
     else:
-        from ._fast import FlatEnergy
-
-        from threadpoolctl import threadpool_limits
-
         fe = FlatEnergy.from_module(energy)
         mask = fe.trainable_mask(energy)
         mask = None if mask.all() else mask
@@ -442,7 +350,7 @@ def train_energy(energy: NeumEnergy, data: EnergyTrainingSet, *, epochs=2000, lr
             for i in bar:
                 gi = torch.randperm(n_grid)[:grid_batch].numpy() if n_grid > grid_batch else None
                 bi = torch.randperm(n_band)[:band_batch].numpy() if n_band > band_batch else None
-                history[i] = _fast_loss(fe, D, grid_index=gi, band_index=bi, grad=grad, **loss_kw)
+                history[i] = _compiled_loss(fe, D, grid_index=gi, band_index=bi, grad=grad, **loss_kw)
                 _adam_step(fe.flat, grad, m, v, i + 1, lr, mask)
                 if progress and i % 50 == 0:
                     bar.set_postfix(loss=f"{history[i]:.4f}")
