@@ -77,10 +77,26 @@ def test_single_thread_fit_is_the_same_fit(rng):
     np.testing.assert_allclose(gp.predict(q), ref.predict(q) * scale + ym, rtol=1e-6, atol=1e-8)
 
 
-def test_torch_mean_and_jacobian_match_numpy(rng):
+def test_compiled_mean_and_jacobian_match_torch(rng):
+    """predict / jacobian (the compiled kernel) against predict_and_jacobian_torch (the reference)."""
+    X, Y = _data(rng)
+    gp = GPVelocityField(random_state=0).fit(X, Y, center_y=[False, False, True])
+    x = np.concatenate([rng.normal(size=(70, 2)), X[:5], [[40.0, -40.0]]])  # > one block, data points, far
+    mean, jac = gp.predict_and_jacobian_torch(torch.as_tensor(x))
+    assert_same_formula(gp.predict(x), mean.numpy())  # summation order differs
+    assert_same_formula(gp.jacobian(x), jac.numpy())
+    assert_same_formula(gp.predict(x), gp.predict_torch(torch.as_tensor(x)).numpy())
+    lead = x[:12].reshape(3, 4, 2)
+    assert gp.predict(lead).shape == (3, 4, 3) and gp.jacobian(lead).shape == (3, 4, 3, 2)
+    np.testing.assert_array_equal(gp.jacobian(lead).reshape(12, 3, 2), gp.jacobian(x[:12]))
+    assert gp.predict(x[0]).shape == (3,) and gp.jacobian(x[0]).shape == (3, 2)
+
+
+def test_compiled_mean_takes_planar_inputs(rng):
     X, Y = _data(rng)
     gp = GPVelocityField(random_state=0).fit(X, Y)
-    x = rng.normal(size=(7, X.shape[1]))
-    mean, jac = gp.predict_and_jacobian_torch(torch.as_tensor(x))
-    assert_same_formula(mean.numpy(), gp.predict(x))  # summation order differs
-    assert_same_formula(jac.numpy(), gp.jacobian(x))
+    with pytest.raises(ValueError, match="2-D"):
+        gp.predict(np.zeros((4, 3)))
+    gp3 = GPVelocityField(random_state=0).fit(np.column_stack([X, X[:, 0]]), Y)
+    with pytest.raises(ValueError, match="2-D"):
+        gp3.jacobian(np.zeros((4, 3)))

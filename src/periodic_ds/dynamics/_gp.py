@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .._runtime_numba import gp_batch
+
 __all__ = ["GPVelocityField"]
 
 
@@ -126,24 +128,31 @@ class GPVelocityField:
         return self
 
     # -- prediction ----------------------------------------------------------
-    def _k(self, x):
-        d2 = ((x[..., None, :] - self.X_) ** 2).sum(-1)
-        return self.amplitude_**2 * np.exp(-0.5 * d2 / self.length_scale_**2)
+    def _compiled(self, x, want_jac):
+        x = np.asarray(x, float)
+        if x.ndim < 1 or x.shape[-1] != 2 or self.X_.shape[1] != 2:
+            raise ValueError(f"the compiled GP mean takes 2-D inputs: x of shape {x.shape}, X_ of shape "
+                             f"{self.X_.shape}")
+        lead = x.shape[:-1]
+        pts = np.ascontiguousarray(x.reshape(-1, 2))
+        alpha = np.ascontiguousarray(np.asarray(self.alpha_, float).reshape(len(self.X_), -1))
+        k = alpha.shape[1]
+        mean = np.empty((len(pts), k))
+        jac = np.empty((len(pts), k, 2) if want_jac else (0, k, 2))
+        gp_batch(np.ascontiguousarray(self.X_, float), alpha, np.ascontiguousarray(self.y_mean_, float).reshape(k),
+                 self.amplitude_**2, self.length_scale_**2, pts, mean, jac, want_jac)
+        return mean.reshape(lead + (k,)), (jac.reshape(lead + (k, 2)) if want_jac else None)
 
     def predict(self, x) -> np.ndarray:
-        """Posterior mean, ``(..., d) -> (..., k)``."""
-        x = np.asarray(x, float)
-        return self._k(x) @ self.alpha_ + self.y_mean_
+        """Posterior mean, ``x (..., 2) -> (..., k)`` (compiled kernel; :meth:`predict_torch` is the reference)."""
+        return self._compiled(x, False)[0]
 
     def jacobian(self, x) -> np.ndarray:
-        """Input Jacobian of the posterior mean, ``(..., d) -> (..., k, d)``.
+        """Input Jacobian of the posterior mean, ``x (..., 2) -> (..., k, 2)`` (compiled kernel).
 
         ``∂m_j/∂x = Σ_i α_ij k(x, x_i) (x_i − x) / ℓ²``.
         """
-        x = np.asarray(x, float)
-        kx = self._k(x)  # (..., m)
-        diff = self.X_ - x[..., None, :]  # (..., m, d)
-        return np.einsum("...m,mj,...md->...jd", kx, self.alpha_, diff) / self.length_scale_**2
+        return self._compiled(x, True)[1]
 
     def predict_torch(self, x: torch.Tensor) -> torch.Tensor:
         """Posterior mean in torch (differentiable in ``x``), ``(..., d) -> (..., k)``."""
