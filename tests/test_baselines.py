@@ -8,7 +8,7 @@ from sklearn.base import clone
 
 from periodic_ds import Demonstration, datasets
 from periodic_ds.baselines import GPPeriodic, RhythmicDMP, StarShapeWarning
-from periodic_ds.baselines._dmp import _autocorrelation_period
+from periodic_ds.datasets._period import _autocorrelation_period
 from periodic_ds.errors import NotFittedError
 from periodic_ds.geometry import point_to_curve_distance
 

@@ -115,7 +115,7 @@ def test_period_of_a_sampled_circle():
     t = np.arange(0, 5 * period, dt)
     traj = np.column_stack([np.cos(2 * np.pi * t / period), 0.5 * np.sin(2 * np.pi * t / period)])
     est = estimate_loop_period(traj, dt)
-    assert abs(est - period) < 0.1 * dt  # sub-sample (parabolic) refinement: within 0.1 step (got ~4e-6 s)
+    assert abs(est - period) < 0.1 * dt  # sub-sample (parabolic) refinement: within 0.1 step
     # a reproduction 10 % slower than the demonstration, sampled at a different rate
     t2 = np.arange(0, 5 * period, 0.02)
     slow = np.column_stack([np.cos(2 * np.pi * t2 / (1.1 * period)), 0.5 * np.sin(2 * np.pi * t2 / (1.1 * period))])

@@ -390,11 +390,7 @@ def frechet(a, b, *, cyclic: bool = False) -> float:
     -----
     Exact ``O(nm)`` dynamic programme, swept by anti-diagonals so each of the
     ``n + m − 1`` Python iterations is a vectorised NumPy step; memory
-    ``O(nm)`` for the distance matrix.  Implemented here rather than taken
-    from a package: ``similaritymeasures.frechet_dist`` loops over every cell
-    in Python, and ``dtaidistance``/``fastdtw``/``dtw-python``/``tslearn``
-    offer DTW but no discrete Fréchet distance, so one small routine covers
-    both without a new dependency.
+    ``O(nm)`` for the distance matrix.
     """
     a, b = _prepare_pair(a, b, cyclic)
 
@@ -440,10 +436,7 @@ def dtw(a, b, *, normalize: str | None = "path", cyclic: bool = False) -> float:
     Notes
     -----
     Same anti-diagonal ``O(nm)`` sweep as :func:`frechet`, carrying the path
-    length along with the cost.  ``dtaidistance`` (C) or ``dtw-python`` would
-    also do, but neither provides the Fréchet distance, and at the lengths
-    used here (a period of a few hundred samples) the NumPy sweep takes
-    milliseconds.
+    length along with the cost.
     """
     if normalize not in ("path", None):
         raise ValueError(f"normalize must be 'path' or None, got {normalize!r}")

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from sklearn.base import BaseEstimator
 
-from ..datasets import estimate_period
+from ..datasets import estimate_period_seconds as _period_seconds
 from ._common import as_demo_list, check_points, check_rollout_args, require_fitted
 
 __all__ = ["RhythmicDMP", "estimate_period_seconds"]
@@ -19,82 +19,34 @@ _TWO_PI = 2.0 * np.pi
 # --------------------------------------------------------------------------
 
 
-def _lag_msd(y: np.ndarray, lags: np.ndarray) -> np.ndarray:
-    """``e(L) = mean_t |y[t+L] − y[t]|²`` for each lag of ``lags`` (all ``< len(y)``)."""
-    return np.array([np.mean(np.sum((y[L:] - y[:-L]) ** 2, axis=1)) for L in lags])
-
-
-def _refine(y: np.ndarray, lag: int) -> float:
-    """Sub-sample period: vertex of the parabola through ``e(L−1), e(L), e(L+1)``."""
-    if lag < 2 or lag + 1 >= len(y):
-        return float(lag)
-    em, e0, ep = _lag_msd(y, np.array([lag - 1, lag, lag + 1]))
-    curv = em - 2.0 * e0 + ep
-    if not curv > 0:
-        return float(lag)
-    return float(lag + np.clip(0.5 * (em - ep) / curv, -0.5, 0.5))
-
-
-def _autocorrelation_period(y: np.ndarray, max_fraction: float = 0.8, threshold: float = 0.5) -> int | None:
-    """Fallback period estimate: first autocorrelation peak after its first zero crossing.
-
-    ``ρ(L) = [Σ_t ỹ_t·ỹ_{t+L} / (n − L)] / [Σ_t |ỹ_t|² / n]`` with ``ỹ = y − mean(y)``
-    (unbiased, FFT-computed, summed over coordinates).  After ``ρ`` first
-    drops below 0, the lags up to ``max_fraction · n`` with ``ρ > threshold``
-    form runs; the period is the lag of the largest ``ρ`` in the first run
-    (the fundamental, not a multiple).  None when there is no such lag.
-    """
-    yc = y - y.mean(axis=0)
-    n = yc.shape[0]
-    nfft = 1 << int(np.ceil(np.log2(2 * n)))
-    spec = np.fft.rfft(yc, nfft, axis=0)
-    acf = np.fft.irfft(spec * np.conj(spec), nfft, axis=0)[:n].sum(axis=1)
-    if not acf[0] > 0:
-        return None
-    rho = (acf / (n - np.arange(n))) / (acf[0] / n)
-    lag_max = int(max_fraction * n)
-    neg = np.flatnonzero(rho[:lag_max] < 0)
-    if neg.size == 0:
-        return None
-    high = np.flatnonzero(rho[neg[0]:lag_max] > threshold) + neg[0]
-    if high.size == 0:
-        return None
-    run = high[: int(np.argmax(np.diff(np.append(high, high[-1] + 2)) > 1)) + 1]
-    return int(run[np.argmax(rho[run])])
-
-
 def estimate_period_seconds(demo) -> float:
-    """Period (seconds) of a looping :class:`~periodic_ds.datasets.Demonstration`.
+    """Period (s) of a looping :class:`~periodic_ds.datasets.Demonstration`, for the phase oscillator.
 
-    :func:`periodic_ds.datasets.estimate_period` gives the period in samples;
-    when it finds none, an autocorrelation estimate is tried (see
-    :func:`_autocorrelation_period`).  The integer lag ``L`` is refined to a
-    sub-sample value by a parabola through the lag mean squared differences
-    ``e(L−1), e(L), e(L+1)``, and converted with the nominal step:
-    ``T = L · dt``.
+    :func:`periodic_ds.datasets.estimate_period_seconds` at the
+    demonstration's nominal step ``dt``, with its autocorrelation fallback
+    (``fallback=True``), and strict: the DMP cannot be fitted without a
+    period of at least 4 samples.
 
     Raises
     ------
     ValueError
-        When neither estimate finds a repeating pattern.
+        When no repeating pattern is found, or the period is shorter than
+        4 samples.
     """
-    y = np.asarray(demo.positions, float)
-    lag = estimate_period(y)
-    if lag is None:
-        lag = _autocorrelation_period(y)
-    if lag is None:
+    period = _period_seconds(demo.positions, demo.dt, fallback=True)
+    if not np.isfinite(period):
         raise ValueError(
             f"could not estimate the period of demonstration {demo.name!r} ({demo.n_points} "
             "points): no repeating pattern found (lag-difference and autocorrelation "
             "estimates both failed). A rhythmic DMP needs a periodic motion drawn at least "
             "~1.25 times; pass period=<seconds> to override."
         )
-    if lag < 4:
+    if period / demo.dt < 4:
         raise ValueError(
-            f"demonstration {demo.name!r}: estimated period of {lag} samples is too short "
-            "to learn a forcing term from (need at least 4 samples per period)"
+            f"demonstration {demo.name!r}: estimated period of {period / demo.dt:.3g} samples is too "
+            "short to learn a forcing term from (need at least 4 samples per period)"
         )
-    return _refine(y, int(lag)) * float(demo.dt)
+    return float(period)
 
 
 # --------------------------------------------------------------------------
@@ -142,9 +94,9 @@ class RhythmicDMP(BaseEstimator):
         basis functions overlap enough for a smooth ``f``.
     period : float or None, default=None
         Period ``T`` in seconds.  None (the intended use) estimates it from
-        the data with :func:`periodic_ds.datasets.estimate_period` (refined to
-        a sub-sample value), falling back to an autocorrelation estimate; a
-        value overrides the estimate.
+        the data with :func:`estimate_period_seconds` (sub-sample refined,
+        with an autocorrelation fallback; the median over the
+        demonstrations); a value overrides the estimate.
     amplitude : {"unit", "demo"}, default="unit"
         ``r = 1``, or ``r_j`` = half the peak-to-peak range of coordinate
         ``j`` in the demonstrations.  Only the scaling of the weights
