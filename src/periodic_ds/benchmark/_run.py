@@ -8,6 +8,19 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import torch
+import warnings
+
+from ..baselines import GPPeriodic, RhythmicDMP
+from ..evaluation import evaluate, reproduce
+from ..fit import PeriodicDS
+from ..geometry import area_centroid
+from ..grids import energy_grid, grid_bounds
+from ..metrics import bounding_box_diagonal
+from ..plotting import write_figures
+
+from ._data import METHOD_LABELS, PAPER_PARAMS, PUBLISHED, load_demo
+from ._report import write_report
 
 __all__ = ["run", "PUBLISHED"]
 
@@ -15,39 +28,8 @@ DATASETS_2D = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "s
                "Z_shape", "J_shape"]
 TABLE2 = ["star2", "RShape", "SShape"]
 
-#: Table II of the paper (RMSE, SEA), copied from ``shared/datasets/README.md``.
-PUBLISHED = {
-    "star2": {"dmp": (0.01856, 0.005095), "gp": (0.01247, 0.002541), "paper": (0.01097, 0.002385)},
-    "RShape": {"dmp": (0.4195, 4.505), "gp": None, "paper": (0.2585, 1.801)},
-    "SShape": {"dmp": (0.3756, 4.023), "gp": None, "paper": (0.2273, 1.625)},
-}
-
-#: The paper's own choices where ours differ: its loss (no J_s), its system
-#: (no tangential floor), the centre started at the data mean, one training.
-PAPER_PARAMS = {"mu3": 0.0, "tangential": "none", "center_init": "mean", "n_init": 1}
-
-METHOD_LABELS = {"ours": "ours (periodic-ds)", "paper": "paper's choices", "dmp": "rhythmic DMP",
-                 "gp": "GP periodic"}
-
 # --------------------------------------------------------------------------- tasks
-def _load(name, noise=0.0, seed=0):
-    from .. import datasets
-    from ..datasets import Demonstration
-    from ..metrics import bounding_box_diagonal
-
-    demo = datasets.load(name)
-    demo = demo[0] if isinstance(demo, list) else demo
-    if noise > 0:
-        rng = np.random.default_rng(seed)
-        pos = demo.positions + rng.normal(scale=noise * bounding_box_diagonal(demo.positions),
-                                          size=demo.positions.shape)
-        demo = Demonstration(pos, dt=demo.dt, name=f"{name}+noise{noise}")
-    return demo
-
-
 def _make(method, params, seed):
-    from ..baselines import GPPeriodic, RhythmicDMP
-    from ..model import PeriodicDS
 
     if method == "dmp":
         return RhythmicDMP()
@@ -74,15 +56,11 @@ def _task(spec):
 
 
 def _task_unsafe(spec):
-    import warnings
 
-    import torch
 
     torch.set_num_threads(1)
-    from ..evaluation import evaluate, reproduce, write_figures
-    from ..plotting import energy_grid, grid_bounds
 
-    demo = _load(spec["dataset"], spec.get("noise", 0.0), spec.get("seed", 0))
+    demo = load_demo(spec["dataset"], spec.get("noise", 0.0), spec.get("seed", 0))
     model = _make(spec["method"], spec.get("params", {}), spec.get("seed", 0))
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -142,9 +120,7 @@ def _specs(quick, out):
     add("ablation/no_Js", "RShape", "ours", {**sweep, "mu3": 0.0}, grid=True)
     add("ablation/no_tangential", "RShape", "ours", {**sweep, "tangential": "none"}, grid=True)
     add("ablation/mean_init", "RShape", "ours", {**sweep, "center_init": "mean"}, grid=True)
-    demo = _load("RShape")
-    from ..geometry import area_centroid
-    from ..metrics import bounding_box_diagonal
+    demo = load_demo("RShape")
 
     c = area_centroid(demo.positions)
     diag = bounding_box_diagonal(demo.positions)
@@ -190,7 +166,5 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
 
         for fut in tqdm(as_completed(futures), total=len(futures), desc="benchmark", disable=not progress):
             results[futures[fut]] = fut.result()
-    from ._report import write_report
-
     return write_report(out, results, datasets2d, table2, quick)
 

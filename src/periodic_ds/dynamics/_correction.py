@@ -14,19 +14,16 @@ its tangential part ``t``, the projection is
 
     w* = p + t · min(1, ρ / ‖t‖).
 
-Infeasible states (not covered by the paper)
---------------------------------------------
-* ``|b| > v̄ ‖g‖``: constraint (i) cannot be met within the speed bound.  We
-  solve the lexicographic relaxation "first make ``|g·w − b|`` as small as the
-  bound allows, then minimise ``‖u‖``": its unique solution is
-  ``w* = v̄ sign(b) g/‖g‖``, full speed straight down (or up) the energy.  ``V``
-  then moves towards ``c`` as fast as the bound permits, so eq. 15 holds with
-  a slower rate until the problem becomes feasible.
-* ``‖g‖ ≤ grad_tol`` (the centre, or a critical point of ``V``): no velocity
-  changes ``V`` to first order; the relaxation gives ``w* = o`` clipped to the
-  ball.  (At the centre ``x_c``, an unstable equilibrium of every continuous
-  field that circulates around it, the motion leaves by ``o`` or by the
-  first non-zero gradient.)
+Infeasible states
+-----------------
+``feasible`` is False there; the paper does not treat them (docs/design.md,
+section 2.10).
+
+* ``|b| > v̄ ‖g‖``: ``w* = v̄ sign(b) g/‖g‖`` (full speed along ``±∇V``), the
+  solution of the relaxation "first make ``|g·w − b|`` as small as the bound
+  allows, then minimise ``‖u‖``".
+* ``‖g‖ ≤ grad_tol`` (the centre, or a critical point of ``V``): ``w* = o``
+  clipped to the ball.
 
 The result is always finite with ``‖w*‖ ≤ v̄`` (up to rounding), whatever the
 inputs, provided ``o``, ``g`` and ``b`` are finite.

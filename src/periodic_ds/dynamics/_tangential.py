@@ -1,4 +1,4 @@
-"""Tangential speed floor: keeps the motion going along the level set."""
+"""The tangential speed law: the velocity's component along the level sets of ``V`` (docs/design.md, section 2.8)."""
 
 from __future__ import annotations
 
@@ -34,18 +34,9 @@ def tangential_floor(o: torch.Tensor, tangent: torch.Tensor, speed: torch.Tensor
     ``õ = o + max(0, s(x) − t̂·o) t̂``.  Only the component along the level
     set changes, so constraint (i) of the correction (which fixes the normal
     component) and hence eq. 15 are untouched; the correction is then solved
-    with ``õ`` in place of ``o``.
-
-    Why: the paper's correction only removes the normal part of ``o``.  Where
-    the GP's velocity is small on the level set (away from the data, or where
-    ``V = c`` leaves the demonstration) the state reaches ``V = c`` and stops.
-    With the floor at the demonstrated speed ``s(x)`` it keeps cycling at the
-    demonstrated rhythm.
-
-    With ``exact=True`` the tangential part is *set* to ``speed``
-    (``õ = o + (s(x) − t̂·o) t̂``): the motion along the level set then runs at
-    the regressed demonstrated speed everywhere, which keeps the demonstrated
-    rhythm (period) instead of biasing it upward where ``t̂·o > s``.
+    with ``õ`` in place of ``o``.  With ``exact=True`` the tangential part is
+    *set* to ``speed``: ``õ = o + (s(x) − t̂·o) t̂``.  Why (the paper's system
+    stalls on the loop): docs/design.md, section 2.8.
 
     Parameters
     ----------

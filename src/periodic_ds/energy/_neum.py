@@ -15,27 +15,14 @@ a dot product of two ``d``-vectors.  With ``ω_k > 0`` and ``α_k > 0`` every
 bracket is positive for ``r > 0`` and increasing in ``r``, so ``λ > 0`` for
 ``y ≠ 0`` and ``λ(0) = 0``.  Then ``V = ‖λ(y) y‖² = λ² r²`` is positive
 definite with ``V(x_c) = 0`` and radially unbounded (it grows like ``η² r⁶``).
+Why this reading: docs/design.md, section 2.1.
 
-The positive outputs use ``softplus`` (section III.A) rather than ``exp``
-(section IV.A): both are positive, and softplus does not overflow far from the
-data.  Hidden layers use ``tanh`` because the loss differentiates through
-``∇V`` (a ReLU network would have a piecewise-constant ``∇V`` in its weights'
-second derivatives).  The "normalisation layer" of NN4 is a ``LayerNorm``; a
-batch normalisation would make ``V(x)`` depend on which other points are in
-the batch, so ``V`` would not be a function of ``x``.
+The positive outputs are ``softplus`` (+1e-6), the hidden layers ``tanh``, and
+the normalisation layer of NN4 a ``LayerNorm`` (docs/design.md, section 2.2).
 
-Why the paper's Proposition 2 fails
------------------------------------
-Along a fixed *direction* ``ŷ`` the energy increases with ``r``; but the
-rotation angle ``θ`` depends on ``x̄``, so moving along a *ray* of ``x`` changes
-``ŷ`` too.  If a ray from the centre crosses the level set ``V = c`` more than
-once (any shape that is not star-shaped about ``x_c``), ``V − c`` changes sign
-at least three times along it, so ``V`` is not monotone along the ray and has a
-critical point between the crossings on some ray.  The paper's argument treats
-``∂y/∂x`` as the constant rotation matrix and ignores ``∂θ/∂x``.  The model is
-still useful: training and :mod:`periodic_ds.core` push such critical points
-away from the demonstrated loop, and the correction is defined safely where
-``∇V ≈ 0``.
+``∇V`` can vanish away from ``x_c``: the paper's Proposition 2 does not hold
+(docs/design.md, section 2.3); :mod:`periodic_ds.verify` checks for such
+critical points.
 """
 
 from __future__ import annotations

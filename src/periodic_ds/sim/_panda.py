@@ -1,13 +1,10 @@
 """A Franka Emika Panda for MuJoCo, built offline from ``pybullet_data``.
 
-Why this source
----------------
-The ``pybullet`` wheel ships ``pybullet_data/franka_panda/panda.urdf`` together
-with every mesh it references (``meshes/visual/*.obj`` and
-``meshes/collision/*.obj``), so a plain ``pip install pybullet`` gives a complete
-arm that loads with no network access.  The alternatives (MuJoCo Menagerie via
-``robot_descriptions``, or ``mujoco_menagerie`` itself) download the model from
-GitHub on first use, which fails on an offline or firewalled machine.
+Source
+------
+``pybullet_data/franka_panda/panda.urdf`` and every mesh it references
+(``meshes/visual/*.obj``, ``meshes/collision/*.obj``), shipped in the
+``pybullet`` wheel: nothing is downloaded (why: docs/design.md, section 2.16).
 
 How it is loaded
 ----------------
@@ -42,15 +39,13 @@ simulation only draws, it never grasps.  Then, through :class:`mujoco.MjSpec`:
   velocity servos) and contacts disabled by default (the arm moves in free
   space; pass ``contacts=True`` to keep self-collisions).
 
-End-effector calibration
-------------------------
-The demonstrations were recorded as the position of the Panda's flange
-(``O_T_EE`` with no hand offset): at the home pose ``Q_HOME`` they start at
-about ``(0.307, 0.000, 0.590)`` m.  At ``Q_HOME`` the ``"ee"`` site of this
-model is at ``(0.30689, 0.00000, 0.59028)``: a residual of 0.30 mm, so no
-offset is added.  The standard TCP offset (0.1034 m along the hand's z axis)
-would put the site at ``z ≈ 0.487``, 10 cm below the demonstrations; it is
-available as ``tcp_offset=0.1034`` for other data.
+End-effector site
+-----------------
+The ``"ee"`` site is the flange, the point the robot demonstrations record
+(``O_T_EE`` with no hand offset); at ``Q_HOME`` it coincides with ``HOME_EE``,
+where they start, to well under a millimetre, so no offset is added.
+``tcp_offset=0.1034`` (the standard TCP, along the hand's z axis) places it at
+the tool centre point for other data.
 """
 
 from __future__ import annotations
