@@ -520,3 +520,72 @@ def test_load_spec_gives_a_list_for_every_dataset():
     assert len(D.load_spec("IShape_3demos")) == 3
     (star2,) = D.load_spec("star2")
     assert star2.positions.shape[1] == 2
+
+
+# ---------------------------------------------------------------- the period family
+
+
+def _turns_of_circle(samples_per_turn, n_turns, radius=1.0):
+    """``n_turns`` turns of a circle, ``samples_per_turn`` per turn, the last sample one step short of the start."""
+    theta = 2 * np.pi * np.arange(samples_per_turn * n_turns) / samples_per_turn
+    return np.column_stack([radius * np.cos(theta), radius * np.sin(theta)])
+
+
+def test_demonstration_period_given_lap():
+    # a lap of samples 90..180 at 0.05 s per sample lasts 90 * 0.05 = 4.5 s, whatever the positions
+    x = _turns_of_circle(90, 3)
+    assert D.demonstration_period([x], 0.05, lap=(90, 180)) == (pytest.approx(4.5), True)
+    assert D.demonstration_period([x[90:180]], 0.05, lap=(90, 180)) == (pytest.approx(4.5), True)
+
+
+def test_demonstration_period_measured_repeat():
+    # three turns of 80 samples at 0.025 s: a period of 80 * 0.025 = 2 s
+    x = _turns_of_circle(80, 3, radius=2.0)
+    assert D.demonstration_period([x], 0.025) == (pytest.approx(2.0), True)
+    # only the first demonstration counts; a single array is taken as one demonstration
+    assert D.demonstration_period([x, _turns_of_circle(50, 3)], 0.025) == (pytest.approx(2.0), True)
+    assert D.demonstration_period(x, 0.025) == (pytest.approx(2.0), True)
+    assert D.demonstration_period(Demonstration(x, dt=0.025), 0.025) == (pytest.approx(2.0), True)
+
+
+def test_demonstration_period_from_path_length_of_one_turn():
+    # One turn of 100 samples (too short to find a repeat in): 99 equal steps of
+    # length s at the speed s / dt take 99 dt = 0.99 s, and the curve winds once.
+    x = _turns_of_circle(100, 1)
+    assert D.estimate_period(x) is None
+    assert D.demonstration_period([x], 0.01) == (pytest.approx(0.99), False)
+
+
+def test_demonstration_period_counts_turns_in_the_given_plane():
+    # A helix along x: two turns of 50 samples in the (y, z) plane, one unit along x per sample.
+    # Every step has the same length, so the path takes 99 dt = 1.98 s; it winds twice
+    # around the (y, z) centre, so one turn lasts 1.98 / 2 = 0.99 s.
+    k = np.arange(100)
+    theta = 2 * np.pi * k / 50
+    x = np.column_stack([k.astype(float), np.cos(theta), np.sin(theta)])
+    assert D.estimate_period(x) is None  # the drift along x hides the repeat
+    assert D.demonstration_period([x], 0.02, plane=x[:, 1:]) == (pytest.approx(0.99), False)
+
+
+@pytest.mark.parametrize("kwargs, pattern", [
+    ({"lap": (10, 10)}, "stop > start"),
+    ({"lap": (1, 2, 3)}, "pair"),
+    ({"plane": np.zeros((5, 2))}, "plane must have shape"),
+])
+def test_demonstration_period_bad_arguments(kwargs, pattern):
+    with pytest.raises(DemonstrationError, match=pattern):
+        D.demonstration_period([_turns_of_circle(100, 1)], 0.01, **kwargs)
+    with pytest.raises(DemonstrationError, match="dt must be"):
+        D.demonstration_period([_turns_of_circle(100, 1)], 0.0)
+    with pytest.raises(DemonstrationError, match="at least one"):
+        D.demonstration_period([], 0.01)
+
+
+def test_estimate_period_seconds_is_the_sample_period_times_dt():
+    x = _turns_of_circle(80, 3)
+    demo = Demonstration(x, dt=0.025)
+    assert D.estimate_period_seconds(x, 0.025) == pytest.approx(80 * 0.025, abs=1e-9)
+    assert D.estimate_period_seconds(demo) == pytest.approx(2.0, abs=1e-9)  # dt of the Demonstration
+    assert math.isnan(D.estimate_period_seconds(_turns_of_circle(100, 1), 0.01))
+    with pytest.raises(DemonstrationError, match="dt is required"):
+        D.estimate_period_seconds(x)

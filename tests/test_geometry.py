@@ -3,7 +3,7 @@
 import numpy as np
 
 from periodic_ds.geometry import (angular_backtracking, area_centroid, outward_normals, point_to_curve_distance,
-                                  ray_crossings, signed_area, winding_number)
+                                  ray_crossings, signed_area, turns, winding_number)
 
 
 def _circle(n=400, r=1.0, c=(0.0, 0.0), loops=1):
@@ -59,3 +59,9 @@ def test_ray_crossings():
     before, beyond = ray_crossings(np.zeros(2), np.array([[0.5, 0.0], [2.0, 0.1], [0.0, -0.2]]), c)
     np.testing.assert_array_equal(before, [0, 1, 0])
     np.testing.assert_array_equal(beyond, [1, 0, 1])
+
+
+def test_turns_counts_the_loops_about_the_area_centroid():
+    assert abs(turns(_circle(c=(3.0, 1.0))) - 1.0) < 1e-9
+    assert abs(turns(_circle(loops=3)) - 3.0) < 1e-9
+    assert abs(turns(_circle(loops=2)[::-1]) - 2.0) < 1e-9  # clockwise counts the same

@@ -205,3 +205,36 @@ def test_existing_helpers_unchanged():
     assert tail(traj, 0.5).shape == (2, 5, 2)
     line = np.column_stack([np.arange(11.0), np.zeros(11)])
     np.testing.assert_allclose(min_speed(line, 0.5), 2.0)
+
+
+# ---------------------------------------------------------------- rollouts of the checks
+
+
+def test_rollout_horizon_is_several_periods_but_at_least_the_minimum():
+    from periodic_ds.metrics import rollout_horizon
+
+    assert rollout_horizon(1.0) == 10.0  # 4 periods = 4 s < 10 s
+    assert rollout_horizon(3.0) == 12.0  # 4 periods = 12 s
+    assert rollout_horizon(3.0, periods=2.0) == 10.0
+    assert rollout_horizon(2.0, periods=3.5, minimum=0.0) == 7.0
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="period"):
+            rollout_horizon(bad)
+
+
+def test_check_dt_is_a_hundredth_of_the_period_at_most_0_02():
+    from periodic_ds.metrics import check_dt
+
+    assert check_dt(1.0) == 0.01
+    assert check_dt(0.5) == 0.005
+    assert check_dt(2.0) == 0.02
+    assert check_dt(30.0) == 0.02
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="period"):
+            check_dt(bad)
+
+
+def test_estimate_loop_period_is_the_datasets_estimator():
+    from periodic_ds import datasets
+
+    assert estimate_loop_period is datasets.estimate_period_seconds
