@@ -26,9 +26,11 @@ def test_sklearn_params_and_torch_module(small_model):
 
     c = clone(small_model)
     assert c.get_params() == small_model.get_params() and not hasattr(c, "energy_")
-    assert isinstance(small_model, torch.nn.Module)
+    module = small_model.system_.as_module()
+    assert isinstance(module, torch.nn.Module) and not any(p.requires_grad for p in module.parameters())
     x = torch.tensor([[0.3, 0.1], [1.0, -0.5]], dtype=torch.float64)
     out = small_model(0.0, x)
+    assert_same_formula(module(0.0, x).detach().numpy(), out.detach().numpy())
     assert_same_formula(out.detach().numpy(), small_model.velocity(x.numpy()))
 
 
@@ -240,13 +242,13 @@ def test_restart_selection(rose, monkeypatch, qualities, kept, attempts):
     script = iter(qualities)
     scores = iter([3.0, 1.0, 2.0])
 
-    def check(self, *args, **kwargs):
+    def check(system, *args, **kwargs):
         q, s = next(script), next(scores)
         return {"check_mean": 0.0, "check_worst": 0.0, "check_coverage": 0.0, "check_min_speed": 1.0,
                 "passed": q is not None, "score": 0.0 if q is not None else s, "quality": q or 2.0}
 
-    monkeypatch.setattr(PeriodicDS, "_rollout_check", check)
-    monkeypatch.setattr("periodic_ds.verify.quick_check", lambda model: _FakeReport(True))
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", check)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
     expect = pytest.warns(RuntimeWarning, match="none of 3") if kept is None else warnings.catch_warnings()
     with expect:
         warnings.simplefilter("ignore") if kept is not None else None
@@ -263,12 +265,12 @@ def test_restart_selection_prefers_candidates_that_pass_the_grid_checks(rose, mo
     quality = iter([0.1, 0.6, 0.5])
     grid_ok = iter([False, True, True])
 
-    def check(self, *args, **kwargs):
+    def check(system, *args, **kwargs):
         return {"check_mean": 0.0, "check_worst": 0.0, "check_coverage": 0.0, "check_min_speed": 1.0,
                 "passed": True, "score": 0.0, "quality": next(quality)}
 
-    monkeypatch.setattr(PeriodicDS, "_rollout_check", check)
-    monkeypatch.setattr("periodic_ds.verify.quick_check", lambda model: _FakeReport(next(grid_ok, True)))
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", check)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(next(grid_ok, True)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none").fit(rose)
@@ -292,14 +294,14 @@ def test_fast_velocity_matches_the_torch_reference(small_model, rng):
     m = small_model
     x = m.center_ + rng.uniform(-4, 4, size=(3000, 2)) * m.scale_
     x = np.vstack([x, m.center_[None], m.demonstrations_[0][::7]])
-    fast, ok_fast = m._velocity_fast(x)
-    ref, ok_ref = m._velocity_reference(x)
+    fast, ok_fast = m.system_.velocity_and_feasible(x)
+    ref, ok_ref = m.system_.velocity_and_feasible(x, backend="torch")
     assert_same_formula(fast, ref)
     assert (ok_fast == ok_ref).all() and (~ok_ref).any() and ok_ref.any()
     # rollouts integrate the same field with the same RK4 steps
     from periodic_ds.integrate import rk4
 
     starts = m.demonstrations_[0][:3] + 0.2
-    ref_paths = rk4(lambda z: m._velocity_reference(z)[0], starts, 0.02, 200)
+    ref_paths = rk4(lambda z: m.velocity(z, backend="torch"), starts, 0.02, 200)
     np.testing.assert_allclose(m.rollout(starts, t_max=4.0, dt=0.02), ref_paths, rtol=0,
                                atol=rollout_atol(4.0, m.max_speed_))

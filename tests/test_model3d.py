@@ -102,7 +102,7 @@ def test_velocity_is_eq16(model3d, rng):
     np.testing.assert_allclose(vy[:, 2], expected, rtol=1e-6, atol=1e-9)
     # the periodic pair moves exactly as the planar system of its projection
     xn = torch.as_tensor((y[:, :2] - m.offset_) / m.scale_)
-    w, _ = m._field(xn)
+    w, _ = m.system_.plane_field_torch(xn)
     assert_same_formula(vy[:, :2], w.detach().numpy() * m.scale_)  # compiled kernel against torch
 
 
@@ -164,14 +164,14 @@ def test_from_plane_lifts_onto_the_tracked_surface(model3d, tilted):
 def test_fast_velocity_matches_the_torch_reference_3d(model3d, rng):
     m = model3d
     x = m.center_ + rng.uniform(-3, 3, size=(2000, 3)) * m.scale_
-    fast, ok_fast = m._velocity_fast(x)
-    ref, ok_ref = m._velocity_reference(x)
+    fast, ok_fast = m.system_.velocity_and_feasible(x)
+    ref, ok_ref = m.system_.velocity_and_feasible(x, backend="torch")
     assert_same_formula(fast, ref)
     assert (ok_fast == ok_ref).all()
 
 
 def test_band_samples_copy_heights_across_the_path():
-    from periodic_ds.model import _band_samples
+    from periodic_ds.fit import band_samples as _band_samples
 
     t = np.linspace(0, 2 * np.pi, 50, endpoint=False)
     p = np.column_stack([np.cos(t), np.sin(t)])
@@ -196,7 +196,7 @@ def test_band_samples_copy_heights_across_the_path():
 def test_tracker_keeps_the_height_across_the_band(model3d):
     """With ``track_band``, ``f`` at ``p ± band·n`` is the demonstrated height at ``p``."""
     m = model3d
-    y = m._frame_coords(m.demonstrations_[0])
+    y = m.system_.frame_coords(m.demonstrations_[0])
     pn = (y[:, :2] - m.offset_) / m.scale_
     t = np.gradient(pn, axis=0)
     n = np.column_stack([-t[:, 1], t[:, 0]]) / np.linalg.norm(t, axis=1, keepdims=True)

@@ -10,33 +10,49 @@ motion skills", the paper in ``shared/paper``).
 >>> demo = datasets.synthetic("rose")
 >>> model = PeriodicDS(random_state=0, epochs=300).fit(demo)   # doctest: +SKIP
 >>> paths = model.rollout([[0.0, 0.0], [2.0, 2.0]], t_max=10.0)  # doctest: +SKIP
+
+The public names load on first use (PEP 562), so ``import periodic_ds`` does
+not import torch or compile anything.
 """
 
-__version__ = "0.1.0"
+from __future__ import annotations
 
-from . import baselines, datasets, dynamics, energy, evaluation, geometry, integrate, io, metrics, plotting, sim, tuning, verify
-from .datasets import Demonstration, DemonstrationError
-from .io import ModelFileError
-from .model import NotFittedError, PeriodicDS
+import importlib
+from typing import TYPE_CHECKING
 
-__all__ = [
-    "PeriodicDS",
-    "Demonstration",
-    "DemonstrationError",
-    "ModelFileError",
-    "NotFittedError",
-    "baselines",
-    "datasets",
-    "dynamics",
-    "evaluation",
-    "energy",
-    "geometry",
-    "integrate",
-    "io",
-    "metrics",
-    "plotting",
-    "sim",
-    "tuning",
-    "verify",
-    "__version__",
-]
+from ._version import __version__
+from .errors import DemonstrationError, ModelFileError, NotFittedError, TuningError
+
+#: public name -> module that defines it
+_LAZY = {
+    "PeriodicDS": "periodic_ds.fit",
+    "PeriodicSystem": "periodic_ds.system",
+    "Demonstration": "periodic_ds.datasets",
+}
+_SUBMODULES = ("baselines", "datasets", "dynamics", "energy", "evaluation", "fit", "geometry", "integrate", "io",
+               "metrics", "plotting", "runtime", "sim", "system", "tuning", "verify")
+
+__all__ = ["PeriodicDS", "PeriodicSystem", "Demonstration", "DemonstrationError", "ModelFileError",
+           "NotFittedError", "TuningError", *_SUBMODULES, "__version__"]
+
+if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
+    from . import (baselines, datasets, dynamics, energy, evaluation, fit, geometry, integrate, io, metrics,
+                   plotting, runtime, sim, system, tuning, verify)
+    from .datasets import Demonstration
+    from .fit import PeriodicDS
+    from .system import PeriodicSystem
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"periodic_ds.{name}")
+    else:
+        raise AttributeError(f"module 'periodic_ds' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -34,7 +34,7 @@ def _fail(exc: Exception):
 
 
 def _load_model(path: Path):
-    from .model import PeriodicDS
+    from .fit import PeriodicDS
 
     try:
         return PeriodicDS.load(path)
@@ -79,7 +79,7 @@ def fit(
 ):
     """Learn a model from a demonstration and save it."""
     _setup()
-    from .model import PeriodicDS
+    from .fit import PeriodicDS
 
     try:
         demos = _load_demo(data, data_dir, xy_only)
@@ -142,7 +142,9 @@ def plot(
 ):
     """Energy contours, vector field with reproductions, and V(t)."""
     _setup()
-    from .evaluation import reproduce, write_figures, write_json
+    from .evaluation import reproduce
+    from .io import write_json
+    from .plotting import write_figures
 
     model = _load_model(model_path)
     summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
@@ -161,7 +163,7 @@ def evaluate(
     """Accuracy of a model on its own demonstration: time-aligned and phase-free measures."""
     _setup()
     from .evaluation import evaluate as evaluate_method
-    from .evaluation import write_json
+    from .io import write_json
 
     model = _load_model(model_path)
     result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin)
@@ -200,8 +202,10 @@ def demo(
     """The main job: fit the built-in synthetic example, write model, figures and metrics."""
     _setup()
     from . import datasets
-    from .evaluation import reproduce, write_figures, write_json
-    from .model import PeriodicDS
+    from .evaluation import reproduce
+    from .io import write_json
+    from .plotting import write_figures
+    from .fit import PeriodicDS
 
     d = datasets.synthetic()
     typer.echo(f"fitting {d!r}")
@@ -273,7 +277,8 @@ def verify_cmd(
     when every check passes, 1 when a check fails, 2 on an error (unreadable model).
     """
     _setup()
-    from .verify import verify, write_verify
+    from .plotting import write_verify
+    from .verify import verify
 
     model = _load_model(model_path)
     try:
@@ -309,7 +314,7 @@ def tune_cmd(
     (every trial).  Exit code 0 when the study has a completed trial, 2 otherwise.
     """
     _setup()
-    from .evaluation import write_json
+    from .io import write_json
     from .tuning import TuningError, load_demonstrations, tune
 
     import json

@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from .datasets import estimate_period
-from .io import atomic_write
+from .io import write_json
 from . import metrics
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
-from .plotting import default_starts, energy_grid, grid_bounds, grid_starts, in_plane, velocity_grid
+from .grids import default_starts, grid_starts
+from .system import as_system
 
-__all__ = ["reproduce", "evaluate", "write_figures", "write_json"]
+__all__ = ["reproduce", "evaluate", "write_json"]
 
 
 def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3, in_plane=False):
@@ -40,26 +41,27 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
         demonstration to the loop, ``min_speed`` (relative to the
         demonstration's median speed), final ``|V − c| / c``, and
         ``period_ratio``: the settled rollout's period over the demonstrated
-        one (both estimated by :func:`periodic_ds.datasets.estimate_period`).
+        one (``system.period``; the rollouts' by :func:`periodic_ds.datasets.estimate_period`).
     t : ndarray (n_steps + 1,)
     paths : ndarray (m, n_steps + 1, 2)
     energies : ndarray (m, n_steps + 1)
     """
-    demo = np.concatenate(model.demonstrations_)
+    model = as_system(model)
+    demo = np.concatenate(model.demonstrations)
     diag = bounding_box_diagonal(demo)
     starts = _spread_starts(model, demo, n_starts, n_grid, diag)
     paths = model.rollout(starts, t_max=t_max, dt=dt)
     t = np.arange(paths.shape[1]) * dt
     energies = model.energy(paths)
-    demo_speed = np.median(np.linalg.norm(np.diff(model.demonstrations_[0], axis=0), axis=-1)) / model.dt_
-    period = estimate_period(model.demonstrations_[0])
-    frac = settle_fraction if period is None else max(settle_fraction, 1.5 * period * model.dt_ / t_max)
+    demo_speed = np.median(np.linalg.norm(np.diff(model.demonstrations[0], axis=0), axis=-1)) / model.dt
+    period = model.period  # seconds
+    frac = max(settle_fraction, 1.5 * period / t_max)
     settled = tail(paths, min(frac, 0.5))
     if in_plane and demo.shape[-1] > 2:
         settled, demo = model.to_plane(settled), model.to_plane(demo)
         diag = bounding_box_diagonal(demo)
-        first = model.to_plane(model.demonstrations_[0])
-        demo_speed = np.median(np.linalg.norm(np.diff(first, axis=0), axis=-1)) / model.dt_
+        first = model.to_plane(model.demonstrations[0])
+        demo_speed = np.median(np.linalg.norm(np.diff(first, axis=0), axis=-1)) / model.dt
     # the period of each settled rollout, from its last half (at least 1.25 periods needed)
     periods = [estimate_period(p) for p in tail(paths, 0.5)]
     per = []
@@ -69,9 +71,8 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
             "start": starts[k].tolist(),
             **{key: val / diag for key, val in e.items()},
             "min_speed": float(min_speed(loop, dt)) / demo_speed,
-            "final_level_error": float(abs(energies[k, -1] - model.level_) / model.level_),
-            "period_ratio": (None if periods[k] is None or period is None
-                             else periods[k] * dt / (period * model.dt_)),
+            "final_level_error": float(abs(energies[k, -1] - model.level) / model.level),
+            "period_ratio": None if periods[k] is None else periods[k] * dt / period,
         })
     agg = {key: float(max(p[key] for p in per)) for key in ("mean", "worst", "coverage_mean", "coverage_worst",
                                                              "final_level_error")}
@@ -79,7 +80,7 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
     ratios = [p["period_ratio"] for p in per if p["period_ratio"] is not None]
     agg["period_ratio_range"] = [float(min(ratios)), float(max(ratios))] if ratios else None
     summary = {"diagonal": diag, "t_max": t_max, "dt": dt, "settled_fraction": min(frac, 0.5),
-               "demo_period": None if period is None else period * model.dt_,
+               "demo_period": period,
                "worst_over_starts": agg, "per_start": per,
                "note": "distances relative to the demonstration's bounding-box diagonal; "
                        "min_speed relative to the demonstration's median speed"}
@@ -88,7 +89,7 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
 
 def _spread_starts(model, demo, n_starts, n_grid, diag):
     """The demonstration's first point, then starts on a box border and a grid inside it."""
-    first = model.demonstrations_[0][:1]
+    first = model.demonstrations[0][:1]
     if demo.shape[-1] == 2:
         return np.vstack([first, default_starts(demo, n_starts), grid_starts(demo, n_grid)])
     plane = model.to_plane(demo)
@@ -164,78 +165,3 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
     if return_aligned:
         out["aligned"] = aligned
     return out
-
-
-def write_figures(model, out_dir, t, paths, energies, *, name="model", grid_n=200):
-    """Energy contours, vector field with reproductions, and ``V(t)``: PNG files in ``out_dir``."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    from .plotting import plot_energy, plot_energy_along, plot_vector_field
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    dim = paths.shape[-1]
-    demos = [in_plane(model, d) for d in model.demonstrations_]
-    planar_paths = in_plane(model, paths)
-    bounds = grid_bounds(np.concatenate(demos + [planar_paths.reshape(-1, 2)]), 0.05)
-    files = []
-
-    fig, ax = plt.subplots(figsize=(6, 5))
-    X, Y, V = energy_grid(model, bounds, grid_n)
-    cs = plot_energy(ax, X, Y, V, demonstrations=demos, center=in_plane(model, model.center_),
-                     level=model.level_)
-    fig.colorbar(cs, ax=ax)
-    ax.legend(loc="upper right", fontsize=7)
-    ax.set_title(f"{name}: energy $V$ (red: $V = c$)")
-    files.append(_save(fig, out / "energy.png"))
-
-    fig, ax = plt.subplots(figsize=(6, 5))
-    plot_vector_field(ax, *velocity_grid(model, bounds, 60), demonstrations=demos, rollouts=planar_paths)
-    ax.legend(loc="upper right", fontsize=7)
-    ax.set_title(f"{name}: vector field and reproductions" + (" (periodic plane)" if dim > 2 else ""))
-    files.append(_save(fig, out / "vector_field.png"))
-
-    if dim == 3:
-        fig = plt.figure(figsize=(6, 5))
-        ax = fig.add_subplot(projection="3d")
-        for k, d in enumerate(model.demonstrations_):
-            ax.plot(*d.T, "k.", ms=1.5, label="demonstration" if k == 0 else None)
-        for k, p in enumerate(paths):
-            ax.plot(*p.T, lw=0.8, label="reproductions" if k == 0 else None)
-        ax.legend(loc="upper right", fontsize=7)
-        ax.set_title(f"{name}: reproductions in 3-D")
-        files.append(_save(fig, out / "paths_3d.png"))
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    plot_energy_along(ax, t, energies, level=model.level_, rate=model.rate / model.level_)
-    files.append(_save(fig, out / "energy_time.png"))
-    return files
-
-
-def _save(fig, path):
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
-
-
-def write_json(path, obj, *, allow_nan=True):
-    """Write ``obj`` as indented JSON, atomically (NumPy arrays and scalars as lists and numbers).
-
-    ``allow_nan=False`` refuses NaN and infinities (``ValueError``) instead of writing the non-standard
-    ``NaN`` / ``Infinity`` tokens."""
-    text = json.dumps(obj, indent=2, default=_jsonable, allow_nan=allow_nan)
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(text + "\n"))
-
-
-def _jsonable(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

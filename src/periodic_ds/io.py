@@ -21,14 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ModelFileError", "atomic_write", "save_arrays", "load_arrays", "FORMAT", "FORMAT_VERSION"]
+from .errors import ModelFileError
+
+__all__ = ["ModelFileError", "atomic_write", "save_arrays", "load_arrays", "write_json", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "periodic-ds-model"
 FORMAT_VERSION = 2  # 2: the digest covers the header too
-
-
-class ModelFileError(ValueError):
-    """A model file that cannot be read: missing, truncated, tampered or too new."""
 
 
 def atomic_write(path, write) -> Path:
@@ -127,3 +125,20 @@ def load_arrays(path) -> tuple[dict, dict]:
     if header.get("sha256") != expected:
         raise ModelFileError(f"{path}: the file does not match its recorded checksum (file edited or damaged)")
     return arrays, header
+
+
+def write_json(path, obj, *, allow_nan=True):
+    """Write ``obj`` as indented JSON, atomically (NumPy arrays and scalars as lists and numbers).
+
+    ``allow_nan=False`` refuses NaN and infinities (``ValueError``) instead of writing the non-standard
+    ``NaN`` / ``Infinity`` tokens."""
+    text = json.dumps(obj, indent=2, default=_jsonable, allow_nan=allow_nan)
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text + "\n"))
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,13 +1,24 @@
-"""Figures: computation (``*_grid``, returning arrays) apart from drawing (``plot_*``).
+"""Figures: drawing only.
 
-The ``*_grid`` functions evaluate a fitted model on a whole grid in one
-batched call and return arrays; the ``plot_*`` functions only draw what they
-are given on a matplotlib ``Axes``.
+The ``plot_*`` functions draw the arrays they are given on a matplotlib
+``Axes``; the arrays come from :mod:`periodic_ds.grids`,
+:func:`periodic_ds.evaluation.reproduce` and :func:`periodic_ds.verify.verify`
+(the grid functions are re-exported here for convenience).  ``write_*``
+compose a figure file from them, atomically, with matplotlib's ``Figure``
+(no pyplot state, no display needed).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+from matplotlib.figure import Figure
+
+from .grids import default_starts, energy_grid, grid_bounds, grid_starts, in_plane, velocity_grid
+from .io import atomic_write, write_json
+from .system import as_system
+from .verify import VerifyReport
 
 __all__ = [
     "grid_bounds",
@@ -19,105 +30,11 @@ __all__ = [
     "plot_vector_field",
     "plot_energy_along",
     "in_plane",
+    "plot_verify",
+    "save_figure",
+    "write_figures",
+    "write_verify",
 ]
-
-
-def grid_bounds(points, margin=0.25):
-    """Box around ``points (n, 2)`` enlarged by ``margin`` × extent on each side.
-
-    Returns
-    -------
-    ndarray of shape (2, 2)
-        ``[[xmin, xmax], [ymin, ymax]]``.
-    """
-    p = np.asarray(points, float).reshape(-1, 2)
-    lo, hi = p.min(0), p.max(0)
-    ext = np.maximum(hi - lo, 1e-12)
-    return np.stack([lo - margin * ext, hi + margin * ext], axis=1)
-
-
-def _mesh(bounds, n):
-    xs = np.linspace(bounds[0][0], bounds[0][1], n)
-    ys = np.linspace(bounds[1][0], bounds[1][1], n)
-    return np.meshgrid(xs, ys)
-
-
-def in_plane(model, points):
-    """Points ``(..., D)`` in the model's periodic plane ``(..., 2)`` (unchanged for planar models)."""
-    points = np.asarray(points, float)
-    return model.to_plane(points) if getattr(model, "n_features_in_", 2) > 2 else points
-
-
-def _plane_points(model, X, Y):
-    P = np.stack([X, Y], axis=-1)
-    return model.from_plane(P) if getattr(model, "n_features_in_", 2) > 2 else P
-
-
-def energy_grid(model, bounds=None, n=200):
-    """``V`` on an ``n × n`` grid (one batched call).
-
-    Parameters
-    ----------
-    model : fitted PeriodicDS
-    bounds : array-like (2, 2), optional
-        Default: the demonstrations' box, enlarged by a quarter on each side.
-        For a model of more than two dimensions the grid lies in its periodic
-        plane (coordinates of ``model.to_plane``), lifted onto the tracked
-        surface (``model.from_plane``).
-    n : int
-
-    Returns
-    -------
-    X, Y, V : ndarrays of shape (n, n)
-    """
-    pts = in_plane(model, np.concatenate(model.demonstrations_))
-    bounds = grid_bounds(pts) if bounds is None else np.asarray(bounds)
-    X, Y = _mesh(bounds, n)
-    return X, Y, model.energy(_plane_points(model, X, Y))
-
-
-def velocity_grid(model, bounds=None, n=40):
-    """Corrected velocity on an ``n × n`` grid (one batched call).
-
-    For a model of more than two dimensions, the grid is in its periodic
-    plane as in :func:`energy_grid` and ``U, W`` are the velocity's
-    components along the plane's axes.
-
-    Returns
-    -------
-    X, Y, U, W : ndarrays of shape (n, n)
-        Grid coordinates and the two velocity components.
-    """
-    pts = in_plane(model, np.concatenate(model.demonstrations_))
-    bounds = grid_bounds(pts) if bounds is None else np.asarray(bounds)
-    X, Y = _mesh(bounds, n)
-    v = model.velocity(_plane_points(model, X, Y))
-    if getattr(model, "n_features_in_", 2) > 2:
-        v = v @ model.frame_basis_[:, :2]
-    return X, Y, v[..., 0], v[..., 1]
-
-
-def default_starts(points, n=8, margin=0.25):
-    """``n`` start points evenly spaced on the border of :func:`grid_bounds` (``(n, 2)``)."""
-    b = grid_bounds(points, margin)
-    s = np.linspace(0, 4, n, endpoint=False)
-    side, f = np.floor(s).astype(int), s - np.floor(s)
-    x0, x1, y0, y1 = b[0, 0], b[0, 1], b[1, 0], b[1, 1]
-    xs = np.select([side == 0, side == 1, side == 2], [x0 + f * (x1 - x0), x1, x1 - f * (x1 - x0)], x0)
-    ys = np.select([side == 0, side == 1, side == 2], [y0, y0 + f * (y1 - y0), y1], y1 - f * (y1 - y0))
-    return np.column_stack([xs, ys])
-
-
-def grid_starts(points, n=4, margin=0.25):
-    """``n × n`` start points spread over the inside of :func:`grid_bounds` (``(n², 2)``).
-
-    The grid is inset by half a cell, so no point lies on the border (where
-    :func:`default_starts` already puts its points).
-    """
-    b = grid_bounds(points, margin)
-    f = (np.arange(n) + 0.5) / n
-    xs, ys = np.meshgrid(b[0, 0] + f * (b[0, 1] - b[0, 0]), b[1, 0] + f * (b[1, 1] - b[1, 0]))
-    return np.column_stack([xs.ravel(), ys.ravel()])
 
 
 def plot_energy(ax, X, Y, V, *, demonstrations=(), center=None, level=1.0, n_levels=20):
@@ -163,3 +80,131 @@ def plot_energy_along(ax, t, V, *, level=1.0, rate=None):
     ax.set_xlabel("t (s)")
     ax.set_ylabel("V")
     ax.set_title("energy along rollouts (dotted: eq. 15)")
+
+
+def write_figures(model, out_dir, t, paths, energies, *, name="model", grid_n=200):
+    """Energy contours, vector field with reproductions, and ``V(t)``: PNG files in ``out_dir``."""
+    model = as_system(model)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dim = paths.shape[-1]
+    demos = [in_plane(model, d) for d in model.demonstrations]
+    planar_paths = in_plane(model, paths)
+    bounds = grid_bounds(np.concatenate(demos + [planar_paths.reshape(-1, 2)]), 0.05)
+    files = []
+
+    fig = Figure(figsize=(6, 5))
+    ax = fig.subplots()
+    X, Y, V = energy_grid(model, bounds, grid_n)
+    cs = plot_energy(ax, X, Y, V, demonstrations=demos, center=in_plane(model, model.center),
+                     level=model.level)
+    fig.colorbar(cs, ax=ax)
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(f"{name}: energy $V$ (red: $V = c$)")
+    files.append(save_figure(fig, out / "energy.png"))
+
+    fig = Figure(figsize=(6, 5))
+    ax = fig.subplots()
+    plot_vector_field(ax, *velocity_grid(model, bounds, 60), demonstrations=demos, rollouts=planar_paths)
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(f"{name}: vector field and reproductions" + (" (periodic plane)" if dim > 2 else ""))
+    files.append(save_figure(fig, out / "vector_field.png"))
+
+    if dim == 3:
+        fig = Figure(figsize=(6, 5))
+        ax = fig.add_subplot(projection="3d")
+        for k, d in enumerate(model.demonstrations):
+            ax.plot(*d.T, "k.", ms=1.5, label="demonstration" if k == 0 else None)
+        for k, p in enumerate(paths):
+            ax.plot(*p.T, lw=0.8, label="reproductions" if k == 0 else None)
+        ax.legend(loc="upper right", fontsize=7)
+        ax.set_title(f"{name}: reproductions in 3-D")
+        files.append(save_figure(fig, out / "paths_3d.png"))
+
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
+    plot_energy_along(ax, t, energies, level=model.level, rate=model.rate / model.level)
+    files.append(save_figure(fig, out / "energy_time.png"))
+    return files
+
+
+def save_figure(fig, path, dpi: int = 110):
+    """Write a matplotlib ``Figure`` as PNG to ``path`` (atomic); returns the path."""
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+    return path
+
+
+def plot_verify(ax, report: VerifyReport):
+    """Draw a :class:`VerifyReport`: contours of ``V`` and every problem region.
+
+    Filled contours of ``log10 V``; ``V = c`` in red; the demonstration in
+    blue; pale dashed regions where the correction is infeasible; red squares where
+    ``V ≤ 0`` or the speed bound fails; critical points (crosses: saddles,
+    triangles: extrema; red when near the loop or a trap); basin starts
+    (green: settles, red: does not); the settled loop in black (under ``V = c``); the centre.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    report : VerifyReport
+
+    Returns
+    -------
+    matplotlib artist
+        The filled contour set (for a colour bar).
+    """
+    X, Y = report.X, report.Y
+    logv = np.log10(np.clip(np.nan_to_num(report.V, nan=np.finfo(float).max), 1e-300, None))
+    lo, hi = np.quantile(logv, [0.02, 0.98])
+    cs = ax.contourf(X, Y, np.clip(logv, lo, hi), levels=20, cmap="viridis", alpha=0.85)
+    if report.infeasible.any():
+        mask = report.infeasible.astype(float)
+        ax.contourf(X, Y, mask, levels=[0.5, 1.5], colors=["white"], alpha=0.55)
+        ax.contour(X, Y, mask, levels=[0.5], colors="0.2", linewidths=0.7, linestyles="--")
+        ax.fill([], [], facecolor=(1, 1, 1, 0.55), edgecolor="0.2", ls="--", label="infeasible correction")
+    if report.settled is not None:
+        ax.plot(report.settled[:, 0], report.settled[:, 1], "-", color="black", lw=2.6, label="settled loop")
+    for k, c in enumerate(report.level_curves):
+        ax.plot(c[:, 0], c[:, 1], color="red", lw=1.2, label="$V = c$" if k == 0 else None)
+    for k, d in enumerate(report.demonstrations):
+        ax.plot(d[:, 0], d[:, 1], ".", ms=2, color="cyan", label="demonstration" if k == 0 else None)
+    bad = report.nonpositive | report.unbounded
+    if bad.any():
+        ax.plot(X[bad], Y[bad], "s", ms=3, color="red", label="V <= 0 or speed bound violated")
+    crit = report.critical
+    if len(crit["points"]):
+        alarm = crit["near_loop"] | crit["trap"]
+        for sel, colour, lab in ((~alarm, "orange", "critical point"), (alarm, "red", "critical point near loop/trap")):
+            for kind, marker in (("saddle", "X"), ("min", "v"), ("max", "^"), ("flat", "D")):
+                m = sel & (crit["kind"] == kind)
+                if m.any():
+                    ax.plot(crit["points"][m, 0], crit["points"][m, 1], marker, ms=7, color=colour, mec="k",
+                            label=f"{lab} ({kind})")
+    if report.basin_starts is not None:
+        ok = report.basin_ok
+        ax.plot(*report.basin_starts[ok].T, "o", ms=3, color="limegreen", mec="k", mew=0.3, label="start settles")
+        if (~ok).any():
+            ax.plot(*report.basin_starts[~ok].T, "o", ms=4, color="red", mec="k", mew=0.3,
+                    label="start does not settle")
+    ax.plot(report.center[0], report.center[1], "kx", ms=9, mew=2, label="centre $x_c$")
+    ax.set_xlim(report.bounds[0])
+    ax.set_ylim(report.bounds[1])
+    ax.set_aspect("equal")
+    ax.set_title(report.verdict, fontsize=9, color="black" if report.passed else "darkred")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, framealpha=0.9, borderaxespad=0)
+    return cs
+
+
+def write_verify(report: VerifyReport, out_dir, *, name="verify"):
+    """Write ``<name>.json`` and ``<name>.png`` into ``out_dir`` (atomically); returns both paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    js = write_json(out / f"{name}.json", report.to_dict())
+    fig = Figure(figsize=(9, 6))
+    ax = fig.subplots()
+    cs = plot_verify(ax, report)
+    fig.colorbar(cs, ax=ax, label="log10 V", location="left", shrink=0.8)
+    png = save_figure(fig, out / f"{name}.png")
+    return js, png
+

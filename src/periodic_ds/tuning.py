@@ -53,16 +53,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from sklearn.base import clone
 
-from .datasets import Demonstration, DemonstrationError, MIN_POINTS, as_demonstrations, estimate_period
+from . import datasets
+from .datasets import MIN_POINTS, Demonstration, as_demonstrations, estimate_period, loop_problems
+from .errors import DemonstrationError, TuningError
+from .fit import PeriodicDS
 from .geometry import point_to_curve_distance
-from .metrics import bounding_box_diagonal
+from .io import write_json
+from .metrics import bounding_box_diagonal, rollout_horizon
+from .system import as_system
+from .verify import verify
 
 __all__ = [
     "SEARCH_SPACE",
     "DEFAULT_BASE",
     "TuneResult",
     "TuningError",
+    "fit_tuned",
     "tune",
     "split_holdout",
     "holdout_score",
@@ -96,10 +104,6 @@ def _optuna():
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("periodic_ds.tuning needs Optuna: pip install optuna (or the 'tune' extra)") from exc
     return optuna
-
-
-class TuningError(RuntimeError):
-    """No trial of a study completed (the errors of the failed trials are in the message)."""
 
 
 @dataclass
@@ -136,8 +140,6 @@ class TuneResult:
 
     def model(self, **overrides):
         """A new (unfitted) :class:`~periodic_ds.PeriodicDS` with the best parameters."""
-        from .model import PeriodicDS
-
         return PeriodicDS(**{**self.best_params, **overrides})
 
     def to_dict(self) -> dict:
@@ -146,8 +148,6 @@ class TuneResult:
 
     def save(self, path) -> Path:
         """Write :meth:`to_dict` as JSON (atomically); returns the path."""
-        from .evaluation import write_json
-
         return write_json(path, self.to_dict())
 
 
@@ -185,8 +185,6 @@ def split_holdout(demonstration, fraction: float | None = None):
     demo = as_demonstrations(demonstration, "split_holdout")[0]
     n = demo.n_points
     if fraction is None:
-        from .datasets import loop_problems
-
         period = estimate_period(demo.positions)
         candidates = [round(0.75 * n), round(0.85 * n)]
         if period is not None and n - period >= max(MIN_POINTS, 1.25 * period):
@@ -214,8 +212,6 @@ def load_demonstrations(spec: str, data_dir=None) -> list:
 
     Demonstrations with more than two coordinates keep x-y (tuning is planar).
     """
-    from . import datasets
-
     return [d.select([0, 1]) if d.dim > 2 else d for d in datasets.load_spec(spec, data_dir=data_dir)]
 
 
@@ -261,17 +257,16 @@ def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | No
     (:func:`~periodic_ds.metrics.hausdorff`), both over the bounding-box
     diagonal.
     """
-    from .verify import _period, verify
-
+    system = as_system(model)
     holdouts = [np.asarray(h, float) for h in holdouts]
-    diag = bounding_box_diagonal(np.concatenate(model.demonstrations_ + holdouts))
-    period = _period(model)
-    t_max = max(10.0, 4.0 * period) if t_max is None else max(float(t_max), 3.0 * period)
+    diag = bounding_box_diagonal(np.concatenate(list(system.demonstrations) + holdouts))
+    period = system.period
+    t_max = rollout_horizon(period) if t_max is None else max(float(t_max), 3.0 * period)
     dt = min(0.05, period / 60) if dt is None else float(dt)
     starts = np.stack([h[0] for h in holdouts])
-    paths = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float).reshape(len(starts), -1, 2)
+    paths = np.asarray(system.rollout(starts, t_max=t_max, dt=dt), float).reshape(len(starts), -1, 2)
     n_tail = max(2, int(round(min(0.5, 1.5 * period / t_max) * paths.shape[1])))
-    refs = [np.asarray(d, float) for d in model.demonstrations_] + holdouts
+    refs = [np.asarray(d, float) for d in system.demonstrations] + holdouts
     mean_rel = haus_rel = 0.0
     for path, hold in zip(paths, holdouts):
         loop = path[-n_tail:]
@@ -284,7 +279,7 @@ def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | No
         haus_rel = max(haus_rel, max(covers.max(), on.max()) / diag)
     failed = []
     if verify_grid:
-        report = verify(model, grid=int(verify_grid), basin=int(verify_basin), n_rays=24, ray_points=100,
+        report = verify(system, grid=int(verify_grid), basin=int(verify_basin), n_rays=24, ray_points=100,
                         t_max=t_max, dt=dt)
         failed = report.failed
     pen = penalty * len(failed)
@@ -295,8 +290,6 @@ def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | No
 
 def default_params() -> dict:
     """The estimator's defaults for the searched hyperparameters (the first trial of every new study)."""
-    from .model import PeriodicDS
-
     params = PeriodicDS().get_params()
     return {name: params[name] for name in SEARCH_SPACE}
 
@@ -433,8 +426,6 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
     score_kw = dict(verify_grid=verify_grid, verify_basin=verify_basin, penalty=penalty)
 
     def objective(trial):
-        from .model import PeriodicDS
-
         params = {**base, **suggest_params(trial), "level": 1.0}
         trial.set_user_attr("worker", worker)
         trial.set_user_attr("fixed_params", {k: v for k, v in params.items() if k not in SEARCH_SPACE})
@@ -469,6 +460,28 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
         study.optimize(objective, n_trials=int(n_trials), timeout=timeout, n_jobs=int(n_jobs),
                        catch=TRIAL_ERRORS, show_progress_bar=show_progress)
     return _result(study, url, base)
+
+
+def fit_tuned(demonstrations, estimator: PeriodicDS | None = None, *, n_trials: int = 20,
+              random_state: int | None = None, **tune_kw) -> PeriodicDS:
+    """Tune, then fit: the estimator's searched hyperparameters chosen by :func:`tune`, on all the data.
+
+    The search runs in memory with one training per trial and half the
+    estimator's epochs (at least 100), its other hyperparameters fixed; the
+    returned estimator is a clone of ``estimator`` (default
+    ``PeriodicDS()``) with the best values (and ``level = 1``, so ``rate`` is
+    ``d/c``), fitted to ``demonstrations``.  ``tuning_`` on it summarises the
+    search.  The estimator itself is never modified.
+    """
+    base = PeriodicDS() if estimator is None else estimator
+    fixed = {k: v for k, v in base.get_params().items() if k not in SEARCH_SPACE and k not in ("epochs", "verbose",
+                                                                                               "level")}
+    res = tune(demonstrations, n_trials=int(n_trials), storage="memory", random_state=random_state,
+               epochs=max(100, int(base.epochs) // 2), base_params={**fixed, "n_init": 1}, **tune_kw)
+    model = clone(base).set_params(level=1.0, **{k: res.best_params[k] for k in SEARCH_SPACE})
+    model.fit(demonstrations)
+    model.tuning_ = {k: v for k, v in res.to_dict().items() if k != "trials"}
+    return model
 
 
 def _report(trial, value, step, prune):

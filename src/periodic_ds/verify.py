@@ -1,4 +1,4 @@
-"""Checkable guarantees of a fitted :class:`~periodic_ds.PeriodicDS` (batched NumPy).
+"""Checkable guarantees of a fitted :class:`~periodic_ds.system.PeriodicSystem` (batched NumPy).
 
 The paper argues that the learned energy ``V`` has a single minimum (the
 centre ``x_c``) and that the corrected field converges onto the level set
@@ -32,7 +32,7 @@ check                     passes when
 ========================  ==================================================
 
 Everything is computed by a handful of batched model calls (no Python loop
-over grid points); :func:`plot_verify` only draws a :class:`VerifyReport`.
+over grid points); :func:`periodic_ds.plotting.plot_verify` draws a :class:`VerifyReport`.
 :func:`quick_check` runs the grid-only checks (no rollouts, well under a
 second for a small grid), cheap enough to run at the end of ``fit``.
 """
@@ -44,7 +44,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import point_to_curve_distance, winding_number
-from .metrics import basin_starts, bounding_box_diagonal, hausdorff, mean_curve_distance, min_speed, settled_on_loop
+from .metrics import (basin_starts, bounding_box_diagonal, hausdorff, mean_curve_distance, min_speed, rollout_horizon,
+                      settled_on_loop)
+from .system import as_system
 
 __all__ = [
     "CHECKS",
@@ -56,8 +58,6 @@ __all__ = [
     "PlanarView",
     "critical_points",
     "level_set_curves",
-    "plot_verify",
-    "write_verify",
 ]
 
 #: Names of all checks, in report order.
@@ -255,35 +255,35 @@ class PlanarView:
     at the rate ``track_gain`` by construction (tested separately).
     """
 
-    n_features_in_ = 2
+    n_features = 2
 
-    def __init__(self, model):
-        self.model = model
-        self.demonstrations_ = [model.to_plane(d) for d in model.demonstrations_]
-        self.center_ = model.to_plane(model.center_)
-        self.level_ = model.level_
-        self.max_speed_ = model.max_speed_
-        self.dt_ = model.dt_
-        self.rate = model.rate
-        self.energy_ = model.energy_
+    def __init__(self, system):
+        self.system = system
+        self.demonstrations = [system.to_plane(d) for d in system.demonstrations]
+        self.center = system.to_plane(system.center)
+        self.level = system.level
+        self.max_speed = system.max_speed
+        self.dt = system.dt
+        self.period = system.period
+        self.rate = system.rate
 
     def _lift(self, p):
-        return self.model.from_plane(np.asarray(p, float))
+        return self.system.from_plane(np.asarray(p, float))
 
     def energy(self, p):
-        return self.model.energy(self._lift(p))
+        return self.system.energy(self._lift(p))
 
     def energy_gradient(self, p):
-        return self.model.energy_gradient(self._lift(p)) @ self.model.frame_basis_[:, :2]
+        return self.system.energy_gradient(self._lift(p)) @ self.system.frame_basis[:, :2]
 
     def feasible(self, p):
-        return self.model.feasible(self._lift(p))
+        return self.system.feasible(self._lift(p))
 
     def velocity(self, p):
-        return self.model.velocity(self._lift(p)) @ self.model.frame_basis_[:, :2]
+        return self.system.velocity(self._lift(p)) @ self.system.frame_basis[:, :2]
 
     def rollout(self, x0, t_max=30.0, dt=0.02, method="rk4"):
-        return self.model.to_plane(self.model.rollout(self._lift(x0), t_max=t_max, dt=dt, method=method))
+        return self.system.to_plane(self.system.rollout(self._lift(x0), t_max=t_max, dt=dt, method=method))
 
 
 def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray_points: int = 300,
@@ -300,7 +300,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
 
     Parameters
     ----------
-    model : fitted PeriodicDS
+    model : PeriodicSystem or fitted PeriodicDS
         Any object with the fitted-model API (``energy``, ``energy_gradient``,
         ``velocity``, ``feasible``, ``rollout``, ``center_``, ``level_``,
         ``max_speed_``, ``demonstrations_``, ``dt_``) on 2-D states.
@@ -365,11 +365,8 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
         raise ValueError(f"unknown checks {unknown}; choose from {list(CHECKS)}")
     if int(grid) < 8:
         raise ValueError(f"grid must be at least 8 points per axis, got {grid}")
-    if not hasattr(model, "energy_"):
-        from .model import NotFittedError
-
-        raise NotFittedError("verify needs a fitted model: call fit(demonstrations) first")
-    if int(getattr(model, "n_features_in_", 2)) > 2:
+    model = as_system(model)  # NotFittedError for an estimator that is not fitted
+    if model.n_features > 2:
         model = PlanarView(model)
     settings = dict(grid=int(grid), margin=margin, n_rays=int(n_rays), ray_points=int(ray_points),
                     basin=int(basin), basin_margin=basin_margin, near_loop=near_loop, critical_tol=critical_tol,
@@ -378,11 +375,11 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
                     min_speed_ratio=min_speed_ratio, direction_threshold=direction_threshold, level_tol=level_tol,
                     checks=list(names))
 
-    demos = [np.asarray(d, float) for d in model.demonstrations_]
+    demos = [np.asarray(d, float) for d in model.demonstrations]
     demo = np.concatenate(demos)
     diag = bounding_box_diagonal(demo)
-    center = np.asarray(model.center_, float)
-    level = float(model.level_)
+    center = np.asarray(model.center, float)
+    level = float(model.level)
     lo, hi = demo.min(0), demo.max(0)
     ext = np.maximum(hi - lo, 1e-12 * max(diag, 1e-300))
     bounds = np.stack([lo - margin * ext, hi + margin * ext], axis=1)
@@ -429,11 +426,11 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
     if "bounded" in names:
         vel = np.asarray(model.velocity(pts), float)
         vr = np.asarray(model.velocity(rays), float)
-        bound = float(model.max_speed_) * (1 + 1e-9)
+        bound = float(model.max_speed) * (1 + 1e-9)
         sp, sp_ray = np.linalg.norm(vel, axis=-1), np.linalg.norm(vr, axis=-1)
         unbounded = ~(np.isfinite(vel).all(-1) & (sp <= bound))
         bad_ray = ~(np.isfinite(vr).all(-1) & (sp_ray <= bound))
-        worst = float(np.nanmax(np.concatenate([sp.ravel(), sp_ray.ravel()]), initial=0.0)) / model.max_speed_
+        worst = float(np.nanmax(np.concatenate([sp.ravel(), sp_ray.ravel()]), initial=0.0)) / model.max_speed
         n_bad = int(unbounded.sum() + bad_ray.sum())
         out.append(Check("bounded", n_bad == 0, worst, 1.0,
                          f"largest speed {worst:.4f} x max_speed_ on grid and rays"
@@ -442,8 +439,8 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
 
     basin_xy = basin_ok = settled = None
     if basin and ({"basin_coverage", "min_speed", "direction"} & set(names)):
-        period = _period(model)
-        t_max = max(10.0, 4.0 * period) if t_max is None else float(t_max)
+        period = model.period
+        t_max = rollout_horizon(period) if t_max is None else float(t_max)
         dt = min(0.05, period / 60) if dt is None else float(dt)
         basin_xy = basin_starts(demo, int(basin), basin_margin)
         starts = np.vstack([demos[0][:1], basin_xy])
@@ -463,7 +460,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
                              {"n_starts": len(basin_xy), "failed_starts": basin_xy[~basin_ok].tolist(),
                               "demo_start_settles": bool(first), "tol": res["tol"]}))
         if "min_speed" in names:
-            demo_speed = float(np.median(np.linalg.norm(np.diff(demos[0], axis=0), axis=-1)) / model.dt_)
+            demo_speed = float(np.median(np.linalg.norm(np.diff(demos[0], axis=0), axis=-1)) / model.dt)
             use = np.concatenate([[bool(first)], basin_ok])
             if use.any():
                 ratio = float(min_speed(paths[use, -n_tail:], dt).min()) / demo_speed
@@ -477,7 +474,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
         if "direction" in names:
             use = np.concatenate([[bool(first)], basin_ok])
             if use.any():
-                agree = _direction_agreement(paths[use, -n_tail:], demos, model.dt_)
+                agree = _direction_agreement(paths[use, -n_tail:], demos, model.dt)
                 msg = (f"{100 * agree:.0f}% of the settled loops' samples move the way the nearest "
                        "demonstrated sample does")
             else:
@@ -506,7 +503,7 @@ def quick_check(model, *, grid: int = 80, **kwargs) -> VerifyReport:
 
     Parameters
     ----------
-    model : fitted PeriodicDS
+    model : PeriodicSystem or fitted PeriodicDS
     grid : int, default 80
     **kwargs
         Other arguments of :func:`verify` (``margin``, ``near_loop``, ...).
@@ -542,7 +539,7 @@ def critical_points(model, X, Y, G, *, V, center, level, demonstration, tol=0.05
 
     Parameters
     ----------
-    model : fitted PeriodicDS
+    model : PeriodicSystem or fitted PeriodicDS
         Used to evaluate ``V`` and ``∇V`` at the candidate points.
     X, Y : ndarray of shape (n, n)
         Grid ("xy" layout).
@@ -796,18 +793,6 @@ def _direction_agreement(paths, demos, dt_demo) -> float:
     return float(((step * vel[idx]).sum(-1) > 0).mean())
 
 
-def _period(model) -> float:
-    """Demonstrated period (s): estimated repeat, else one turn of path length at the median speed."""
-    from .datasets import estimate_period
-
-    first = np.asarray(model.demonstrations_[0], float)
-    n = estimate_period(first)
-    if n is not None:
-        return float(n * model.dt_)
-    seg = np.linalg.norm(np.diff(first, axis=0), axis=-1)
-    return float(seg.sum() / max(np.median(seg) / model.dt_, 1e-12))
-
-
 def _empty_critical() -> dict:
     return {"points": np.zeros((0, 2)), "kind": np.zeros(0, "<U6"), "energy": np.zeros(0),
             "grad_rel": np.zeros(0), "loop_distance_rel": np.zeros(0), "near_loop": np.zeros(0, bool),
@@ -834,91 +819,3 @@ def _plain(o):
     if isinstance(o, (float, np.floating)):
         return _num(o)
     return o
-
-
-# --------------------------------------------------------------------------
-# drawing
-# --------------------------------------------------------------------------
-
-
-def plot_verify(ax, report: VerifyReport):
-    """Draw a :class:`VerifyReport`: contours of ``V`` and every problem region.
-
-    Filled contours of ``log10 V``; ``V = c`` in red; the demonstration in
-    blue; pale dashed regions where the correction is infeasible; red squares where
-    ``V ≤ 0`` or the speed bound fails; critical points (crosses: saddles,
-    triangles: extrema; red when near the loop or a trap); basin starts
-    (green: settles, red: does not); the settled loop in black (under ``V = c``); the centre.
-
-    Parameters
-    ----------
-    ax : matplotlib Axes
-    report : VerifyReport
-
-    Returns
-    -------
-    matplotlib artist
-        The filled contour set (for a colour bar).
-    """
-    X, Y = report.X, report.Y
-    logv = np.log10(np.clip(np.nan_to_num(report.V, nan=np.finfo(float).max), 1e-300, None))
-    lo, hi = np.quantile(logv, [0.02, 0.98])
-    cs = ax.contourf(X, Y, np.clip(logv, lo, hi), levels=20, cmap="viridis", alpha=0.85)
-    if report.infeasible.any():
-        mask = report.infeasible.astype(float)
-        ax.contourf(X, Y, mask, levels=[0.5, 1.5], colors=["white"], alpha=0.55)
-        ax.contour(X, Y, mask, levels=[0.5], colors="0.2", linewidths=0.7, linestyles="--")
-        ax.fill([], [], facecolor=(1, 1, 1, 0.55), edgecolor="0.2", ls="--", label="infeasible correction")
-    if report.settled is not None:
-        ax.plot(report.settled[:, 0], report.settled[:, 1], "-", color="black", lw=2.6, label="settled loop")
-    for k, c in enumerate(report.level_curves):
-        ax.plot(c[:, 0], c[:, 1], color="red", lw=1.2, label="$V = c$" if k == 0 else None)
-    for k, d in enumerate(report.demonstrations):
-        ax.plot(d[:, 0], d[:, 1], ".", ms=2, color="cyan", label="demonstration" if k == 0 else None)
-    bad = report.nonpositive | report.unbounded
-    if bad.any():
-        ax.plot(X[bad], Y[bad], "s", ms=3, color="red", label="V <= 0 or speed bound violated")
-    crit = report.critical
-    if len(crit["points"]):
-        alarm = crit["near_loop"] | crit["trap"]
-        for sel, colour, lab in ((~alarm, "orange", "critical point"), (alarm, "red", "critical point near loop/trap")):
-            for kind, marker in (("saddle", "X"), ("min", "v"), ("max", "^"), ("flat", "D")):
-                m = sel & (crit["kind"] == kind)
-                if m.any():
-                    ax.plot(crit["points"][m, 0], crit["points"][m, 1], marker, ms=7, color=colour, mec="k",
-                            label=f"{lab} ({kind})")
-    if report.basin_starts is not None:
-        ok = report.basin_ok
-        ax.plot(*report.basin_starts[ok].T, "o", ms=3, color="limegreen", mec="k", mew=0.3, label="start settles")
-        if (~ok).any():
-            ax.plot(*report.basin_starts[~ok].T, "o", ms=4, color="red", mec="k", mew=0.3,
-                    label="start does not settle")
-    ax.plot(report.center[0], report.center[1], "kx", ms=9, mew=2, label="centre $x_c$")
-    ax.set_xlim(report.bounds[0])
-    ax.set_ylim(report.bounds[1])
-    ax.set_aspect("equal")
-    ax.set_title(report.verdict, fontsize=9, color="black" if report.passed else "darkred")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, framealpha=0.9, borderaxespad=0)
-    return cs
-
-
-def write_verify(report: VerifyReport, out_dir, *, name="verify"):
-    """Write ``<name>.json`` and ``<name>.png`` into ``out_dir`` (atomically); returns both paths."""
-    from pathlib import Path
-
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    from .evaluation import _save, write_json
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    js = write_json(out / f"{name}.json", report.to_dict())
-    fig, ax = plt.subplots(figsize=(9, 6))
-    cs = plot_verify(ax, report)
-    fig.colorbar(cs, ax=ax, label="log10 V", location="left", shrink=0.8)
-    png = _save(fig, out / f"{name}.png")
-    return js, png
-

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..evaluation import write_json
-from ._run import METHOD_LABELS, PUBLISHED
+from ..plotting import plot_energy
+
+from ..io import write_json
+from ._data import METHOD_LABELS, PUBLISHED, load_demo
 
 __all__ = ["write_report"]
 
@@ -34,7 +36,6 @@ def _table(header, rows):
 def _grid_figure(path, entries, title):
     import matplotlib.pyplot as plt
 
-    from ..plotting import plot_energy
 
     n = len(entries)
     cols = min(n, 4)
@@ -56,11 +57,10 @@ def _grid_figure(path, entries, title):
 def _overlay_figure(path, results, names):
     import matplotlib.pyplot as plt
 
-    from . import _run
 
     fig, axs = plt.subplots(1, len(names), figsize=(5.5 * len(names), 5), squeeze=False)
     for ax, name in zip(axs.flat, names):
-        demo = _run._load(name).positions
+        demo = load_demo(name).positions
         ax.plot(demo[:, 0], demo[:, 1], ".", ms=2, color="0.6", label="demonstration")
         for method, style in (("dmp", "tab:orange"), ("gp", "tab:green"), ("ours", "black")):
             r = results.get(f"{name}/{method}")

@@ -30,6 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import datasets, runtime
+from ..dynamics import GPVelocityField
+from ..energy import EnergyTrainingSet, NeumEnergy, train_energy
+from ..fit import PeriodicDS
+from ..integrate import rk4
+
 __all__ = ["run", "TARGETS"]
 
 #: target seconds per figure
@@ -58,7 +64,6 @@ def _load():
 def _env():
     import torch
 
-    from .. import runtime
 
     env = {"cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
            "numpy": np.__version__, "numba": None, "numba_threads": None, "load_average": _load()}
@@ -93,8 +98,6 @@ def _normalised(demo):
 def _training_set(demo, dtype, max_points="default"):
     import torch
 
-    from ..energy import EnergyTrainingSet
-    from ..model import PeriodicDS
 
     pos, vel, off, scale = _normalised(demo)
     npos, nvel = (pos - off) / scale, vel / scale
@@ -110,7 +113,6 @@ def _training_set(demo, dtype, max_points="default"):
 def _train_once(data, c0, epochs, backend, seed=0, dtype="float32"):
     import torch
 
-    from ..energy import NeumEnergy, train_energy
 
     torch.manual_seed(seed)
     energy = NeumEnergy(2, center=c0).to(torch.float32 if dtype == "float32" else torch.float64)
@@ -120,7 +122,6 @@ def _train_once(data, c0, epochs, backend, seed=0, dtype="float32"):
 
 def bench_train(epochs=2000, repeats=3, reference_epochs=100, echo=print):
     """Learning V on RShape with PeriodicDS's defaults (width 10, float32, J_s included)."""
-    from .. import datasets
 
     data, c0, _ = _training_set(datasets.load("RShape"), "float32")
     t0 = time.perf_counter()
@@ -146,8 +147,6 @@ def _gp_targets(demo):
 
 def bench_gp(repeats=5, echo=print):
     """GP of [vx, vy, speed] with hyperparameters on U_shape (1102 points, subsampled to 400)."""
-    from .. import datasets
-    from ..dynamics import GPVelocityField
 
     d = datasets.load("U_shape")
     X, Y, _, _ = _gp_targets(d)
@@ -160,7 +159,6 @@ def bench_gp(repeats=5, echo=print):
 
 def export_model(model, track_gp=None, k_track=1.0, vmax=None):
     """A :class:`~periodic_ds.runtime.RuntimeState` of a fitted :class:`~periodic_ds.PeriodicDS`."""
-    from .. import runtime
 
     return runtime.export_runtime(model.energy_, model.gp_, orientation=model.orientation_,
                                   speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
@@ -170,7 +168,6 @@ def export_model(model, track_gp=None, k_track=1.0, vmax=None):
 
 def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     """Control step, grid and batched rollouts with the run-time kernel (and the torch reference)."""
-    from .. import runtime
 
     out = {"numba": runtime.numba_available()}
     t0 = time.perf_counter()
@@ -197,7 +194,6 @@ def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     dt = 0.01
     out["rollout_16x3000"] = _timeit(lambda: runtime.rollout(state, x0, dt, 3000), max(1, repeats // 2))
     out["rollout_16x3000_public"] = _timeit(lambda: model.rollout(x0, t_max=3000 * dt, dt=dt), max(1, repeats // 2))
-    from ..integrate import rk4
 
     ref = _timeit(lambda: rk4(lambda z: model._velocity_reference(z)[0], x0, dt, 30), 1)
     out["rollout_reference_s_extrapolated"] = ref["median_s"] * 100
@@ -217,7 +213,6 @@ def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
 
 def bench_compile(echo=print):
     """First-call compile time of the numba kernels (empty cache, fresh process) and cached load time."""
-    from .. import runtime
 
     if not runtime.numba_available():
         return None
@@ -241,9 +236,6 @@ def bench_scale(epochs=2000, quick=False, echo=print):
     """A 10 000-point demonstration: fit time, per-step time, and what subsets cost in accuracy."""
     import torch
 
-    from .. import datasets, runtime
-    from ..dynamics import GPVelocityField
-    from ..model import PeriodicDS
 
     demo = datasets.synthetic("rose", n_loops=50, points_per_loop=200, random_state=0)
     out = {"n_points": int(len(demo.positions))}
@@ -296,9 +288,6 @@ def run(output=None, quick=False, repeats=3, echo=print) -> dict:
     """
     import torch
 
-    from .. import datasets
-    from ..dynamics import GPVelocityField
-    from ..model import PeriodicDS
 
     torch.set_num_threads(int(os.environ.get("PERIODIC_DS_THREADS", "1")))
     res = {"env": _env()}

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import point_to_curve_distance
+from ..system import PeriodicSystem
 from ._panda import EE_SITE, JOINT_VELOCITY_LIMITS, Q_HOME, _require_mujoco, load_panda
 
 __all__ = ["DEFAULT_MAX_SPEED", "SimResult", "PandaVelocityController", "simulate", "as_velocity_function"]
@@ -148,8 +150,6 @@ class SimResult:
             out["z_deviation_mean"] = float(dz.mean())
             out["z_deviation_max"] = float(dz.max())
         if demonstration is not None:
-            from ..geometry import point_to_curve_distance
-
             demo = np.asarray(demonstration, float)
             if demo.ndim != 2 or demo.shape[1] not in (2, 3) or len(demo) < 2:
                 raise ValueError(f"demonstration must have shape (m, 2) or (m, 3) with m >= 2, got {demo.shape}")
@@ -162,8 +162,15 @@ class SimResult:
 
 
 def is_model(field) -> bool:
-    """Whether ``field`` looks like a fitted model (``velocity`` and ``n_features_in_``)."""
-    return hasattr(field, "velocity") and hasattr(field, "n_features_in_")
+    """Whether ``field`` looks like a fitted model (``velocity`` and ``n_features_in_``, or a PeriodicSystem)."""
+    return isinstance(field, PeriodicSystem) or (hasattr(field, "velocity") and hasattr(field, "n_features_in_"))
+
+
+def _model_constants(field) -> tuple[int, float, float]:
+    """``(dimension, speed bound, level)`` of a fitted model or system."""
+    if isinstance(field, PeriodicSystem):
+        return field.n_features, field.max_speed, field.level
+    return int(field.n_features_in_), float(field.max_speed_), float(field.level_)
 
 
 def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
@@ -186,7 +193,7 @@ def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
     planar : bool
     """
     if is_model(field):
-        dim = int(field.n_features_in_)
+        dim = _model_constants(field)[0]
         if dim not in (2, 3):
             raise ValueError(f"the model must have 2 or 3 features, has {dim}")
         base = field.velocity
@@ -456,13 +463,13 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
     z_hold = float(x0[2] if z_ref is None else z_ref)
     fn, planar = as_velocity_function(field, planar=planar, z_ref=z_hold, k_z=k_z)
     if max_speed is None:
-        max_speed = float(model.max_speed_) if model is not None else DEFAULT_MAX_SPEED
+        max_speed = _model_constants(model)[1] if model is not None else DEFAULT_MAX_SPEED
     n_steps = max(1, int(round(seconds / controller.dt)))
     out = controller.run(fn, n_steps, max_speed=float(max_speed), record_every=record_every,
                          field_every=field_every)
     if model is not None:
         V = np.asarray(model.energy(out["ee_pos"][:, : fn.dim]), float).reshape(-1)
-        level = float(model.level_)
+        level = _model_constants(model)[2]
     else:
         V = np.full(len(out["t"]), np.nan)
         level = float("nan")

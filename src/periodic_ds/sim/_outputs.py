@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..evaluation import write_json
-from ..io import atomic_write
+from ..io import atomic_write, write_json
+from ._panda import _require_mujoco, panda_spec
 from ._figures import demonstration_3d, plot_energy, plot_path3d, plot_tracking, tracking_data
 
 __all__ = ["TRAJECTORY_KEYS", "write_outputs", "render_frames"]
@@ -122,8 +122,6 @@ def render_frames(result, outdir, *, n_frames=6, width=320, height=240, mj_model
     RuntimeError
         No offscreen OpenGL context could be made.
     """
-    from ._panda import _require_mujoco, panda_spec
-
     mujoco = _require_mujoco()
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)

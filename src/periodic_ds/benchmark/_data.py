@@ -1,0 +1,35 @@
+"""The benchmark's demonstrations: a shared dataset, optionally with noise (shared by the runner and the report)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import datasets
+from ..datasets import Demonstration
+from ..metrics import bounding_box_diagonal
+
+__all__ = ["load_demo", "PUBLISHED", "PAPER_PARAMS", "METHOD_LABELS"]
+
+#: Table II of the paper (RMSE, SEA), copied from ``shared/datasets/README.md``.
+PUBLISHED = {
+    "star2": {"dmp": (0.01856, 0.005095), "gp": (0.01247, 0.002541), "paper": (0.01097, 0.002385)},
+    "RShape": {"dmp": (0.4195, 4.505), "gp": None, "paper": (0.2585, 1.801)},
+    "SShape": {"dmp": (0.3756, 4.023), "gp": None, "paper": (0.2273, 1.625)},
+}
+
+#: The paper's own choices where ours differ: its loss (no J_s), its system
+#: (``tangential="none"``), the centre started at the data mean, one training.
+PAPER_PARAMS = {"mu3": 0.0, "tangential": "none", "center_init": "mean", "n_init": 1}
+
+METHOD_LABELS = {"ours": "ours (periodic-ds)", "paper": "paper's choices", "dmp": "rhythmic DMP",
+                 "gp": "GP periodic"}
+
+def load_demo(name, noise=0.0, seed=0):
+    demo = datasets.load(name)
+    demo = demo[0] if isinstance(demo, list) else demo
+    if noise > 0:
+        rng = np.random.default_rng(seed)
+        pos = demo.positions + rng.normal(scale=noise * bounding_box_diagonal(demo.positions),
+                                          size=demo.positions.shape)
+        demo = Demonstration(pos, dt=demo.dt, name=f"{name}+noise{noise}")
+    return demo

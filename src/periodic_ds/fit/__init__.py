@@ -1,0 +1,19 @@
+"""Fitting: the :class:`PeriodicDS` estimator and the steps of its pipeline (:mod:`periodic_ds.fit._steps`)."""
+
+from ._estimator import PeriodicDS
+from ._steps import (
+    CHECK_LIMITS,
+    band_samples,
+    calibrate_rhythm,
+    fit_fields,
+    frame,
+    initial_center,
+    inner_point,
+    normalise,
+    rollout_check,
+    select_laps,
+    validation_score,
+)
+
+__all__ = ["PeriodicDS", "CHECK_LIMITS", "band_samples", "calibrate_rhythm", "fit_fields", "frame",
+           "initial_center", "inner_point", "normalise", "rollout_check", "select_laps", "validation_score"]

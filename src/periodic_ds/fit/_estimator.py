@@ -1,0 +1,384 @@
+"""``PeriodicDS``: the estimator that learns a :class:`~periodic_ds.system.PeriodicSystem` from demonstrations."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator
+
+from ..datasets import Demonstration, as_demonstrations, check_loop, demonstration_period
+from ..energy import EnergyTrainingSet, NeumEnergy, train_energy
+from ..errors import DemonstrationError, ModelFileError, NotFittedError
+from ..system import TANGENTIAL_MODES, PeriodicSystem
+from ..verify import quick_check
+from . import _steps as steps
+
+__all__ = ["PeriodicDS"]
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: fitted quantities read through to the system: estimator attribute -> system attribute
+_FORWARDED = {"center_": "center", "level_": "level", "max_speed_": "max_speed", "energy_": "energy_model",
+              "gp_": "gp", "tracker_": "tracker", "offset_": "offset", "scale_": "scale",
+              "n_features_in_": "n_features", "frame_origin_": "frame_origin", "frame_basis_": "frame_basis",
+              "orientation_": "orientation", "speed_gain_": "speed_gain", "dt_": "dt", "laps_": "laps",
+              "period_": "period"}
+
+
+class PeriodicDS(BaseEstimator):
+    """Learn an autonomous dynamical system that converges onto a demonstrated loop.
+
+    ``fit`` builds a frozen :class:`~periodic_ds.system.PeriodicSystem`
+    (``system_``): ``ẋ = o(x) + u(x)`` with ``o`` a GP fit of the
+    demonstrated velocities and ``u`` the minimum-norm correction that makes
+    ``V̇ = −(d/c)(V − c)`` (paper eqs. 10–15), so ``V → c`` and the state
+    settles on the learned level set ``V = c`` (eqs. 1–7).  Demonstrations
+    in more than two dimensions are split into a periodic pair ``p`` (the
+    plane ``plane``) and tracked coordinates ``z ≈ f(p)`` driven by
+    ``ż = −k (z − f(p)) + ∇f(p)·ṗ`` (eq. 16).  The methods of the system
+    (``velocity``, ``energy``, ``rollout``, …) are available on the
+    estimator.  Choices beyond the paper are explained in ``docs/design.md``.
+
+    Parameters
+    ----------
+    level : float, default=1.0
+        The level ``c`` of the loop.
+    rate : float, default=3.0
+        ``d`` of eq. 11 (``d/c`` is the convergence rate, 1/s).
+    gamma : float, default=1.5
+        ``γ`` of eq. 5.
+    mu1, mu2 : float, default=0.3, 0.001
+        Weights of ``J_c + J_t`` and of the weight penalty (eq. 7).
+    mu3 : float, default=1.0
+        Weight of the shape term ``J_s``; ``0`` is the paper's loss.
+    epochs : int, default=2000
+    lr : float, default=0.01
+        Adam's learning rate.
+    width : int, default=10
+        Hidden width of the four networks.
+    eta : float, default=0.1
+        ``η`` of eq. 1, in normalised units.
+    use_trend : bool, default=True
+        Include ``J_t``.
+    learn_center : bool, default=True
+        Learn ``x_c`` (``False`` keeps the initial centre).
+    center_init : {"inner", "centroid", "mean"} or array-like of shape (D,)
+        Initial centre (see :func:`periodic_ds.fit.initial_center`).
+    tangential : {"speed", "floor", "none"}, default="speed"
+        What moves the state along the level set: the demonstrated speed
+        (calibrated to the demonstrated period), at least that speed, or the
+        paper's ``o(x)`` alone.  The normal component, hence eq. 15, is the
+        same in all three.
+    speed_factor : float, default=2.0
+        Speed bound = ``speed_factor`` × the largest demonstrated speed.
+    gp_max_points : int, default=400
+        Subsample size of the GP of ``o(x)``.
+    n_init : int, default=5
+        Most trainings of ``V`` from new random weights; each is checked by
+        rollouts and by :func:`periodic_ds.verify.quick_check`, and the best
+        is kept (``training_``).  ``1``: no rollout check.
+    band : float, default=0.05
+        Offset of the points inside/outside the loop used by ``J_s``
+        (normalised units: the RMS radius is 1).
+    plane : "pca" or pair of int, default="pca"
+        The periodic pair of a demonstration with more than two dimensions:
+        the plane of largest spread, or those two coordinates.
+    track_gain : float, default=5.0
+        ``k`` of eq. 16 (1/s).
+    track_max_points : int, default=1500
+        Subsample size of the tracker's GP ``f`` (band copies included).
+    track_band : float, default=0.03
+        ``f`` is also fitted to the demonstrated heights copied to ``±track_band``
+        along the path's planar normal (normalised units); ``0``: the samples only.
+    laps : {"auto", "all", "medoid"}, default="auto"
+        Learn from every sample, or from the medoid lap; "auto" is "medoid"
+        with tracked coordinates, "all" for planar data.
+    dtype : {"float32", "float64"}, default="float32"
+        Precision of the training of ``V``; the system evaluates in float64.
+    random_state : int or None
+    verbose : bool
+        Progress bar while learning ``V``.
+
+    Attributes
+    ----------
+    system_ : PeriodicSystem
+        The fitted system.  ``center_``, ``level_``, ``max_speed_``,
+        ``energy_``, ``gp_``, ``tracker_``, ``offset_``, ``scale_``,
+        ``n_features_in_``, ``frame_origin_``, ``frame_basis_``,
+        ``orientation_``, ``speed_gain_``, ``dt_``, ``laps_`` and ``period_``
+        read its fields.
+    demonstrations_ : list of ndarray (n_k, D)
+        The demonstrated positions learned from (user units).
+    training_ : dict
+        Loss terms of the kept training and its validation scores.
+    fit_times_ : dict
+        Seconds: ``original_system_s``, ``energy_s`` and ``validation_s`` (one
+        entry per training).
+    loss_history_ : ndarray
+    """
+
+    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
+                 width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
+                 tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
+                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
+                 dtype="float32", random_state=None, verbose=False):
+        self.level = level
+        self.rate = rate
+        self.gamma = gamma
+        self.mu1 = mu1
+        self.mu2 = mu2
+        self.mu3 = mu3
+        self.epochs = epochs
+        self.lr = lr
+        self.width = width
+        self.eta = eta
+        self.use_trend = use_trend
+        self.learn_center = learn_center
+        self.center_init = center_init
+        self.tangential = tangential
+        self.speed_factor = speed_factor
+        self.gp_max_points = gp_max_points
+        self.n_init = n_init
+        self.band = band
+        self.plane = plane
+        self.track_gain = track_gain
+        self.track_max_points = track_max_points
+        self.track_band = track_band
+        self.laps = laps
+        self.dtype = dtype
+        self.random_state = random_state
+        self.verbose = verbose
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, demonstrations: Demonstration | Sequence[Demonstration] | np.ndarray, y=None) -> PeriodicDS:
+        """Learn the system from one or several demonstrations of one skill.
+
+        Parameters
+        ----------
+        demonstrations : Demonstration, list of Demonstration, or ndarray (n, D)
+            ``D ≥ 2`` (an array is taken as positions sampled at ``dt = 0.02``).
+        y : None
+            Must be None (scikit-learn's signature; the targets are the demonstrations' velocities).
+
+        Returns
+        -------
+        self
+        """
+        if y is not None:
+            raise TypeError("fit takes the demonstrations only: their velocities are the targets (y must be None)")
+        self._check_params()
+        demos = as_demonstrations(demonstrations, type(self).__name__)
+        dim = demos[0].dim
+        if dim < 2:
+            raise DemonstrationError(f"{type(self).__name__} needs demonstrations of at least 2 dimensions, "
+                                     f"got {dim}-D")
+        pos = [np.asarray(d.positions, float) for d in demos]
+        vel = [np.asarray(d.velocities, float) for d in demos]
+        origin, basis = steps.frame(np.concatenate(pos), self.plane)
+        ys = [(p - origin) @ basis for p in pos]
+        for d, yk in zip(demos, ys):  # a figure eight, a line or an open stroke has no loop to learn
+            check_loop(yk[:, :2], name=d.name)
+        mode = self.laps if self.laps != "auto" else ("medoid" if dim > 2 else "all")
+        keep, laps = steps.select_laps(ys, mode)
+        pos, vel, ys = ([a[j][s] for j, s in keep] for a in (pos, vel, ys))
+        dt = float(np.median([demos[j].dt for j, _ in keep]))
+        offset, scale, npos, nvel = steps.normalise(ys, [v @ basis for v in vel])
+
+        t0 = time.perf_counter()
+        gp, tracker = steps.fit_fields(npos, nvel, [y[:, 2:] for y in ys], gp_max_points=self.gp_max_points,
+                                       track_max_points=self.track_max_points, track_band=self.track_band,
+                                       random_state=self.random_state)
+        timings = {"original_system_s": time.perf_counter() - t0, "energy_s": [], "validation_s": []}
+        lap = (laps["start"], laps["stop"]) if laps["mode"] == "medoid" else None
+        period, measured = demonstration_period(pos, dt, lap=lap, plane=ys[0][:, :2])
+        base = dict(gp=gp, tracker=tracker, offset=offset, scale=scale, frame_origin=origin, frame_basis=basis,
+                    level=float(self.level), rate=float(self.rate), tangential=self.tangential,
+                    max_speed=float(self.speed_factor * np.linalg.norm(np.concatenate(vel), axis=-1).max()),
+                    speed_gain=1.0, track_gain=float(self.track_gain), demonstrations=pos, dt=dt, period=period,
+                    period_measured=measured, laps=laps)
+
+        def to_normalised(c):
+            c = np.asarray(c, float).reshape(-1)
+            if c.shape != (dim,) or not np.all(np.isfinite(c)):
+                raise ValueError(f"center_init must be a finite point of shape ({dim},), got {self.center_init!r}")
+            return (((c - origin) @ basis)[:2] - offset) / scale
+
+        c0 = steps.initial_center(self.center_init, npos, to_normalised)
+        data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=_DTYPES[self.dtype])
+        best, scores = None, []
+        rng = np.random.default_rng(self.random_state)
+        for k in range(self.n_init):
+            torch.manual_seed(int(rng.integers(2**31)))
+            system, terms, report, seconds = self._candidate(data, c0, base, k)
+            timings["energy_s"].append(seconds[0])
+            if seconds[1] is not None:
+                timings["validation_s"].append(seconds[1])
+            scores.append(float(terms["score"]))
+            # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
+            key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
+            if best is None or key < best[0]:
+                best = (key, system, terms, report)
+            if key[0] == 0 and not key[1] and key[2] <= steps.GOOD_ENOUGH:
+                break
+        _, system, terms, report = best
+        report = quick_check(system) if report is None else report
+        self.system_ = system
+        self.demonstrations_ = list(system.demonstrations)
+        self.training_ = {k: v for k, v in terms.items() if k != "history"}
+        self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary())
+        self.fit_times_ = timings
+        self.loss_history_ = terms["history"]
+        self._warn(report, terms, len(scores))
+        return self
+
+    def _candidate(self, data, c0, base, k):
+        """One training of ``V`` (eqs. 4–7), its system with the rhythm calibrated, and its checks."""
+        energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
+        energy.center.requires_grad_(bool(self.learn_center))
+        t0 = time.perf_counter()
+        terms = train_energy(energy, data, epochs=self.epochs, lr=self.lr, progress=self.verbose,
+                             desc=f"learning V ({k + 1}/{self.n_init})", level=self.level, gamma=self.gamma,
+                             mu1=self.mu1, mu2=self.mu2, mu3=self.mu3, use_trend=self.use_trend)
+        train_s = time.perf_counter() - t0
+        terms.update(steps.validation_score(energy, data, self.level))
+        energy = energy.double()
+        system = PeriodicSystem(energy_model=energy, orientation=steps.travel_orientation(energy, data), **base)
+        if self.tangential == "speed":  # per candidate, so that the rollout check sees the final system
+            system = system.replace(speed_gain=steps.calibrate_rhythm(system))
+        report, check_s = None, None
+        if self.n_init > 1:
+            t0 = time.perf_counter()
+            terms.update(steps.rollout_check(system))
+            report = quick_check(system)
+            terms["quick_check_passed"] = bool(report.passed)
+            check_s = time.perf_counter() - t0
+        return system, terms, report, (train_s, check_s)
+
+    @staticmethod
+    def _warn(report, terms, n_trainings):
+        if not report.passed:
+            warnings.warn("the learned model fails the quick verify checks: "
+                          + "; ".join(f"{c.name}: {c.message}" for c in report.checks if not c.passed)
+                          + " (periodic_ds.verify.verify(model) gives the full report)", RuntimeWarning,
+                          stacklevel=3)
+        if "passed" in terms and not terms["passed"]:
+            warnings.warn(
+                f"none of {n_trainings} trainings of V passed the rollout check (settled loop mean "
+                f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "
+                f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
+                "kept the closest. More epochs or n_init may help.", RuntimeWarning, stacklevel=3)
+
+    def _check_params(self):
+        if self.dtype not in _DTYPES:
+            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        if self.tangential not in TANGENTIAL_MODES:
+            raise ValueError(f"tangential must be 'floor', 'speed' or 'none', got {self.tangential!r}")
+        for name in ("level", "rate", "gamma", "lr", "eta", "speed_factor", "track_gain"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("mu1", "mu2", "mu3", "band", "track_band"):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+        if int(self.epochs) < 1 or int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
+            raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
+        if not (isinstance(self.laps, str) and self.laps in ("auto", "all", "medoid")):
+            raise ValueError(f"laps must be 'auto', 'all' or 'medoid', got {self.laps!r}")
+        if not (isinstance(self.plane, str) and self.plane == "pca"):
+            pair = np.asarray(self.plane)
+            if isinstance(self.plane, str) or pair.shape != (2,) or pair.dtype.kind not in "iu" or pair[0] == pair[1]:
+                raise ValueError(f"plane must be 'pca' or two distinct coordinate indices, got {self.plane!r}")
+
+    # ----------------------------------------------------- fitted system
+    @property
+    def system_(self) -> PeriodicSystem:
+        try:
+            return self.__dict__["_system"]
+        except KeyError:
+            raise NotFittedError(f"this {type(self).__name__} is not fitted yet: call fit(demonstrations) "
+                                 "first") from None
+
+    @system_.setter
+    def system_(self, system: PeriodicSystem):
+        self.__dict__["_system"] = system
+
+    def __getattr__(self, name):
+        # only reached when normal lookup fails: the fitted quantities live on the system
+        if name in _FORWARDED or name == "system_":
+            system = self.__dict__.get("_system")
+            if system is None:
+                raise NotFittedError(f"this {type(self).__name__} is not fitted yet: call fit(demonstrations) "
+                                     "first")
+            return system if name == "system_" else getattr(system, _FORWARDED[name])
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return "_system" in self.__dict__
+
+    def velocity(self, x, backend: str = "compiled") -> np.ndarray:
+        """:meth:`PeriodicSystem.velocity`: ``(..., D) -> (..., D)``, finite and within ``max_speed_``."""
+        return self.system_.velocity(x, backend)
+
+    def feasible(self, x, backend: str = "compiled") -> np.ndarray:
+        """:meth:`PeriodicSystem.feasible`: ``(..., D) -> (...)``."""
+        return self.system_.feasible(x, backend)
+
+    def energy(self, x, backend: str = "compiled") -> np.ndarray:
+        """:meth:`PeriodicSystem.energy`: ``V(x)``, ``(..., D) -> (...)``."""
+        return self.system_.energy(x, backend)
+
+    def energy_gradient(self, x, backend: str = "compiled") -> np.ndarray:
+        """:meth:`PeriodicSystem.energy_gradient`: ``∇V(x)``, ``(..., D) -> (..., D)``."""
+        return self.system_.energy_gradient(x, backend)
+
+    def nominal_velocity(self, x) -> np.ndarray:
+        """:meth:`PeriodicSystem.nominal_velocity`: ``o(x)``, ``(..., D) -> (..., D)``."""
+        return self.system_.nominal_velocity(x)
+
+    def to_plane(self, x) -> np.ndarray:
+        """:meth:`PeriodicSystem.to_plane`: ``(..., D) -> (..., 2)``."""
+        return self.system_.to_plane(x)
+
+    def from_plane(self, p, offset=0.0) -> np.ndarray:
+        """:meth:`PeriodicSystem.from_plane`: ``(..., 2) -> (..., D)``."""
+        return self.system_.from_plane(p, offset)
+
+    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4") -> np.ndarray:
+        """:meth:`PeriodicSystem.rollout`: ``(m, D) -> (m, n_steps + 1, D)``."""
+        return self.system_.rollout(x0, t_max=t_max, dt=dt, method=method)
+
+    def forward(self, t, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`PeriodicSystem.forward`: the torch vector field ``(t, x (..., D)) -> ẋ (..., D)``."""
+        return self.system_.forward(t, x)
+
+    __call__ = forward
+
+    # ---------------------------------------------------------------- I/O
+    def save(self, path):
+        """Write the fitted system, with these hyperparameters and ``training_``, to ``path`` (atomic)."""
+        params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.get_params().items()}
+        return self.system_.save(path, params=params, training=self.training_)
+
+    @classmethod
+    def load(cls, path) -> PeriodicDS:
+        """Read a file written by :meth:`save` (or :meth:`PeriodicSystem.save`).
+
+        Raises
+        ------
+        periodic_ds.ModelFileError
+            Missing, truncated, edited, foreign or newer-version file.
+        """
+        system, header = PeriodicSystem.read(path)
+        params = dict(header.get("params") or {})
+        params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
+        known = set(cls().get_params())
+        unknown = set(params) - known
+        if unknown:
+            raise ModelFileError(f"{path}: unknown hyperparameters {sorted(unknown)}")
+        model = cls(**params)
+        model.system_ = system
+        model.demonstrations_ = list(system.demonstrations)
+        model.training_ = dict(header.get("training") or {})
+        return model

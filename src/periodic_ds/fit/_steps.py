@@ -1,0 +1,258 @@
+"""The steps of :meth:`periodic_ds.PeriodicDS.fit`, each a function of arrays (paper eqs. 1–16).
+
+laps → frame → normalisation → GP fields → energy trainings → rhythm
+calibration → checks.  Each step is separately testable; the estimator only
+chains them.  The reasoning behind each choice is in ``docs/design.md``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from ..datasets import medoid_lap, split_laps
+from ..datasets import estimate_period as _estimate_period
+from ..dynamics import GPVelocityField, tangent_directions
+from ..evaluation import reproduce
+from ..geometry import angular_backtracking, area_centroid, winding_number
+from ..metrics import check_dt, estimate_loop_period, rollout_horizon
+
+__all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
+           "validation_score", "travel_orientation", "calibrate_rhythm", "rollout_check", "CHECK_LIMITS",
+           "GOOD_ENOUGH"]
+
+#: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
+CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
+#: a passing candidate within this fraction of every distance limit ends the restarts
+GOOD_ENOUGH = 1 / 3
+
+
+def frame(positions: np.ndarray, plane) -> tuple[np.ndarray, np.ndarray]:
+    """Origin ``(D,)`` and orthonormal basis ``(D, D)`` whose first two columns span the periodic plane.
+
+    Planar data keeps the identity.  ``plane="pca"``: principal axes of the
+    positions ``(n, D)`` by decreasing spread, the first axis' largest
+    component made positive and the basis right-handed.  A pair of indices:
+    those axes, then the others in order (a permutation).
+    """
+    dim = positions.shape[1]
+    if dim == 2:
+        return np.zeros(2), np.eye(2)
+    if isinstance(plane, str):
+        origin = positions.mean(0)
+        _, _, vt = np.linalg.svd(positions - origin, full_matrices=True)
+        basis = vt.T.copy()
+        for k in range(dim):  # a deterministic sign per axis
+            if basis[np.argmax(np.abs(basis[:, k])), k] < 0:
+                basis[:, k] *= -1
+        if np.linalg.det(basis) < 0:
+            basis[:, -1] *= -1
+        return origin, basis
+    pair = [int(i) for i in plane]
+    if not all(0 <= i < dim for i in pair):
+        raise ValueError(f"plane indices {pair} out of range for {dim}-D data")
+    order = pair + [i for i in range(dim) if i not in pair]
+    return np.zeros(dim), np.eye(dim)[:, order]
+
+
+def select_laps(ys: list, mode: str) -> tuple[list, dict]:
+    """The samples to learn from, as ``(demonstration index, slice)`` pairs, and what was done.
+
+    ``ys[k] (n_k, D)`` are the demonstrations in frame coordinates.  ``mode``
+    "all" keeps every sample; "medoid" cuts each demonstration into whole laps
+    (period measured on the periodic pair ``ys[k][:, :2]``, cut where its laps
+    agree best in all coordinates: :func:`~periodic_ds.datasets.split_laps`
+    with ``anchor="consistent"``) and keeps the lap closest to all the others
+    (:func:`~periodic_ds.datasets.medoid_lap`).  With fewer than two laps it
+    keeps everything.
+    """
+    cands = []
+    for j, y in enumerate(ys):
+        period = _estimate_period(y[:, :2])
+        sl = split_laps(y, period=period, anchor="consistent") if period is not None else []
+        cands += [(j, s) for s in sl] if sl else [(j, slice(0, len(y)))]
+    info = {"mode": "all", "n_laps": len(cands)}
+    if mode == "all" or len(cands) < 2:
+        return [(j, slice(None)) for j in range(len(ys))], info
+    k, cost = medoid_lap([ys[j][s] for j, s in cands])
+    j, s = cands[k]
+    info.update(mode="medoid", demonstration=int(j), start=int(s.start), stop=int(s.stop),
+                cost=[float(c) for c in cost])
+    return [(j, s)], info
+
+
+def normalise(ys: list, yvel: list) -> tuple[np.ndarray, float, list, list]:
+    """``offset (2,)``, ``scale`` and the normalised periodic pair's positions and velocities.
+
+    ``p_n = (p − offset) / scale`` with ``offset`` the mean of the planar
+    samples and ``scale`` their RMS radius about it.
+    """
+    plane = np.concatenate([y[:, :2] for y in ys])
+    offset = plane.mean(0)
+    scale = float(np.sqrt(((plane - offset) ** 2).sum(-1).mean()))
+    return offset, scale, [(y[:, :2] - offset) / scale for y in ys], [v[:, :2] / scale for v in yvel]
+
+
+def fit_fields(npos: list, nvel: list, zs: list, *, gp_max_points: int, track_max_points: int, track_band: float,
+               random_state=None) -> tuple[GPVelocityField, GPVelocityField | None]:
+    """The GP of ``[o_x, o_y, speed]`` on ``p_n`` (``o(x)``, the original system) and the tracker ``f`` (eq. 16).
+
+    ``zs[k] (n_k, D − 2)`` are the tracked coordinates; the tracker is
+    ``None`` when they are empty.  The speed output's prior mean is the mean
+    speed, so it does not fade away from the data.
+    """
+    speed = np.linalg.norm(np.concatenate(nvel), axis=-1)
+    targets = np.column_stack([np.concatenate(nvel), speed])
+    gp = GPVelocityField(max_points=gp_max_points, random_state=random_state).fit(
+        np.concatenate(npos), targets, center_y=[False, False, True])
+    q = zs[0].shape[1]
+    if q == 0:
+        return gp, None
+    tp, tz = band_samples(npos, zs, float(track_band))
+    tracker = GPVelocityField(max_points=track_max_points, random_state=random_state).fit(
+        tp, tz, center_y=[True] * q)
+    return gp, tracker
+
+
+def band_samples(npos: list, zs: list, band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Training samples of the tracker ``f``: each ``(p, z)`` and, when ``band > 0``, ``z`` again at ``p ± band·n``.
+
+    ``n`` is the planar unit normal of the path at the sample; the side
+    alternates from one sample to the next (``+`` first); samples where the
+    path does not move get no copy.
+
+    Parameters
+    ----------
+    npos : list of ndarray (n_k, 2)
+        Normalised periodic pair of each demonstration.
+    zs : list of ndarray (n_k, m)
+        Tracked coordinates.
+    band : float
+        Offset in normalised units (the RMS radius is 1).
+
+    Returns
+    -------
+    p : ndarray (N, 2)
+    z : ndarray (N, m)
+    """
+    ps, out = [np.concatenate(npos)], [np.concatenate(zs)]
+    if band > 0:
+        for p, z in zip(npos, zs):
+            t = np.gradient(p, axis=0) if len(p) > 1 else np.zeros_like(p)
+            norm = np.linalg.norm(t, axis=-1)
+            keep = norm > 1e-12 * max(1.0, float(np.abs(p).max()))
+            side = np.where(np.arange(int(keep.sum())) % 2 == 0, 1.0, -1.0)[:, None]
+            nrm = np.column_stack([-t[keep, 1], t[keep, 0]]) / norm[keep, None]
+            ps.append(p[keep] + band * side * nrm)
+            out.append(z[keep])
+    return np.concatenate(ps), np.concatenate(out)
+
+
+def inner_point(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
+    """The interior point ``(2,)`` about which the first loop is most star-shaped (normalised units).
+
+    Among interior points of an ``n × n`` grid, minimise
+    :func:`~periodic_ds.geometry.angular_backtracking` (0 where every ray
+    crosses the loop once) plus ``0.3 × (1 − clearance / max clearance)``.
+    """
+    x = np.concatenate(npos)
+    lo, hi = x.min(0), x.max(0)
+    axes = [np.linspace(lo[k], hi[k], n) for k in range(2)]
+    grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+    curve = npos[0][:: max(1, len(npos[0]) // max_curve)]
+    inside = np.abs(winding_number(grid, curve)) >= 0.5
+    if not inside.any():
+        warnings.warn("no interior point found: the centre starts at the mean of the samples", stacklevel=3)
+        return np.zeros(2)
+    cand = grid[inside]
+    dist = cKDTree(x).query(cand)[0]
+    score = angular_backtracking(cand, curve) + 0.3 * (1.0 - dist / dist.max())
+    return cand[np.argmin(score)]
+
+
+def initial_center(center_init, npos: list, to_normalised) -> np.ndarray:
+    """The initial centre ``(2,)`` (normalised units) of ``center_init``.
+
+    "inner" (:func:`inner_point`), "centroid" (of the enclosed area), "mean"
+    (the origin of the normalised coordinates) or a point in user units,
+    mapped by ``to_normalised``.
+    """
+    if isinstance(center_init, str):
+        if center_init == "mean":
+            return np.zeros(2)
+        if center_init == "centroid":
+            return area_centroid(npos[0])
+        if center_init == "inner":
+            return inner_point(npos)
+        raise ValueError(f"center_init must be 'inner', 'centroid', 'mean' or a point, got {center_init!r}")
+    return to_normalised(center_init)
+
+
+def validation_score(energy, data, level: float) -> dict:
+    """Geometric validation of a trained energy (lower is better): level error, grid sides, inward gradients."""
+    with torch.no_grad():
+        dev = float((energy(data.x) - level).abs().mean() / level)
+        wrong = (data.grid_sign * (energy(data.grid) - level) <= 0).double()
+        inside = data.grid_sign < 0
+        wrong_in = float(wrong[inside].mean()) if inside.any() else 0.0
+        wrong_out = float(wrong[~inside].mean()) if (~inside).any() else 0.0
+    _, g = energy.energy_and_gradient(data.x)
+    inward = float(((g * data.normals).sum(-1) < 0).double().mean())
+    return {"level_error": dev, "grid_wrong_inside": wrong_in, "grid_wrong_outside": wrong_out,
+            "inward_gradient": inward, "score": dev + wrong_in + wrong_out + inward}
+
+
+def travel_orientation(energy, data) -> float:
+    """``±1``: the demonstrated direction of travel relative to ``∇V`` turned by +90°."""
+    _, g = energy.energy_and_gradient(data.x.double())
+    t = tangent_directions(g, 1.0)
+    return 1.0 if float((t * data.xdot.double()).sum()) >= 0 else -1.0
+
+
+def calibrate_rhythm(system, max_gain: float = 2.0) -> float:
+    """Speed gain that gives the settled loop the demonstrated period.
+
+    One rollout from the demonstration's first point over
+    :func:`~periodic_ds.metrics.rollout_horizon` measures the settled period
+    ``T_rep`` (:func:`~periodic_ds.datasets.estimate_loop_period` on its last
+    two thirds); the gain is ``speed_gain · T_rep / T_demo``, clipped to
+    ``[1/max_gain, max_gain]``.  Only the motion along the level set changes,
+    never the convergence of ``V`` (eq. 15).  ``1`` when the demonstrated
+    period was not measured.
+    """
+    if not system.period_measured:
+        return 1.0
+    period = system.period
+    dt = check_dt(period)
+    path = system.rollout(system.demonstrations[0][0], t_max=rollout_horizon(period), dt=dt)
+    rep = estimate_loop_period(path[len(path) // 3:], dt)
+    if not np.isfinite(rep) or rep <= 0:
+        return 1.0
+    return float(np.clip(system.speed_gain * rep / period, 1 / max_gain, max_gain))
+
+
+def rollout_check(system) -> dict:
+    """Validation of a candidate system by rollouts (ranks the restarts).
+
+    Rolls out from the demonstration's first point, 8 points on the border of
+    a box 1.5× the demonstration's extent and a 4 × 4 grid inside it
+    (:func:`~periodic_ds.evaluation.reproduce`) over
+    :func:`~periodic_ds.metrics.rollout_horizon`, and checks the last 1.5
+    periods in the periodic plane against :data:`CHECK_LIMITS`.  ``score``
+    adds the relative excesses; ``quality`` is the larger of the mean and
+    worst distances relative to their limits (``≤ 1`` when they pass).
+    """
+    period = system.period
+    t_max = rollout_horizon(period)
+    summary, *_ = reproduce(system, t_max=t_max, dt=check_dt(period), n_starts=8, n_grid=4,
+                            settle_fraction=min(0.5, 1.5 * period / t_max), in_plane=True)
+    w = summary["worst_over_starts"]
+    mean, worst, cover, speed = w["mean"], w["worst"], w["coverage_worst"], w["min_speed"]
+    lim = CHECK_LIMITS
+    rel = (mean / lim["mean"], worst / lim["worst"], cover / lim["coverage"])
+    excess = sum(max(0.0, r - 1) for r in rel) + max(0.0, 1 - speed / lim["min_speed"])
+    return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
+            "passed": bool(excess == 0), "score": float(excess), "quality": float(max(rel[:2]))}

@@ -1,0 +1,507 @@
+"""``PeriodicSystem``: a fitted periodic dynamical system, frozen.
+
+The system is ``ẋ = o(x) + u(x)`` (paper eqs. 10–15) on the periodic pair
+``p`` of the state, with the tracked coordinates ``z`` driven by eq. 16.  It
+owns everything the control law needs — the learned frame and normalisation,
+the energy ``V`` (eqs. 1–3), the GP fields, the tracker and the law's
+constants — and is built once, by :class:`periodic_ds.PeriodicDS` or
+:meth:`PeriodicSystem.load`.  Its compiled run-time state is made when it is
+constructed; a changed constant means a new system
+(:func:`dataclasses.replace`).
+
+Coordinates
+-----------
+``y = (x − frame_origin) @ frame_basis``: ``y[..., :2]`` is the periodic pair
+``p`` (user units), ``y[..., 2:]`` the tracked ``z``; ``p_n = (p − offset) /
+scale`` are the normalised coordinates in which ``V`` and the GPs live.
+Planar systems use the identity frame.
+
+Two tiers
+---------
+Every method that evaluates the law takes ``backend="compiled"`` (the numba
+kernel of :mod:`periodic_ds.runtime`, the default) or ``backend="torch"``
+(the differentiable reference, autograd for ``∇V``).  They agree to float64
+rounding.  See ``docs/design.md`` for the law and the choices behind it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import io, runtime
+from ._backend import DEFAULT_BACKEND, TORCH, check_backend
+from ._version import __version__
+from .datasets import demonstration_period
+from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
+from .energy import NeumEnergy
+from .errors import ModelFileError
+
+__all__ = ["PeriodicSystem", "TorchVectorField", "TANGENTIAL_MODES", "as_system"]
+
+#: what moves the state along the level set (see docs/design.md, "stall on the loop")
+TANGENTIAL_MODES = ("speed", "floor", "none")
+
+
+def _frozen_array(a, shape=None) -> np.ndarray:
+    out = np.array(a, dtype=float)
+    if shape is not None and out.shape != shape:
+        raise ValueError(f"expected an array of shape {shape}, got {out.shape}")
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class PeriodicSystem:
+    """A fitted system ``ẋ = o(x) + u(x)`` (eqs. 10–15) with tracked coordinates (eq. 16).
+
+    Parameters
+    ----------
+    energy_model : NeumEnergy
+        ``V`` on the normalised periodic pair (eqs. 1–3), float64.
+    gp : GPVelocityField
+        GP of ``[o_x, o_y, speed]`` on ``p_n`` (normalised units).
+    tracker : GPVelocityField or None
+        ``f``: the tracked coordinates (user units) as a function of ``p_n``
+        (eq. 16); ``None`` for a planar system.
+    offset : ndarray (2,), scale : float
+        ``p_n = (p − offset) / scale``.
+    frame_origin : ndarray (D,), frame_basis : ndarray (D, D)
+        The frame ``y = (x − frame_origin) @ frame_basis`` (orthonormal).
+    level : float
+        ``c``, the level of the loop.
+    rate : float
+        ``d`` of eq. 11 (``d/c`` is the convergence rate of ``V``, 1/s).
+    max_speed : float
+        Speed bound ``v̄`` of the whole velocity, user units per second.
+    orientation : float
+        ``±1``: direction of travel relative to ``∇V`` turned by +90°.
+    speed_gain : float
+        Scale of the demonstrated speed along the loop (``tangential="speed"``).
+    tangential : {"speed", "floor", "none"}
+        What moves the state along the level set (``"none"`` is the paper's system).
+    track_gain : float
+        ``k`` of eq. 16 (1/s).
+    demonstrations : tuple of ndarray (n_k, D)
+        The demonstrated positions the system was learned from (user units).
+    dt : float
+        Their sample time (s).
+    period : float
+        The demonstrated period (s), and ``period_measured`` whether it was
+        measured from a repeat (else estimated from one turn's length).
+    laps : mapping
+        Which laps were learned from (``mode``, ``n_laps`` and, for "medoid",
+        ``demonstration``, ``start``, ``stop``, ``cost``).
+    """
+
+    energy_model: NeumEnergy
+    gp: GPVelocityField
+    tracker: GPVelocityField | None
+    offset: np.ndarray
+    scale: float
+    frame_origin: np.ndarray
+    frame_basis: np.ndarray
+    level: float
+    rate: float
+    max_speed: float
+    orientation: float
+    speed_gain: float
+    tangential: str
+    track_gain: float
+    demonstrations: tuple
+    dt: float
+    period: float
+    period_measured: bool = True
+    laps: Mapping = field(default_factory=lambda: {"mode": "all", "n_laps": None})
+    _kernel: runtime.RuntimeState = field(init=False)
+    center: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        dim = int(np.shape(self.frame_origin)[0])
+        set_(self, "offset", _frozen_array(self.offset, (2,)))
+        set_(self, "frame_origin", _frozen_array(self.frame_origin, (dim,)))
+        set_(self, "frame_basis", _frozen_array(self.frame_basis, (dim, dim)))
+        for name in ("scale", "level", "rate", "max_speed", "orientation", "speed_gain", "track_gain", "dt",
+                     "period"):
+            set_(self, name, float(getattr(self, name)))
+        set_(self, "period_measured", bool(self.period_measured))
+        set_(self, "demonstrations", tuple(_frozen_array(d) for d in self.demonstrations))
+        set_(self, "laps", dict(self.laps))
+        if dim < 2:
+            raise ValueError(f"a system needs at least 2 dimensions, got {dim}")
+        if not np.allclose(self.frame_basis.T @ self.frame_basis, np.eye(dim), atol=1e-9):
+            raise ValueError("frame basis is not orthonormal")
+        if self.tangential not in TANGENTIAL_MODES:
+            raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
+        for name in ("scale", "level", "rate", "max_speed", "dt", "period"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive and finite, got {v}")
+        if (self.tracker is None) != (dim == 2):
+            raise ValueError(f"a {dim}-D system needs {'a' if dim > 2 else 'no'} tracker")
+        if self.tracker is not None and np.shape(self.tracker.alpha_)[1] != dim - 2:
+            raise ValueError(f"tracker has {np.shape(self.tracker.alpha_)[1]} outputs for {dim - 2} tracked "
+                             "coordinates")
+        if any(d.ndim != 2 or d.shape[1] != dim for d in self.demonstrations):
+            raise ValueError(f"demonstrations must be (n, {dim}) arrays")
+        energy = self.energy_model.double()
+        energy.requires_grad_(False)
+        energy.eval()
+        set_(self, "energy_model", energy)
+        set_(self, "_kernel", runtime.export_runtime(
+            energy, self.gp, orientation=self.orientation, speed_gain=self.speed_gain, rate=self.rate,
+            level=self.level, vmax_n=self.max_speed / self.scale, tangential=self.tangential,
+            track_gp=self.tracker, k_track=self.track_gain, offset=self.offset, scale=self.scale,
+            vmax=self.max_speed))
+        c = energy.center.detach().numpy().astype(float) * self.scale + self.offset
+        set_(self, "center", _frozen_array(self.from_plane(c)))
+
+    # ----------------------------------------------------------- basics
+    def __repr__(self) -> str:
+        return (f"PeriodicSystem(dim={self.n_features}, level={self.level:g}, rate={self.rate:g}, "
+                f"max_speed={self.max_speed:.4g}, period={self.period:.4g} s, tangential={self.tangential!r})")
+
+    @property
+    def n_features(self) -> int:
+        """Dimension ``D`` of the state."""
+        return int(self.frame_origin.shape[0])
+
+    @property
+    def kernel_state(self) -> runtime.RuntimeState:
+        """The compiled kernel's copy of this system (:class:`periodic_ds.runtime.RuntimeState`)."""
+        return self._kernel
+
+    def replace(self, **changes) -> PeriodicSystem:
+        """A new system with some constants changed (``speed_gain=...``, say); this one is untouched."""
+        return dataclasses.replace(self, **changes)
+
+    def check_states(self, x, name: str = "x") -> np.ndarray:
+        """``x`` as a float array of shape ``(..., D)``; ``ValueError`` naming the problem otherwise."""
+        arr = np.asarray(x, dtype=float)
+        d = self.n_features
+        if arr.ndim < 1 or arr.shape[-1] != d:
+            hint = ""
+            if arr.ndim == 2 and arr.shape[0] == d and arr.shape[1] != d:
+                hint = f" (it looks transposed: pass x.T, of shape {arr.shape[::-1]})"
+            raise ValueError(f"{name} must have shape (..., {d}), got {arr.shape}{hint}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return arr
+
+    # ------------------------------------------------------ coordinates
+    def frame_coords(self, x: np.ndarray) -> np.ndarray:
+        """``y = (x − frame_origin) @ frame_basis``, ``(..., D) -> (..., D)`` (the identity for planar systems)."""
+        if self.n_features == 2:
+            return x
+        with np.errstate(over="ignore", invalid="ignore"):
+            return (x - self.frame_origin) @ self.frame_basis
+
+    def from_frame(self, y: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`frame_coords`, ``(..., D) -> (..., D)``."""
+        if self.n_features == 2:
+            return y
+        return y @ self.frame_basis.T + self.frame_origin
+
+    def normalised_plane(self, x) -> np.ndarray:
+        """Normalised periodic pair ``p_n`` of states ``x``, ``(..., D) -> (..., 2)``."""
+        y = self.frame_coords(self.check_states(x))
+        return (y[..., :2] - self.offset) / self.scale
+
+    def to_plane(self, x) -> np.ndarray:
+        """The periodic pair ``p`` of states ``x``, ``(..., D) -> (..., 2)`` (user units, frame axes)."""
+        return np.array(self.frame_coords(self.check_states(x))[..., :2], dtype=float)
+
+    def from_plane(self, p, offset=0.0) -> np.ndarray:
+        """States on the tracked surface above plane points, ``(..., 2) -> (..., D)``.
+
+        ``z = f(p) + offset`` (eq. 16's target plus an optional offset in user
+        units, broadcast against ``(..., D − 2)``); the identity for planar systems.
+        """
+        p = np.asarray(p, float)
+        if p.ndim < 1 or p.shape[-1] != 2:
+            raise ValueError(f"p must have shape (..., 2), got {p.shape}")
+        if self.n_features == 2:
+            return p.copy()
+        z = self.tracker.predict((p - self.offset) / self.scale) + np.asarray(offset, float)
+        return self.from_frame(np.concatenate([p, z], axis=-1))
+
+    def embed_plane(self, v2: np.ndarray) -> np.ndarray:
+        """A planar vector ``(..., 2)`` (frame axes) as a state-space vector ``(..., D)``."""
+        return v2 @ self.frame_basis[:, :2].T
+
+    # ---------------------------------------------------------- energy
+    def energy(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+        """Energy ``V(x)``, ``(..., D) -> (...)`` (dimensionless; a function of ``p`` only, eqs. 1–3)."""
+        xn = self.normalised_plane(x)
+        if check_backend(backend) == TORCH:
+            with torch.no_grad():
+                v = self.energy_model(torch.as_tensor(xn, dtype=torch.float64)).numpy().astype(float)
+        else:
+            v = runtime.energy_and_gradient(self._kernel, xn)[0]
+        return np.where(np.isnan(v), np.inf, v)  # the input is finite: NaN here is an overflow
+
+    def energy_gradient(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+        """``∇V(x)`` in user units (1/length), ``(..., D) -> (..., D)``."""
+        xn = self.normalised_plane(x)
+        if check_backend(backend) == TORCH:
+            _, g = self.energy_model.energy_and_gradient(torch.as_tensor(xn, dtype=torch.float64))
+            g = g.numpy().astype(float)
+        else:
+            g = runtime.energy_and_gradient(self._kernel, xn)[1]
+        return self.embed_plane(g / self.scale)
+
+    def nominal_velocity(self, x) -> np.ndarray:
+        """The original system ``o(x)`` (GP mean) in user units, ``(..., D) -> (..., D)``.
+
+        For more than two dimensions, the periodic pair's ``o(p)`` with zero
+        tracked components (eq. 16 is the tracked coordinates' whole dynamics).
+        """
+        return self.embed_plane(self.gp.predict(self.normalised_plane(x))[..., :2] * self.scale)
+
+    # -------------------------------------------------------- velocity
+    def velocity_and_feasible(self, x, backend: str = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected velocity ``(..., D)`` (user units) and whether eq. 11 was feasible ``(...)`` at ``x (..., D)``."""
+        y = self.frame_coords(self.check_states(x))
+        if check_backend(backend) == TORCH:
+            v, ok = self.torch_field(torch.as_tensor(y, dtype=torch.float64))
+            v, ok = v.detach().numpy().astype(float), ok.numpy()
+        elif self.n_features == 2:  # field() has the multi-threaded kernel for large batches
+            w, ok = runtime.field(self._kernel, (y - self.offset) / self.scale)
+            return w * self.scale, ok
+        else:
+            v, ok = runtime.field_full(self._kernel, y)
+        return (v if self.n_features == 2 else v @ self.frame_basis.T), ok
+
+    def velocity(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+        """Corrected velocity ``o(x) + u(x)`` (eqs. 10–15, eq. 16 for tracked coordinates), ``(..., D) -> (..., D)``.
+
+        Finite and within ``max_speed`` for every finite ``x``; NaN or
+        infinite input raises ``ValueError``.
+        """
+        return self.velocity_and_feasible(x, backend)[0]
+
+    def feasible(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+        """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., D) -> (...)``."""
+        return self.velocity_and_feasible(x, backend)[1]
+
+    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4") -> np.ndarray:
+        """Integrate the system from one or many start points at once (compiled kernel).
+
+        Parameters
+        ----------
+        x0 : array-like of shape (m, D) or (D,)
+        t_max : float
+            Duration (s).
+        dt : float
+            Fixed step (s).
+        method : {"rk4", "euler"}
+
+        Returns
+        -------
+        ndarray of shape (m, n_steps + 1, D), or (n_steps + 1, D) for a single
+        start of shape (D,); ``n_steps = round(t_max / dt)``.
+        """
+        x0 = np.asarray(x0, float)
+        single = x0.ndim == 1
+        xs = self.check_states(np.atleast_2d(x0), "x0")
+        if not (np.isfinite(dt) and np.isfinite(t_max) and dt > 0 and t_max > 0):
+            raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
+        if method not in ("rk4", "euler"):
+            raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
+        traj = runtime.rollout(self._kernel, self.frame_coords(xs), dt, int(round(t_max / dt)), method=method)
+        traj = self.from_frame(traj)
+        return traj[0] if single else traj
+
+    # ------------------------------------------------- torch reference
+    def plane_field_torch(self, xn: torch.Tensor, create_graph: bool = False):
+        """The planar law in torch: corrected velocity ``(..., 2)`` and feasibility ``(...)`` at ``p_n (..., 2)``.
+
+        Normalised units.  Eq. 11's target ``b = −(d/c) V + d``, the tangential
+        law of ``tangential`` (docs/design.md), the closed-form correction of
+        eqs. 12–15, and a guard far from the centre (``‖p_n − x_c‖ > 1e3``, or a
+        non-finite result) that heads back at full speed.
+        """
+        energy = self.energy_model
+        v, g = energy.energy_and_gradient(xn, create_graph=create_graph)
+        pred = self.gp.predict_torch(xn)
+        o = pred[..., :2]
+        vmax = self.max_speed / self.scale
+        if self.tangential in ("floor", "speed"):
+            tan = tangent_directions(g, self.orientation)
+            speed = torch.clamp(pred[..., 2], min=0.0, max=vmax)
+            o = tangential_floor(o, tan, self.speed_gain * speed, exact=self.tangential == "speed")
+        b = -(self.rate / self.level) * v + self.rate
+        w, feasible = project_velocity(o, g, b, vmax)
+        # the direction home is x̄ / max|x̄ᵢ|, so that it survives ‖x̄‖² overflowing
+        xbar = torch.clamp(torch.nan_to_num(xn - energy.center), -1e300, 1e300)
+        amax = xbar.abs().amax(dim=-1, keepdim=True)
+        unit = xbar / torch.where(amax > 0, amax, torch.ones_like(amax))
+        un = unit.norm(dim=-1, keepdim=True)
+        far = (amax * un > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
+        home = -vmax * unit / torch.where(un > 0, un, torch.ones_like(un))
+        w = torch.where(far, home, w)
+        return w, feasible & ~far[..., 0]
+
+    def torch_field(self, y: torch.Tensor, create_graph: bool = False):
+        """Velocity in frame coordinates ``(..., D)`` (user units) at ``y (..., D)``: eq. 16 on the planar law.
+
+        Where ``‖(ṗ, ż)‖`` exceeds ``max_speed`` the whole velocity is scaled by one factor.
+        """
+        off = torch.tensor(self.offset, dtype=y.dtype)
+        xn = (y[..., :2] - off) / self.scale
+        w, ok = self.plane_field_torch(xn, create_graph=create_graph)
+        pdot = w * self.scale
+        if self.tracker is None:
+            return pdot, ok
+        f, jac = self.tracker.predict_and_jacobian_torch(xn)
+        zdot = -self.track_gain * (y[..., 2:] - f) + (jac @ w[..., None])[..., 0]
+        zdot = torch.clamp(torch.nan_to_num(zdot), -1e150, 1e150)  # any overflow is scaled away below
+        v = torch.cat([pdot, zdot], dim=-1)
+        n = v.norm(dim=-1, keepdim=True)
+        v = v * torch.clamp(self.max_speed / torch.where(n > 0, n, torch.ones_like(n)), max=1.0)
+        return v, ok
+
+    def forward(self, t, x: torch.Tensor) -> torch.Tensor:
+        """Vector field for torch ODE solvers: ``(t, x (..., D)) -> ẋ (..., D)`` in user units.
+
+        Differentiable in ``x`` when ``x.requires_grad``.
+        """
+        x64 = x.to(torch.float64)
+        basis = torch.tensor(self.frame_basis, dtype=torch.float64)
+        y = (x64 - torch.tensor(self.frame_origin, dtype=torch.float64)) @ basis
+        v, _ = self.torch_field(y, create_graph=x.requires_grad)
+        return (v @ basis.T).to(x.dtype)
+
+    __call__ = forward
+
+    def as_module(self) -> TorchVectorField:
+        """The law as a ``torch.nn.Module`` with ``forward(t, x)`` (torchdiffeq's ``odeint_adjoint`` wants one)."""
+        return TorchVectorField(self)
+
+    # -------------------------------------------------------- file data
+    def to_arrays(self) -> tuple[dict, dict]:
+        """The system as named float arrays and a JSON-able record of its constants (no I/O)."""
+        arrays = {f"energy.{k}": v.detach().cpu().numpy() for k, v in self.energy_model.state_dict().items()}
+        arrays.update({f"gp.{k}": np.asarray(v, float) for k, v in self.gp.get_state().items()})
+        arrays["offset"] = np.asarray(self.offset, float)
+        arrays["frame.origin"] = np.asarray(self.frame_origin, float)
+        arrays["frame.basis"] = np.asarray(self.frame_basis, float)
+        if self.tracker is not None:
+            arrays.update({f"track.{k}": np.asarray(v, float) for k, v in self.tracker.get_state().items()})
+        arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(self.demonstrations)})
+        fitted = {"scale": self.scale, "orientation": self.orientation, "max_speed": self.max_speed,
+                  "speed_gain": self.speed_gain, "level": self.level, "rate": self.rate,
+                  "tangential": self.tangential, "track_gain": self.track_gain, "dt": self.dt,
+                  "period": self.period, "period_measured": self.period_measured,
+                  "width": int(self.energy_model.width), "eta": float(self.energy_model.eta),
+                  "n_demonstrations": len(self.demonstrations), "n_features": self.n_features,
+                  "laps": dict(self.laps)}
+        return arrays, fitted
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
+        """Inverse of :meth:`to_arrays`; ``KeyError``/``ValueError`` on inconsistent data."""
+        dim = int(fitted["n_features"])
+        energy = NeumEnergy(2, width=int(fitted["width"]), eta=float(fitted["eta"])).double()
+        state = {k[len("energy."):]: torch.as_tensor(np.asarray(v), dtype=torch.float64)
+                 for k, v in arrays.items() if k.startswith("energy.")}
+        energy.load_state_dict(state, strict=True)
+        gp = GPVelocityField.from_state({k[len("gp."):]: v for k, v in arrays.items() if k.startswith("gp.")})
+        track = {k[len("track."):]: v for k, v in arrays.items() if k.startswith("track.")}
+        tracker = GPVelocityField.from_state(track) if dim > 2 else None
+        laps = dict(fitted.get("laps") or {"mode": "all", "n_laps": None})
+        if laps.get("mode") not in ("all", "medoid") or (
+                laps["mode"] == "medoid" and not int(laps["stop"]) > int(laps["start"])):
+            raise ValueError(f"invalid laps record {laps!r}")
+        return cls(energy_model=energy, gp=gp, tracker=tracker, offset=arrays["offset"],
+                   scale=float(fitted["scale"]), frame_origin=arrays["frame.origin"],
+                   frame_basis=arrays["frame.basis"], level=float(fitted["level"]), rate=float(fitted["rate"]),
+                   max_speed=float(fitted["max_speed"]), orientation=float(fitted["orientation"]),
+                   speed_gain=float(fitted["speed_gain"]), tangential=str(fitted["tangential"]),
+                   track_gain=float(fitted["track_gain"]),
+                   demonstrations=[arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))],
+                   dt=float(fitted["dt"]), period=float(fitted["period"]),
+                   period_measured=bool(fitted["period_measured"]), laps=laps)
+
+    def save(self, path, *, params: Mapping | None = None, training: Mapping | None = None):
+        """Write the system to ``path`` (safetensors + JSON header, atomic; see :mod:`periodic_ds.io`).
+
+        ``params`` (the estimator's hyperparameters) and ``training`` (its
+        diagnostics) are stored in the header for the record.  Returns the path.
+        """
+        arrays, fitted = self.to_arrays()
+        header = {"library_version": __version__, "class": "PeriodicSystem", "fitted": fitted,
+                  "params": dict(params or {}), "training": dict(training or {})}
+        return io.save_arrays(path, arrays, header)
+
+    @classmethod
+    def read(cls, path) -> tuple[PeriodicSystem, dict]:
+        """Read a file written by :meth:`save`: the system and the file's header.
+
+        Raises
+        ------
+        periodic_ds.ModelFileError
+            Missing, truncated, edited, foreign or newer-version file.
+        """
+        arrays, header = io.load_arrays(path)
+        try:
+            fitted = dict(header["fitted"])
+            params = dict(header.get("params") or {})
+            for key in ("rate", "tangential", "track_gain", "width", "eta"):
+                if key not in fitted:  # files written before the system kept its own constants
+                    fitted[key] = params[key]
+            fitted.setdefault("n_features", 2)
+            fitted.setdefault("speed_gain", 1.0)
+            if "frame.origin" not in arrays:  # planar files before 3-D support
+                arrays = dict(arrays, **{"frame.origin": np.zeros(2), "frame.basis": np.eye(2)})
+            if "period" not in fitted:  # files written before the period was part of the system: the same rule
+                demos = [arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))]
+                laps = fitted.get("laps") or {}
+                lap = (int(laps["start"]), int(laps["stop"])) if laps.get("mode") == "medoid" else None
+                basis = np.asarray(arrays.get("frame.basis", np.eye(demos[0].shape[1])), float)
+                origin = np.asarray(arrays.get("frame.origin", np.zeros(demos[0].shape[1])), float)
+                plane = ((demos[0] - origin) @ basis)[:, :2]
+                fitted["period"], fitted["period_measured"] = demonstration_period(demos, float(fitted["dt"]), lap=lap,
+                                                                                   plane=plane)
+            system = cls.from_arrays(arrays, fitted)
+        except ModelFileError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ModelFileError(f"{path}: inconsistent model file ({type(exc).__name__}: {exc})") from exc
+        return system, header
+
+    @classmethod
+    def load(cls, path) -> PeriodicSystem:
+        """The system stored in ``path`` (see :meth:`read`)."""
+        return cls.read(path)[0]
+
+
+class TorchVectorField(torch.nn.Module):
+    """A :class:`PeriodicSystem`'s :meth:`~PeriodicSystem.forward` as a module (the energy is its submodule)."""
+
+    def __init__(self, system: PeriodicSystem):
+        super().__init__()
+        self.energy = system.energy_model
+        self._system = system
+
+    def forward(self, t, x: torch.Tensor) -> torch.Tensor:
+        """``(t, x (..., D)) -> ẋ (..., D)`` in user units."""
+        return self._system.forward(t, x)
+
+
+def as_system(obj) -> PeriodicSystem:
+    """The fitted :class:`PeriodicSystem` of ``obj``: the object itself, or an estimator's ``system_``.
+
+    Raises :class:`periodic_ds.NotFittedError` for an estimator that is not fitted.
+    """
+    if isinstance(obj, PeriodicSystem):
+        return obj
+    system = getattr(obj, "system_", None)  # a fitted estimator; an unfitted one raises NotFittedError
+    if isinstance(system, PeriodicSystem):
+        return system
+    raise TypeError(f"expected a PeriodicSystem or a fitted estimator with system_, got {type(obj).__name__}")
