@@ -18,8 +18,11 @@ def _state(model, **kw):
     return runtime.export_runtime(model.energy_, model.gp_, **args)
 
 
-def _reference(model, xn, vmax_n, tangential, speed_gain=None, rate=None):
-    """PeriodicDS._field's formulas in torch, with the speed bound and tangential mode as parameters."""
+def _reference_torch(model, xn, vmax_n=None, tangential=None, speed_gain=None, rate=None):
+    """The planar field (eqs. 10-11, tangential term, far guard) in torch from the model's fitted parts; the
+    speed bound, tangential mode, gain and rate default to the model's."""
+    vmax_n = model.max_speed_ / model.scale_ if vmax_n is None else vmax_n
+    tangential = model.tangential if tangential is None else tangential
     speed_gain = model.speed_gain_ if speed_gain is None else speed_gain
     rate = model.rate if rate is None else rate
     xn = torch.as_tensor(xn, dtype=torch.float64)
@@ -37,7 +40,12 @@ def _reference(model, xn, vmax_n, tangential, speed_gain=None, rate=None):
     far = (r > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
     home = -vmax_n * xbar / torch.where(r > 0, r, torch.ones_like(r))
     w = torch.where(far, torch.nan_to_num(home, nan=0.0), w)
-    return w.detach().numpy(), (feasible & ~far[..., 0]).numpy()
+    return w.detach(), feasible & ~far[..., 0]
+
+
+def _reference(model, xn, *args, **kw):
+    w, ok = _reference_torch(model, xn, *args, **kw)
+    return w.numpy(), ok.numpy()
 
 
 def _points(model, rng, n=400):
@@ -55,10 +63,9 @@ def test_field_matches_the_model(small_model, rng):
     state = _state(small_model)
     xn = _points(small_model, rng)
     w, ok = runtime.field(state, xn)
-    ref_w, ref_ok = small_model._field(torch.as_tensor(xn))
-    ref_w = ref_w.detach().numpy()
+    ref_w, ref_ok = _reference(small_model, xn)
     assert_same_formula(w, ref_w)
-    np.testing.assert_array_equal(ok, ref_ok.numpy())
+    np.testing.assert_array_equal(ok, ref_ok)
     assert not ok[-2:].any()  # far guard
 
 
@@ -104,8 +111,10 @@ def test_field_full_planar_is_the_velocity(small_model, rng):
     state = _state(small_model)
     x = small_model.offset_ + small_model.scale_ * rng.uniform(-2, 2, size=(100, 2))
     v, ok = runtime.field_full(state, x)
-    ref = small_model.velocity(x)
-    assert_same_formula(v, ref)
+    w, ref_ok = _reference(small_model, (x - small_model.offset_) / small_model.scale_)
+    assert_same_formula(v, w * small_model.scale_)  # the torch field in user units
+    np.testing.assert_array_equal(ok, ref_ok)
+    assert_same_formula(v, small_model.velocity(x))  # the model's public velocity
     np.testing.assert_array_equal(ok, small_model.feasible(x))
 
 
@@ -124,7 +133,7 @@ def _full_reference(model, state, track, y):
     """Eq. 16 in torch: the model's torch field, the tracking GP's torch mean and Jacobian, one uniform scaling."""
     y = torch.as_tensor(np.asarray(y, float))
     pn = (y[..., :2] - torch.as_tensor(model.offset_)) / model.scale_
-    w, ok = model._field(pn)
+    w, ok = _reference_torch(model, pn)
     f, jac = track.predict_and_jacobian_torch(pn)
     zdot = -state.k_track * (y[..., 2:] - f) + (jac @ w[..., None])[..., 0]
     ref = torch.cat([w * model.scale_, zdot], dim=-1).detach().numpy()

@@ -28,11 +28,11 @@ where each block of parameters lives; the run-time kernel
 (:mod:`periodic_ds._runtime_numba`) receives its offsets from
 :func:`layout_offsets`.
 
-Why two compiled V/∇V: the training forward must keep its intermediates for
-the adjoint and evaluates hundreds of points per call as BLAS products, while
+Two compiled V/∇V exist on purpose: this forward keeps every intermediate
+for :func:`backward` and evaluates the loss's points as BLAS products, while
 the run-time kernel (:func:`periodic_ds._runtime_numba.energy_block`) keeps
-nothing and works on blocks of 32 states without allocating; either one used
-for the other's job is slower (see the tests of :mod:`periodic_ds.runtime`).
+nothing and works on blocks of 32 states without allocating; each is the
+faster one for its own job.  Both are tested against the torch reference.
 """
 
 from __future__ import annotations
