@@ -127,13 +127,16 @@ def test_first_trial_of_a_new_study_is_the_defaults(rose, tmp_path):
     assert res.trials[0]["params"] == {k: defaults[k] for k in SEARCH_SPACE}
 
 
-def test_auto_sets_the_tuned_hyperparameters(rose):
-    """``PeriodicDS(auto=True)`` searches first, then fits with (and keeps) the chosen values."""
+def test_fit_tuned_fits_a_clone_with_the_tuned_hyperparameters(rose):
+    """``fit_tuned`` searches first, then fits a clone with (and keeps) the chosen values; the estimator is untouched."""
     pytest.importorskip("optuna")
     from periodic_ds import PeriodicDS
-    from periodic_ds.tuning import SEARCH_SPACE
+    from periodic_ds.tuning import SEARCH_SPACE, fit_tuned
 
-    m = PeriodicDS(auto=True, auto_trials=3, epochs=60, n_init=1, gp_max_points=80, random_state=0).fit(rose)
+    base = PeriodicDS(epochs=60, n_init=1, gp_max_points=80, random_state=0)
+    before = base.get_params()
+    m = fit_tuned(rose, base, n_trials=3, random_state=0)
+    assert base.get_params() == before and not hasattr(base, "system_") and m is not base
     assert m.tuning_["n_complete"] + m.tuning_["n_pruned"] + m.tuning_["n_failed"] == 3
     params = m.get_params()
     assert {k: params[k] for k in SEARCH_SPACE} == {k: m.tuning_["best_params"][k] for k in SEARCH_SPACE}

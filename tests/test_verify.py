@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from periodic_ds.plotting import plot_verify, write_verify
 from periodic_ds.verify import (CHECKS, QUICK_CHECKS, VerifyReport, _direction_agreement, critical_points,
-                                level_set_curves, plot_verify, quick_check, verify, write_verify)
+                                level_set_curves, quick_check, verify)
 
 
 class TwoWellModel:
@@ -21,14 +22,14 @@ class TwoWellModel:
 
     def __init__(self, p=(0.4, 0.0), level=0.004):
         self.p = np.asarray(p, float)
-        self.center_ = np.zeros(2)
-        self.level_ = level
-        self.max_speed_ = 1.0
-        self.dt_ = 0.02
-        self.energy_ = object()
-        self.n_features_in_ = 2
+        self.center = np.zeros(2)
+        self.level = level
+        self.max_speed = 1.0
+        self.dt = 0.02
+        self.period = 200 * self.dt
+        self.n_features = 2
         th = np.linspace(0, 2 * np.pi, 200, endpoint=False)
-        self.demonstrations_ = [np.c_[0.3 * np.cos(th), 0.3 * np.sin(th)]]
+        self.demonstrations = [np.c_[0.3 * np.cos(th), 0.3 * np.sin(th)]]
 
     def energy(self, x):
         x = np.asarray(x, float)
@@ -101,8 +102,8 @@ def test_critical_points_direct_call():
     xs = np.linspace(-0.6, 0.6, 71)
     X, Y = np.meshgrid(xs, np.linspace(-0.5, 0.5, 41))
     pts = np.stack([X, Y], -1)
-    out = critical_points(m, X, Y, m.energy_gradient(pts), V=m.energy(pts), center=m.center_, level=m.level_,
-                          demonstration=m.demonstrations_[0])
+    out = critical_points(m, X, Y, m.energy_gradient(pts), V=m.energy(pts), center=m.center, level=m.level,
+                          demonstration=m.demonstrations[0])
     assert set(out) == {"points", "kind", "energy", "grad_rel", "loop_distance_rel", "near_loop", "trap"}
     saddle = out["points"][out["kind"] == "saddle"]
     np.testing.assert_allclose(saddle, [[0.2, 0.0]], atol=1e-6)

@@ -495,13 +495,19 @@ class TorchVectorField(torch.nn.Module):
 
 
 def as_system(obj) -> PeriodicSystem:
-    """The fitted :class:`PeriodicSystem` of ``obj``: the object itself, or an estimator's ``system_``.
+    """The fitted system of ``obj``: a :class:`PeriodicSystem`, an estimator's ``system_``, or ``obj`` itself.
 
-    Raises :class:`periodic_ds.NotFittedError` for an estimator that is not fitted.
+    Anything with the system's evaluation API (``energy``, ``energy_gradient``,
+    ``velocity``, ``feasible``, ``rollout``, ``demonstrations``, ``center``,
+    ``level``, ``max_speed``, ``dt``, ``period``, ``n_features``) is taken as it
+    is, so the checks also run on analytic stand-ins.  Raises
+    :class:`periodic_ds.NotFittedError` for an estimator that is not fitted,
+    ``TypeError`` for anything else.
     """
     if isinstance(obj, PeriodicSystem):
         return obj
-    system = getattr(obj, "system_", None)  # a fitted estimator; an unfitted one raises NotFittedError
-    if isinstance(system, PeriodicSystem):
-        return system
+    if hasattr(type(obj), "system_"):  # an estimator: an unfitted one raises NotFittedError here
+        return obj.system_
+    if all(hasattr(obj, name) for name in ("energy", "velocity", "demonstrations", "center", "level", "n_features")):
+        return obj
     raise TypeError(f"expected a PeriodicSystem or a fitted estimator with system_, got {type(obj).__name__}")
