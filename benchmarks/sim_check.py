@@ -39,8 +39,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from periodic_ds import PeriodicDS, datasets  # noqa: E402
-from periodic_ds.io import write_json  # noqa: E402
 from periodic_ds.geometry import point_to_curve_distance  # noqa: E402
+from periodic_ds.io import write_json  # noqa: E402
 from periodic_ds.sim import HOME_EE, render_frames, simulate, write_outputs  # noqa: E402
 
 SHAPES = ["U_shape", "T_shape", "Z_shape", "J_shape"]

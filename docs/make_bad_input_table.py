@@ -87,7 +87,8 @@ def main(quick: bool = False):
         check_loop(big)
         t_check = time.perf_counter() - t0
         if quick:
-            return f"Demonstration of {big.n_points} samples accepted; check_loop {t_check:.2f} s; fit skipped (--quick)"
+            return (f"Demonstration of {big.n_points} samples accepted; check_loop {t_check:.2f} s; "
+                    "fit skipped (--quick)")
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

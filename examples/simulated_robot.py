@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from periodic_ds import Demonstration, PeriodicDS
-from periodic_ds import sim
+from periodic_ds import Demonstration, PeriodicDS, sim
 
 
 def main(argv=None) -> None:

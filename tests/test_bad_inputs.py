@@ -46,7 +46,8 @@ def model_file(tmp_path_factory):
     ("", "file is empty"),
     ("1 2\n", "single data line"),
     ("1 2\n3 four\n" * 20, "non-numeric value 'four' on line 2"),
-    ("".join(f"{x} {y}\n" for x, y in np.vstack([CIRCLE[:30], [np.nan, 0], CIRCLE[31:]])), "NaN or inf value on line 31"),
+    ("".join(f"{x} {y}\n" for x, y in np.vstack([CIRCLE[:30], [np.nan, 0], CIRCLE[31:]])),
+     "NaN or inf value on line 31"),
 ], ids=["empty file", "one line", "non-numeric text", "NaN row in a file"])
 def test_bad_files(tmp_path, text, phrase):
     p = tmp_path / "demo.txt"

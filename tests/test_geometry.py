@@ -2,8 +2,16 @@
 
 import numpy as np
 
-from periodic_ds.geometry import (angular_backtracking, area_centroid, outward_normals, point_to_curve_distance,
-                                  ray_crossings, signed_area, turns, winding_number)
+from periodic_ds.geometry import (
+    angular_backtracking,
+    area_centroid,
+    outward_normals,
+    point_to_curve_distance,
+    ray_crossings,
+    signed_area,
+    turns,
+    winding_number,
+)
 
 
 def _circle(n=400, r=1.0, c=(0.0, 0.0), loops=1):

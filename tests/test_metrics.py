@@ -7,9 +7,22 @@ in well under a second or two.
 import numpy as np
 import pytest
 
-from periodic_ds.metrics import (basin_coverage, bounding_box_diagonal, dtw, estimate_loop_period, frechet,
-                                 hausdorff, mean_curve_distance, min_speed, period_error, period_slice, rmse,
-                                 swept_error_area, tail, time_to_converge)
+from periodic_ds.metrics import (
+    basin_coverage,
+    bounding_box_diagonal,
+    dtw,
+    estimate_loop_period,
+    frechet,
+    hausdorff,
+    mean_curve_distance,
+    min_speed,
+    period_error,
+    period_slice,
+    rmse,
+    swept_error_area,
+    tail,
+    time_to_converge,
+)
 
 
 def _circle(n=400, r=1.0, phase=0.0, loops=1.0, closed=True):

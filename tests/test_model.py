@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from periodic_ds import Demonstration, ModelFileError, PeriodicDS, datasets
+from periodic_ds import Demonstration, ModelFileError, PeriodicDS
 from periodic_ds.metrics import bounding_box_diagonal, loop_errors, min_speed, tail
 from tolerances import assert_same_formula, rollout_atol
 

@@ -7,7 +7,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from periodic_ds.plotting import (  # noqa: E402
-    default_starts, energy_grid, grid_bounds, plot_energy, plot_energy_along, plot_vector_field, velocity_grid)
+    default_starts,
+    energy_grid,
+    grid_bounds,
+    plot_energy,
+    plot_energy_along,
+    plot_vector_field,
+    velocity_grid,
+)
 from tolerances import assert_same_formula  # noqa: E402
 
 

@@ -128,7 +128,7 @@ def test_first_trial_of_a_new_study_is_the_defaults(rose, tmp_path):
 
 
 def test_fit_tuned_fits_a_clone_with_the_tuned_hyperparameters(rose):
-    """``fit_tuned`` searches first, then fits a clone with (and keeps) the chosen values; the estimator is untouched."""
+    """``fit_tuned`` searches, then fits a clone with (and keeps) the chosen values; the estimator is untouched."""
     pytest.importorskip("optuna")
     from periodic_ds import PeriodicDS
     from periodic_ds.tuning import SEARCH_SPACE, fit_tuned

@@ -7,8 +7,16 @@ import pytest
 from typer.testing import CliRunner
 
 from periodic_ds.plotting import plot_verify, write_verify
-from periodic_ds.verify import (CHECKS, QUICK_CHECKS, VerifyReport, _direction_agreement, critical_points,
-                                level_set_curves, quick_check, verify)
+from periodic_ds.verify import (
+    CHECKS,
+    QUICK_CHECKS,
+    VerifyReport,
+    _direction_agreement,
+    critical_points,
+    level_set_curves,
+    quick_check,
+    verify,
+)
 
 
 class TwoWellModel:

@@ -36,8 +36,24 @@ __all__ = ["PeriodicDS", "PeriodicSystem", "Demonstration", "DemonstrationError"
            "NotFittedError", "TuningError", *_SUBMODULES, "__version__"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
-    from . import (baselines, datasets, dynamics, energy, evaluation, fit, geometry, integrate, io, metrics,
-                   plotting, runtime, sim, system, tuning, verify)
+    from . import (
+        baselines,
+        datasets,
+        dynamics,
+        energy,
+        evaluation,
+        fit,
+        geometry,
+        integrate,
+        io,
+        metrics,
+        plotting,
+        runtime,
+        sim,
+        system,
+        tuning,
+        verify,
+    )
     from .datasets import Demonstration
     from .fit import PeriodicDS
     from .system import PeriodicSystem

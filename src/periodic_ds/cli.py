@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -19,7 +18,7 @@ def _setup():
     torch.set_num_threads(int(os.environ.get("PERIODIC_DS_THREADS", "1")))
 
 
-def _load_demo(data: str, data_dir: Optional[Path], xy_only: bool):
+def _load_demo(data: str, data_dir: Path | None, xy_only: bool):
     from . import datasets
 
     demos = datasets.load_spec(data, data_dir=data_dir)
@@ -43,7 +42,7 @@ def _load_model(path: Path):
 
 
 @app.command("datasets")
-def datasets_cmd(data_dir: Optional[Path] = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
+def datasets_cmd(data_dir: Path | None = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
                                                                     "then ../shared/datasets).")):
     """List the bundled demonstration datasets by the paper's names."""
     from . import datasets
@@ -67,7 +66,7 @@ def fit(
     epochs: int = typer.Option(2000, help="Adam epochs for V."),
     seed: int = typer.Option(0, help="random_state."),
     paper: bool = typer.Option(False, help="The paper's choices: no shape term, no tangential floor."),
-    data_dir: Optional[Path] = typer.Option(None, help="Data folder."),
+    data_dir: Path | None = typer.Option(None, help="Data folder."),
     xy_only: bool = typer.Option(False, help="Keep only x-y of 3-D data (default: learn all coordinates, "
                                              "the periodic plane by PCA and the rest tracked, eq. 16)."),
     track_gain: float = typer.Option(5.0, help="k of eq. 16 for tracked coordinates (1/s)."),
@@ -103,7 +102,7 @@ def rollout(
                                        "several: '0,0;1,1'."),
     t_max: float = typer.Option(30.0, help="Duration (s)."),
     dt: float = typer.Option(0.02, help="Step (s)."),
-    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .csv."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .csv."),
 ):
     """Integrate the learned system from start points."""
     _setup()
@@ -157,7 +156,7 @@ def plot(
 @app.command()
 def evaluate(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
-    output: Optional[Path] = typer.Option(None, "-o", "--output", help="JSON file for the metrics."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="JSON file for the metrics."),
     basin: int = typer.Option(8, help="Basin-coverage grid per axis (0 to skip)."),
 ):
     """Accuracy of a model on its own demonstration: time-aligned and phase-free measures."""
@@ -203,9 +202,9 @@ def demo(
     _setup()
     from . import datasets
     from .evaluation import reproduce
+    from .fit import PeriodicDS
     from .io import write_json
     from .plotting import write_figures
-    from .fit import PeriodicDS
 
     d = datasets.synthetic()
     typer.echo(f"fitting {d!r}")
@@ -230,11 +229,11 @@ def simulate(
     output: Path = typer.Option(..., "-o", "--output", help="Folder for trajectory.npz, summary.json, figures."),
     render: bool = typer.Option(False, "--render/--no-render", help="Also render frames offscreen (MUJOCO_GL=egl)."),
     field_every: int = typer.Option(1, help="Evaluate the model every N physics steps of 1 ms (held between)."),
-    max_speed: Optional[float] = typer.Option(None, help="Speed bound (m/s); default the model's."),
-    data: Optional[str] = typer.Option(None, help="Demonstration to measure the path against (dataset name or "
+    max_speed: float | None = typer.Option(None, help="Speed bound (m/s); default the model's."),
+    data: str | None = typer.Option(None, help="Demonstration to measure the path against (dataset name or "
                                                   "file); default: what the model learned from, which is one "
                                                   "lap for a 3-D model with laps='auto'."),
-    data_dir: Optional[Path] = typer.Option(None, help="Data folder for --data."),
+    data_dir: Path | None = typer.Option(None, help="Data folder for --data."),
 ):
     """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
 
@@ -266,7 +265,7 @@ def simulate(
 @app.command("verify")
 def verify_cmd(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
-    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Folder for verify.json and verify.png "
+    output: Path | None = typer.Option(None, "-o", "--output", help="Folder for verify.json and verify.png "
                                                                       "(default: next to MODEL)."),
     grid: int = typer.Option(160, help="Grid points per axis."),
     basin: int = typer.Option(8, help="Basin starts per axis (0: grid checks only, no rollouts)."),
@@ -297,16 +296,16 @@ def verify_cmd(
 def tune_cmd(
     data: str = typer.Argument(..., help="Dataset name, 'synthetic[:KIND]', or a txt/csv/npy file."),
     trials: int = typer.Option(30, "--trials", help="Trials run by this process (others may add theirs)."),
-    storage: Optional[str] = typer.Option(None, help="Optuna storage URL or SQLite path "
+    storage: str | None = typer.Option(None, help="Optuna storage URL or SQLite path "
                                                      "(default: sqlite file tune.db in the output folder)."),
     study: str = typer.Option("periodic-ds", help="Study name: processes with the same storage and name cooperate."),
     output: Path = typer.Option(Path("periodic-ds-tune"), "-o", "--output", help="Folder for best_params.json."),
     epochs: int = typer.Option(1000, help="Adam epochs per trial."),
-    seed: Optional[int] = typer.Option(None, help="Sampler seed (give each parallel worker its own)."),
-    timeout: Optional[float] = typer.Option(None, help="Stop starting trials after this many seconds."),
+    seed: int | None = typer.Option(None, help="Sampler seed (give each parallel worker its own)."),
+    timeout: float | None = typer.Option(None, help="Stop starting trials after this many seconds."),
     base: str = typer.Option("{}", help="JSON of fixed PeriodicDS parameters, e.g. '{\"gp_max_points\": 150}'."),
     verify_basin: int = typer.Option(4, help="Basin starts per axis of each trial's verify run (0: no rollouts)."),
-    data_dir: Optional[Path] = typer.Option(None, help="Data folder."),
+    data_dir: Path | None = typer.Option(None, help="Data folder."),
 ):
     """Tune gamma, mu1, rate, width and center_init with Optuna on a held-out loop.
 
@@ -314,10 +313,10 @@ def tune_cmd(
     (every trial).  Exit code 0 when the study has a completed trial, 2 otherwise.
     """
     _setup()
+    import json
+
     from .io import write_json
     from .tuning import TuningError, load_demonstrations, tune
-
-    import json
 
     try:
         demos = load_demonstrations(data, data_dir=data_dir)

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 
-from .datasets import estimate_period
-from .io import write_json
 from . import metrics
-from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
+from .datasets import estimate_period
 from .grids import default_starts, grid_starts
+from .io import write_json
+from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
 from .system import as_system
 
 __all__ = ["reproduce", "evaluate", "write_json"]

@@ -97,9 +97,8 @@ def load_arrays(path) -> tuple[dict, dict]:
         Missing or unreadable file, not a periodic-ds model, a newer format
         version, or arrays that do not match the recorded digest.
     """
-    from safetensors import SafetensorError
+    from safetensors import SafetensorError, safe_open
     from safetensors.numpy import load_file
-    from safetensors import safe_open
 
     path = Path(path)
     if not path.is_file():

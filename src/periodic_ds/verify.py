@@ -44,8 +44,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import point_to_curve_distance, winding_number
-from .metrics import (basin_starts, bounding_box_diagonal, hausdorff, mean_curve_distance, min_speed, rollout_horizon,
-                      settled_on_loop)
+from .metrics import (
+    basin_starts,
+    bounding_box_diagonal,
+    hausdorff,
+    mean_curve_distance,
+    min_speed,
+    rollout_horizon,
+    settled_on_loop,
+)
 from .system import as_system
 
 __all__ = [
@@ -387,7 +394,6 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
     ys = np.linspace(bounds[1, 0], bounds[1, 1], int(grid))
     X, Y = np.meshgrid(xs, ys)
     pts = np.stack([X, Y], axis=-1)
-    h = float(max(xs[1] - xs[0], ys[1] - ys[0]))
 
     # --- batched evaluations on the grid and the rays
     V = np.asarray(model.energy(pts), float)

@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plotting import plot_energy
-
 from ..io import write_json
+from ..plotting import plot_energy
 from ._data import METHOD_LABELS, PUBLISHED, load_demo
 
 __all__ = ["write_report"]
@@ -136,8 +135,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
               "Distances relative to the bounding-box diagonal; `loop` = settled loop to demonstration, "
               "`cover` = demonstration to loop (worst); Fréchet and DTW (mean matched distance) over one "
               "period, cyclically aligned, in data units; period error relative; convergence time: after which "
-              "the rollout stays within 6% of the diagonal; basin = share of a grid of starts over a box 1.5x the demonstration that "
-              "settle on it.", ""]
+              "the rollout stays within 6% of the diagonal; basin = share of a grid of starts over a box 1.5x the "
+              "demonstration that settle on it.", ""]
     rows = []
     for name in datasets2d:
         for method in ("dmp", "gp", "paper", "ours"):

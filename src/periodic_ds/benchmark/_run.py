@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import time
 import multiprocessing
+import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
-import warnings
 
 from ..baselines import GPPeriodic, RhythmicDMP
 from ..evaluation import evaluate, reproduce
@@ -18,8 +18,7 @@ from ..geometry import area_centroid
 from ..grids import energy_grid, grid_bounds
 from ..metrics import bounding_box_diagonal
 from ..plotting import write_figures
-
-from ._data import METHOD_LABELS, PAPER_PARAMS, PUBLISHED, load_demo
+from ._data import PAPER_PARAMS, PUBLISHED, load_demo
 from ._report import write_report
 
 __all__ = ["run", "PUBLISHED"]

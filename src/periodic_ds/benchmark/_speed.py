@@ -28,12 +28,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from .. import datasets, runtime
 from ..dynamics import GPVelocityField
 from ..energy import EnergyTrainingSet, NeumEnergy, train_energy
-from ..fit import PeriodicDS
+from ..fit import PeriodicDS, inner_point
 from ..integrate import rk4
 
 __all__ = ["run", "TARGETS"]
@@ -64,13 +65,9 @@ def _load():
 def _env():
     import torch
 
-
     env = {"cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
            "numpy": np.__version__, "numba": None, "numba_threads": None, "load_average": _load()}
-    if runtime.numba_available():
-        import numba
-
-        env.update(numba=numba.__version__, numba_threads=numba.get_num_threads())
+    env.update(numba=numba.__version__, numba_threads=numba.get_num_threads())
     return env
 
 
@@ -98,12 +95,9 @@ def _normalised(demo):
 def _training_set(demo, dtype, max_points="default"):
     import torch
 
-
     pos, vel, off, scale = _normalised(demo)
     npos, nvel = (pos - off) / scale, vel / scale
-    helper = PeriodicDS()
-    helper.offset_, helper.scale_ = off, scale
-    c0 = helper._initial_center([npos])
+    c0 = inner_point([npos])  # PeriodicDS's default centre_init="inner"
     kw = {} if max_points == "default" else {"max_points": max_points}
     data = EnergyTrainingSet.build([npos], [nvel], center=c0, dtype=torch.float32 if dtype == "float32"
                                    else torch.float64, **kw)
@@ -112,7 +106,6 @@ def _training_set(demo, dtype, max_points="default"):
 
 def _train_once(data, c0, epochs, backend, seed=0, dtype="float32"):
     import torch
-
 
     torch.manual_seed(seed)
     energy = NeumEnergy(2, center=c0).to(torch.float32 if dtype == "float32" else torch.float64)
@@ -125,9 +118,9 @@ def bench_train(epochs=2000, repeats=3, reference_epochs=100, echo=print):
 
     data, c0, _ = _training_set(datasets.load("RShape"), "float32")
     t0 = time.perf_counter()
-    _train_once(data, c0, 5, "fast")  # first use in the process: imports numba, loads its cached kernels
+    _train_once(data, c0, 5, "compiled")  # first use in the process: imports numba, loads its cached kernels
     res_first = time.perf_counter() - t0
-    res = _timeit(lambda: _train_once(data, c0, epochs, "fast"), repeats)
+    res = _timeit(lambda: _train_once(data, c0, epochs, "compiled"), repeats)
     res.update(epochs=epochs, n_points=int(len(data.x)), first_use_overhead_s=res_first)
     _train_once(data, c0, 10, "torch")  # autograd's first call is slow: warm up
     ref = _timeit(lambda: _train_once(data, c0, reference_epochs, "torch"), 2)
@@ -163,13 +156,14 @@ def export_model(model, track_gp=None, k_track=1.0, vmax=None):
     return runtime.export_runtime(model.energy_, model.gp_, orientation=model.orientation_,
                                   speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
                                   vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential,
-                                  track_gp=track_gp, k_track=k_track, frame=model, vmax=vmax)
+                                  track_gp=track_gp, k_track=k_track, offset=model.offset_, scale=model.scale_,
+                                  vmax=vmax)
 
 
 def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     """Control step, grid and batched rollouts with the run-time kernel (and the torch reference)."""
 
-    out = {"numba": runtime.numba_available()}
+    out = {"numba": True}
     t0 = time.perf_counter()
     runtime.warmup(state3)
     out["warmup_s"] = time.perf_counter() - t0
@@ -179,31 +173,29 @@ def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     y1 = y3[7:8]
     out["control_step_3d"] = _timeit(lambda: runtime.field_full(state3, y1), repeats, 2000)
     out["velocity_single_public"] = _timeit(lambda: model.velocity(demo[7]), repeats, 2000)
-    out["velocity_single_reference"] = _timeit(lambda: model._velocity_reference(demo[7]), 3, 50)
+    out["velocity_single_reference"] = _timeit(lambda: model.velocity(demo[7], backend="torch"), 3, 50)
     lo, hi = demo.min(0), demo.max(0)
     ext = hi - lo
     axes = [np.linspace(lo[k] - 0.25 * ext[k], hi[k] + 0.25 * ext[k], 200) for k in range(2)]
     grid = np.stack(np.meshgrid(*axes), -1).reshape(-1, 2)
     gn = (grid - model.offset_) / model.scale_
     out["grid_velocity"] = _timeit(lambda: runtime.field(state, gn), repeats)
-    out["grid_velocity_numpy"] = _timeit(lambda: runtime.field(state, gn, backend="numpy"), 1)
     out["grid_velocity_public"] = _timeit(lambda: model.velocity(grid), repeats)
-    out["grid_velocity_reference"] = _timeit(lambda: model._velocity_reference(grid), 1)
+    out["grid_velocity_reference"] = _timeit(lambda: model.velocity(grid, backend="torch"), 1)
     rng = np.random.default_rng(0)
     x0 = grid[rng.choice(len(grid), 16, replace=False)]
     dt = 0.01
     out["rollout_16x3000"] = _timeit(lambda: runtime.rollout(state, x0, dt, 3000), max(1, repeats // 2))
     out["rollout_16x3000_public"] = _timeit(lambda: model.rollout(x0, t_max=3000 * dt, dt=dt), max(1, repeats // 2))
 
-    ref = _timeit(lambda: rk4(lambda z: model._velocity_reference(z)[0], x0, dt, 30), 1)
+    ref = _timeit(lambda: rk4(lambda z: model.velocity(z, backend="torch"), x0, dt, 30), 1)
     out["rollout_reference_s_extrapolated"] = ref["median_s"] * 100
     c2, c3 = out["control_step_2d"]["median_s"], out["control_step_3d"]["median_s"]
     echo(f"control step, 1 state: kernel 2-D {1e6 * c2:.1f} µs, 3-D (q=1) {1e6 * c3:.1f} µs; "
          f"PeriodicDS.velocity 2-D {1e6 * out['velocity_single_public']['median_s']:.1f} µs (torch reference "
          f"{1e6 * out['velocity_single_reference']['median_s']:.0f} µs) load {out['control_step_3d']['load_average']}")
     echo(f"velocity, 200x200 grid: kernel {1e3 * out['grid_velocity']['median_s']:.0f} ms, PeriodicDS.velocity "
-         f"{1e3 * out['grid_velocity_public']['median_s']:.0f} ms (NumPy fallback "
-         f"{1e3 * out['grid_velocity_numpy']['median_s']:.0f} ms, torch reference "
+         f"{1e3 * out['grid_velocity_public']['median_s']:.0f} ms (torch reference "
          f"{1e3 * out['grid_velocity_reference']['median_s']:.0f} ms) load {out['grid_velocity']['load_average']}")
     echo(f"16 rollouts x 3000 RK4 steps: kernel {out['rollout_16x3000']['median_s']:.2f} s, PeriodicDS.rollout "
          f"{out['rollout_16x3000_public']['median_s']:.2f} s (torch reference ~"
@@ -214,8 +206,6 @@ def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
 def bench_compile(echo=print):
     """First-call compile time of the numba kernels (empty cache, fresh process) and cached load time."""
 
-    if not runtime.numba_available():
-        return None
     code = "from periodic_ds import runtime; import sys; sys.stdout.write(repr(runtime.warmup()))"
     env = dict(os.environ)
     src = str(Path(__file__).resolve().parents[2])
@@ -235,7 +225,6 @@ def bench_compile(echo=print):
 def bench_scale(epochs=2000, quick=False, echo=print):
     """A 10 000-point demonstration: fit time, per-step time, and what subsets cost in accuracy."""
     import torch
-
 
     demo = datasets.synthetic("rose", n_loops=50, points_per_loop=200, random_state=0)
     out = {"n_points": int(len(demo.positions))}
@@ -269,7 +258,7 @@ def bench_scale(epochs=2000, quick=False, echo=print):
     for mp in ((1000, 2000) if quick else (1000, 2000, None)):
         data, c0, _ = _training_set(demo, "float32", max_points=mp)
         t0 = time.perf_counter()
-        energy, _ = _train_once(data, c0, epochs, "fast")
+        energy, _ = _train_once(data, c0, epochs, "compiled")
         tt = time.perf_counter() - t0
         with torch.no_grad():
             lev = float((energy.double()(allx) - 1.0).abs().mean())
@@ -287,7 +276,6 @@ def run(output=None, quick=False, repeats=3, echo=print) -> dict:
     and repeats, and skips the cold-compile and full 10k-point trainings.
     """
     import torch
-
 
     torch.set_num_threads(int(os.environ.get("PERIODIC_DS_THREADS", "1")))
     res = {"env": _env()}

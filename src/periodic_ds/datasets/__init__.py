@@ -20,7 +20,7 @@ Examples
 """
 
 from ..errors import DemonstrationError
-from ._period import demonstration_period, estimate_loop_period, estimate_period, estimate_period_seconds
+from ._checks import check_loop, loop_problems, self_intersections
 from ._demonstration import (
     MIN_POINTS,
     Demonstration,
@@ -29,6 +29,7 @@ from ._demonstration import (
     closure_error,
     is_periodic,
 )
+from ._laps import medoid_lap, split_laps
 from ._loaders import (
     ENV_VAR,
     DatasetInfo,
@@ -40,9 +41,8 @@ from ._loaders import (
     load_file,
     load_spec,
 )
+from ._period import demonstration_period, estimate_loop_period, estimate_period, estimate_period_seconds
 from ._synthetic import SYNTHETIC_KINDS, synthetic
-from ._checks import check_loop, loop_problems, self_intersections
-from ._laps import medoid_lap, split_laps
 
 __all__ = [
     "check_loop",

@@ -11,7 +11,8 @@ fit cut with the same default, ``anchor="consistent"``.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree

@@ -119,7 +119,7 @@ class GPVelocityField:
         }
 
     @classmethod
-    def from_state(cls, state: dict, **params) -> "GPVelocityField":
+    def from_state(cls, state: dict, **params) -> GPVelocityField:
         self = cls(**params)
         self.X_ = np.ascontiguousarray(state["X"], float)
         self.alpha_ = np.ascontiguousarray(state["alpha"], float)

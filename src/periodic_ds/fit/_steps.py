@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..datasets import medoid_lap, split_laps
 from ..datasets import estimate_period as _estimate_period
+from ..datasets import medoid_lap, split_laps
 from ..dynamics import GPVelocityField, tangent_directions
 from ..evaluation import reproduce
 from ..geometry import angular_backtracking, area_centroid, winding_number

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_write, write_json
-from ._panda import _require_mujoco, panda_spec
 from ._figures import demonstration_3d, plot_energy, plot_path3d, plot_tracking, tracking_data
+from ._panda import _require_mujoco, panda_spec
 
 __all__ = ["TRAJECTORY_KEYS", "write_outputs", "render_frames"]
 
