@@ -35,7 +35,8 @@ def run_one(name, out, params):
 
     torch.set_num_threads(1)
     from periodic_ds import PeriodicDS, datasets
-    from periodic_ds.evaluation import reproduce, write_figures
+    from periodic_ds.evaluation import reproduce
+    from periodic_ds.plotting import write_figures
 
     demo = datasets.load(name)
     t0 = time.perf_counter()
