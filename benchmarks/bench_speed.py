@@ -1,4 +1,4 @@
-"""Speed benchmark (issue 5): every figure of the targets table, medians of repeated runs.
+"""Speed benchmark: training, GP fit, control step, grids and rollouts, medians of repeated runs.
 
 Thin wrapper around :func:`periodic_ds.benchmark._speed.run` (also ``periodic-ds benchmark --speed``).
 

@@ -1,4 +1,4 @@
-"""Core acceptance check on every 2-D dataset (issue: core pipeline).
+"""Core acceptance check on every 2-D dataset: settled loops, coverage, stall and period.
 
 Fits ``PeriodicDS`` with default settings on each planar dataset, rolls out
 from the demonstration's first point and from 24 starts spread over a box 1.5x the
@@ -105,7 +105,8 @@ def main(argv=None):
             f"{r['worst_min_speed']:.2f} | {r['worst_final_level_error']:.2g} | {_ratio(r)} | "
             f"{r['training'].get('attempts', 1)} | "
             f"{r['fit_s']:.0f} | {'yes' if r['passed'] else '**no**'} |")
-    lines += ["", "Figures per dataset: `<dataset>/energy.png`, `vector_field.png`, `energy_time.png`.", ""]
+    lines += ["", "Figures per dataset (`<dataset>/energy.png`, `vector_field.png`, `energy_time.png`) are written by "
+              "this command and not committed.", ""]
     (out / "REPORT.md").write_text("\n".join(lines))
     print("\n".join(lines))
 

@@ -1,4 +1,4 @@
-"""Issue 4's check: the learned systems replayed on the simulated Franka Panda.
+"""The learned systems replayed on the simulated Franka Panda.
 
 For each robot-writing shape ("Z", "J" planar; "U", "T" 3-D, paper
 section IV.C) fit a model with the defaults (or reuse ``<out>/<shape>/model.safetensors``),

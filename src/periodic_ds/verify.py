@@ -3,8 +3,8 @@
 The paper argues that the learned energy ``V`` has a single minimum (the
 centre ``x_c``) and that the corrected field converges onto the level set
 ``V = c``.  Part of that argument (Proposition 2) does not hold for shapes
-that a ray from the centre crosses more than once (see
-:mod:`periodic_ds.energy`), and the rest depends on how well training went.
+that a ray from the centre crosses more than once (see ``docs/design.md``,
+"Proposition 2 does not hold"), and the rest depends on how well training went.
 :func:`verify` therefore *checks* the properties a user relies on, on a dense
 grid over a box about twice the demonstration's extent and along rays from
 the centre:

@@ -6,10 +6,10 @@ cached weights ``α = (K + σ_n² I)⁻¹ y`` in closed form, batched (the
 prediction is exactly scikit-learn's posterior mean).
 
 The fit runs with BLAS limited to one thread: its matrices (at most
-``max_points`` = 400 square) are too small for threads to pay off, and on a
-shared 2-core machine OpenBLAS's threads made each Cholesky factorisation
-8-80x slower (25-270 ms instead of 3 ms; a fit of 15 likelihood evaluations
-took 0.7-6 s instead of 0.3 s).  The result is the same up to rounding.
+``max_points`` square) are too small for threads to pay off, and on a shared
+machine BLAS threads slow each Cholesky factorisation down (the speed report,
+``benchmarks/reports/speed``, times the fit).  The result is the same up to
+rounding.
 """
 
 from __future__ import annotations
