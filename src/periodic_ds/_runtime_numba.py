@@ -576,6 +576,14 @@ def full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC,
                 v[p, j] *= f
 
 
+@njit(cache=True, inline="always")
+def _gather_block(x, s, n, x0, x1):
+    """Rows ``s … s + n − 1`` of ``x (m, 2)`` into the block columns ``x0, x1``."""
+    for p in range(n):
+        x0[p] = x[s + p, 0]
+        x1[p] = x[s + p, 1]
+
+
 @njit(cache=True)
 def field_batch(E, L, H, S, gpX, gpA, gpM, xn, w, feas):
     F, R, O, IB, ACC = workspace(H)
@@ -587,9 +595,7 @@ def field_batch(E, L, H, S, gpX, gpA, gpM, xn, w, feas):
     fb = np.empty(BLOCK, np.bool_)
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
-        for p in range(n):
-            x0[p] = xn[s + p, 0]
-            x1[p] = xn[s + p, 1]
+        _gather_block(xn, s, n, x0, x1)
         field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
         for p in range(n):
             w[s + p, 0] = w0[p]
@@ -689,9 +695,7 @@ def energy_batch(E, L, H, eta, ln_eps, x, V, g):
     g1 = np.empty(BLOCK)
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
-        for p in range(n):
-            x0[p] = x[s + p, 0]
-            x1[p] = x[s + p, 1]
+        _gather_block(x, s, n, x0, x1)
         energy_block(E, L, H, eta, ln_eps, x0, x1, n, F, R, O, IB, vb, g0, g1)
         for p in range(n):
             V[s + p] = vb[p]
@@ -713,9 +717,7 @@ def gp_batch(X, alpha, y_mean, amp2, ls2, x, mean, jac, want_jac):
     x1 = np.empty(BLOCK)
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
-        for p in range(n):
-            x0[p] = x[s + p, 0]
-            x1[p] = x[s + p, 1]
+        _gather_block(x, s, n, x0, x1)
         gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, want_jac)
         for p in range(n):
             for j in range(k):
