@@ -39,7 +39,7 @@ from ._version import __version__
 from .datasets import demonstration_period
 from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
 from .energy import NeumEnergy
-from .errors import ModelFileError
+from .errors import ModelFileError, NotFittedError
 
 __all__ = ["PeriodicSystem", "TorchVectorField", "TANGENTIAL_MODES", "as_system"]
 
@@ -506,8 +506,13 @@ def as_system(obj) -> PeriodicSystem:
     """
     if isinstance(obj, PeriodicSystem):
         return obj
-    if hasattr(type(obj), "system_"):  # an estimator: an unfitted one raises NotFittedError here
-        return obj.system_
+    if callable(getattr(type(obj), "fit", None)):  # an estimator: its fitted system
+        try:
+            return obj.system_
+        except NotFittedError:
+            raise
+        except AttributeError:
+            raise TypeError(f"a {type(obj).__name__} has no PeriodicSystem (system_) to check") from None
     if all(hasattr(obj, name) for name in ("energy", "velocity", "demonstrations", "center", "level", "n_features")):
         return obj
     raise TypeError(f"expected a PeriodicSystem or a fitted estimator with system_, got {type(obj).__name__}")

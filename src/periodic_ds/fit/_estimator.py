@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from sklearn.base import BaseEstimator
 
+from .._backend import DEFAULT_BACKEND
 from ..datasets import Demonstration, as_demonstrations, check_loop, demonstration_period
 from ..energy import EnergyTrainingSet, NeumEnergy, train_energy
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
@@ -292,44 +293,29 @@ class PeriodicDS(BaseEstimator):
                 raise ValueError(f"plane must be 'pca' or two distinct coordinate indices, got {self.plane!r}")
 
     # ----------------------------------------------------- fitted system
-    @property
-    def system_(self) -> PeriodicSystem:
-        try:
-            return self.__dict__["_system"]
-        except KeyError:
-            raise NotFittedError(f"this {type(self).__name__} is not fitted yet: call fit(demonstrations) "
-                                 "first") from None
-
-    @system_.setter
-    def system_(self, system: PeriodicSystem):
-        self.__dict__["_system"] = system
-
     def __getattr__(self, name):
-        # only reached when normal lookup fails: the fitted quantities live on the system
+        # only reached when normal lookup fails: before fit, or for the fitted quantities that live on the system
         if name in _FORWARDED or name == "system_":
-            system = self.__dict__.get("_system")
+            system = self.__dict__.get("system_")
             if system is None:
                 raise NotFittedError(f"this {type(self).__name__} is not fitted yet: call fit(demonstrations) "
                                      "first")
-            return system if name == "system_" else getattr(system, _FORWARDED[name])
+            return getattr(system, _FORWARDED[name])
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
-    def __sklearn_is_fitted__(self) -> bool:
-        return "_system" in self.__dict__
-
-    def velocity(self, x, backend: str = "compiled") -> np.ndarray:
+    def velocity(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """:meth:`PeriodicSystem.velocity`: ``(..., D) -> (..., D)``, finite and within ``max_speed_``."""
         return self.system_.velocity(x, backend)
 
-    def feasible(self, x, backend: str = "compiled") -> np.ndarray:
+    def feasible(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """:meth:`PeriodicSystem.feasible`: ``(..., D) -> (...)``."""
         return self.system_.feasible(x, backend)
 
-    def energy(self, x, backend: str = "compiled") -> np.ndarray:
+    def energy(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """:meth:`PeriodicSystem.energy`: ``V(x)``, ``(..., D) -> (...)``."""
         return self.system_.energy(x, backend)
 
-    def energy_gradient(self, x, backend: str = "compiled") -> np.ndarray:
+    def energy_gradient(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """:meth:`PeriodicSystem.energy_gradient`: ``∇V(x)``, ``(..., D) -> (..., D)``."""
         return self.system_.energy_gradient(x, backend)
 
