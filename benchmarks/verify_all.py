@@ -53,7 +53,8 @@ def main():
     import torch
 
     torch.set_num_threads(1)
-    from periodic_ds.verify import CHECKS, verify, write_verify
+    from periodic_ds.plotting import write_verify
+    from periodic_ds.verify import CHECKS, verify
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="benchmarks/results/verify")

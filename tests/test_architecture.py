@@ -164,3 +164,19 @@ def test_importing_the_package_loads_no_heavy_module(heavy):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_scripts_import_only_names_the_package_has():
+    """benchmarks/, docs/ and examples/ are not imported by the suite: their imports of the package are checked here."""
+    import importlib
+
+    root = SRC.parent
+    missing = []
+    for path in [*root.glob("benchmarks/*.py"), *root.glob("docs/*.py"), *root.glob("examples/*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "periodic_ds":
+                mod = importlib.import_module(node.module)
+                for a in node.names:
+                    if not hasattr(mod, a.name) and f"{node.module}.{a.name}" not in _modules():
+                        missing.append(f"{path.relative_to(root)}: {node.module}.{a.name}")
+    assert not missing
