@@ -1,4 +1,4 @@
-"""Checking a fitted model: reproductions from many starts, and their figures."""
+"""Checking a fitted system: reproductions from many starts (arrays; periodic_ds.plotting draws them)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,10 @@ import numpy as np
 from . import metrics
 from .datasets import estimate_period
 from .grids import default_starts, grid_starts
-from .io import write_json
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
 from .system import as_system
 
-__all__ = ["reproduce", "evaluate", "write_json"]
+__all__ = ["reproduce", "evaluate"]
 
 
 def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3, in_plane=False):
