@@ -150,16 +150,6 @@ def bench_gp(repeats=5, echo=print):
     return res
 
 
-def export_model(model, track_gp=None, k_track=1.0, vmax=None):
-    """A :class:`~periodic_ds.runtime.RuntimeState` of a fitted :class:`~periodic_ds.PeriodicDS`."""
-
-    return runtime.export_runtime(model.energy_, model.gp_, orientation=model.orientation_,
-                                  speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
-                                  vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential,
-                                  track_gp=track_gp, k_track=k_track, offset=model.offset_, scale=model.scale_,
-                                  vmax=vmax)
-
-
 def bench_runtime(model, state, state3, y3, repeats=5, echo=print):
     """Control step, grid and batched rollouts with the run-time kernel (and the torch reference)."""
 
@@ -233,7 +223,7 @@ def bench_scale(epochs=2000, quick=False, echo=print):
     out["fit_s"] = time.perf_counter() - t0
     out["fit_times"] = {k: v for k, v in model.fit_times_.items()}
     out["load_average"] = _load()
-    state = export_model(model)
+    state = model.system_.kernel_state
     x1 = (demo.positions[3:4] - model.offset_) / model.scale_
     out["control_step_2d"] = _timeit(lambda: runtime.field(state, x1), 5, 1000)
     echo(f"10k-point demo: fit {out['fit_s']:.1f} s (V {sum(model.fit_times_['energy_s']):.1f} s, GP "
@@ -290,9 +280,8 @@ def run(output=None, quick=False, repeats=3, echo=print) -> dict:
     model = PeriodicDS(epochs=epochs, n_init=1, random_state=0).fit(datasets.load("RShape"))
     u = datasets.load("U_shape")
     m3 = PeriodicDS(epochs=min(epochs, 500), n_init=1, random_state=0).fit(u)  # periodic plane + tracked z
-    state = export_model(model)
-    state3 = m3._runtime()
-    y3 = m3._frame_coords(np.asarray(u.positions, float))
+    state, state3 = model.system_.kernel_state, m3.system_.kernel_state  # built once by each system
+    y3 = m3.system_.frame_coords(np.asarray(u.positions, float))
     res["runtime"] = bench_runtime(model, state, state3, y3, repeats=3 if quick else repeats + 2, echo=echo)
     x3 = np.asarray(u.positions[7], float)
     res["runtime"]["velocity_single_public_3d"] = _timeit(lambda: m3.velocity(x3), repeats, 2000)
