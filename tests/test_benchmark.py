@@ -24,3 +24,15 @@ def test_quick_benchmark_writes_every_section(tmp_path):
     for key in ("RShape/ours", "RShape/dmp", "RShape/gp", "star2/paper", "mu1/0.3", "noise/0.03"):
         r = results[key]
         assert r["rmse"] >= 0 and 0 <= r["basin_coverage"] <= 1, key
+
+
+def test_speed_benchmark_runtime_section_runs(small_model):
+    """The speed benchmark's run-time section on a small model (one repeat): every figure is a positive time."""
+    from periodic_ds.benchmark import _speed
+
+    state = small_model.system_.kernel_state
+    y = small_model.demonstrations_[0][:16]
+    out = _speed.bench_runtime(small_model, state, state, y, repeats=1, echo=lambda line: None)
+    for key in ("control_step_2d", "grid_velocity", "grid_velocity_public", "grid_velocity_reference",
+                "rollout_16x3000", "velocity_single_reference"):
+        assert out[key]["median_s"] > 0, key
