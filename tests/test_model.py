@@ -279,14 +279,20 @@ def test_restart_selection_prefers_candidates_that_pass_the_grid_checks(rose, mo
 
 
 def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):
+    """The default phase law settles on the demonstrated period; so does the speed law once calibrated."""
     from periodic_ds.datasets import estimate_period
+    from periodic_ds.fit._steps import calibrate_rhythm
     from periodic_ds.metrics import estimate_loop_period
 
-    m = small_model
-    assert m.tangential == "speed" and 0.5 <= m.speed_gain_ <= 2.0
-    path = m.rollout(rose.positions[0], t_max=6 * estimate_period(rose.positions) * rose.dt, dt=0.02)
-    rep = estimate_loop_period(path[len(path) // 3:], 0.02)
-    assert abs(rep / (estimate_period(rose.positions) * rose.dt) - 1) < 0.03
+    period = estimate_period(rose.positions) * rose.dt
+    phase = small_model.system_
+    speed = phase.replace(tangential="speed")
+    speed = speed.replace(speed_gain=calibrate_rhythm(speed))
+    assert phase.tangential == "phase" and 0.5 <= speed.speed_gain <= 2.0
+    for system in (phase, speed):
+        path = system.rollout(rose.positions[0], t_max=6 * period, dt=0.02)
+        rep = estimate_loop_period(path[len(path) // 3:], 0.02)
+        assert abs(rep / period - 1) < 0.03, system.tangential
 
 
 def test_fast_velocity_matches_the_torch_reference(small_model, rng):

@@ -5,7 +5,13 @@ import pytest
 import torch
 
 from periodic_ds import runtime
-from periodic_ds.dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
+from periodic_ds.dynamics import (
+    GPVelocityField,
+    loop_speed_torch,
+    project_velocity,
+    tangent_directions,
+    tangential_floor,
+)
 from periodic_ds.integrate import rk4
 from tolerances import assert_same_formula, rollout_atol
 
@@ -13,7 +19,7 @@ from tolerances import assert_same_formula, rollout_atol
 def _state(model, **kw):
     args = dict(orientation=model.orientation_, speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
                 vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential, offset=model.offset_,
-                scale=model.scale_)
+                scale=model.scale_, phase_loop=model.system_.phase_loop, phase_speed=model.system_.phase_speed)
     args.update(kw)
     return runtime.export_runtime(model.energy_, model.gp_, **args)
 
@@ -33,6 +39,11 @@ def _reference_torch(model, xn, vmax_n=None, tangential=None, speed_gain=None, r
         tan = tangent_directions(g, model.orientation_)
         speed = torch.clamp(pred[..., 2], min=0.0, max=vmax_n)
         o = tangential_floor(o, tan, speed_gain * speed, exact=tangential == "speed")
+    elif tangential == "phase":
+        tan = tangent_directions(g, model.orientation_)
+        nodes = torch.tensor(model.system_.phase_loop)
+        speed = loop_speed_torch(nodes, torch.tensor(model.system_.phase_speed), xn)
+        o = tangential_floor(o, tan, torch.clamp(speed, min=0.0, max=vmax_n), exact=True)
     b = -(rate / model.level_) * v + rate
     w, feasible = project_velocity(o, g, b, vmax_n)
     xbar = xn - model.energy_.center
@@ -69,7 +80,7 @@ def test_field_matches_the_model(small_model, rng):
     assert not ok[-2:].any()  # far guard
 
 
-@pytest.mark.parametrize("tangential", ["speed", "floor", "none"])
+@pytest.mark.parametrize("tangential", ["phase", "speed", "floor", "none"])
 @pytest.mark.parametrize("vmax_scale", [1.0, 0.05])
 def test_field_all_branches(small_model, rng, tangential, vmax_scale):
     """Tangential modes, and a speed bound small enough that many states are infeasible."""

@@ -52,7 +52,7 @@ _TINY = 2.2250738585072014e-308  # torch.finfo(float64).tiny
 
 # scalar rows of the block workspace R (each of length BLOCK)
 (R_XB0, R_XB1, R_R2, R_MEAN, R_MT0, R_MT1, R_VAR, R_S, R_DM0, R_DM1, R_TH, R_TH0, R_TH1, R_CS, R_SN,
- R_Y0, R_Y1, R_RY2, R_R, R_YH0, R_YH1, R_LAM, R_LR, R_LP, R_A0, R_A1, R_A2, R_T, R_E, N_R) = range(30)
+ R_Y0, R_Y1, R_RY2, R_R, R_YH0, R_YH1, R_LAM, R_LR, R_LP, R_A0, R_A1, R_A2, R_T, R_E, R_SP, R_D2, N_R) = range(32)
 # feature rows of the block workspace F (each (H, BLOCK))
 (F_H, F_HT0, F_HT1, F_A, F_AT0, F_AT1, F_ACC, F_ACC0, F_ACC1, F_P, F_PT, F_P2, F_P2T, F_PRE, N_F) = range(15)
 N_OUT = 12  # direction-network outputs (3 nets x 2) and their angular derivatives
@@ -454,8 +454,42 @@ def gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, jac):
 
 
 @njit(cache=True)
-def field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
-    """Corrected velocity (normalised units) and feasibility at ``n`` normalised points."""
+def loop_speed_block(PH, x0, x1, n, best, sp):
+    """Speed of the phase law at ``n`` points into ``sp``: node speeds interpolated along the nearest segment
+    of the loop ``PH`` (``best``: a scratch row).  Ties go to the lowest segment index."""
+    m = PH.shape[0]
+    for p in range(n):
+        best[p] = np.inf
+        sp[p] = 0.0
+    for j in range(m):
+        px = PH[j, 0]
+        py = PH[j, 1]
+        ex = PH[j, 2]
+        ey = PH[j, 3]
+        inv = PH[j, 4]
+        s0 = PH[j, 5]
+        s1 = PH[(j + 1) % m, 5]
+        for p in range(n):
+            rx = x0[p] - px
+            ry = x1[p] - py
+            f = (rx * ex + ry * ey) * inv
+            f = min(max(f, 0.0), 1.0)
+            dx = rx - f * ex
+            dy = ry - f * ey
+            d2 = dx * dx + dy * dy
+            if d2 < best[p]:
+                best[p] = d2
+                sp[p] = (1.0 - f) * s0 + f * s1
+
+
+@njit(cache=True)
+def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
+    """Corrected velocity (normalised units) and feasibility at ``n`` normalised points.
+
+    ``PH (M, 6)``: the phase law's loop, one row per node ``j``: ``P_j``, the edge ``P_{j+1} − P_j``,
+    ``1/len_j²`` and the node speed ``s_j`` (:mod:`periodic_ds.dynamics._phase`); empty unless
+    ``S[MODE] == 3``.
+    """
     V = R[R_A0]
     g0 = R[R_A1]
     g1 = R[R_A2]
@@ -469,6 +503,9 @@ def field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, 
     rate = S[RATE]
     c0 = E[L[L_CENTER]]
     c1 = E[L[L_CENTER] + 1]
+    SP = R[R_SP]
+    if mode > 2.5:
+        loop_speed_block(PH, x0, x1, n, R[R_D2], SP)
     for p in range(n):
         a0 = g0[p]
         a1 = g1[p]
@@ -476,14 +513,17 @@ def field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, 
         o1 = ACC[1, p]
         g2 = a0 * a0 + a1 * a1
         gn = math.sqrt(g2)
-        if mode > 0.5:  # "floor" (1) or "speed" (2): tangential_floor
+        if mode > 0.5:  # "floor" (1), "speed" (2) or "phase" (3): tangential_floor
             if gn > 1e-12:
                 t0 = orient * -a1 / gn
                 t1 = orient * a0 / gn
             else:
                 t0 = 0.0
                 t1 = 0.0
-            sp = gain * min(max(ACC[2, p], 0.0), vmax)
+            if mode > 2.5:
+                sp = min(max(SP[p], 0.0), vmax)
+            else:
+                sp = gain * min(max(ACC[2, p], 0.0), vmax)
             gap = sp - (o0 * t0 + o1 * t1)
             if mode < 1.5 and gap < 0.0:
                 gap = 0.0
@@ -543,7 +583,7 @@ def field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, 
 
 
 @njit(cache=True)
-def full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
+def full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
     """Velocity of eq. 16 in user units at the rows ``y[:n]`` (``(n, 2 + q)``) into ``v[:n]``."""
     scale = S[SCALE]
     pn0 = R[R_T]
@@ -553,7 +593,7 @@ def full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, n, F, R, O, IB, ACC,
         pn1[p] = (y[p, 1] - S[OFF1]) / scale
     w0 = O[0]  # O is free again after field_block's energy part: use rows 0, 1
     w1 = O[1]
-    field_block(E, L, H, S, gpX, gpA, gpM, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
+    field_block(E, L, H, S, gpX, gpA, gpM, PH, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
     nq = trA.shape[1]
     if nq > 0:
         gp_block(trX, trA, trM, S[TR_AMP2], S[TR_LS2], pn0, pn1, n, ACC, IB, True)
@@ -585,7 +625,7 @@ def _gather_block(x, s, n, x0, x1):
 
 
 @njit(cache=True)
-def field_batch(E, L, H, S, gpX, gpA, gpM, xn, w, feas):
+def field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas):
     F, R, O, IB, ACC = workspace(H)
     m = xn.shape[0]
     x0 = np.empty(BLOCK)
@@ -596,7 +636,7 @@ def field_batch(E, L, H, S, gpX, gpA, gpM, xn, w, feas):
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
         _gather_block(xn, s, n, x0, x1)
-        field_block(E, L, H, S, gpX, gpA, gpM, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
+        field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
         for p in range(n):
             w[s + p, 0] = w0[p]
             w[s + p, 1] = w1[p]
@@ -604,17 +644,17 @@ def field_batch(E, L, H, S, gpX, gpA, gpM, xn, w, feas):
 
 
 @njit(cache=True, parallel=True)
-def field_batch_parallel(E, L, H, S, gpX, gpA, gpM, xn, w, feas, chunk):
+def field_batch_parallel(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas, chunk):
     m = xn.shape[0]
     nchunks = (m + chunk - 1) // chunk
     for c in prange(nchunks):
         lo = c * chunk
         hi = min(m, lo + chunk)
-        field_batch(E, L, H, S, gpX, gpA, gpM, xn[lo:hi], w[lo:hi], feas[lo:hi])
+        field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn[lo:hi], w[lo:hi], feas[lo:hi])
 
 
 @njit(cache=True)
-def full_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
+def full_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, v, feas):
     nq = trA.shape[1]
     F, R, O, IB, ACC = workspace(H, nq)
     m = y.shape[0]
@@ -627,7 +667,7 @@ def full_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
         for p in range(n):
             for j in range(dim):
                 yb[p, j] = y[s + p, j]
-        full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
+        full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
         for p in range(n):
             for j in range(dim):
                 v[s + p, j] = vb[p, j]
@@ -635,7 +675,7 @@ def full_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y, v, feas):
 
 
 @njit(cache=True)
-def rollout_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4, out):
+def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps, rk4, out):
     """Fixed-step RK4 (or Euler) of :func:`full_block` from the rows of ``y0``, into ``out (m, n+1, dim)``.
 
     Same arithmetic as :func:`periodic_ds.integrate.rk4`; the starts advance together in blocks.
@@ -658,20 +698,20 @@ def rollout_batch(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, y0, dt, n_steps, rk4
                 x[p, j] = y0[s + p, j]
                 out[s + p, 0, j] = x[p, j]
         for it in range(n_steps):
-            full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
+            full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
             if rk4:
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + 0.5 * dt * k1[p, j]
-                full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2, fb)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + 0.5 * dt * k2[p, j]
-                full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3, fb)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + dt * k3[p, j]
-                full_block(E, L, H, S, gpX, gpA, gpM, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4, fb)
                 for p in range(n):
                     for j in range(dim):
                         x[p, j] = x[p, j] + (dt / 6.0) * (k1[p, j] + 2.0 * k2[p, j] + 2.0 * k3[p, j] + k4[p, j])

@@ -26,10 +26,11 @@ the model's field built from them).
 Semantics (per state ``x_n``, normalised units)
 -----------------------------------------------
 ``V, g = V(x_n), ∇V(x_n)``; ``[o, s] = GP mean`` (RBF kernel
-``amplitude² exp(−d²/2ℓ²) @ α + y_mean``); with ``tangential`` "floor" or
-"speed", ``t̂ = tangent_directions(g, orientation)``,
-``s ← speed_gain · clip(s, 0, v̄_n)`` and ``o ← tangential_floor(o, t̂, s,
-exact=(tangential == "speed"))``; ``b = −(rate/level) V + rate``;
+``amplitude² exp(−d²/2ℓ²) @ α + y_mean``); with ``tangential`` "floor",
+"speed" or "phase", ``t̂ = tangent_directions(g, orientation)``,
+``s ← speed_gain · clip(s, 0, v̄_n)`` ("floor", "speed") or ``s ← clip(s_loop(x_n),
+0, v̄_n)`` ("phase": :func:`periodic_ds.dynamics.loop_speed_torch`) and
+``o ← tangential_floor(o, t̂, s, exact=(tangential != "floor"))``; ``b = −(rate/level) V + rate``;
 ``w, feasible = project_velocity(o, g, b, v̄_n)``; far from the centre
 (``‖x_n − x_c‖ > 1e3``, evaluated so that it cannot overflow) or where ``w`` is not finite,
 ``w = −v̄_n (x_n − x_c)/‖x_n − x_c‖`` and ``feasible = False``.
@@ -39,6 +40,10 @@ Tracking (eq. 16), :func:`field_full`: ``p_n = (y[:2] − offset)/scale``,
 ``f`` the tracking GP (inputs ``p_n``, outputs in user units), ``v = [ṗ, ż]``
 and, if ``‖v‖ > vmax``, ``v ← v · vmax/‖v‖`` (a uniform scaling keeps the
 signs of ``V̇`` and of the tracking error's decay).
+
+Tempo: ``export_runtime(..., tempo=k)`` multiplies every rate of the law by
+``k`` (the GP outputs, ``rate``, the speed bounds, the loop speeds and
+``k_track``), which is exactly ``v ← k v``: the same paths, ``k`` times as fast.
 """
 
 from __future__ import annotations
@@ -55,7 +60,7 @@ from .energy._fast import FlatEnergy, layout_offsets
 __all__ = ["RuntimeState", "export_runtime", "field", "field_full", "rollout", "energy_and_gradient", "warmup",
            "PARALLEL_MIN"]
 
-_MODES = {"none": 0, "floor": 1, "speed": 2}
+_MODES = {"none": 0, "floor": 1, "speed": 2, "phase": 3}
 #: batches at least this large use the multi-threaded kernel
 PARALLEL_MIN = 4096
 
@@ -68,7 +73,10 @@ class RuntimeState(NamedTuple):
     start offsets in it of the blocks ``_runtime_numba.LAYOUT_BLOCKS``; ``gp_*`` the GP of
     ``[o_x, o_y, speed]`` on normalised positions; ``track_*`` the tracking GP
     (``q = track_alpha.shape[1]`` outputs, zero columns without tracking);
-    ``scalars`` packs the scalars for the compiled kernels.
+    ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
+    speeds; ``(0, 6)`` unless ``tangential="phase"``); ``tempo`` the factor
+    already applied to every rate; ``scalars`` packs the scalars for the
+    compiled kernels.
     """
 
     energy: np.ndarray
@@ -96,6 +104,8 @@ class RuntimeState(NamedTuple):
     track_amplitude: float
     track_length_scale: float
     k_track: float
+    phase: np.ndarray
+    tempo: float
     scalars: np.ndarray
 
     @property
@@ -122,7 +132,8 @@ def _gp_arrays(gp, n_in=2):
 
 
 def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, tangential,
-                   track_gp=None, k_track=1.0, offset=None, scale=1.0, vmax=None) -> RuntimeState:
+                   track_gp=None, k_track=1.0, offset=None, scale=1.0, vmax=None, phase_loop=None,
+                   phase_speed=None, tempo=1.0) -> RuntimeState:
     """Copy a fitted model's parts into a :class:`RuntimeState`.
 
     Parameters
@@ -134,7 +145,7 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     orientation, speed_gain, rate, level, vmax_n : float
         ``PeriodicDS.orientation_``, ``speed_gain_``, ``rate``, ``level_`` and
         ``max_speed_ / scale_``.
-    tangential : {"speed", "floor", "none"}
+    tangential : {"phase", "speed", "floor", "none"}
     track_gp : GPVelocityField, optional
         Tracking GP for :func:`field_full`: inputs normalised ``p_n (2)``,
         outputs ``f (q)`` in user units.
@@ -147,6 +158,11 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         Its scale (``PeriodicDS.scale_``; default 1).
     vmax : float, optional
         Speed bound of the full velocity in user units (default ``vmax_n · scale``).
+    phase_loop : array (M, 2), phase_speed : array (M,)
+        The phase law's loop nodes (normalised) and node speeds (normalised
+        units per second); required with ``tangential="phase"``.
+    tempo : float
+        Multiplies every rate of the law (see the module docstring); ``> 0``.
     """
     if tangential not in _MODES:
         raise ValueError(f"tangential must be one of {sorted(_MODES)}, got {tangential!r}")
@@ -160,7 +176,27 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     if not vmax_n > 0:
         raise ValueError(f"vmax_n must be positive, got {vmax_n}")
     vmax = vmax_n * scale if vmax is None else float(vmax)
+    tempo = float(tempo)
+    if not (np.isfinite(tempo) and tempo > 0):
+        raise ValueError(f"tempo must be positive and finite, got {tempo}")
+    ph = np.zeros((0, 6))
+    if tangential == "phase":
+        if phase_loop is None or phase_speed is None:
+            raise ValueError('tangential="phase" needs phase_loop and phase_speed')
+        nodes = np.asarray(phase_loop, float)
+        speeds = np.asarray(phase_speed, float)
+        if nodes.ndim != 2 or nodes.shape[1] != 2 or len(nodes) < 3 or speeds.shape != (len(nodes),):
+            raise ValueError(f"phase_loop must be (M >= 3, 2) and phase_speed (M,), got {nodes.shape} and "
+                             f"{speeds.shape}")
+        edges = np.roll(nodes, -1, axis=0) - nodes
+        len2 = (edges * edges).sum(1)
+        if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(speeds)) and np.all(len2 > 0)):
+            raise ValueError("the phase loop must be finite with distinct consecutive nodes")
+        ph = np.ascontiguousarray(np.column_stack([nodes, edges, 1.0 / len2, tempo * speeds]))
     gX, gA, gM, gamp, gls = _gp_arrays(gp)
+    if tempo != 1.0:  # every rate of the law, scaled once here
+        gA, gM = gA * tempo, gM * tempo
+        rate, vmax_n, vmax, k_track = rate * tempo, vmax_n * tempo, vmax * tempo, k_track * tempo
     if gA.shape[1] != 3:
         raise ValueError(f"the GP must have 3 outputs [o_x, o_y, speed], got {gA.shape[1]}")
     tX, tA, tM, tamp, tls = _gp_arrays(track_gp)
@@ -173,7 +209,7 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         orientation=float(orientation), speed_gain=float(speed_gain), rate=float(rate), level=float(level),
         vmax_n=vmax_n, tangential=tangential, offset=offset, scale=scale, vmax=vmax,
         track_X=tX, track_alpha=tA, track_y_mean=tM, track_amplitude=tamp, track_length_scale=tls,
-        k_track=float(k_track),
+        k_track=float(k_track), phase=ph, tempo=tempo,
     )
     sc = np.array([
         state["eta"], state["ln_eps"], gamp**2, gls**2, state["orientation"], state["speed_gain"],
@@ -256,7 +292,7 @@ def field(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
     w = np.empty((m, 2))
     feas = np.empty(m, np.bool_)
     args = (state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha, state.gp_y_mean,
-            pts, w, feas)
+            state.phase, pts, w, feas)
     if m >= PARALLEL_MIN:
         nb.field_batch_parallel(*args, 1024)
     else:
@@ -271,7 +307,7 @@ def field_full(state: RuntimeState, y, backend=DEFAULT_BACKEND):
     v = np.empty_like(pts)
     feas = np.empty(len(pts), np.bool_)
     nb.full_batch(state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha,
-                  state.gp_y_mean, state.track_X, state.track_alpha, state.track_y_mean, pts, v, feas)
+                  state.gp_y_mean, state.phase, state.track_X, state.track_alpha, state.track_y_mean, pts, v, feas)
     return v.reshape(lead + (2 + state.q,)), feas.reshape(lead)
 
 
@@ -290,6 +326,6 @@ def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_
     n_steps = int(n_steps)
     out = np.empty((len(pts), n_steps + 1, pts.shape[1]))
     nb.rollout_batch(state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha,
-                     state.gp_y_mean, state.track_X, state.track_alpha, state.track_y_mean, pts, float(dt), n_steps,
-                     method == "rk4", out)
+                     state.gp_y_mean, state.phase, state.track_X, state.track_alpha, state.track_y_mean, pts,
+                     float(dt), n_steps, method == "rk4", out)
     return out[0] if single else out

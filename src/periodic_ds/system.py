@@ -33,18 +33,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from . import io, runtime
+from . import _torch_law, io, runtime
 from ._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ._version import __version__
 from .datasets import demonstration_period
-from .dynamics import GPVelocityField, project_velocity, tangent_directions, tangential_floor
+from .dynamics import GPVelocityField, loop_geometry, loop_lap_time, loop_phase
 from .energy import NeumEnergy
 from .errors import ModelFileError, NotFittedError
 
 __all__ = ["PeriodicSystem", "TorchVectorField", "TANGENTIAL_MODES", "as_system"]
 
 #: what moves the state along the level set (see docs/design.md, "stall on the loop")
-TANGENTIAL_MODES = ("speed", "floor", "none")
+TANGENTIAL_MODES = ("phase", "speed", "floor", "none")
 
 
 def _frozen_array(a, shape=None) -> np.ndarray:
@@ -82,8 +82,10 @@ class PeriodicSystem:
         ``±1``: direction of travel relative to ``∇V`` turned by +90°.
     speed_gain : float
         Scale of the demonstrated speed along the loop (``tangential="speed"``).
-    tangential : {"speed", "floor", "none"}
-        What moves the state along the level set (``"none"`` is the paper's system).
+    tangential : {"phase", "speed", "floor", "none"}
+        What moves the state along the level set: the learned phase rate
+        (``"phase"``), the GP of the demonstrated speed (``"speed"``,
+        ``"floor"``), or nothing (``"none"``, the paper's system).
     track_gain : float
         ``k`` of eq. 16 (1/s).
     demonstrations : tuple of ndarray (n_k, D)
@@ -96,6 +98,15 @@ class PeriodicSystem:
     laps : mapping
         Which laps were learned from (``mode``, ``n_laps`` and, for "medoid",
         ``demonstration``, ``start``, ``stop``, ``cost``).
+    phase_loop : ndarray (M, 2) or None
+        The loop of the phase law, in normalised plane coordinates, numbered in
+        the direction of travel (``tangential="phase"``).
+    phase_speed : ndarray (M,) or None
+        The demonstrated speed at its nodes, normalised units per second.
+    tempo : float
+        Every rate of the law times ``tempo`` (``ẋ ← tempo · ẋ``): the same
+        paths, one lap in ``period / tempo``, speed bound ``tempo · max_speed``
+        (:attr:`speed_limit`).  See :meth:`with_tempo`.
     """
 
     energy_model: NeumEnergy
@@ -117,6 +128,9 @@ class PeriodicSystem:
     period: float
     period_measured: bool = True
     laps: Mapping = field(default_factory=lambda: {"mode": "all", "n_laps": None})
+    phase_loop: np.ndarray | None = None
+    phase_speed: np.ndarray | None = None
+    tempo: float = 1.0
     _kernel: runtime.RuntimeState = field(init=False)
     center: np.ndarray = field(init=False)
 
@@ -127,7 +141,7 @@ class PeriodicSystem:
         set_(self, "frame_origin", _frozen_array(self.frame_origin, (dim,)))
         set_(self, "frame_basis", _frozen_array(self.frame_basis, (dim, dim)))
         for name in ("scale", "level", "rate", "max_speed", "orientation", "speed_gain", "track_gain", "dt",
-                     "period"):
+                     "period", "tempo"):
             set_(self, name, float(getattr(self, name)))
         set_(self, "period_measured", bool(self.period_measured))
         set_(self, "demonstrations", tuple(_frozen_array(d) for d in self.demonstrations))
@@ -138,7 +152,17 @@ class PeriodicSystem:
             raise ValueError("frame basis is not orthonormal")
         if self.tangential not in TANGENTIAL_MODES:
             raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
-        for name in ("scale", "level", "rate", "max_speed", "dt", "period"):
+        if self.tangential == "phase":
+            if self.phase_loop is None or self.phase_speed is None:
+                raise ValueError('tangential="phase" needs phase_loop and phase_speed')
+            set_(self, "phase_loop", _frozen_array(self.phase_loop))
+            set_(self, "phase_speed", _frozen_array(self.phase_speed, (len(self.phase_loop),)))
+            if not np.all(self.phase_speed > 0):
+                raise ValueError("phase_speed must be positive")
+        else:
+            set_(self, "phase_loop", None)
+            set_(self, "phase_speed", None)
+        for name in ("scale", "level", "rate", "max_speed", "dt", "period", "tempo"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive and finite, got {v}")
@@ -157,14 +181,15 @@ class PeriodicSystem:
             energy, self.gp, orientation=self.orientation, speed_gain=self.speed_gain, rate=self.rate,
             level=self.level, vmax_n=self.max_speed / self.scale, tangential=self.tangential,
             track_gp=self.tracker, k_track=self.track_gain, offset=self.offset, scale=self.scale,
-            vmax=self.max_speed))
+            vmax=self.max_speed, phase_loop=self.phase_loop, phase_speed=self.phase_speed, tempo=self.tempo))
         c = energy.center.detach().numpy().astype(float) * self.scale + self.offset
         set_(self, "center", _frozen_array(self.from_plane(c)))
 
     # ----------------------------------------------------------- basics
     def __repr__(self) -> str:
         return (f"PeriodicSystem(dim={self.n_features}, level={self.level:g}, rate={self.rate:g}, "
-                f"max_speed={self.max_speed:.4g}, period={self.period:.4g} s, tangential={self.tangential!r})")
+                f"max_speed={self.max_speed:.4g}, period={self.period:.4g} s, tangential={self.tangential!r}"
+                + (f", tempo={self.tempo:g})" if self.tempo != 1.0 else ")"))
 
     @property
     def n_features(self) -> int:
@@ -175,6 +200,34 @@ class PeriodicSystem:
     def kernel_state(self) -> runtime.RuntimeState:
         """The compiled kernel's copy of this system (:class:`periodic_ds.runtime.RuntimeState`)."""
         return self._kernel
+
+    @property
+    def speed_limit(self) -> float:
+        """The bound on ``‖ẋ‖`` (user units per second): ``tempo · max_speed``."""
+        return self.tempo * self.max_speed
+
+    @property
+    def lap_time(self) -> float:
+        """Duration of one lap of the settled loop under the phase law (s): ``∮ dℓ / s(ℓ) / tempo``.
+
+        NaN unless ``tangential="phase"``.
+        """
+        if self.phase_loop is None:
+            return float("nan")
+        return loop_lap_time(self.phase_loop, self.phase_speed) / self.tempo
+
+    def with_tempo(self, tempo: float) -> PeriodicSystem:
+        """The same system ``tempo`` times as fast: identical paths, laps of ``period / tempo`` (the DMP's ``1/τ``)."""
+        return self.replace(tempo=float(tempo))
+
+    def phase(self, x) -> np.ndarray:
+        """Phase ``φ(x) ∈ [0, 2π)`` of states ``(..., D) -> (...)``: where the nearest loop point is along the loop.
+
+        Needs ``tangential="phase"`` (``ValueError`` otherwise).
+        """
+        if self.phase_loop is None:
+            raise ValueError(f'phase() needs a system with tangential="phase", this one has {self.tangential!r}')
+        return loop_phase(loop_geometry(self.phase_loop), self.normalised_plane(x))
 
     def replace(self, **changes) -> PeriodicSystem:
         """A new system with some constants changed (``speed_gain=...``, say); this one is untouched."""
@@ -280,7 +333,7 @@ class PeriodicSystem:
     def velocity(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """Corrected velocity ``o(x) + u(x)`` (eqs. 10–15, eq. 16 for tracked coordinates), ``(..., D) -> (..., D)``.
 
-        Finite and within ``max_speed`` for every finite ``x``; NaN or
+        Finite and within ``speed_limit`` for every finite ``x``; NaN or
         infinite input raises ``ValueError``.
         """
         return self.velocity_and_feasible(x, backend)[0]
@@ -321,50 +374,18 @@ class PeriodicSystem:
     def plane_field_torch(self, xn: torch.Tensor, create_graph: bool = False):
         """The planar law in torch: corrected velocity ``(..., 2)`` and feasibility ``(...)`` at ``p_n (..., 2)``.
 
-        Normalised units.  Eq. 11's target ``b = −(d/c) V + d``, the tangential
-        law of ``tangential`` (docs/design.md), the closed-form correction of
-        eqs. 12–15, and a guard far from the centre (``‖p_n − x_c‖ > 1e3``, or a
-        non-finite result) that heads back at full speed.
+        Normalised units; the reference of the compiled kernel
+        (:func:`periodic_ds._torch_law.plane_field`).
         """
-        energy = self.energy_model
-        v, g = energy.energy_and_gradient(xn, create_graph=create_graph)
-        pred = self.gp.predict_torch(xn)
-        o = pred[..., :2]
-        vmax = self.max_speed / self.scale
-        if self.tangential in ("floor", "speed"):
-            tan = tangent_directions(g, self.orientation)
-            speed = torch.clamp(pred[..., 2], min=0.0, max=vmax)
-            o = tangential_floor(o, tan, self.speed_gain * speed, exact=self.tangential == "speed")
-        b = -(self.rate / self.level) * v + self.rate
-        w, feasible = project_velocity(o, g, b, vmax)
-        # the direction home is x̄ / max|x̄ᵢ|, so that it survives ‖x̄‖² overflowing
-        xbar = torch.clamp(torch.nan_to_num(xn - energy.center), -1e300, 1e300)
-        amax = xbar.abs().amax(dim=-1, keepdim=True)
-        unit = xbar / torch.where(amax > 0, amax, torch.ones_like(amax))
-        un = unit.norm(dim=-1, keepdim=True)
-        far = (amax * un > 1e3) | ~torch.isfinite(w).all(-1, keepdim=True)
-        home = -vmax * unit / torch.where(un > 0, un, torch.ones_like(un))
-        w = torch.where(far, home, w)
-        return w, feasible & ~far[..., 0]
+        return _torch_law.plane_field(self, xn, create_graph)
 
     def torch_field(self, y: torch.Tensor, create_graph: bool = False):
         """Velocity in frame coordinates ``(..., D)`` (user units) at ``y (..., D)``: eq. 16 on the planar law.
 
-        Where ``‖(ṗ, ż)‖`` exceeds ``max_speed`` the whole velocity is scaled by one factor.
+        Where ``‖(ṗ, ż)‖`` exceeds :attr:`speed_limit` the whole velocity is
+        scaled by one factor (:func:`periodic_ds._torch_law.frame_field`).
         """
-        off = torch.tensor(self.offset, dtype=y.dtype)
-        xn = (y[..., :2] - off) / self.scale
-        w, ok = self.plane_field_torch(xn, create_graph=create_graph)
-        pdot = w * self.scale
-        if self.tracker is None:
-            return pdot, ok
-        f, jac = self.tracker.predict_and_jacobian_torch(xn)
-        zdot = -self.track_gain * (y[..., 2:] - f) + (jac @ w[..., None])[..., 0]
-        zdot = torch.clamp(torch.nan_to_num(zdot), -1e150, 1e150)  # any overflow is scaled away below
-        v = torch.cat([pdot, zdot], dim=-1)
-        n = v.norm(dim=-1, keepdim=True)
-        v = v * torch.clamp(self.max_speed / torch.where(n > 0, n, torch.ones_like(n)), max=1.0)
-        return v, ok
+        return _torch_law.frame_field(self, y, create_graph)
 
     def forward(self, t, x: torch.Tensor) -> torch.Tensor:
         """Vector field for torch ODE solvers: ``(t, x (..., D)) -> ẋ (..., D)`` in user units.
@@ -394,13 +415,16 @@ class PeriodicSystem:
         if self.tracker is not None:
             arrays.update({f"track.{k}": np.asarray(v, float) for k, v in self.tracker.get_state().items()})
         arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(self.demonstrations)})
+        if self.phase_loop is not None:
+            arrays["phase.loop"] = np.asarray(self.phase_loop, float)
+            arrays["phase.speed"] = np.asarray(self.phase_speed, float)
         fitted = {"scale": self.scale, "orientation": self.orientation, "max_speed": self.max_speed,
                   "speed_gain": self.speed_gain, "level": self.level, "rate": self.rate,
                   "tangential": self.tangential, "track_gain": self.track_gain, "dt": self.dt,
                   "period": self.period, "period_measured": self.period_measured,
                   "width": int(self.energy_model.width), "eta": float(self.energy_model.eta),
                   "n_demonstrations": len(self.demonstrations), "n_features": self.n_features,
-                  "laps": dict(self.laps)}
+                  "laps": dict(self.laps), "tempo": self.tempo}
         return arrays, fitted
 
     @classmethod
@@ -426,7 +450,9 @@ class PeriodicSystem:
                    track_gain=float(fitted["track_gain"]),
                    demonstrations=[arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))],
                    dt=float(fitted["dt"]), period=float(fitted["period"]),
-                   period_measured=bool(fitted["period_measured"]), laps=laps)
+                   period_measured=bool(fitted["period_measured"]), laps=laps,
+                   phase_loop=arrays.get("phase.loop"), phase_speed=arrays.get("phase.speed"),
+                   tempo=float(fitted.get("tempo", 1.0)))
 
     def save(self, path, *, params: Mapping | None = None, training: Mapping | None = None):
         """Write the system to ``path`` (safetensors + JSON header, atomic; see :mod:`periodic_ds.io`).
@@ -450,24 +476,7 @@ class PeriodicSystem:
         """
         arrays, header = io.load_arrays(path)
         try:
-            fitted = dict(header["fitted"])
-            params = dict(header.get("params") or {})
-            for key in ("rate", "tangential", "track_gain", "width", "eta"):
-                if key not in fitted:  # files written before the system kept its own constants
-                    fitted[key] = params[key]
-            fitted.setdefault("n_features", 2)
-            fitted.setdefault("speed_gain", 1.0)
-            if "frame.origin" not in arrays:  # planar files before 3-D support
-                arrays = dict(arrays, **{"frame.origin": np.zeros(2), "frame.basis": np.eye(2)})
-            if "period" not in fitted:  # files written before the period was part of the system: the same rule
-                demos = [arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))]
-                laps = fitted.get("laps") or {}
-                lap = (int(laps["start"]), int(laps["stop"])) if laps.get("mode") == "medoid" else None
-                basis = np.asarray(arrays.get("frame.basis", np.eye(demos[0].shape[1])), float)
-                origin = np.asarray(arrays.get("frame.origin", np.zeros(demos[0].shape[1])), float)
-                plane = ((demos[0] - origin) @ basis)[:, :2]
-                fitted["period"], fitted["period_measured"] = demonstration_period(demos, float(fitted["dt"]), lap=lap,
-                                                                                   plane=plane)
+            arrays, fitted = _upgrade(arrays, header)
             system = cls.from_arrays(arrays, fitted)
         except ModelFileError:
             raise
@@ -479,6 +488,30 @@ class PeriodicSystem:
     def load(cls, path) -> PeriodicSystem:
         """The system stored in ``path`` (see :meth:`read`)."""
         return cls.read(path)[0]
+
+
+def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
+    """A model file's arrays and constants, with what files of earlier versions lack filled in."""
+    arrays = dict(arrays)
+    fitted = dict(header["fitted"])
+    params = dict(header.get("params") or {})
+    for key in ("rate", "tangential", "track_gain", "width", "eta"):
+        if key not in fitted:  # files written before the system kept its own constants
+            fitted[key] = params[key]
+    fitted.setdefault("n_features", 2)
+    fitted.setdefault("speed_gain", 1.0)
+    if "frame.origin" not in arrays:  # planar files before 3-D support
+        arrays.update({"frame.origin": np.zeros(2), "frame.basis": np.eye(2)})
+    if "period" not in fitted:  # files written before the period was part of the system: the same rule
+        demos = [arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))]
+        laps = fitted.get("laps") or {}
+        lap = (int(laps["start"]), int(laps["stop"])) if laps.get("mode") == "medoid" else None
+        basis = np.asarray(arrays["frame.basis"], float)
+        origin = np.asarray(arrays["frame.origin"], float)
+        plane = ((demos[0] - origin) @ basis)[:, :2]
+        fitted["period"], fitted["period_measured"] = demonstration_period(demos, float(fitted["dt"]), lap=lap,
+                                                                           plane=plane)
+    return arrays, fitted
 
 
 class TorchVectorField(torch.nn.Module):

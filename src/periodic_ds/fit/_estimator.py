@@ -68,11 +68,13 @@ class PeriodicDS(BaseEstimator):
         Learn ``x_c`` (``False`` keeps the initial centre).
     center_init : {"inner", "centroid", "mean"} or array-like of shape (D,)
         Initial centre (see :func:`periodic_ds.fit.initial_center`).
-    tangential : {"speed", "floor", "none"}, default="speed"
-        What moves the state along the level set: the demonstrated speed
-        (calibrated to the demonstrated period), at least that speed, or the
-        paper's ``o(x)`` alone.  The normal component, hence eq. 15, is the
-        same in all three.
+    tangential : {"phase", "speed", "floor", "none"}, default="phase"
+        What moves the state along the level set: the demonstrated phase
+        rate ``ω(φ)`` along the settled loop (docs/design.md, section 2.9;
+        falls back to "speed", with the reason in ``training_``, when the
+        loop does not settle), the demonstrated speed (calibrated to the
+        demonstrated period), at least that speed, or the paper's ``o(x)``
+        alone.  The normal component, hence eq. 15, is the same in all four.
     speed_factor : float, default=2.0
         Speed bound = ``speed_factor`` × the largest demonstrated speed.
     gp_max_points : int, default=400
@@ -123,7 +125,7 @@ class PeriodicDS(BaseEstimator):
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
                  width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
-                 tangential="speed", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
+                 tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
                  dtype="float32", random_state=None, verbose=False):
         self.level = level
@@ -246,7 +248,14 @@ class PeriodicDS(BaseEstimator):
         train_s = time.perf_counter() - t0
         terms.update(steps.validation_score(energy, data, self.level))
         energy = energy.double()
-        system = PeriodicSystem(energy_model=energy, orientation=steps.travel_orientation(energy, data), **base)
+        orientation = steps.travel_orientation(energy, data)
+        if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
+            system = PeriodicSystem(energy_model=energy, orientation=orientation, **dict(base, tangential="speed"))
+            law, record = steps.learn_phase(system)
+            terms.update(record)
+            system = system if law is None else law
+        else:
+            system = PeriodicSystem(energy_model=energy, orientation=orientation, **base)
         if self.tangential == "speed":  # per candidate, so that the rollout check sees the final system
             system = system.replace(speed_gain=steps.calibrate_rhythm(system))
         report, check_s = None, None
@@ -276,7 +285,7 @@ class PeriodicDS(BaseEstimator):
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
         if self.tangential not in TANGENTIAL_MODES:
-            raise ValueError(f"tangential must be 'floor', 'speed' or 'none', got {self.tangential!r}")
+            raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
         for name in ("level", "rate", "gamma", "lr", "eta", "speed_factor", "track_gain"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")

@@ -15,14 +15,25 @@ from scipy.spatial import cKDTree
 
 from ..datasets import estimate_period as _estimate_period
 from ..datasets import medoid_lap, split_laps
-from ..dynamics import GPVelocityField, tangent_directions
+from ..dynamics import (
+    GPVelocityField,
+    fit_phase_rate,
+    follow_loop,
+    loop_geometry,
+    node_speeds,
+    resample_loop,
+    tangent_directions,
+)
 from ..evaluation import reproduce
 from ..geometry import angular_backtracking, area_centroid, winding_number
-from ..metrics import check_dt, estimate_loop_period, rollout_horizon
+from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
 __all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
-           "validation_score", "travel_orientation", "calibrate_rhythm", "rollout_check", "CHECK_LIMITS",
-           "GOOD_ENOUGH"]
+           "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase", "rollout_check",
+           "CHECK_LIMITS", "GOOD_ENOUGH", "PHASE_DEFAULTS"]
+
+#: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
+PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6}
 
 #: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
@@ -232,6 +243,70 @@ def calibrate_rhythm(system, max_gain: float = 2.0) -> float:
     if not np.isfinite(rep) or rep <= 0:
         return 1.0
     return float(np.clip(system.speed_gain * rep / period, 1 / max_gain, max_gain))
+
+
+def settled_loop(system, n_nodes: int = PHASE_DEFAULTS["n_nodes"]) -> tuple[np.ndarray | None, str]:
+    """The loop the system settles on, as ``n_nodes`` nodes in the normalised plane, in the direction of travel.
+
+    One rollout from the demonstration's first point over
+    :func:`~periodic_ds.metrics.rollout_horizon` (step
+    :func:`~periodic_ds.metrics.check_dt`); its last lap runs from the final
+    sample back to its closest return between 0.7 and 1.3 settled periods
+    earlier.  Returns ``(nodes, "")``, or ``(None, reason)`` when the
+    rollout does not settle on a closed loop (no period, or a last lap that
+    does not close within 1 % of the demonstration's diagonal).
+    """
+    period = system.period
+    dt = check_dt(period)
+    path = system.rollout(system.demonstrations[0][0], t_max=rollout_horizon(period), dt=dt)
+    plane = system.normalised_plane(path)
+    rep = estimate_loop_period(path[len(path) // 3:], dt)
+    if not (np.isfinite(rep) and rep > 0):
+        return None, "the rollout from the demonstration's first point shows no period"
+    steps_ = rep / dt
+    n = len(plane)
+    lo, hi = n - 1 - int(1.3 * steps_), n - 1 - int(0.7 * steps_)
+    if lo < 0 or hi <= lo:
+        return None, "the rollout is shorter than 1.3 settled periods"
+    gap = np.linalg.norm(plane[lo:hi] - plane[-1], axis=1)
+    j = lo + int(np.argmin(gap))
+    diag = bounding_box_diagonal(system.normalised_plane(np.concatenate(system.demonstrations)))
+    if gap[j - lo] > 0.01 * diag:
+        return None, f"the settled rollout does not close (gap {100 * gap[j - lo] / diag:.1f}% of the diagonal)"
+    return resample_loop(plane[j:-1], n_nodes), ""
+
+
+def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
+                n_harmonics: int = PHASE_DEFAULTS["n_harmonics"], ridge: float = PHASE_DEFAULTS["ridge"]):
+    """The phase law of ``system`` (docs/design.md, section 2.9): its system, or ``None``, and a record.
+
+    The loop is :func:`settled_loop`; each demonstration is followed along
+    it (:func:`periodic_ds.dynamics.follow_loop`) and ``t(φ)`` is learned
+    from all of them by :func:`periodic_ds.dynamics.fit_phase_rate`, weighted
+    by the demonstrated speed and held at each demonstration's first sample.
+    Only the speed along the level set changes, so eq. 15 holds as before.
+    ``None`` (with the reason in the record) when the loop does not settle
+    or the demonstrations do not go round it.
+    """
+    nodes, reason = settled_loop(system, n_nodes)
+    if nodes is None:
+        return None, {"phase_law": False, "phase_reason": reason}
+    geometry = loop_geometry(nodes)
+    phases, times, weights = [], [], []
+    for d in system.demonstrations:
+        xn = system.normalised_plane(d)
+        phases.append(follow_loop(geometry, xn))
+        times.append(np.arange(len(xn)) * system.dt)
+        speed = np.linalg.norm(np.gradient(xn, system.dt, axis=0), axis=1)
+        weights.append(speed + 1e-3 * max(float(np.median(speed)), 1e-300))
+    try:
+        rate = fit_phase_rate(phases, times, weights, n_harmonics=n_harmonics, ridge=ridge)
+    except ValueError as exc:
+        return None, {"phase_law": False, "phase_reason": str(exc)}
+    speeds = node_speeds(geometry, rate)
+    law = system.replace(tangential="phase", phase_loop=nodes, phase_speed=speeds, speed_gain=1.0)
+    return law, {"phase_law": True, "phase_reason": "", "phase_period_s": rate.period,
+                 "phase_laps": float(sum(p[-1] - p[0] for p in phases) / (2 * np.pi))}
 
 
 def rollout_check(system) -> dict:

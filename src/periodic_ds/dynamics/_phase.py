@@ -1,0 +1,288 @@
+"""The phase law: where a state is along the loop, and how fast the demonstration went there.
+
+docs/design.md, section 2.9, states the law and why.  In short:
+
+* The *loop* is a closed polygon of ``M`` nodes ``P_j`` (normalised plane
+  coordinates), numbered in the direction of travel, with segments
+  ``P_j → P_{j+1}`` (``P_M = P_0``) of lengths ``len_j`` and cumulative
+  lengths ``cum_j``; ``Λ = Σ len_j``.
+* The *phase* of a state ``x`` is the normalised arc length of its nearest
+  point on the loop: with ``j`` the nearest segment and ``f ∈ [0, 1]`` the
+  fraction along it, ``φ(x) = 2π (cum_j + f len_j) / Λ ∈ [0, 2π)``.
+* The *phase rate* ``ω(φ) = 1 / t'(φ)`` comes from a periodic model of the
+  demonstrated time as a function of the unwrapped phase,
+  ``t(φ) = κ φ + Σ_k b_k cos kφ + c_k sin kφ`` (:func:`fit_phase_rate`), so
+  one lap takes ``T = 2π κ``.
+* The law sets the speed along the level set to ``s(x) = (1 − f) s_j +
+  f s_{j+1}``, the node speeds ``s_j = ω(φ_j) Λ / 2π`` interpolated along the
+  nearest segment.  On the loop the state moves along the polygon, so
+  ``φ̇ = 2π s / Λ = ω(φ)`` up to the interpolation.
+
+NumPy for fitting and for arrays of states; :func:`loop_speed_torch` is the
+torch reference of the speed that the compiled kernel evaluates.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+__all__ = ["resample_loop", "LoopGeometry", "loop_geometry", "nearest_on_loop", "loop_phase", "follow_loop",
+           "PhaseRate", "fit_phase_rate", "node_speeds", "loop_lap_time", "loop_speed_torch", "MIN_RATE_FRACTION"]
+
+#: ``t'(φ)`` is kept at least this fraction of its mean ``κ`` (``ω`` at most ``1/fraction`` times the mean rate)
+MIN_RATE_FRACTION = 0.1
+_CHUNK = 4096  # states per block of the (states × segments) distance arrays
+
+
+def resample_loop(points, n_nodes: int) -> np.ndarray:
+    """``n_nodes`` points equally spaced in arc length along the closed curve through ``points (n, 2)``.
+
+    The curve is closed from the last point back to the first; the first
+    node is ``points[0]``.  Returns ``(n_nodes, 2)``.
+    """
+    p = np.asarray(points, float)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 3:
+        raise ValueError(f"a loop needs at least 3 points of shape (n, 2), got {p.shape}")
+    if n_nodes < 3:
+        raise ValueError(f"n_nodes must be at least 3, got {n_nodes}")
+    closed = np.vstack([p, p[:1]])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    if not s[-1] > 0:
+        raise ValueError("the loop has zero length")
+    u = np.linspace(0.0, s[-1], n_nodes, endpoint=False)
+    return np.stack([np.interp(u, s, closed[:, 0]), np.interp(u, s, closed[:, 1])], axis=1)
+
+
+class LoopGeometry(NamedTuple):
+    """Segments of a loop polygon: ``edges (M, 2)``, ``lengths (M,)``, ``cum (M,)`` and ``length`` ``Λ``."""
+
+    nodes: np.ndarray
+    edges: np.ndarray
+    lengths: np.ndarray
+    cum: np.ndarray
+    length: float
+
+
+def loop_geometry(nodes) -> LoopGeometry:
+    """The segments ``P_j → P_{j+1}`` of the closed polygon ``nodes (M, 2)``."""
+    p = np.asarray(nodes, float)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 3:
+        raise ValueError(f"a loop needs at least 3 nodes of shape (M, 2), got {p.shape}")
+    e = np.roll(p, -1, axis=0) - p
+    ln = np.linalg.norm(e, axis=1)
+    if not np.all(ln > 0):
+        raise ValueError("the loop has repeated consecutive nodes")
+    cum = np.concatenate([[0.0], np.cumsum(ln)[:-1]])
+    return LoopGeometry(p, e, ln, cum, float(ln.sum()))
+
+
+def nearest_on_loop(geometry: LoopGeometry, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest point of the loop to each state: segment ``j (...)``, fraction ``f (...)``, distance ``(...)``.
+
+    ``x`` has shape ``(..., 2)``.  Ties go to the lowest segment index (as in
+    the compiled kernel).
+    """
+    x = np.asarray(x, float)
+    lead = x.shape[:-1]
+    pts = x.reshape(-1, 2)
+    g = geometry
+    inv = 1.0 / (g.lengths ** 2)
+    j_out = np.empty(len(pts), np.int64)
+    f_out = np.empty(len(pts))
+    d_out = np.empty(len(pts))
+    for lo in range(0, len(pts), _CHUNK):  # blocks of states, vectorised over the segments
+        q = pts[lo:lo + _CHUNK]
+        rel = q[:, None, :] - g.nodes[None]
+        f = np.clip((rel * g.edges[None]).sum(-1) * inv[None], 0.0, 1.0)
+        d2 = ((rel - f[..., None] * g.edges[None]) ** 2).sum(-1)
+        j = np.argmin(d2, axis=1)
+        rows = np.arange(len(q))
+        j_out[lo:lo + _CHUNK] = j
+        f_out[lo:lo + _CHUNK] = f[rows, j]
+        d_out[lo:lo + _CHUNK] = np.sqrt(d2[rows, j])
+    return j_out.reshape(lead), f_out.reshape(lead), d_out.reshape(lead)
+
+
+def loop_phase(geometry: LoopGeometry, x) -> np.ndarray:
+    """The phase ``φ(x) ∈ [0, 2π)`` of states ``x (..., 2)``: normalised arc length of the nearest loop point."""
+    j, f, _ = nearest_on_loop(geometry, x)
+    ell = geometry.cum[j] + f * geometry.lengths[j]
+    return np.mod(2.0 * np.pi * ell / geometry.length, 2.0 * np.pi)
+
+
+def follow_loop(geometry: LoopGeometry, path, window: float = 0.125) -> np.ndarray:
+    """Unwrapped phase ``(n,)`` along a sampled path ``(n, 2)`` that runs beside the loop.
+
+    The first sample takes its nearest loop point; each next sample takes
+    its nearest point among the segments within ``± window`` of a lap of the
+    previous one, so that a path passing near another part of the loop (the
+    leg of an "R" beside its bowl) does not jump there.  The result is
+    continuous in ``φ`` (no wrap at ``2π``).
+    """
+    x = np.asarray(path, float)
+    if x.ndim != 2 or x.shape[1] != 2 or len(x) < 2:
+        raise ValueError(f"path must have shape (n >= 2, 2), got {x.shape}")
+    g = geometry
+    m = len(g.nodes)
+    w = max(1, int(window * m))
+    offsets = np.arange(-w, w + 1)
+    inv = 1.0 / (g.lengths ** 2)
+    j0, f0, _ = nearest_on_loop(g, x[0])
+    j = int(j0)
+    ell = np.empty(len(x))
+    ell[0] = g.cum[j] + float(f0) * g.lengths[j]
+    for i in range(1, len(x)):  # sequential: each search starts where the last one ended
+        cand = (j + offsets) % m
+        rel = x[i] - g.nodes[cand]
+        f = np.clip((rel * g.edges[cand]).sum(-1) * inv[cand], 0.0, 1.0)
+        d2 = ((rel - f[:, None] * g.edges[cand]) ** 2).sum(-1)
+        k = int(np.argmin(d2))
+        j = int(cand[k])
+        ell[i] = g.cum[j] + f[k] * g.lengths[j]
+    return np.unwrap(2.0 * np.pi * ell / g.length)
+
+
+class PhaseRate(NamedTuple):
+    """``t(φ) = κ φ + Σ_k b_k cos kφ + c_k sin kφ`` (s); ``ω(φ) = 1/t'(φ)`` (rad/s), ``T = 2π κ``.
+
+    ``cos_coef`` and ``sin_coef`` have shape ``(K,)``; ``t'`` is clipped below
+    at ``min_fraction · κ`` and rescaled to keep its mean ``κ``
+    (:meth:`derivative`).
+    """
+
+    kappa: float
+    cos_coef: np.ndarray
+    sin_coef: np.ndarray
+    min_fraction: float = MIN_RATE_FRACTION
+
+    @property
+    def period(self) -> float:
+        """One lap's duration ``T = 2π κ`` (s)."""
+        return 2.0 * np.pi * self.kappa
+
+    def _raw_derivative(self, phi):
+        k = np.arange(1, len(self.cos_coef) + 1)
+        kp = np.multiply.outer(np.asarray(phi, float), k)
+        return self.kappa + (np.cos(kp) * (k * self.sin_coef) - np.sin(kp) * (k * self.cos_coef)).sum(-1)
+
+    def derivative(self, phi) -> np.ndarray:
+        """``t'(φ)`` (s/rad), shape of ``phi``: clipped at ``min_fraction · κ``, mean over a lap ``κ``."""
+        grid = np.linspace(0.0, 2.0 * np.pi, 1024, endpoint=False)
+        floor = self.min_fraction * self.kappa
+        mean = np.maximum(self._raw_derivative(grid), floor).mean()
+        return np.maximum(self._raw_derivative(phi), floor) * (self.kappa / mean)
+
+    def rate(self, phi) -> np.ndarray:
+        """``ω(φ) = 1/t'(φ)`` (rad/s), shape of ``phi``."""
+        return 1.0 / self.derivative(phi)
+
+
+def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge: float = 1e-6) -> PhaseRate:
+    """Learn ``t(φ)`` from every lap of every demonstration (linear least squares).
+
+    Demonstration ``d`` contributes the equations, one per sample ``i``,
+
+        t_i − t_0 = κ (φ_i − φ_0) + Σ_k b_k (cos kφ_i − cos kφ_0) + c_k (sin kφ_i − sin kφ_0),
+
+    weighted by ``weights_i``: each demonstration's first sample is held at
+    its own time (a start there starts at the demonstration's phase there),
+    and every other sample pulls the shared ``κ, b, c``.  With the
+    demonstrated speed as the weight, a timing error counts as the distance
+    it puts between the replay and the demonstration.  A roughness penalty
+    ``ridge · n · Σ k⁴ (b_k² + c_k²)`` keeps ``t`` smooth where the laps
+    disagree.
+
+    Parameters
+    ----------
+    phases : sequence of ndarray (n_d,)
+        Unwrapped, increasing phase along each demonstration (rad).
+    times : sequence of ndarray (n_d,)
+        Their sample times (s).
+    weights : sequence of ndarray (n_d,), optional
+        Non-negative weights (default 1).
+    n_harmonics : int
+        ``K``.
+    ridge : float
+        Roughness penalty (relative, dimensionless).
+
+    Returns
+    -------
+    PhaseRate
+
+    Raises
+    ------
+    ValueError
+        Fewer than one lap of phase in total, or ``κ ≤ 0`` (the demonstrations
+        do not go round the loop in its direction).
+    """
+    if len(phases) != len(times) or not phases:
+        raise ValueError("phases and times must be non-empty sequences of the same length")
+    k = np.arange(1, int(n_harmonics) + 1)
+    rows, rhs, total = [], [], 0.0
+    for d, (phi, t) in enumerate(zip(phases, times)):
+        phi = np.asarray(phi, float)
+        t = np.asarray(t, float)
+        if phi.shape != t.shape or phi.ndim != 1 or len(phi) < 2:
+            raise ValueError(f"demonstration {d}: phases and times must be 1-D arrays of one length >= 2")
+        w = np.ones_like(phi) if weights is None else np.asarray(weights[d], float)
+        kp = np.multiply.outer(phi, k)
+        kp0 = k * phi[0]
+        a = np.hstack([(phi - phi[0])[:, None], np.cos(kp) - np.cos(kp0), np.sin(kp) - np.sin(kp0)])
+        rows.append(a * w[:, None])
+        rhs.append((t - t[0]) * w)
+        total += phi[-1] - phi[0]
+    if total < 2.0 * np.pi:
+        raise ValueError(f"the demonstrations cover {total / (2 * np.pi):.2f} laps of the loop; at least one is "
+                         "needed to learn the phase rate")
+    a = np.vstack(rows)
+    y = np.concatenate(rhs)
+    pen = np.concatenate([[0.0], k.astype(float) ** 4, k.astype(float) ** 4])
+    normal = a.T @ a + ridge * len(y) * np.diag(pen) * max(np.mean(a[:, 0] ** 2), 1e-300)
+    coef = np.linalg.solve(normal, a.T @ y)
+    kappa = float(coef[0])
+    if not kappa > 0:
+        raise ValueError("the demonstrations do not go round the loop in its direction of travel")
+    n = len(k)
+    return PhaseRate(kappa, coef[1:1 + n].copy(), coef[1 + n:].copy())
+
+
+def node_speeds(geometry: LoopGeometry, rate: PhaseRate) -> np.ndarray:
+    """Speeds ``s_j = ω(φ_j) Λ / 2π`` at the loop's nodes ``(M,)`` (normalised length per second)."""
+    phi = 2.0 * np.pi * geometry.cum / geometry.length
+    return rate.rate(phi) * geometry.length / (2.0 * np.pi)
+
+
+def loop_lap_time(nodes, speeds) -> float:
+    """Time of one lap along the loop ``nodes (M, 2)`` at node speeds ``speeds (M,)`` (s).
+
+    The speed is linear in the fraction ``f`` along each segment, so each
+    takes ``∫₀¹ len df / ((1 − f) s_j + f s_{j+1}) = len ln(s_{j+1}/s_j) / (s_{j+1} − s_j)``
+    (``2 len / (s_j + s_{j+1})`` when they are equal).
+    """
+    g = loop_geometry(nodes)
+    s0 = np.asarray(speeds, float)
+    s1 = np.roll(s0, -1)
+    same = np.isclose(s0, s1, rtol=1e-9, atol=0.0)
+    factor = np.where(same, 2.0 / (s0 + s1), np.log(s1 / s0) / np.where(same, 1.0, s1 - s0))
+    return float((g.lengths * factor).sum())
+
+
+def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """The law's speed ``s(x) = (1 − f) s_j + f s_{j+1}`` at the nearest loop segment, ``(..., 2) -> (...)``.
+
+    ``nodes (M, 2)`` and ``speeds (M,)``; the torch reference of the compiled
+    kernel (ties go to the lowest segment index in both).
+    """
+    edges = torch.roll(nodes, -1, dims=0) - nodes
+    inv = 1.0 / (edges * edges).sum(-1)
+    rel = x[..., None, :] - nodes
+    f = torch.clamp((rel * edges).sum(-1) * inv, 0.0, 1.0)
+    d2 = ((rel - f[..., None] * edges) ** 2).sum(-1)
+    j = torch.argmin(d2, dim=-1, keepdim=True)
+    fj = torch.gather(f, -1, j)[..., 0]
+    s0 = speeds[j[..., 0]]
+    s1 = torch.roll(speeds, -1)[j[..., 0]]
+    return (1.0 - fj) * s0 + fj * s1
