@@ -251,3 +251,33 @@ def test_estimate_loop_period_is_the_datasets_estimator():
     from periodic_ds import datasets
 
     assert estimate_loop_period is datasets.estimate_period_seconds
+
+
+def test_rmse_and_sea_in_the_papers_conventions():
+    from periodic_ds.metrics import rmse, swept_error_area
+
+    d = np.array([[0.0, 0.0], [1.0, 0.0]])
+    r = np.array([[0.0, 1.0], [1.0, -1.0]])  # the rungs cross: two triangles of area 1/4 each, opposite lobes
+    assert rmse(r, d) == pytest.approx(1.0) and rmse(r, d, per_coordinate=True) == pytest.approx(np.sqrt(0.5))
+    assert swept_error_area(r, d) == pytest.approx(0.5)
+    assert swept_error_area(r, d, split_crossed=False) == pytest.approx(0.0, abs=1e-15)  # the lobes cancel
+
+
+def test_periodic_floor_is_the_lap_to_lap_variation():
+    """Laps alternately shifted by ±δ in both coordinates: the mean lap is the unshifted one and the floor
+    is exactly ``δ√2`` (the shift's frequency, half the lap rate, is orthogonal to the lap harmonics over
+    whole pairs of laps); a strictly periodic signal has floor 0 up to rounding."""
+    from periodic_ds.metrics import periodic_floor
+
+    dt, per_lap, laps, delta = 0.02, 100, 4, 0.03
+    t = np.arange(per_lap * laps) * dt
+    T = per_lap * dt
+    w = 2 * np.pi * t / T
+    clean = np.stack([np.cos(w) + 0.3 * np.cos(3 * w), np.sin(w) - 0.2 * np.sin(2 * w)], 1)
+    exact = periodic_floor(clean, dt, period=T, n_harmonics=5)
+    assert exact["rmse"] < 1e-12 and exact["period"] == pytest.approx(T, rel=1e-12)
+    shift = delta * np.where((np.arange(len(t)) // per_lap) % 2 == 0, 1.0, -1.0)
+    floor = periodic_floor(clean + shift[:, None], dt, period=T, n_harmonics=5)
+    assert floor["rmse"] == pytest.approx(delta * np.sqrt(2), rel=1e-9)
+    assert floor["rmse_paper"] == pytest.approx(delta, rel=1e-9)
+    np.testing.assert_allclose(floor["replay"], clean, rtol=0, atol=1e-9)

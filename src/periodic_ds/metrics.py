@@ -40,6 +40,7 @@ __all__ = [
     "basin_coverage",
     "basin_starts",
     "settled_on_loop",
+    "periodic_floor",
 ]
 
 
@@ -137,7 +138,7 @@ def _common_length(reproduction, demonstration):
     return r[..., :k, :], d[..., :k, :]
 
 
-def rmse(reproduction, demonstration) -> np.ndarray | float:
+def rmse(reproduction, demonstration, *, per_coordinate: bool = False) -> np.ndarray | float:
     """Time-aligned root-mean-square error (the paper's RMSE).
 
     Sample ``i`` of the reproduction is compared with sample ``i`` of the
@@ -146,7 +147,9 @@ def rmse(reproduction, demonstration) -> np.ndarray | float:
         RMSE = sqrt( (1/k) Σ_{i<k} ||r_i − d_i||² ),    k = min(n_r, n_d)
 
     Both trajectories are **truncated to their common length** ``k`` (the
-    first ``k`` samples are kept).  Being phase-sensitive, it is large for a
+    first ``k`` samples are kept).  ``per_coordinate=True`` averages the
+    squared error over the ``d`` coordinates as well, as the paper's code
+    does (``RMSE / √d``).  Being phase-sensitive, it is large for a
     reproduction on the right loop but out of phase; see :func:`hausdorff`,
     :func:`frechet` or :func:`loop_errors` for phase-free measures.
 
@@ -163,7 +166,8 @@ def rmse(reproduction, demonstration) -> np.ndarray | float:
         A float for a single (2-D) reproduction.
     """
     r, d = _common_length(reproduction, demonstration)
-    out = np.sqrt(np.mean(np.sum((r - d) ** 2, axis=-1), axis=-1))
+    sq = np.sum((r - d) ** 2, axis=-1)
+    out = np.sqrt(np.mean(sq, axis=-1) / (r.shape[-1] if per_coordinate else 1))
     return float(out) if np.ndim(out) == 0 else out
 
 
@@ -198,7 +202,7 @@ def _quad_area_2d(a, b, c, d):
     return np.where(hit_ab_cd, area_x, np.where(hit_bc_da, area_y, shoelace))
 
 
-def swept_error_area(reproduction, demonstration) -> np.ndarray | float:
+def swept_error_area(reproduction, demonstration, *, split_crossed: bool = True) -> np.ndarray | float:
     """Swept error area (SEA) between time-aligned reproduction and demonstration.
 
     After Khansari-Zadeh & Billard (SEDS): the area swept by the segment
@@ -226,6 +230,10 @@ def swept_error_area(reproduction, demonstration) -> np.ndarray | float:
       triangulated approximation of the swept ruled surface.
     * other ``d``: :class:`ValueError`.
 
+    ``split_crossed=False`` gives the paper code's convention in 2-D: the
+    shoelace formula for every quadrilateral, so that the two lobes of a
+    crossed one partly cancel.
+
     Parameters
     ----------
     reproduction : ndarray of shape (..., n_r, d)
@@ -243,7 +251,9 @@ def swept_error_area(reproduction, demonstration) -> np.ndarray | float:
     dim = r.shape[-1]
     a, b = d[..., :-1, :], d[..., 1:, :]
     c, e = r[..., 1:, :], r[..., :-1, :]
-    if dim == 2:
+    if dim == 2 and not split_crossed:  # the paper's code: the shoelace formula throughout
+        area = 0.5 * np.abs(_cross2(a, b) + _cross2(b, c) + _cross2(c, e) + _cross2(e, a))
+    elif dim == 2:
         area = _quad_area_2d(a, b, c, e)
     elif dim == 3:
         area = 0.5 * (np.linalg.norm(np.cross(b - a, c - a), axis=-1)
@@ -682,3 +692,65 @@ def settled_on_loop(paths, demonstration, tol: float | None = None) -> dict:
         "mean_error": mean_err,
         "worst_error": worst_err,
     }
+
+
+def periodic_floor(demonstration, dt: float, *, n_harmonics: int | None = None, period: float | None = None) -> dict:
+    """The best strictly periodic replay of a demonstration: its lap-to-lap variation on Table II's measures.
+
+    The replay is the demonstration's mean lap at its period: the
+    least-squares fit ``F(t) = c + Σ_{k≤K} a_k cos(2πkt/T) + b_k sin(2πkt/T)``
+    to every sample (each coordinate), which at each phase is the mean of
+    the laps there, smoothed to ``K`` harmonics.  ``T`` minimises the fit's
+    error within ±10 % of ``period`` (default: the estimated period).  The
+    phase coefficients are fitted too, so the replay's constant phase is the
+    best one.  ``F`` is compared with the demonstration sample by sample, as
+    in Table II.  A system whose replay is strictly periodic cannot do
+    better; one that starts on the demonstration's first point and
+    converges to its loop differs from strictly periodic in that first
+    transient only.
+
+    Parameters
+    ----------
+    demonstration : ndarray (n, d)
+    dt : float
+        Sample time (s).
+    n_harmonics : int, optional
+        ``K``; default ``min(20, max(3, samples per lap // 8))``.
+    period : float, optional
+        Rough period (s).
+
+    Returns
+    -------
+    dict
+        ``period`` (s), ``n_harmonics``, ``rmse``, ``sea`` (this module's
+        conventions), ``rmse_paper``, ``sea_paper`` (``per_coordinate=True``,
+        and in 2-D ``split_crossed=False``) and ``replay`` ``(n, d)``.
+    """
+    x = np.asarray(_positions(demonstration), float)
+    n = len(x)
+    t = np.arange(n) * float(dt)
+    if period is None:
+        est = estimate_loop_period(x, dt)
+        period = float(est) if np.isfinite(est) else (n - 1) * dt
+    per_lap = max(2, int(round(period / dt)))
+    k_max = int(n_harmonics) if n_harmonics is not None else min(20, max(3, per_lap // 8))
+    k = np.arange(1, k_max + 1)
+
+    def design(T):
+        kt = np.multiply.outer(t, 2 * np.pi * k / T)
+        return np.hstack([np.ones((n, 1)), np.cos(kt), np.sin(kt)])
+
+    def error(T):
+        a = design(T)
+        coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+        return float(np.sum((a @ coef - x) ** 2))
+
+    grid = period * np.linspace(0.9, 1.1, 201)
+    i = int(np.argmin([error(v) for v in grid]))
+    fine = np.linspace(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)], 41)
+    T = float(fine[int(np.argmin([error(v) for v in fine]))])
+    a = design(T)
+    rep = a @ np.linalg.lstsq(a, x, rcond=None)[0]
+    return {"period": T, "n_harmonics": k_max, "rmse": rmse(rep, x), "sea": swept_error_area(rep, x),
+            "rmse_paper": rmse(rep, x, per_coordinate=True),
+            "sea_paper": swept_error_area(rep, x, split_crossed=x.shape[1] != 2), "replay": rep}
