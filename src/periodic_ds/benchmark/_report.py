@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_json
+from ..metrics import periodic_floor, rmse, swept_error_area
 from ..plotting import plot_energy
 from ._data import METHOD_LABELS, PUBLISHED, load_demo
 
@@ -93,41 +94,57 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
         "centre started at the data mean, one training).", ""]
 
     # -- Table II
-    lines += ["## Table II: time-aligned accuracy (same harness) beside the paper's figures", ""]
-    rows = []
+    lines += ["## Table II: time-aligned accuracy (same harness) beside the paper's figures", "",
+              "RMSE and SEA in this library's conventions (RMSE: root mean squared distance; SEA: crossed "
+              "quadrilaterals split at the crossing) and in the paper code's (`paper`: squared error averaged "
+              "over the coordinates too, SEA by the shoelace formula throughout), which is how the published "
+              "figures were computed. `floor` is the demonstration's own best strictly periodic replay "
+              "(`periodic_ds.metrics.periodic_floor`: its mean lap at its best period and phase); `× floor` is "
+              "a method's RMSE over the floor's. A system that starts on the demonstration's first point can "
+              "undercut the floor only during its first transient.", ""]
+    rows, conv = [], {}
     for name in table2:
         pub = PUBLISHED.get(name, {})
+        demo = load_demo(name)
+        floor = periodic_floor(demo.positions, demo.dt)
+        rows.append([name, "floor (demonstration's mean lap)", _f(floor["rmse"]), _f(floor["sea"]),
+                     _f(floor["rmse_paper"]), _f(floor["sea_paper"]), "1", "–", "–"])
+        conv[(name, "floor")] = floor
         for method in ("dmp", "gp", "paper", "ours"):
             r = results.get(f"{name}/{method}")
             if r is None:
                 continue
             p = pub.get(method if method != "ours" else "paper")
+            pubs = [_f(p[0]) if p else "–", _f(p[1]) if p else "–"]
             if "error" in r:
-                rows.append([name, METHOD_LABELS[method], "failed", "failed", _f(p[0]) if p else "–",
-                             _f(p[1]) if p else "–"])
+                rows.append([name, METHOD_LABELS[method]] + ["failed"] * 5 + pubs)
                 continue
-            rows.append([name, METHOD_LABELS[method], _f(r["rmse"]), _f(r["sea"]),
-                         _f(p[0]) if p else "–", _f(p[1]) if p else "–"])
-    lines += _table(["dataset", "method", "RMSE", "SEA", "published RMSE", "published SEA"], rows)
+            a = np.asarray(r["aligned"], float)
+            c = {"rmse": r["rmse"], "sea": r["sea"], "rmse_paper": rmse(a, demo.positions, per_coordinate=True),
+                 "sea_paper": swept_error_area(a, demo.positions, split_crossed=False)}
+            conv[(name, method)] = c
+            rows.append([name, METHOD_LABELS[method], _f(c["rmse"]), _f(c["sea"]), _f(c["rmse_paper"]),
+                         _f(c["sea_paper"]), _f(c["rmse"] / floor["rmse"], 3)] + pubs)
+    lines += _table(["dataset", "method", "RMSE", "SEA", "RMSE (paper)", "SEA (paper)", "× floor",
+                     "published RMSE", "published SEA"], rows)
     lines += ["", "Published column for `ours` and `paper's choices`: the paper's own method (PA).", ""]
     verdict = []
     for name in table2:
-        ours, dmp = results.get(f"{name}/ours"), results.get(f"{name}/dmp")
+        ours, dmp = conv.get((name, "ours")), conv.get((name, "dmp"))
         pa = PUBLISHED.get(name, {}).get("paper")
-        if ours is None or "error" in ours:
+        if ours is None:
             continue
-        if dmp is not None and "error" in dmp:
-            dmp = None
         if pa:
-            ok = ours["rmse"] < pa[0] and ours["sea"] < pa[1]
-            verdict.append(f"- {name}: ours {'beats' if ok else '**does not beat**'} the paper's published PA "
-                           f"figures (RMSE {_f(ours['rmse'])} vs {_f(pa[0])}, SEA {_f(ours['sea'])} vs "
-                           f"{_f(pa[1])}).")
+            for key, label in (("", "this library's"), ("_paper", "the paper's")):
+                r_ok, s_ok = ours["rmse" + key] < pa[0], ours["sea" + key] < pa[1]
+                verdict.append(f"- {name}, {label} conventions: against the paper's published PA figures, RMSE "
+                               f"{_f(ours['rmse' + key])} vs {_f(pa[0])} ({'better' if r_ok else '**worse**'}), "
+                               f"SEA {_f(ours['sea' + key])} vs {_f(pa[1])} ({'better' if s_ok else '**worse**'}).")
         if dmp:
-            ok = ours["rmse"] < dmp["rmse"] and ours["sea"] < dmp["sea"]
-            verdict.append(f"- {name}: ours {'beats' if ok else '**does not beat**'} the DMP in this harness "
-                           f"(RMSE {_f(ours['rmse'])} vs {_f(dmp['rmse'])}, SEA {_f(ours['sea'])} vs "
-                           f"{_f(dmp['sea'])}).")
+            r_ok, s_ok = ours["rmse"] < dmp["rmse"], ours["sea"] < dmp["sea"]
+            verdict.append(f"- {name}: against the DMP in this harness, RMSE {_f(ours['rmse'])} vs "
+                           f"{_f(dmp['rmse'])} ({'better' if r_ok else '**worse**'}), SEA {_f(ours['sea'])} vs "
+                           f"{_f(dmp['sea'])} ({'better' if s_ok else '**worse**'}).")
     lines += verdict + [""]
 
     # -- phase-free
@@ -224,6 +241,7 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
         lines += ["## Warnings raised while fitting", ""] + [f"- {w}" for w in warn] + [""]
 
     slim = {k: {kk: vv for kk, vv in r.items() if kk not in ("aligned", "grid", "demo")} for k, r in results.items()}
+    slim["table2"] = {f"{n}/{m}": {k: v for k, v in c.items() if k != "replay"} for (n, m), c in conv.items()}
     write_json(out / "results.json", slim)
     report = out / "REPORT.md"
     report.write_text("\n".join(lines))
