@@ -8,8 +8,17 @@ import pytest
 from scipy.integrate import quad
 
 from periodic_ds import Demonstration, PeriodicDS, PeriodicSystem
-from periodic_ds.dynamics import (PhaseRate, fit_phase_rate, follow_loop, loop_geometry, loop_lap_time, loop_phase,
-                                  nearest_on_loop, node_speeds, resample_loop)
+from periodic_ds.dynamics import (
+    PhaseRate,
+    fit_phase_rate,
+    follow_loop,
+    loop_geometry,
+    loop_lap_time,
+    loop_phase,
+    nearest_on_loop,
+    node_speeds,
+    resample_loop,
+)
 from periodic_ds.metrics import estimate_loop_period
 from tolerances import rollout_atol
 
@@ -90,6 +99,19 @@ def test_fit_phase_rate_recovers_a_known_profile():
     np.testing.assert_allclose(got.cos_coef, np.r_[true.cos_coef, 0.0], rtol=0, atol=tol)
     np.testing.assert_allclose(got.sin_coef, np.r_[true.sin_coef, 0.0], rtol=0, atol=tol)
     assert got.period == pytest.approx(2 * np.pi * true.kappa, rel=1e-12)
+
+
+def test_fit_phase_rate_can_hold_the_period():
+    true = _true_rate()
+    phi = np.linspace(0.3, 0.3 + 6 * np.pi, 900)
+    t = _t_of_phi(true, phi) - _t_of_phi(true, phi[0])
+    held = fit_phase_rate([phi], [t], n_harmonics=4, ridge=0.0, period=true.period)
+    assert held.kappa == true.period / (2 * np.pi)
+    np.testing.assert_allclose(held.sin_coef, np.r_[true.sin_coef, 0.0], rtol=0, atol=1e4 * U * 15)
+    # a wrong period is kept, and the periodic part absorbs what it can
+    assert fit_phase_rate([phi], [t], n_harmonics=4, period=1.1 * true.period).period == 1.1 * true.period
+    with pytest.raises(ValueError, match="period"):
+        fit_phase_rate([phi], [t], period=-1.0)
 
 
 def test_phase_rate_is_positive_and_keeps_the_period():

@@ -269,7 +269,7 @@ class PlanarView:
         self.demonstrations = [system.to_plane(d) for d in system.demonstrations]
         self.center = system.to_plane(system.center)
         self.level = system.level
-        self.max_speed = system.max_speed
+        self.max_speed = float(getattr(system, "speed_limit", system.max_speed))  # the bound at its tempo
         self.dt = system.dt
         self.period = system.period
         self.rate = system.rate

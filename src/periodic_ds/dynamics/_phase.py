@@ -180,7 +180,8 @@ class PhaseRate(NamedTuple):
         return 1.0 / self.derivative(phi)
 
 
-def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge: float = 1e-6) -> PhaseRate:
+def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge: float = 1e-6,
+                   period: float | None = None) -> PhaseRate:
     """Learn ``t(φ)`` from every lap of every demonstration (linear least squares).
 
     Demonstration ``d`` contributes the equations, one per sample ``i``,
@@ -207,6 +208,9 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
         ``K``.
     ridge : float
         Roughness penalty (relative, dimensionless).
+    period : float, optional
+        Hold one lap at this duration (s): ``κ = period / 2π`` is then not
+        fitted, only the periodic part.
 
     Returns
     -------
@@ -240,8 +244,18 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
     a = np.vstack(rows)
     y = np.concatenate(rhs)
     pen = np.concatenate([[0.0], k.astype(float) ** 4, k.astype(float) ** 4])
-    normal = a.T @ a + ridge * len(y) * np.diag(pen) * max(np.mean(a[:, 0] ** 2), 1e-300)
-    coef = np.linalg.solve(normal, a.T @ y)
+    scale = max(np.mean(a[:, 0] ** 2), 1e-300)
+    if period is not None:  # κ given: move its column to the right-hand side
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"period must be positive, got {period}")
+        kappa = float(period) / (2.0 * np.pi)
+        y = y - kappa * a[:, 0]
+        b = a[:, 1:]
+        normal = b.T @ b + ridge * len(y) * np.diag(pen[1:]) * scale
+        coef = np.concatenate([[kappa], np.linalg.solve(normal, b.T @ y)])
+    else:
+        normal = a.T @ a + ridge * len(y) * np.diag(pen) * scale
+        coef = np.linalg.solve(normal, a.T @ y)
     kappa = float(coef[0])
     if not kappa > 0:
         raise ValueError("the demonstrations do not go round the loop in its direction of travel")

@@ -277,7 +277,8 @@ def settled_loop(system, n_nodes: int = PHASE_DEFAULTS["n_nodes"]) -> tuple[np.n
 
 
 def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
-                n_harmonics: int = PHASE_DEFAULTS["n_harmonics"], ridge: float = PHASE_DEFAULTS["ridge"]):
+                n_harmonics: int = PHASE_DEFAULTS["n_harmonics"], ridge: float = PHASE_DEFAULTS["ridge"],
+                hold_period: bool = False):
     """The phase law of ``system`` (docs/design.md, section 2.9): its system, or ``None``, and a record.
 
     The loop is :func:`settled_loop`; each demonstration is followed along
@@ -285,7 +286,9 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     from all of them by :func:`periodic_ds.dynamics.fit_phase_rate`, weighted
     by the demonstrated speed and held at each demonstration's first sample.
     Only the speed along the level set changes, so eq. 15 holds as before.
-    ``None`` (with the reason in the record) when the loop does not settle
+    ``hold_period=True`` keeps one lap at the demonstrated period
+    (``system.period``) instead of the least-squares one.  ``None`` (with
+    the reason in the record) when the loop does not settle
     or the demonstrations do not go round it.
     """
     nodes, reason = settled_loop(system, n_nodes)
@@ -300,7 +303,8 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
         speed = np.linalg.norm(np.gradient(xn, system.dt, axis=0), axis=1)
         weights.append(speed + 1e-3 * max(float(np.median(speed)), 1e-300))
     try:
-        rate = fit_phase_rate(phases, times, weights, n_harmonics=n_harmonics, ridge=ridge)
+        rate = fit_phase_rate(phases, times, weights, n_harmonics=n_harmonics, ridge=ridge,
+                              period=system.period if hold_period and system.period_measured else None)
     except ValueError as exc:
         return None, {"phase_law": False, "phase_reason": str(exc)}
     speeds = node_speeds(geometry, rate)

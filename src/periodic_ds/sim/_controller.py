@@ -169,8 +169,8 @@ def is_model(field) -> bool:
 def _model_constants(field) -> tuple[int, float, float]:
     """``(dimension, speed bound, level)`` of a fitted model or system."""
     if isinstance(field, PeriodicSystem):
-        return field.n_features, field.max_speed, field.level
-    return int(field.n_features_in_), float(field.max_speed_), float(field.level_)
+        return field.n_features, field.speed_limit, field.level
+    return int(field.n_features_in_), float(field.system_.speed_limit), float(field.level_)
 
 
 def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
