@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 DATASETS = ["star2", "RShape", "SShape", "OShape", "circle", "star", "Z_shape", "J_shape"]
 DT = 0.01
 TOL = 0.02
+FIGURES = 3  # the report shows the first three datasets' figures
 
 
 def run_dataset(name):
@@ -110,7 +111,7 @@ def write_report(out, results):
                          f"{verdict} |")
     lines += ["", f"Verdict (more of the three measures better): periodic-ds better in {summary['ours']} runs, the "
               f"DMP in {summary['dmp']}, even in {summary['tie']}.", ""]
-    for res in results:
+    for res in results[:FIGURES]:
         lines += [f"![{res['dataset']}]({res['dataset']}.png)", ""]
     (out / "REPORT.md").write_text("\n".join(lines))
 
@@ -134,9 +135,10 @@ def draw(out, res):
             ret = r["return_index"] if r["return_index"] is not None else len(path) - 1
             stop = min(len(path), ret + int(1.0 / DT))
             ax.plot(demo[:, 0], demo[:, 1], color="0.75", lw=3, label="demonstration")
-            ax.plot(path[:p + 1, 0], path[:p + 1, 1], color=color, lw=0.8, alpha=0.4, label="before")
+            pre = p - 1 if rel == p else p  # a push replaces the state at its instant
+            ax.plot(path[:pre + 1, 0], path[:pre + 1, 1], color=color, lw=0.8, alpha=0.4, label="before")
             ax.plot(path[rel:stop, 0], path[rel:stop, 1], color=color, lw=1.6, label="after release (+1 s)")
-            ax.plot(*path[p], "kx", ms=8, label="perturbed here")
+            ax.plot(*path[pre], "kx", ms=8, label="perturbed here")
             ax.plot(*path[rel], "o", mfc="none", mec="k", ms=7, label="released here")
             ax.set_aspect("equal")
             ax.set_title(f"{name}: {label}\nreturn {_fmt_time(r['return_time'])} s, max "
@@ -164,7 +166,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max(1, args.jobs), mp_context=multiprocessing.get_context("spawn")) as ex:
         results = list(tqdm(ex.map(run_dataset, args.datasets), total=len(args.datasets), desc="perturbation"))
-    for res in results:
+    for res in results[:FIGURES]:
         draw(out, res)
     write_report(out, results)
     slim = [{**{k: v for k, v in r.items() if k not in ("demo", "lap", "scenarios")},

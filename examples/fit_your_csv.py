@@ -1,4 +1,4 @@
-"""Fit your own demonstration from a CSV file, check it, and save it.
+"""Fit your own demonstration from a CSV file, check it, replay it faster, and save it.
 
     python examples/fit_your_csv.py [demo.csv] [--epochs N] [-o model.safetensors]
 
@@ -41,6 +41,13 @@ def main(argv=None) -> None:
     model = PeriodicDS(epochs=args.epochs, n_init=args.n_init, random_state=0).fit(demo)
     print(f"learned: centre {np.round(model.center_, 4).tolist()}, speed bound {model.max_speed_:.3f} units/s, "
           f"period {model.period_:.2f} s")
+
+    system = model.system_
+    if system.tangential == "phase":
+        print(f"replays the demonstrated timing: one lap in {system.lap_time:.2f} s; system.with_tempo(2) runs "
+              f"the same loop in {system.with_tempo(2.0).lap_time:.2f} s")
+    else:
+        print(f"replays the demonstrated speed ({model.training_.get('phase_reason')})")
 
     report = verify(model, grid=80, basin=4)
     print(report.table())

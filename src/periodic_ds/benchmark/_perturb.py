@@ -74,11 +74,15 @@ def simulate_system(system, x0, *, t_p: float, kind: str, size: float, diag: flo
     parts = [before]
     if kind == "hold":
         n_h = int(round(size / dt))
-        parts.append(np.repeat(x[None], n_h, axis=0))
+        parts.append(np.repeat(x[None], max(n_h - 1, 0), axis=0))  # held at t_p … t_p + size, released then
         start = x
     else:
         start = x + perturbation(lap, x, kind, size, diag)
     after = system.rollout(start, t_max=t_after, dt=dt)
+    if kind == "hold" and n_h == 0:
+        after = after[1:]  # no hold: the rollout goes on from the last sample
+    elif kind != "hold":
+        parts[-1] = parts[-1][:-1]  # the push replaces the state at t_p
     parts.append(after)
     path = np.vstack(parts)
     release = len(path) - len(after)

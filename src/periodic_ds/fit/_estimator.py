@@ -274,6 +274,10 @@ class PeriodicDS(BaseEstimator):
                           + "; ".join(f"{c.name}: {c.message}" for c in report.checks if not c.passed)
                           + " (periodic_ds.verify.verify(model) gives the full report)", RuntimeWarning,
                           stacklevel=3)
+        if terms.get("phase_law") is False:
+            warnings.warn(f"the timing law could not be learned ({terms.get('phase_reason')}); the system moves "
+                          "along the loop at the demonstrated speed (tangential='speed') instead", RuntimeWarning,
+                          stacklevel=3)
         if "passed" in terms and not terms["passed"]:
             warnings.warn(
                 f"none of {n_trainings} trainings of V passed the rollout check (settled loop mean "

@@ -284,7 +284,10 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     The loop is :func:`settled_loop`; each demonstration is followed along
     it (:func:`periodic_ds.dynamics.follow_loop`) and ``t(φ)`` is learned
     from all of them by :func:`periodic_ds.dynamics.fit_phase_rate`, weighted
-    by the demonstrated speed and held at each demonstration's first sample.
+    by the demonstrated speed and held at each demonstration's first sample;
+    ``t'`` is kept above ``(Λ/2π) / v̄`` (``v̄`` the speed bound), so that
+    the law never asks for more than the bound allows and the period stays
+    ``2πκ``.
     Only the speed along the level set changes, so eq. 15 holds as before.
     ``hold_period=True`` keeps one lap at the demonstrated period
     (``system.period``) instead of the least-squares one.  ``None`` (with
@@ -307,6 +310,9 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
                               period=system.period if hold_period and system.period_measured else None)
     except ValueError as exc:
         return None, {"phase_law": False, "phase_reason": str(exc)}
+    # never faster along the loop than the speed bound: t'(φ) ≥ (Λ/2π) / v̄ (normalised units)
+    v_bound = system.max_speed / system.scale
+    rate = rate._replace(min_fraction=float(min(1.0, geometry.length / (2 * np.pi * v_bound * rate.kappa))))
     speeds = node_speeds(geometry, rate)
     law = system.replace(tangential="phase", phase_loop=nodes, phase_speed=speeds, speed_gain=1.0)
     return law, {"phase_law": True, "phase_reason": "", "phase_period_s": rate.period,
