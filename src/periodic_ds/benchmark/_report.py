@@ -147,6 +147,30 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
                            f"{_f(dmp['sea'])} ({'better' if s_ok else '**worse**'}).")
     lines += verdict + [""]
 
+    # -- time-aligned on every dataset
+    lines += ["## Time-aligned accuracy on every 2-D dataset", "",
+              "The same harness as Table II on the datasets the paper does not tabulate (this library's "
+              "conventions); `× floor` = RMSE over the demonstration's own periodic floor.", ""]
+    rows, tally = [], {"rmse": 0, "sea": 0, "n": 0}
+    for name in datasets2d:
+        ours, dmp = results.get(f"{name}/ours"), results.get(f"{name}/dmp")
+        if ours is None or "error" in ours:
+            continue
+        demo = load_demo(name)
+        floor = periodic_floor(demo.positions, demo.dt)
+        has_dmp = dmp is not None and "error" not in dmp
+        if has_dmp:
+            tally["n"] += 1
+            tally["rmse"] += ours["rmse"] < dmp["rmse"]
+            tally["sea"] += ours["sea"] < dmp["sea"]
+        rows.append([name, _f(floor["rmse"]), _f(ours["rmse"]), _f(ours["sea"]), _f(ours["rmse"] / floor["rmse"], 3),
+                     _f(dmp["rmse"]) if has_dmp else "failed", _f(dmp["sea"]) if has_dmp else "failed",
+                     _f(dmp["rmse"] / floor["rmse"], 3) if has_dmp else "–"])
+    lines += _table(["dataset", "floor RMSE", "ours RMSE", "ours SEA", "ours × floor", "DMP RMSE", "DMP SEA",
+                     "DMP × floor"], rows)
+    lines += ["", f"Ours has the smaller RMSE on {tally['rmse']} and the smaller SEA on {tally['sea']} of the "
+              f"{tally['n']} datasets where the DMP could be fitted.", ""]
+
     # -- phase-free
     lines += ["## Phase-free accuracy on every 2-D dataset", "",
               "Distances relative to the bounding-box diagonal; `loop` = settled loop to demonstration, "
