@@ -186,6 +186,7 @@ class PeriodicDS(BaseEstimator):
             check_loop(yk[:, :2], name=d.name)
         mode = self.laps if self.laps != "auto" else ("medoid" if dim > 2 else "all")
         keep, laps = steps.select_laps(ys, mode)
+        recordings = list(pos)  # every lap: the timing is learned from all of them, whichever lap the shape uses
         pos, vel, ys = ([a[j][s] for j, s in keep] for a in (pos, vel, ys))
         dt = float(np.median([demos[j].dt for j, _ in keep]))
         offset, scale, npos, nvel = steps.normalise(ys, [v @ basis for v in vel])
@@ -215,7 +216,7 @@ class PeriodicDS(BaseEstimator):
         rng = np.random.default_rng(self.random_state)
         for k in range(self.n_init):
             torch.manual_seed(int(rng.integers(2**31)))
-            system, terms, report, seconds = self._candidate(data, c0, base, k)
+            system, terms, report, seconds = self._candidate(data, c0, base, k, recordings)
             timings["energy_s"].append(seconds[0])
             if seconds[1] is not None:
                 timings["validation_s"].append(seconds[1])
@@ -237,7 +238,7 @@ class PeriodicDS(BaseEstimator):
         self._warn(report, terms, len(scores))
         return self
 
-    def _candidate(self, data, c0, base, k):
+    def _candidate(self, data, c0, base, k, recordings):
         """One training of ``V`` (eqs. 4–7), its system with the rhythm calibrated, and its checks."""
         energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
         energy.center.requires_grad_(bool(self.learn_center))
@@ -251,7 +252,7 @@ class PeriodicDS(BaseEstimator):
         orientation = steps.travel_orientation(energy, data)
         if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
             system = PeriodicSystem(energy_model=energy, orientation=orientation, **dict(base, tangential="speed"))
-            law, record = steps.learn_phase(system)
+            law, record = steps.learn_phase(system, demonstrations=recordings)
             terms.update(record)
             system = system if law is None else law
         else:

@@ -278,7 +278,7 @@ def settled_loop(system, n_nodes: int = PHASE_DEFAULTS["n_nodes"]) -> tuple[np.n
 
 def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
                 n_harmonics: int = PHASE_DEFAULTS["n_harmonics"], ridge: float = PHASE_DEFAULTS["ridge"],
-                hold_period: bool = False):
+                hold_period: bool = False, demonstrations=None):
     """The phase law of ``system`` (docs/design.md, section 2.9): its system, or ``None``, and a record.
 
     The loop is :func:`settled_loop`; each demonstration is followed along
@@ -289,7 +289,10 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     the law never asks for more than the bound allows and the period stays
     ``2πκ``.
     Only the speed along the level set changes, so eq. 15 holds as before.
-    ``hold_period=True`` keeps one lap at the demonstrated period
+    ``demonstrations`` (user coordinates, default the system's own) are the
+    recordings the timing is learned from: all laps, even where the shape
+    was learned from one (``laps="medoid"``).  ``hold_period=True`` keeps
+    one lap at the demonstrated period
     (``system.period``) instead of the least-squares one.  ``None`` (with
     the reason in the record) when the loop does not settle
     or the demonstrations do not go round it.
@@ -299,7 +302,7 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
         return None, {"phase_law": False, "phase_reason": reason}
     geometry = loop_geometry(nodes)
     phases, times, weights = [], [], []
-    for d in system.demonstrations:
+    for d in system.demonstrations if demonstrations is None else demonstrations:
         xn = system.normalised_plane(d)
         phases.append(follow_loop(geometry, xn))
         times.append(np.arange(len(xn)) * system.dt)
