@@ -281,3 +281,11 @@ def test_periodic_floor_is_the_lap_to_lap_variation():
     assert floor["rmse"] == pytest.approx(delta * np.sqrt(2), rel=1e-9)
     assert floor["rmse_paper"] == pytest.approx(delta, rel=1e-9)
     np.testing.assert_allclose(floor["replay"], clean, rtol=0, atol=1e-9)
+
+
+def test_periodic_floor_needs_a_period():
+    from periodic_ds.metrics import periodic_floor
+
+    line = np.stack([np.linspace(0, 1, 200), np.zeros(200)], 1)
+    with pytest.raises(ValueError, match="no period"):
+        periodic_floor(line, 0.02)

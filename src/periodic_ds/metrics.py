@@ -725,13 +725,20 @@ def periodic_floor(demonstration, dt: float, *, n_harmonics: int | None = None, 
         ``period`` (s), ``n_harmonics``, ``rmse``, ``sea`` (this module's
         conventions), ``rmse_paper``, ``sea_paper`` (``per_coordinate=True``,
         and in 2-D ``split_crossed=False``) and ``replay`` ``(n, d)``.
+
+    Raises
+    ------
+    ValueError
+        No ``period`` given and none can be estimated.
     """
     x = np.asarray(_positions(demonstration), float)
     n = len(x)
     t = np.arange(n) * float(dt)
     if period is None:
-        est = estimate_loop_period(x, dt)
-        period = float(est) if np.isfinite(est) else (n - 1) * dt
+        period = float(estimate_loop_period(x, dt))
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError("the demonstration shows no period (it does not repeat): a periodic floor needs one; "
+                             "pass period=<seconds> if you know it")
     per_lap = max(2, int(round(period / dt)))
     k_max = int(n_harmonics) if n_harmonics is not None else min(20, max(3, per_lap // 8))
     k = np.arange(1, k_max + 1)

@@ -157,7 +157,10 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
         if ours is None or "error" in ours:
             continue
         demo = load_demo(name)
-        floor = periodic_floor(demo.positions, demo.dt)
+        try:
+            floor = periodic_floor(demo.positions, demo.dt)
+        except ValueError:  # no period to replay at
+            floor = {"rmse": float("nan")}
         has_dmp = dmp is not None and "error" not in dmp
         if has_dmp:
             tally["n"] += 1
@@ -169,7 +172,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     lines += _table(["dataset", "floor RMSE", "ours RMSE", "ours SEA", "ours × floor", "DMP RMSE", "DMP SEA",
                      "DMP × floor"], rows)
     lines += ["", f"Ours has the smaller RMSE on {tally['rmse']} and the smaller SEA on {tally['sea']} of the "
-              f"{tally['n']} datasets where the DMP could be fitted.", ""]
+              f"{tally['n']} datasets where the DMP could be fitted. `n/a`: the demonstration shows no period, so "
+              "there is no periodic floor.", ""]
 
     # -- phase-free
     lines += ["## Phase-free accuracy on every 2-D dataset", "",

@@ -254,7 +254,7 @@ def settled_loop(system, n_nodes: int = PHASE_DEFAULTS["n_nodes"]) -> tuple[np.n
     sample back to its closest return between 0.7 and 1.3 settled periods
     earlier.  Returns ``(nodes, "")``, or ``(None, reason)`` when the
     rollout does not settle on a closed loop (no period, or a last lap that
-    does not close within 1 % of the demonstration's diagonal).
+    does not close within 1 % of the demonstration's diagonal plus one step).
     """
     period = system.period
     dt = check_dt(period)
@@ -271,7 +271,8 @@ def settled_loop(system, n_nodes: int = PHASE_DEFAULTS["n_nodes"]) -> tuple[np.n
     gap = np.linalg.norm(plane[lo:hi] - plane[-1], axis=1)
     j = lo + int(np.argmin(gap))
     diag = bounding_box_diagonal(system.normalised_plane(np.concatenate(system.demonstrations)))
-    if gap[j - lo] > 0.01 * diag:
+    step = float(np.linalg.norm(np.diff(plane[j:], axis=0), axis=1).max())  # the closest return is within a step
+    if gap[j - lo] > 0.01 * diag + step:
         return None, f"the settled rollout does not close (gap {100 * gap[j - lo] / diag:.1f}% of the diagonal)"
     return resample_loop(plane[j:-1], n_nodes), ""
 
