@@ -39,6 +39,10 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 # indices into the packed scalars (see runtime.export_runtime)
 ETA, LN_EPS, GP_AMP2, GP_LS2, ORIENT, GAIN, RATE, LEVEL, VMAX_N, MODE = range(10)
 OFF0, OFF1, SCALE, VMAX, TR_AMP2, TR_LS2, K_TRACK = range(10, 17)
+# the energy: 0 = NEUM (energy_block, layout L), 1 = flow (flow_energy_block: N_LAYERS couplings, Φ(x_c))
+ENERGY, N_LAYERS, PHIC0, PHIC1 = range(17, 21)
+#: bound on a coupling's log-scale (periodic_ds.energy._flow.MAX_LOG_SCALE)
+FLOW_MAX_LOG_SCALE = 2.0
 
 #: the parameter blocks the energy kernel reads, in the order of the offsets ``L`` it receives
 LAYOUT_BLOCKS = ("center", "W1", "b1", "gamma", "beta_ln", "W2", "b2", "W3", "b3", "Wa", "ba", "Wb", "bb", "Wc", "bc")
@@ -408,6 +412,143 @@ def energy_block(E, L, H, eta, ln_eps, x0, x1, n, F, R, O, IB, V, g0, g1):
 
 
 @njit(cache=True)
+def _flow_point(E, H, nl, x0, x1, h1, a0, a1, h2, b0, b1):
+    """``Φ(x)`` and its Jacobian ``J`` at one point (forward-mode tangents through every layer)."""
+    y0 = x0
+    y1 = x1
+    j00 = 1.0
+    j01 = 0.0
+    j10 = 0.0
+    j11 = 1.0
+    o = 2
+    for k in range(nl):
+        c = math.cos(E[o])
+        sn = math.sin(E[o])
+        o += 1
+        y0, y1 = c * y0 - sn * y1, sn * y0 + c * y1
+        j00, j01, j10, j11 = c * j00 - sn * j10, c * j01 - sn * j11, sn * j00 + c * j10, sn * j01 + c * j11
+        if k % 2 == 0:
+            u, du0, du1, v, dv0, dv1 = y0, j00, j01, y1, j10, j11
+        else:
+            u, du0, du1, v, dv0, dv1 = y1, j10, j11, y0, j00, j01
+        oW1 = o
+        ob1 = o + H
+        oW2 = o + 2 * H
+        ob2 = oW2 + H * H
+        oW3 = ob2 + H
+        ob3 = oW3 + 2 * H
+        for j in range(H):
+            w = E[oW1 + j]
+            t = math.tanh(w * u + E[ob1 + j])
+            h1[j] = t
+            d = (1.0 - t * t) * w
+            a0[j] = d * du0
+            a1[j] = d * du1
+        for i in range(H):
+            acc = E[ob2 + i]
+            t0 = 0.0
+            t1 = 0.0
+            row = oW2 + H * i
+            for j in range(H):
+                w = E[row + j]
+                acc += w * h1[j]
+                t0 += w * a0[j]
+                t1 += w * a1[j]
+            t = math.tanh(acc)
+            h2[i] = t
+            d = 1.0 - t * t
+            b0[i] = d * t0
+            b1[i] = d * t1
+        s_raw = E[ob3]
+        shift = E[ob3 + 1]
+        ds0 = 0.0
+        ds1 = 0.0
+        dt0 = 0.0
+        dt1 = 0.0
+        for i in range(H):
+            ws = E[oW3 + i]
+            wt = E[oW3 + H + i]
+            s_raw += ws * h2[i]
+            shift += wt * h2[i]
+            ds0 += ws * b0[i]
+            ds1 += ws * b1[i]
+            dt0 += wt * b0[i]
+            dt1 += wt * b1[i]
+        th = math.tanh(s_raw)
+        log_s = FLOW_MAX_LOG_SCALE * th
+        dl = FLOW_MAX_LOG_SCALE * (1.0 - th * th)
+        es = math.exp(log_s)
+        nv = v * es + shift
+        n0 = dv0 * es + v * es * dl * ds0 + dt0
+        n1 = dv1 * es + v * es * dl * ds1 + dt1
+        if k % 2 == 0:
+            y1, j10, j11 = nv, n0, n1
+        else:
+            y0, j00, j01 = nv, n0, n1
+        o = ob3 + 2
+    return y0, y1, j00, j01, j10, j11
+
+
+@njit(cache=True)
+def flow_energy_block(E, H, nl, phic0, phic1, x0, x1, n, V, g0, g1):
+    """``V = ‖Φ(x) − Φ(x_c)‖²`` and ``∇V = 2 Jᵀ (Φ(x) − Φ(x_c))`` at ``n`` points (periodic_ds.energy._flow)."""
+    h1 = np.empty(H)
+    a0 = np.empty(H)
+    a1 = np.empty(H)
+    h2 = np.empty(H)
+    b0 = np.empty(H)
+    b1 = np.empty(H)
+    for p in range(n):
+        y0, y1, j00, j01, j10, j11 = _flow_point(E, H, nl, x0[p], x1[p], h1, a0, a1, h2, b0, b1)
+        z0 = y0 - phic0
+        z1 = y1 - phic1
+        V[p] = z0 * z0 + z1 * z1
+        g0[p] = 2.0 * (j00 * z0 + j10 * z1)
+        g1[p] = 2.0 * (j01 * z0 + j11 * z1)
+
+
+@njit(cache=True)
+def flow_transform(E, H, nl, x):
+    """``Φ(x)`` and ``J_Φ(x)`` at the rows of ``x (m, 2)``: ``(m, 2)``, ``(m, 2, 2)``."""
+    m = x.shape[0]
+    y = np.empty((m, 2))
+    jac = np.empty((m, 2, 2))
+    h1 = np.empty(H)
+    a0 = np.empty(H)
+    a1 = np.empty(H)
+    h2 = np.empty(H)
+    b0 = np.empty(H)
+    b1 = np.empty(H)
+    for p in range(m):
+        y0, y1, j00, j01, j10, j11 = _flow_point(E, H, nl, x[p, 0], x[p, 1], h1, a0, a1, h2, b0, b1)
+        y[p, 0] = y0
+        y[p, 1] = y1
+        jac[p, 0, 0] = j00
+        jac[p, 0, 1] = j01
+        jac[p, 1, 0] = j10
+        jac[p, 1, 1] = j11
+    return y, jac
+
+
+@njit(cache=True)
+def flow_energy_batch(E, H, nl, phic0, phic1, x, V, g):
+    m = x.shape[0]
+    x0 = np.empty(BLOCK)
+    x1 = np.empty(BLOCK)
+    vb = np.empty(BLOCK)
+    g0 = np.empty(BLOCK)
+    g1 = np.empty(BLOCK)
+    for s in range(0, m, BLOCK):
+        n = min(BLOCK, m - s)
+        _gather_block(x, s, n, x0, x1)
+        flow_energy_block(E, H, nl, phic0, phic1, x0, x1, n, vb, g0, g1)
+        for p in range(n):
+            V[s + p] = vb[p]
+            g[s + p, 0] = g0[p]
+            g[s + p, 1] = g1[p]
+
+
+@njit(cache=True)
 def gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, jac):
     """GP posterior mean at ``n`` points into ``out[j, p]`` (``j < k``) and, with ``jac``, the input
     Jacobian into ``out[k + 2j + d, p]`` (``GPVelocityField.predict`` / ``jacobian``)."""
@@ -493,7 +634,10 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
     V = R[R_A0]
     g0 = R[R_A1]
     g1 = R[R_A2]
-    energy_block(E, L, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
+    if S[ENERGY] > 0.5:
+        flow_energy_block(E, H, int(S[N_LAYERS]), S[PHIC0], S[PHIC1], x0, x1, n, V, g0, g1)
+    else:
+        energy_block(E, L, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
     gp_block(gpX, gpA, gpM, S[GP_AMP2], S[GP_LS2], x0, x1, n, ACC, IB, False)
     vmax = S[VMAX_N]
     mode = S[MODE]

@@ -73,7 +73,10 @@ class RuntimeState(NamedTuple):
     start offsets in it of the blocks ``_runtime_numba.LAYOUT_BLOCKS``; ``gp_*`` the GP of
     ``[o_x, o_y, speed]`` on normalised positions; ``track_*`` the tracking GP
     (``q = track_alpha.shape[1]`` outputs, zero columns without tracking);
-    ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
+    ``energy_kind`` is "neum" (eqs. 1-3) or "flow"
+    (:class:`periodic_ds.energy.FlowEnergy`: ``n_layers`` couplings of width
+    ``width``, ``phi_center = Φ(x_c)``, ``layout`` all zeros: the centre
+    leads the flat vector); ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
     speeds; ``(0, 6)`` unless ``tangential="phase"``); ``tempo`` the factor
     already applied to every rate; ``scalars`` packs the scalars for the
     compiled kernels.
@@ -106,6 +109,9 @@ class RuntimeState(NamedTuple):
     k_track: float
     phase: np.ndarray
     tempo: float
+    energy_kind: str
+    n_layers: int
+    phi_center: np.ndarray
     scalars: np.ndarray
 
     @property
@@ -138,7 +144,7 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
 
     Parameters
     ----------
-    energy : NeumEnergy or FlatEnergy
+    energy : NeumEnergy, FlatEnergy or FlowEnergy
         The learned energy (normalised coordinates).
     gp : GPVelocityField
         GP of ``[o_x, o_y, speed]`` on normalised positions (``PeriodicDS.gp_``).
@@ -166,8 +172,18 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     """
     if tangential not in _MODES:
         raise ValueError(f"tangential must be one of {sorted(_MODES)}, got {tangential!r}")
-    fe = energy if isinstance(energy, FlatEnergy) else FlatEnergy.from_module(energy, dtype=np.float64)
-    flat = np.ascontiguousarray(fe.flat, np.float64).copy()
+    kind = getattr(energy, "kind", "neum")
+    if kind == "flow":
+        flat = np.ascontiguousarray(energy.flat(), np.float64)
+        width, n_layers, eta, ln_eps = int(energy.width), int(energy.n_layers), 0.0, 0.0
+        layout = np.zeros(len(nb.LAYOUT_BLOCKS), np.int64)  # only L_CENTER is read: the centre leads the vector
+        phi_c = nb.flow_transform(flat, width, n_layers, np.ascontiguousarray(flat[None, :2]))[0][0]
+    else:
+        fe = energy if isinstance(energy, FlatEnergy) else FlatEnergy.from_module(energy, dtype=np.float64)
+        flat = np.ascontiguousarray(fe.flat, np.float64).copy()
+        width, n_layers, eta, ln_eps = int(fe.width), 0, float(fe.eta), float(fe.ln_eps)
+        layout = layout_offsets(fe.width, nb.LAYOUT_BLOCKS)
+        phi_c = np.zeros(2)
     offset = np.zeros(2) if offset is None else np.ascontiguousarray(np.asarray(offset, float).reshape(2))
     scale = float(scale)
     if not (scale > 0 and np.isfinite(scale)):
@@ -203,20 +219,21 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     if track_gp is None:
         tA = np.zeros((0, 0))
     state = dict(
-        energy=flat, layout=layout_offsets(fe.width, nb.LAYOUT_BLOCKS), width=int(fe.width), eta=float(fe.eta),
-        ln_eps=float(fe.ln_eps),
+        energy=flat, layout=layout, width=width, eta=eta, ln_eps=ln_eps,
         gp_X=gX, gp_alpha=gA, gp_y_mean=gM, gp_amplitude=gamp, gp_length_scale=gls,
         orientation=float(orientation), speed_gain=float(speed_gain), rate=float(rate), level=float(level),
         vmax_n=vmax_n, tangential=tangential, offset=offset, scale=scale, vmax=vmax,
         track_X=tX, track_alpha=tA, track_y_mean=tM, track_amplitude=tamp, track_length_scale=tls,
-        k_track=float(k_track), phase=ph, tempo=tempo,
+        k_track=float(k_track), phase=ph, tempo=tempo, energy_kind=kind, n_layers=n_layers,
+        phi_center=np.asarray(phi_c, float),
     )
     sc = np.array([
         state["eta"], state["ln_eps"], gamp**2, gls**2, state["orientation"], state["speed_gain"],
         state["rate"], state["level"], vmax_n, float(_MODES[tangential]),
         offset[0], offset[1], scale, vmax, tamp**2, tls**2, state["k_track"],
-    ])  # order: _runtime_numba.ETA ... K_TRACK
-    if len(sc) != nb.K_TRACK + 1:
+        1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]),
+    ])  # order: _runtime_numba.ETA ... PHIC1
+    if len(sc) != nb.PHIC1 + 1:
         raise AssertionError("the packed scalars do not match _runtime_numba's indices")
     return RuntimeState(**state, scalars=sc)
 
@@ -277,7 +294,11 @@ def energy_and_gradient(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
     pts, lead = _as_points(xn, 2, "xn")
     V = np.empty(len(pts))
     g = np.empty((len(pts), 2))
-    nb.energy_batch(state.energy, state.layout, state.width, state.eta, state.ln_eps, pts, V, g)
+    if state.energy_kind == "flow":
+        nb.flow_energy_batch(state.energy, state.width, state.n_layers, state.phi_center[0], state.phi_center[1],
+                             pts, V, g)
+    else:
+        nb.energy_batch(state.energy, state.layout, state.width, state.eta, state.ln_eps, pts, V, g)
     return V.reshape(lead), g.reshape(lead + (2,))
 
 

@@ -38,7 +38,7 @@ from ._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ._version import __version__
 from .datasets import demonstration_period
 from .dynamics import GPVelocityField, loop_geometry, loop_lap_time, loop_phase
-from .energy import NeumEnergy
+from .energy import FlowEnergy, NeumEnergy
 from .errors import ModelFileError, NotFittedError
 
 __all__ = ["PeriodicSystem", "TorchVectorField", "TANGENTIAL_MODES", "as_system"]
@@ -61,7 +61,7 @@ class PeriodicSystem:
 
     Parameters
     ----------
-    energy_model : NeumEnergy
+    energy_model : NeumEnergy or FlowEnergy
         ``V`` on the normalised periodic pair (eqs. 1–3), float64.
     gp : GPVelocityField
         GP of ``[o_x, o_y, speed]`` on ``p_n`` (normalised units).
@@ -109,7 +109,7 @@ class PeriodicSystem:
         (:attr:`speed_limit`).  See :meth:`with_tempo`.
     """
 
-    energy_model: NeumEnergy
+    energy_model: NeumEnergy | FlowEnergy
     gp: GPVelocityField
     tracker: GPVelocityField | None
     offset: np.ndarray
@@ -321,7 +321,7 @@ class PeriodicSystem:
         """Corrected velocity ``(..., D)`` (user units) and whether eq. 11 was feasible ``(...)`` at ``x (..., D)``."""
         y = self.frame_coords(self.check_states(x))
         if check_backend(backend) == TORCH:
-            v, ok = self.torch_field(torch.as_tensor(y, dtype=torch.float64))
+            v, ok = self.torch_field(torch.tensor(y, dtype=torch.float64))
             v, ok = v.detach().numpy().astype(float), ok.numpy()
         elif self.n_features == 2:  # field() has the multi-threaded kernel for large batches
             w, ok = runtime.field(self._kernel, (y - self.offset) / self.scale)
@@ -422,7 +422,9 @@ class PeriodicSystem:
                   "speed_gain": self.speed_gain, "level": self.level, "rate": self.rate,
                   "tangential": self.tangential, "track_gain": self.track_gain, "dt": self.dt,
                   "period": self.period, "period_measured": self.period_measured,
-                  "width": int(self.energy_model.width), "eta": float(self.energy_model.eta),
+                  "width": int(self.energy_model.width), "eta": float(getattr(self.energy_model, "eta", 0.0)),
+                  "energy": getattr(self.energy_model, "kind", "neum"),
+                  "n_layers": int(getattr(self.energy_model, "n_layers", 0)),
                   "n_demonstrations": len(self.demonstrations), "n_features": self.n_features,
                   "laps": dict(self.laps), "tempo": self.tempo}
         return arrays, fitted
@@ -431,7 +433,10 @@ class PeriodicSystem:
     def from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
         """Inverse of :meth:`to_arrays`; ``KeyError``/``ValueError`` on inconsistent data."""
         dim = int(fitted["n_features"])
-        energy = NeumEnergy(2, width=int(fitted["width"]), eta=float(fitted["eta"])).double()
+        if fitted.get("energy", "neum") == "flow":
+            energy = FlowEnergy(width=int(fitted["width"]), n_layers=int(fitted["n_layers"])).double()
+        else:
+            energy = NeumEnergy(2, width=int(fitted["width"]), eta=float(fitted["eta"])).double()
         state = {k[len("energy."):]: torch.as_tensor(np.asarray(v), dtype=torch.float64)
                  for k, v in arrays.items() if k.startswith("energy.")}
         energy.load_state_dict(state, strict=True)

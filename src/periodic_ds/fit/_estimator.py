@@ -12,7 +12,7 @@ from sklearn.base import BaseEstimator
 
 from .._backend import DEFAULT_BACKEND
 from ..datasets import Demonstration, as_demonstrations, check_loop, demonstration_period
-from ..energy import EnergyTrainingSet, NeumEnergy, train_energy
+from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
 from ..system import TANGENTIAL_MODES, PeriodicSystem
 from ..verify import quick_check
@@ -55,13 +55,22 @@ class PeriodicDS(BaseEstimator):
         Weights of ``J_c + J_t`` and of the weight penalty (eq. 7).
     mu3 : float, default=1.0
         Weight of the shape term ``J_s``; ``0`` is the paper's loss.
-    epochs : int, default=2000
+    epochs : int or None, default=None
+        Adam steps of each training; None: 2000 for the paper's energy, 1000
+        for the flow.
     lr : float, default=0.01
         Adam's learning rate.
     width : int, default=10
         Hidden width of the four networks.
     eta : float, default=0.1
         ``η`` of eq. 1, in normalised units.
+    energy_type : {"neum", "flow"}, default="neum"
+        The energy: the paper's (eqs. 1–3, :class:`~periodic_ds.energy.NeumEnergy`,
+        with ``width``, ``eta``, ``mu3``, ``use_trend``), or a radial energy
+        behind a learned diffeomorphism (:class:`~periodic_ds.energy.FlowEnergy`,
+        ``flow_layers`` couplings of width ``flow_width``), which has no critical
+        point but its centre by construction (docs/design.md, section 2.17).
+    flow_layers, flow_width : int, default=8, 32
     use_trend : bool, default=True
         Include ``J_t``.
     learn_center : bool, default=True
@@ -123,8 +132,9 @@ class PeriodicDS(BaseEstimator):
     loss_history_ : ndarray
     """
 
-    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=2000, lr=0.01,
-                 width=10, eta=0.1, use_trend=True, learn_center=True, center_init="inner",
+    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=0.01,
+                 width=10, eta=0.1, energy_type="neum", flow_layers=8, flow_width=32, use_trend=True,
+                 learn_center=True, center_init="inner",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
                  dtype="float32", random_state=None, verbose=False):
@@ -138,6 +148,9 @@ class PeriodicDS(BaseEstimator):
         self.lr = lr
         self.width = width
         self.eta = eta
+        self.energy_type = energy_type
+        self.flow_layers = flow_layers
+        self.flow_width = flow_width
         self.use_trend = use_trend
         self.learn_center = learn_center
         self.center_init = center_init
@@ -225,7 +238,9 @@ class PeriodicDS(BaseEstimator):
             key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
             if best is None or key < best[0]:
                 best = (key, system, terms, report)
-            if key[0] == 0 and not key[1] and key[2] <= steps.GOOD_ENOUGH:
+            # a flow energy has no spurious critical point to find: the first that passes both checks is kept
+            good_enough = 1.0 if self.energy_type == "flow" else steps.GOOD_ENOUGH
+            if key[0] == 0 and not key[1] and key[2] <= good_enough:
                 break
         _, system, terms, report = best
         report = quick_check(system) if report is None else report
@@ -240,12 +255,20 @@ class PeriodicDS(BaseEstimator):
 
     def _candidate(self, data, c0, base, k, recordings):
         """One training of ``V`` (eqs. 4–7), its system with the rhythm calibrated, and its checks."""
-        energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
-        energy.center.requires_grad_(bool(self.learn_center))
+        desc = f"learning V ({k + 1}/{self.n_init})"
         t0 = time.perf_counter()
-        terms = train_energy(energy, data, epochs=self.epochs, lr=self.lr, progress=self.verbose,
-                             desc=f"learning V ({k + 1}/{self.n_init})", level=self.level, gamma=self.gamma,
-                             mu1=self.mu1, mu2=self.mu2, mu3=self.mu3, use_trend=self.use_trend)
+        if self.energy_type == "flow":
+            energy = FlowEnergy(width=self.flow_width, n_layers=self.flow_layers, center=c0).to(_DTYPES[self.dtype])
+            energy.center.requires_grad_(bool(self.learn_center))
+            terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=self._epochs,
+                               lr=self.lr, progress=self.verbose, desc=desc, level=self.level, gamma=self.gamma,
+                               mu1=self.mu1, mu3=self.mu3)
+        else:
+            energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
+            energy.center.requires_grad_(bool(self.learn_center))
+            terms = train_energy(energy, data, epochs=self._epochs, lr=self.lr, progress=self.verbose, desc=desc,
+                                 level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
+                                 use_trend=self.use_trend)
         train_s = time.perf_counter() - t0
         terms.update(steps.validation_score(energy, data, self.level))
         energy = energy.double()
@@ -267,6 +290,10 @@ class PeriodicDS(BaseEstimator):
             terms["quick_check_passed"] = bool(report.passed)
             check_s = time.perf_counter() - t0
         return system, terms, report, (train_s, check_s)
+
+    @property
+    def _epochs(self) -> int:
+        return int(self.epochs) if self.epochs is not None else (1000 if self.energy_type == "flow" else 2000)
 
     @staticmethod
     def _warn(report, terms, n_trainings):
@@ -297,7 +324,11 @@ class PeriodicDS(BaseEstimator):
         for name in ("mu1", "mu2", "mu3", "band", "track_band"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        if int(self.epochs) < 1 or int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
+        if self.energy_type not in ("neum", "flow"):
+            raise ValueError(f"energy_type must be 'neum' or 'flow', got {self.energy_type!r}")
+        if int(self._epochs) < 1 or int(self.flow_layers) < 1 or int(self.flow_width) < 1:
+            raise ValueError("epochs, flow_layers and flow_width must be positive integers")
+        if int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
             raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
         if not (isinstance(self.laps, str) and self.laps in ("auto", "all", "medoid")):
             raise ValueError(f"laps must be 'auto', 'all' or 'medoid', got {self.laps!r}")

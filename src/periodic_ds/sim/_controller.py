@@ -170,7 +170,9 @@ def _model_constants(field) -> tuple[int, float, float]:
     """``(dimension, speed bound, level)`` of a fitted model or system."""
     if isinstance(field, PeriodicSystem):
         return field.n_features, field.speed_limit, field.level
-    return int(field.n_features_in_), float(field.system_.speed_limit), float(field.level_)
+    system = getattr(field, "system_", None)
+    bound = system.speed_limit if isinstance(system, PeriodicSystem) else field.max_speed_
+    return int(field.n_features_in_), float(bound), float(field.level_)
 
 
 def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):

@@ -1,0 +1,99 @@
+"""The paper's energy against the flow energy on every 2-D dataset: verify's verdicts, fit time, trainings.
+
+For each dataset and each ``energy`` ("neum", the paper's; "flow", a radial
+energy behind a learned diffeomorphism), fits ``PeriodicDS(energy_type=...)``
+with every other setting at its default, runs
+:func:`periodic_ds.verify.verify` on it, and records the warnings the fit
+raised, its time as a multiple of one training of ``V`` in the same fit,
+the number of trainings and the settled loop's distances.  Writes
+``OUT/REPORT.md`` and ``OUT/results.json``.
+
+Usage::
+
+    python benchmarks/certified.py -o benchmarks/results/certified [--datasets RShape SShape] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+DATASETS = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
+            "Z_shape", "J_shape"]
+
+
+def run(task):
+    import torch
+
+    from periodic_ds import PeriodicDS
+    from periodic_ds.benchmark._data import load_demo
+    from periodic_ds.evaluation import evaluate
+    from periodic_ds.verify import verify
+
+    torch.set_num_threads(1)
+    name, energy = task
+    demo = load_demo(name)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = PeriodicDS(energy_type=energy, random_state=0).fit(demo)
+    fit_s = time.perf_counter() - t0
+    rep = verify(model)
+    crit = rep["critical_points"]
+    r = evaluate(model, demo.positions, demo.dt, basin_n=0)
+    one = float(model.fit_times_["energy_s"][0])
+    return {"dataset": name, "energy": energy, "fit_s": fit_s, "one_training_s": one,
+            "fit_over_training": fit_s / one, "trainings": int(model.training_["attempts"]),
+            "passed": bool(rep.passed), "failed_checks": [c.name for c in rep.checks if not c.passed],
+            "critical_points": crit.message, "warnings": sorted({str(w.message)[:160] for w in caught}),
+            "loop_mean": r["loop_mean_rel"], "loop_worst": r["loop_worst_rel"],
+            "cover_worst": r["loop_coverage_worst_rel"], "rmse": r["rmse"], "sea": r["sea"]}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", default="benchmarks/results/certified")
+    ap.add_argument("--datasets", nargs="+", default=DATASETS)
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+    from tqdm.auto import tqdm
+
+    from periodic_ds.io import write_json
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [(n, e) for e in ("flow", "neum") for n in args.datasets]
+    with ProcessPoolExecutor(max(1, args.jobs), mp_context=multiprocessing.get_context("spawn")) as ex:
+        results = list(tqdm(ex.map(run, tasks), total=len(tasks), desc="certified"))
+    lines = ["# The paper's energy against the flow energy: verify on every 2-D dataset", "",
+             "`PeriodicDS(energy_type=..., random_state=0)`, every other setting at its default; `verify(model)` with "
+             "its default (strict) limits. `fit / training` = the fit's wall time over its first training of V, "
+             "in the same fit. Loop distances: settled loop to the demonstration, % of its diagonal. Command: "
+             f"`python benchmarks/certified.py -o {out}`.", "",
+             "| dataset | energy | verify | failed checks | critical points | trainings | fit (s) | fit / training "
+             "| loop mean | loop worst | cover worst | warnings |", "|" + "---|" * 12]
+    for name in args.datasets:
+        for r in [x for x in results if x["dataset"] == name]:
+            lines.append(f"| {name} | {r['energy']} | {'pass' if r['passed'] else '**fail**'} | "
+                         f"{', '.join(r['failed_checks']) or '–'} | {r['critical_points'][:90]} | {r['trainings']} | "
+                         f"{r['fit_s']:.1f} | {r['fit_over_training']:.2f} | {100 * r['loop_mean']:.2f}% | "
+                         f"{100 * r['loop_worst']:.2f}% | {100 * r['cover_worst']:.2f}% | {len(r['warnings'])} |")
+    for e in ("flow", "neum"):
+        rs = [r for r in results if r["energy"] == e]
+        lines += ["", f"- `{e}`: verify passes on {sum(r['passed'] for r in rs)} of {len(rs)}; no warning on "
+                  f"{sum(not r['warnings'] for r in rs)}; fit within 1.5 trainings on "
+                  f"{sum(r['fit_over_training'] <= 1.5 for r in rs)}."]
+    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    write_json(out / "results.json", results)
+    print(f"wrote {out / 'REPORT.md'}")
+
+
+if __name__ == "__main__":
+    main()

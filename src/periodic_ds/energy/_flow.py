@@ -1,0 +1,192 @@
+"""A certified energy: a radial energy behind a learned diffeomorphism (an extension beyond the paper).
+
+    V(x) = ‖Φ(x) − Φ(x_c)‖²,    Φ = C_L ∘ R_L ∘ … ∘ C_1 ∘ R_1
+
+Each ``R_k`` is a rotation by a learned angle ``a_k`` and each ``C_k`` an
+affine coupling of the plane: with ``d = k mod 2`` the coordinate ``u = y_d``
+passes through and the other becomes ``v e^{s(u)} + t(u)``, where
+``[s̃, t] = NN_k(u)`` (two hidden tanh layers) and ``s = S tanh(s̃)`` with
+``S`` = :data:`MAX_LOG_SCALE`.  Every layer is a smooth bijection of the
+plane whose Jacobian has determinant ``e^{s} > 0``, so ``Φ`` is a
+diffeomorphism and ``∇V(x) = 2 J_Φ(x)ᵀ (Φ(x) − Φ(x_c))`` vanishes only at
+``x_c``: no spurious critical point anywhere, by construction.  The level
+set ``V = c`` is the image under ``Φ⁻¹`` of a circle, one simple closed curve
+around ``x_c``.  ``V`` is radially unbounded: far from the data the networks
+saturate and each layer is affine with a bounded log-scale.
+
+docs/design.md, section 2.17, says why and compares it with the paper's
+energy (:class:`~periodic_ds.energy.NeumEnergy`, still selectable).  The
+parameters, in one flat vector for the compiled kernel
+(:func:`flow_layout`): ``center (2)``, then per layer ``angle (1)``,
+``W1 (H)``, ``b1 (H)``, ``W2 (H, H)``, ``b2 (H)``, ``W3 (2, H)``, ``b3 (2)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+__all__ = ["FlowEnergy", "flow_layout", "flow_loss", "train_flow", "MAX_LOG_SCALE"]
+
+#: bound on each coupling's log-scale ``|s|`` (a layer stretches by at most ``e^S``)
+MAX_LOG_SCALE = 2.0
+
+
+def flow_layout(width: int, n_layers: int) -> int:
+    """Length of the flat parameter vector of a flow of ``n_layers`` couplings of hidden width ``width``."""
+    h = int(width)
+    return 2 + int(n_layers) * (1 + h + h + h * h + h + 2 * h + 2)
+
+
+class _Coupling(nn.Module):
+    def __init__(self, width: int):
+        super().__init__()
+        self.l1 = nn.Linear(1, width)
+        self.l2 = nn.Linear(width, width)
+        self.l3 = nn.Linear(width, 2)
+        nn.init.zeros_(self.l3.weight)  # every coupling starts as the identity
+        nn.init.zeros_(self.l3.bias)
+
+    def forward(self, u):
+        out = self.l3(torch.tanh(self.l2(torch.tanh(self.l1(u)))))
+        return MAX_LOG_SCALE * torch.tanh(out[..., :1]), out[..., 1:]
+
+
+class FlowEnergy(nn.Module):
+    """``V(x) = ‖Φ(x) − Φ(x_c)‖²`` with ``Φ`` a learned diffeomorphism of the plane (module docstring).
+
+    Parameters
+    ----------
+    width : int
+        Hidden width ``H`` of each coupling's network.
+    n_layers : int
+        Number ``L`` of rotation + coupling layers.
+    center : array-like (2,), optional
+        Initial centre ``x_c``.
+
+    Notes
+    -----
+    Batched over leading axes, ``x (..., 2)``; follows the dtype of its
+    parameters.  Same interface as :class:`~periodic_ds.energy.NeumEnergy`:
+    ``forward``, ``energy_and_gradient``, ``weight_penalty``, ``center``.
+    """
+
+    kind = "flow"
+
+    def __init__(self, width: int = 32, n_layers: int = 8, center=None):
+        super().__init__()
+        if int(width) < 1 or int(n_layers) < 1:
+            raise ValueError(f"width and n_layers must be positive, got {width} and {n_layers}")
+        self.width = int(width)
+        self.n_layers = int(n_layers)
+        c0 = torch.zeros(2) if center is None else torch.as_tensor(center, dtype=torch.float32)
+        self.center = nn.Parameter(c0.clone().reshape(2))
+        self.angles = nn.Parameter(torch.zeros(self.n_layers))
+        self.couplings = nn.ModuleList([_Coupling(self.width) for _ in range(self.n_layers)])
+
+    def transform(self, x: torch.Tensor) -> torch.Tensor:
+        """``Φ(x)``, ``(..., 2) -> (..., 2)``."""
+        y = x
+        for k, coupling in enumerate(self.couplings):
+            c, s = torch.cos(self.angles[k]), torch.sin(self.angles[k])
+            y = torch.stack([c * y[..., 0] - s * y[..., 1], s * y[..., 0] + c * y[..., 1]], dim=-1)
+            d = k % 2
+            u, v = y[..., d:d + 1], y[..., 1 - d:2 - d]
+            log_s, t = coupling(u)
+            v = v * torch.exp(log_s) + t
+            y = torch.cat([u, v], dim=-1) if d == 0 else torch.cat([v, u], dim=-1)
+        return y
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Energy ``V(x)``, ``(..., 2) -> (...)``."""
+        z = self.transform(x) - self.transform(self.center[None])[0]
+        return (z * z).sum(-1)
+
+    def energy_and_gradient(self, x: torch.Tensor, create_graph: bool = False):
+        """``V (...)`` and ``∇V (..., 2)`` at ``x (..., 2)`` by automatic differentiation."""
+        with torch.enable_grad():
+            if not x.requires_grad:
+                x = x.detach().requires_grad_(True)
+            v = self.forward(x)
+            (g,) = torch.autograd.grad(v.sum(), x, create_graph=create_graph)
+        return v, g
+
+    def weight_penalty(self) -> torch.Tensor:
+        """Sum of squared weights of the couplings' networks (biases and angles excluded)."""
+        total = self.center.new_zeros(())
+        for name, p in self.named_parameters():
+            if name.endswith("weight"):
+                total = total + (p * p).sum()
+        return total
+
+    def flat(self) -> np.ndarray:
+        """The parameters as one float64 vector in the order of the module docstring (for the compiled kernel)."""
+        parts = [self.center.detach().double().reshape(-1)]
+        for k, c in enumerate(self.couplings):
+            parts += [self.angles[k].detach().double().reshape(1), c.l1.weight.detach().double().reshape(-1),
+                      c.l1.bias.detach().double(), c.l2.weight.detach().double().reshape(-1),
+                      c.l2.bias.detach().double(), c.l3.weight.detach().double().reshape(-1),
+                      c.l3.bias.detach().double()]
+        out = torch.cat(parts).numpy().copy()
+        assert len(out) == flow_layout(self.width, self.n_layers)
+        return out
+
+
+def flow_loss(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=None, level=1.0, gamma=1.5,
+              mu1=0.3, mu2=1e-4, mu3=1.0, margin=0.05) -> tuple[torch.Tensor, dict]:
+    """The flow energy's loss: eq. 5 (``J_1``), eq. 6's level term (``J_c``), a sides term and a weight penalty.
+
+    ``J = mean tanh(γ cos²(∇V, ẋ)) + μ1 mean ((V − c)/c)² + μ3 J_side + μ2 Σ w²`` on
+    the demonstrated positions ``x (N, 2)`` and velocities ``xdot (N, 2)``.
+    ``J_side = mean relu(σ (c − V)/c + m)²`` over ``sides = (points (G, 2),
+    σ (G,))`` with ``σ = −1`` inside the demonstration and ``+1`` outside (the
+    grid of :class:`~periodic_ds.energy.EnergyTrainingSet`): without it the
+    flow can squash the plane into a strip that the demonstration crosses
+    twice, which ``J_1`` and ``J_c`` cannot see.  ``J_t`` and the other shape
+    terms of :func:`periodic_ds.energy.energy_loss` are not needed: this level
+    set cannot fold, gain a component or have a critical point beside it.
+    """
+    v, g = energy.energy_and_gradient(x, create_graph=True)
+    speed = xdot.norm(dim=-1)
+    cos = (g * xdot).sum(-1) / (g.norm(dim=-1) * speed + 1e-300)
+    j1 = torch.tanh(gamma * cos**2)[speed > 0].mean()
+    jc = (((v - level) / level) ** 2).mean()
+    jw = energy.weight_penalty()
+    js = v.new_zeros(())
+    if sides is not None and len(sides[0]):
+        pts, sign = sides
+        js = torch.relu(sign * (level - energy(pts)) / level + margin).pow(2).mean()
+    loss = j1 + mu1 * jc + mu3 * js + mu2 * jw
+    terms = {"J": float(loss.detach()), "J1": float(j1.detach()), "Jc": float(jc.detach()),
+             "Jside": float(js.detach()), "Jw": float(jw.detach()),
+             "level_error": float(((v - level).abs() / level).mean().detach())}
+    return loss, terms
+
+
+def train_flow(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=None, epochs=1000, lr=0.01,
+               side_batch=512, progress=False, desc="learning V (flow)", **loss_kw) -> dict:
+    """Full-batch Adam on :func:`flow_loss` (torch autograd); returns the final terms (``history``: ``J`` per epoch).
+
+    ``side_batch`` of the ``sides`` points are drawn afresh each epoch (torch's
+    global generator); the final terms use all of them.
+    """
+    history = np.empty(int(epochs))
+    opt = torch.optim.Adam(energy.parameters(), lr=lr)
+    bar = tqdm(range(int(epochs)), desc=desc, disable=not progress, leave=False)
+    for i in bar:
+        opt.zero_grad(set_to_none=True)
+        batch = sides
+        if sides is not None and len(sides[0]) > side_batch:
+            idx = torch.randperm(len(sides[0]))[:side_batch]
+            batch = (sides[0][idx], sides[1][idx])
+        loss, _ = flow_loss(energy, x, xdot, sides=batch, **loss_kw)
+        loss.backward()
+        opt.step()
+        history[i] = float(loss.detach())
+        if progress and i % 50 == 0:
+            bar.set_postfix(loss=f"{history[i]:.4f}")
+    _, terms = flow_loss(energy, x, xdot, sides=sides, **loss_kw)
+    terms["history"] = history
+    return terms
