@@ -238,12 +238,3 @@ def test_phase_needs_the_phase_law(uneven):
         uneven[0].replace(tangential="speed").phase(np.zeros(2))
     with pytest.raises(ValueError, match="phase_loop"):
         uneven[0].replace(tangential="phase", phase_loop=None)
-
-
-def test_the_law_is_never_much_faster_than_the_demonstration(uneven):
-    """Node speeds stay within the cap (1.25 x the fastest demonstrated speed) up to the period-keeping rescale."""
-    from periodic_ds.fit._steps import PHASE_SPEED_CAP
-
-    system, demo, _, _ = uneven
-    demo_max = np.linalg.norm(np.gradient(demo.positions, demo.dt, axis=0), axis=1).max()
-    assert (system.phase_speed * system.scale).max() <= PHASE_SPEED_CAP * demo_max * 1.05

@@ -30,12 +30,10 @@ from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rol
 
 __all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
            "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase", "rollout_check",
-           "CHECK_LIMITS", "GOOD_ENOUGH", "PHASE_DEFAULTS", "PHASE_SPEED_CAP"]
+           "CHECK_LIMITS", "GOOD_ENOUGH", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6}
-#: the phase law is never faster than this multiple of the largest demonstrated speed
-PHASE_SPEED_CAP = 1.25
 
 #: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
@@ -288,9 +286,9 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     it (:func:`periodic_ds.dynamics.follow_loop`) and ``t(φ)`` is learned
     from all of them by :func:`periodic_ds.dynamics.fit_phase_rate`, weighted
     by the demonstrated speed and held at each demonstration's first sample;
-    ``t'`` is kept above ``(Λ/2π) / v_cap`` (``v_cap`` the smaller of the
-    speed bound and :data:`PHASE_SPEED_CAP` times the largest demonstrated
-    speed) and rescaled to keep the period ``2πκ``.
+    ``t'`` is kept above ``(Λ/2π) / v̄`` (``v̄`` the speed bound), so that
+    the law never asks for more than the bound allows and the period stays
+    ``2πκ``.
     Only the speed along the level set changes, so eq. 15 holds as before.
     ``demonstrations`` (user coordinates, default the system's own) are the
     recordings the timing is learned from: all laps, even where the shape
@@ -316,8 +314,8 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
                               period=system.period if hold_period and system.period_measured else None)
     except ValueError as exc:
         return None, {"phase_law": False, "phase_reason": str(exc)}
-    # never faster along the loop than the bound, or than PHASE_SPEED_CAP x the fastest demonstrated speed
-    v_bound = min(system.max_speed / system.scale, PHASE_SPEED_CAP * max(float(np.max(w)) for w in weights))
+    # never faster along the loop than the speed bound: t'(φ) ≥ (Λ/2π) / v̄ (normalised units)
+    v_bound = system.max_speed / system.scale
     rate = rate._replace(min_fraction=float(min(1.0, geometry.length / (2 * np.pi * v_bound * rate.kappa))))
     speeds = node_speeds(geometry, rate)
     law = system.replace(tangential="phase", phase_loop=nodes, phase_speed=speeds, speed_gain=1.0)
