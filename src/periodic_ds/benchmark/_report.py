@@ -69,7 +69,9 @@ def _overlay_figure(path, results, names):
                 ax.plot(a[:, 0], a[:, 1], "-", lw=1, color=style,
                         label=f"{METHOD_LABELS[method]} (RMSE {_f(r['rmse'], 3)})")
         ax.set_aspect("equal")
-        ax.set_title(name)
+        ax.set_title(f"{name}: reproductions from the demonstration's first point")
+        ax.set_xlabel("x (data units)")
+        ax.set_ylabel("y (data units)")
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
