@@ -531,21 +531,12 @@ def flow_transform(E, H, nl, x):
 
 
 @njit(cache=True)
-def flow_energy_batch(E, H, nl, phic0, phic1, x, V, g):
-    m = x.shape[0]
-    x0 = np.empty(BLOCK)
-    x1 = np.empty(BLOCK)
-    vb = np.empty(BLOCK)
-    g0 = np.empty(BLOCK)
-    g1 = np.empty(BLOCK)
-    for s in range(0, m, BLOCK):
-        n = min(BLOCK, m - s)
-        _gather_block(x, s, n, x0, x1)
-        flow_energy_block(E, H, nl, phic0, phic1, x0, x1, n, vb, g0, g1)
-        for p in range(n):
-            V[s + p] = vb[p]
-            g[s + p, 0] = g0[p]
-            g[s + p, 1] = g1[p]
+def energy_of(E, L, H, S, x0, x1, n, F, R, O, IB, V, g0, g1):
+    """``V`` and ``∇V`` of the system's energy at ``n`` points: the flow if ``S[ENERGY]`` says so, else NEUM."""
+    if S[ENERGY] > 0.5:
+        flow_energy_block(E, H, int(S[N_LAYERS]), S[PHIC0], S[PHIC1], x0, x1, n, V, g0, g1)
+    else:
+        energy_block(E, L, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
 
 
 @njit(cache=True)
@@ -634,10 +625,7 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
     V = R[R_A0]
     g0 = R[R_A1]
     g1 = R[R_A2]
-    if S[ENERGY] > 0.5:
-        flow_energy_block(E, H, int(S[N_LAYERS]), S[PHIC0], S[PHIC1], x0, x1, n, V, g0, g1)
-    else:
-        energy_block(E, L, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
+    energy_of(E, L, H, S, x0, x1, n, F, R, O, IB, V, g0, g1)
     gp_block(gpX, gpA, gpM, S[GP_AMP2], S[GP_LS2], x0, x1, n, ACC, IB, False)
     vmax = S[VMAX_N]
     mode = S[MODE]
@@ -869,7 +857,8 @@ def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps,
 
 
 @njit(cache=True)
-def energy_batch(E, L, H, eta, ln_eps, x, V, g):
+def energy_batch(E, L, H, S, x, V, g):
+    """``V (m,)`` and ``∇V (m, 2)`` at the rows of ``x (m, 2)`` (:func:`energy_of`)."""
     F, R, O, IB, ACC = workspace(H)
     m = x.shape[0]
     x0 = np.empty(BLOCK)
@@ -880,7 +869,7 @@ def energy_batch(E, L, H, eta, ln_eps, x, V, g):
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
         _gather_block(x, s, n, x0, x1)
-        energy_block(E, L, H, eta, ln_eps, x0, x1, n, F, R, O, IB, vb, g0, g1)
+        energy_of(E, L, H, S, x0, x1, n, F, R, O, IB, vb, g0, g1)
         for p in range(n):
             V[s + p] = vb[p]
             g[s + p, 0] = g0[p]

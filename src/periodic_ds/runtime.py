@@ -294,11 +294,7 @@ def energy_and_gradient(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
     pts, lead = _as_points(xn, 2, "xn")
     V = np.empty(len(pts))
     g = np.empty((len(pts), 2))
-    if state.energy_kind == "flow":
-        nb.flow_energy_batch(state.energy, state.width, state.n_layers, state.phi_center[0], state.phi_center[1],
-                             pts, V, g)
-    else:
-        nb.energy_batch(state.energy, state.layout, state.width, state.eta, state.ln_eps, pts, V, g)
+    nb.energy_batch(state.energy, state.layout, state.width, state.scalars, pts, V, g)
     return V.reshape(lead), g.reshape(lead + (2,))
 
 
