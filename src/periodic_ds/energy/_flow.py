@@ -28,6 +28,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from ._shared import value_and_gradient, weight_penalty
+
 __all__ = ["FlowEnergy", "flow_layout", "flow_loss", "train_flow", "MAX_LOG_SCALE"]
 
 #: bound on each coupling's log-scale ``|s|`` (a layer stretches by at most ``e^S``)
@@ -106,20 +108,11 @@ class FlowEnergy(nn.Module):
 
     def energy_and_gradient(self, x: torch.Tensor, create_graph: bool = False):
         """``V (...)`` and ``∇V (..., 2)`` at ``x (..., 2)`` by automatic differentiation."""
-        with torch.enable_grad():
-            if not x.requires_grad:
-                x = x.detach().requires_grad_(True)
-            v = self.forward(x)
-            (g,) = torch.autograd.grad(v.sum(), x, create_graph=create_graph)
-        return v, g
+        return value_and_gradient(self, x, create_graph)
 
     def weight_penalty(self) -> torch.Tensor:
         """Sum of squared weights of the couplings' networks (biases and angles excluded)."""
-        total = self.center.new_zeros(())
-        for name, p in self.named_parameters():
-            if name.endswith("weight"):
-                total = total + (p * p).sum()
-        return total
+        return weight_penalty(self, self.center)
 
     def flat(self) -> np.ndarray:
         """The parameters as one float64 vector in the order of the module docstring (for the compiled kernel)."""

@@ -30,6 +30,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ._shared import value_and_gradient, weight_penalty
+
 __all__ = ["NeumEnergy"]
 
 
@@ -123,17 +125,8 @@ class NeumEnergy(nn.Module):
         V : torch.Tensor of shape (...)
         grad : torch.Tensor of shape (..., 2)
         """
-        with torch.enable_grad():
-            if not x.requires_grad:
-                x = x.detach().requires_grad_(True)
-            v = self.forward(x)
-            (g,) = torch.autograd.grad(v.sum(), x, create_graph=create_graph)
-        return v, g
+        return value_and_gradient(self, x, create_graph)
 
     def weight_penalty(self) -> torch.Tensor:
         """``J_θ``: sum of squared weights of the four networks (biases excluded)."""
-        total = self.center.new_zeros(())
-        for name, p in self.named_parameters():
-            if name.endswith("weight") and p.ndim == 2:
-                total = total + (p * p).sum()
-        return total
+        return weight_penalty(self, self.center)
