@@ -233,8 +233,8 @@ def test_gp_non_star_shaped_warns():
         GPPeriodic(max_points=80).fit(demo)
 
 
-def test_gp_rose_off_centre_warns():
-    demo = datasets.synthetic("rose", n_loops=2, points_per_loop=150, noise=0.0)
+def test_gp_bean_off_centre_warns():
+    demo = datasets.synthetic("bean", n_loops=2, points_per_loop=150, noise=0.0)
     with pytest.warns(StarShapeWarning):
         model = GPPeriodic(center=[-0.269, 0.222], max_points=80, backtracking_tol=0.01).fit(demo)
     assert model.backtracking_ > 0.01

@@ -379,10 +379,10 @@ def test_synthetic_curves(kind):
     # the curve closes: one period later it is at the same point
     np.testing.assert_allclose(demo.positions[200:], demo.positions[:-200], atol=1e-6)
     # second-order finite differences agree with the analytic velocities:
-    # relative error < 2 % (rounded-rectangle corners), < 0.5 % for the others
+    # relative error < 2 % (rounded-rectangle corners), < 1 % (the rose's dents), < 0.5 % for the others
     fd = Demonstration(demo.positions, dt=demo.dt).velocities
     rel = np.linalg.norm(fd - demo.velocities, axis=1) / demo.speed
-    assert rel.max() < (0.02 if kind == "rectangle" else 0.005)
+    assert rel.max() < {"rectangle": 0.02, "rose": 0.01}.get(kind, 0.005)
 
 
 def test_synthetic_noise_and_seed():
@@ -398,12 +398,32 @@ def test_synthetic_noise_and_seed():
         D.synthetic("hexagon")
 
 
-def test_rose_is_not_convex():
-    pos = D.synthetic("rose", n_loops=1, noise=0.0).positions
+@pytest.mark.parametrize("kind", ["rose", "bean"])
+def test_rose_and_bean_are_not_convex(kind):
+    pos = D.synthetic(kind, n_loops=1, noise=0.0).positions
     d1 = np.gradient(pos, axis=0)
     d2 = np.gradient(d1, axis=0)
     curvature = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
     assert curvature.max() > 0 and curvature.min() < 0
+
+
+def _radius_maxima(kind):
+    """Strict local maxima, cyclically, of the distance to the centroid over one lap."""
+    pos = D.synthetic(kind, n_loops=1, points_per_loop=400, noise=0.0).positions
+    r = np.linalg.norm(pos - pos.mean(axis=0), axis=1)
+    return int(np.sum((r > np.roll(r, 1)) & (r > np.roll(r, -1))))
+
+
+def test_rose_has_three_petals_and_is_a_simple_star_shaped_loop():
+    assert _radius_maxima("rose") == 3
+    pos = D.synthetic("rose", n_loops=1, points_per_loop=400, noise=0.0).positions
+    angle = np.unwrap(np.arctan2(*(pos - pos.mean(axis=0))[:, ::-1].T))
+    assert np.all(np.diff(angle) > 0)  # one turn about the centre, angle always increasing: simple
+    assert np.diff(angle).sum() == pytest.approx(2 * np.pi, rel=0.02)
+
+
+def test_bean_has_two_unequal_lobes():
+    assert _radius_maxima("bean") == 2
 
 
 # --------------------------------------------------------------------------

@@ -17,17 +17,30 @@ __all__ = ["SYNTHETIC_KINDS", "synthetic"]
 _Curve = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
-def _rose(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Bean: polar curve r = 1 + 0.35 cos(theta) + 0.3 cos(2 theta). Smooth,
-    # closed, simple and non-convex (two inward dents, one lobe larger than
-    # the other); curvature radius >= ~0.19 of its size.
-    a, b = 0.35, 0.3
-    r = 1.0 + a * np.cos(theta) + b * np.cos(2 * theta)
-    dr = -a * np.sin(theta) - 2 * b * np.sin(2 * theta)
+def _polar(theta, r, dr):
+    """Points and derivative of the polar curve ``r(theta)`` given ``r`` and ``dr/dtheta``."""
     c, s = np.cos(theta), np.sin(theta)
     pts = np.stack([r * c, r * s], axis=-1)
     der = np.stack([dr * c - r * s, dr * s + r * c], axis=-1)
     return pts, der
+
+
+def _rose(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Three-petalled rose r = 1 + 0.3 cos(3 theta): a rhodonea cos(3 theta)
+    # lifted off the origin, so the curve is simple and star-shaped about 0.
+    # Non-convex (an inward dent between petals, as 0.3 (1 + 3^2) > 1);
+    # curvature radius >= ~0.1 of its size, at the dents.
+    k, a = 3, 0.3
+    return _polar(theta, 1.0 + a * np.cos(k * theta), -a * k * np.sin(k * theta))
+
+
+def _bean(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Bean r = 1 + 0.35 cos(theta) + 0.3 cos(2 theta): smooth, closed, simple
+    # and non-convex (two inward dents, one lobe larger than the other);
+    # curvature radius >= ~0.19 of its size.
+    a, b = 0.35, 0.3
+    return _polar(theta, 1.0 + a * np.cos(theta) + b * np.cos(2 * theta),
+                  -a * np.sin(theta) - 2 * b * np.sin(2 * theta))
 
 
 def _ellipse(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -65,6 +78,7 @@ def _saddle(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 _CURVES: dict[str, _Curve] = {
     "rose": _rose,
+    "bean": _bean,
     "ellipse": _ellipse,
     "rectangle": _rectangle,
     "saddle": _saddle,
@@ -92,11 +106,13 @@ def synthetic(
 
     Parameters
     ----------
-    kind : {"rose", "ellipse", "rectangle", "saddle"}, default "rose"
-        ``"rose"``: the polar bean ``r = 1 + 0.35 cos(theta) + 0.3 cos(2 theta)``,
-        smooth, simple and non-convex (two dents, unequal lobes); ``"ellipse"``: axes ratio 0.6; ``"rectangle"``:
-        a rounded rectangle; ``"saddle"``: a 3-D ellipse whose z goes up and
-        down twice per loop. All but ``"saddle"`` are 2-D.
+    kind : {"rose", "bean", "ellipse", "rectangle", "saddle"}, default "rose"
+        ``"rose"``: the three-petalled polar rose ``r = 1 + 0.3 cos(3 theta)``,
+        smooth, simple and non-convex (a dent between petals); ``"bean"``:
+        the polar bean ``r = 1 + 0.35 cos(theta) + 0.3 cos(2 theta)`` (two
+        dents, unequal lobes); ``"ellipse"``: axes ratio 0.6;
+        ``"rectangle"``: a rounded rectangle; ``"saddle"``: a 3-D ellipse
+        whose z goes up and down twice per loop. All but ``"saddle"`` are 2-D.
     n_loops : int, default 3
         Number of times the curve is traced.
     points_per_loop : int, default 200
@@ -120,8 +136,6 @@ def synthetic(
         For an unknown ``kind`` or invalid numbers.
     """
     key = str(kind).lower()
-    if key == "bean":
-        key = "rose"
     if key not in _CURVES:
         raise DemonstrationError(
             f"unknown synthetic kind {kind!r}; choose one of {', '.join(SYNTHETIC_KINDS)}"
