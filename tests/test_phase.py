@@ -10,15 +10,19 @@ from scipy.integrate import quad
 from periodic_ds import Demonstration, PeriodicDS, PeriodicSystem
 from periodic_ds.dynamics import (
     PhaseRate,
+    arc_at_times,
     fit_phase_rate,
     follow_loop,
     loop_geometry,
     loop_lap_time,
     loop_phase,
+    loop_point,
     nearest_on_loop,
     node_speeds,
     resample_loop,
 )
+from periodic_ds.evaluation import timing_oracle
+from periodic_ds.fit._steps import bounded_rate, calibrate_phase
 from periodic_ds.metrics import estimate_loop_period
 from tolerances import rollout_atol
 
@@ -238,3 +242,77 @@ def test_phase_needs_the_phase_law(uneven):
         uneven[0].replace(tangential="speed").phase(np.zeros(2))
     with pytest.raises(ValueError, match="phase_loop"):
         uneven[0].replace(tangential="phase", phase_loop=None)
+
+
+# ----------------------------------------------- calibration against the reproductions
+def test_arc_at_times_is_the_exact_motion_along_the_loop(rng):
+    """``arc_at_times`` inverts ``t(ℓ) = ∫ dℓ / s(ℓ)``: quadrature to each reached arc length gives back the time.
+
+    ``quad`` is split at the nodes, where ``s`` has kinks, and asked for
+    1e-12 relative accuracy; the closed form is exact, so 1e-9 s covers
+    the quadrature and the rounding of a 20 s horizon.
+    """
+    g = loop_geometry(resample_loop(_circle(100) * [1.0, 0.5], 48))
+    speeds = 0.5 + rng.random(48)
+    speeds[7] = speeds[8]  # one segment of uniform speed
+    s1 = np.roll(speeds, -1)
+
+    def s_of(ell):
+        e = np.mod(ell, g.length)
+        j = min(int(np.searchsorted(g.cum, e, side="right") - 1), len(speeds) - 1)
+        f = (e - g.cum[j]) / g.lengths[j]
+        return (1 - f) * speeds[j] + f * s1[j]
+
+    times = np.linspace(0.0, 20.0, 7)
+    for ell0 in (0.0, 1.234, g.length + 0.5):
+        arc = arc_at_times(g, speeds, ell0, times)
+        assert arc[0] == pytest.approx(ell0, abs=1e-12)
+        assert np.all(np.diff(arc) > 0)
+        for t, a in zip(times[1:], arc[1:]):
+            knots = np.concatenate([g.cum + k * g.length for k in range(int(a // g.length) + 2)])
+            knots = knots[(knots > ell0) & (knots < a)]
+            back = quad(lambda e: 1.0 / s_of(e), ell0, a, points=knots, limit=2000, epsabs=0, epsrel=1e-12)[0]
+            assert back == pytest.approx(t, abs=1e-9)
+
+
+def test_loop_point_walks_the_polygon():
+    g = loop_geometry(resample_loop(_circle(100), 32))
+    assert np.allclose(loop_point(g, g.cum), g.nodes)
+    mid = loop_point(g, g.cum + 0.25 * g.lengths + 3 * g.length)
+    assert np.allclose(mid, g.nodes + 0.25 * g.edges)
+
+
+def test_calibration_recovers_the_demonstrated_profile(uneven):
+    """From a uniform law 3 % too slow, calibrating against the reproduction recovers ``t(φ) = (T/2π)(φ + 0.6 sin φ)``.
+
+    The least-squares optimum is the demonstrated law up to the 256-node
+    interpolation of the loop (relative ``(2π/256)² ≈ 6e-4``) and the RK4
+    step error, so three rounds from a 3 % start must come within 0.5 % of
+    the period and 2 % of the first harmonic; calibrating the result again
+    must not make the reproduction worse.
+    """
+    system, demo, ts, ph = uneven
+    g = loop_geometry(system.phase_loop)
+    start = bounded_rate(system, g, PhaseRate(1.03 * PERIOD / (2 * np.pi), np.zeros(10), np.zeros(10)))
+    law0 = system.replace(phase_speed=node_speeds(g, start))
+    law, rate, record = calibrate_phase(law0, start, [demo.positions], rounds=3)
+    assert record["phase_rmse_after"] < 0.1 * record["phase_rmse_before"]
+    assert rate.period == pytest.approx(PERIOD, rel=5e-3)
+    assert rate.sin_coef[0] == pytest.approx(0.6 * PERIOD / (2 * np.pi), rel=0.02)
+    _, _, again = calibrate_phase(law, rate, [demo.positions], rounds=1)
+    assert again["phase_rmse_after"] <= again["phase_rmse_before"] == pytest.approx(record["phase_rmse_after"])
+
+
+def test_timing_oracle_is_the_loop_at_the_floor_timing(uneven):
+    """On an exactly periodic recording the floor replays it, so the oracle is the distance from the loop.
+
+    The reproduction test requires the loop within 1e-3 of the unit
+    circle; the replay's points are on the loop's chords, within
+    ``(2π/256)²/8 ≈ 8e-5`` of it, so the oracle's RMSE is below 1.1e-3.
+    """
+    system, demo, _, _ = uneven
+    oracle = timing_oracle(system, demo.positions, demo.dt)
+    assert oracle["replay"].shape == demo.positions.shape
+    assert oracle["rmse"] < 1.1e-3
+    with pytest.raises(ValueError, match="phase law"):
+        timing_oracle(system.replace(tangential="speed", phase_loop=None, phase_speed=None), demo.positions, demo.dt)

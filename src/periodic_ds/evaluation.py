@@ -6,11 +6,12 @@ import numpy as np
 
 from . import metrics
 from .datasets import estimate_period
+from .dynamics import follow_loop, loop_geometry, loop_point
 from .grids import default_starts, grid_starts
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
 from .system import as_system
 
-__all__ = ["reproduce", "evaluate"]
+__all__ = ["reproduce", "evaluate", "timing_oracle"]
 
 
 def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3, in_plane=False):
@@ -161,3 +162,44 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
     if return_aligned:
         out["aligned"] = aligned
     return out
+
+
+def timing_oracle(model, demonstration, dt: float) -> dict:
+    """The system's own loop replayed at the demonstration's best periodic timing: what its shape allows on Table II.
+
+    Each sample of the periodic floor's replay
+    (:func:`periodic_ds.metrics.periodic_floor`: the mean lap at its best
+    period and constant phase) is followed along the system's phase loop
+    (:func:`periodic_ds.dynamics.follow_loop`) and replaced by that loop
+    point.  No timing law on this loop does better than this replay by much:
+    it has the best periodic timing, free of the autonomous system's
+    constraint that a start on the demonstration's first point starts at
+    that point's phase.
+
+    Parameters
+    ----------
+    model : PeriodicSystem or fitted PeriodicDS
+        With the phase law (``tangential="phase"``).
+    demonstration : ndarray (n, D)
+    dt : float
+        Sample time (s).
+
+    Returns
+    -------
+    dict
+        ``rmse``, ``sea`` (this library's conventions) and ``replay (n, D)``.
+
+    Raises
+    ------
+    ValueError
+        The system has no phase loop, or the demonstration has no period.
+    """
+    system = as_system(model)
+    if system.phase_loop is None:
+        raise ValueError("timing_oracle needs a system with the phase law (tangential='phase')")
+    x = np.asarray(demonstration, float)
+    floor = metrics.periodic_floor(x, dt)
+    geometry = loop_geometry(system.phase_loop)
+    ell = follow_loop(geometry, system.normalised_plane(floor["replay"])) * geometry.length / (2 * np.pi)
+    replay = system.from_plane(loop_point(geometry, ell) * system.scale + system.offset)
+    return {"rmse": metrics.rmse(replay, x), "sea": metrics.swept_error_area(replay, x), "replay": replay}

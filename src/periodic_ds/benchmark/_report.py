@@ -103,7 +103,10 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
               "figures were computed. `floor` is the demonstration's own best strictly periodic replay "
               "(`periodic_ds.metrics.periodic_floor`: its mean lap at its best period and phase); `× floor` is "
               "a method's RMSE over the floor's. A system that starts on the demonstration's first point can "
-              "undercut the floor only during its first transient.", ""]
+              "undercut the floor only during its first transient. `ours' loop at the floor's timing` "
+              "(`periodic_ds.evaluation.timing_oracle`) replays our settled loop with the floor's timing: "
+              "what our loop's shape allows with the best periodic timing, free of the constraint that an "
+              "autonomous system started on the demonstration's first point starts at that point's phase.", ""]
     rows, conv = [], {}
     for name in table2:
         pub = PUBLISHED.get(name, {})
@@ -127,6 +130,11 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
             conv[(name, method)] = c
             rows.append([name, METHOD_LABELS[method], _f(c["rmse"]), _f(c["sea"]), _f(c["rmse_paper"]),
                          _f(c["sea_paper"]), _f(c["rmse"] / floor["rmse"], 3)] + pubs)
+            oracle = r.get("timing_oracle", {})
+            if method == "ours" and "rmse" in oracle:
+                rows.append([name, "ours' loop at the floor's timing", _f(oracle["rmse"]), _f(oracle["sea"]),
+                             _f(oracle["rmse"] / np.sqrt(demo.positions.shape[1])), "–",
+                             _f(oracle["rmse"] / floor["rmse"], 3), "–", "–"])
     lines += _table(["dataset", "method", "RMSE", "SEA", "RMSE (paper)", "SEA (paper)", "× floor",
                      "published RMSE", "published SEA"], rows)
     lines += ["", "Published column for `ours` and `paper's choices`: the paper's own method (PA).", ""]

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ..baselines import GPPeriodic, RhythmicDMP
-from ..evaluation import evaluate, reproduce
+from ..evaluation import evaluate, reproduce, timing_oracle
 from ..fit import PeriodicDS
 from ..geometry import area_centroid
 from ..grids import energy_grid, grid_bounds
@@ -82,6 +82,12 @@ def _task_unsafe(spec):
             model.velocity(x)
             times.append(time.perf_counter() - t1)
         res["correction_ms"] = 1e3 * float(np.median(times))
+        if getattr(model.system_, "phase_loop", None) is not None:
+            try:
+                oracle = timing_oracle(model, demo.positions, demo.dt)
+                res["timing_oracle"] = {"rmse": oracle["rmse"], "sea": oracle["sea"]}
+            except ValueError as exc:  # no period: recorded, not hidden
+                res["timing_oracle"] = {"error": str(exc)}
         if spec.get("grid"):
             b = grid_bounds(demo.positions, 0.15)
             res["grid"] = energy_grid(model, b, 120)

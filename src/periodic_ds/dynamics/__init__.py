@@ -5,11 +5,13 @@ from ._gp import GPVelocityField
 from ._phase import (
                      LoopGeometry,
                      PhaseRate,
+                     arc_at_times,
                      fit_phase_rate,
                      follow_loop,
                      loop_geometry,
                      loop_lap_time,
                      loop_phase,
+                     loop_point,
                      loop_speed_torch,
                      nearest_on_loop,
                      node_speeds,
@@ -19,4 +21,4 @@ from ._tangential import tangent_directions, tangential_floor
 
 __all__ = ["GPVelocityField", "project_velocity", "tangent_directions", "tangential_floor", "LoopGeometry",
            "PhaseRate", "fit_phase_rate", "follow_loop", "loop_geometry", "loop_lap_time", "loop_phase",
-           "loop_speed_torch", "nearest_on_loop", "node_speeds", "resample_loop"]
+           "loop_speed_torch", "loop_point", "arc_at_times", "nearest_on_loop", "node_speeds", "resample_loop"]

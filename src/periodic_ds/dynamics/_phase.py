@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 __all__ = ["resample_loop", "LoopGeometry", "loop_geometry", "nearest_on_loop", "loop_phase", "follow_loop",
-           "PhaseRate", "fit_phase_rate", "node_speeds", "loop_lap_time", "loop_speed_torch", "MIN_RATE_FRACTION"]
+           "PhaseRate", "fit_phase_rate", "node_speeds", "loop_lap_time", "loop_speed_torch", "MIN_RATE_FRACTION",
+           "loop_point", "arc_at_times"]
 
 #: ``t'(φ)`` is kept at least this fraction of its mean ``κ`` (``ω`` at most ``1/fraction`` times the mean rate)
 MIN_RATE_FRACTION = 0.1
@@ -282,6 +283,56 @@ def loop_lap_time(nodes, speeds) -> float:
     same = np.isclose(s0, s1, rtol=1e-9, atol=0.0)
     factor = np.where(same, 2.0 / (s0 + s1), np.log(s1 / s0) / np.where(same, 1.0, s1 - s0))
     return float((g.lengths * factor).sum())
+
+
+def loop_point(geometry: LoopGeometry, ell) -> np.ndarray:
+    """The point of the loop at arc length ``ell`` (any shape, unwrapped: taken modulo ``Λ``), ``(...) -> (..., 2)``."""
+    g = geometry
+    e = np.mod(np.asarray(ell, float), g.length)
+    j = np.clip(np.searchsorted(g.cum, e, side="right") - 1, 0, len(g.nodes) - 1)
+    f = np.clip((e - g.cum[j]) / g.lengths[j], 0.0, 1.0)
+    return g.nodes[j] + f[..., None] * g.edges[j]
+
+
+def arc_at_times(geometry: LoopGeometry, speeds, ell0: float, times) -> np.ndarray:
+    """Unwrapped arc length reached at ``times (n,)`` (s) from ``ell0`` at ``t = 0`` at the law's speed along the loop.
+
+    The exact solution of ``dℓ/dt = s(ℓ)``, ``s`` linear in the fraction
+    ``f`` along each segment between the node speeds ``speeds (M,)``
+    (as :func:`loop_lap_time` and the compiled kernel): a segment is
+    crossed from ``f = a`` in time ``τ`` to ``s(f) = s(a) e^{Δs τ / len}``
+    (``Δs = s_{j+1} − s_j``; uniform motion when ``Δs = 0``).  This is the
+    law's motion of a state that stays on the loop, without the step error
+    of an integrator.
+    """
+    g = geometry
+    s0 = np.asarray(speeds, float)
+    if s0.shape != (len(g.nodes),) or not np.all(s0 > 0):
+        raise ValueError(f"speeds must be positive with shape ({len(g.nodes)},), got {s0.shape}")
+    s1 = np.roll(s0, -1)
+    ds = s1 - s0
+    flat = np.abs(ds) <= 1e-12 * np.maximum(s0, s1)
+    seg_t = np.where(flat, 2.0 * g.lengths / (s0 + s1), g.lengths * np.log(s1 / s0) / np.where(flat, 1.0, ds))
+    t_node = np.concatenate([[0.0], np.cumsum(seg_t)])  # time from node 0 to node j, (M + 1,)
+    lap = float(t_node[-1])
+
+    def time_to(e):  # time from node 0 to arc length e in [0, Λ)
+        j = int(np.clip(np.searchsorted(g.cum, e, side="right") - 1, 0, len(g.nodes) - 1))
+        f = float(np.clip((e - g.cum[j]) / g.lengths[j], 0.0, 1.0))
+        sf = s0[j] + f * ds[j]
+        part = 2.0 * f * g.lengths[j] / (s0[j] + sf) if flat[j] else g.lengths[j] * np.log(sf / s0[j]) / ds[j]
+        return t_node[j] + part
+
+    e0 = float(np.mod(ell0, g.length))
+    target = time_to(e0) + np.asarray(times, float)
+    laps = np.floor(target / lap)
+    r = target - laps * lap
+    j = np.clip(np.searchsorted(t_node, r, side="right") - 1, 0, len(g.nodes) - 1)
+    tau = r - t_node[j]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f_curved = (s0[j] * np.exp(ds[j] * tau / g.lengths[j]) - s0[j]) / ds[j]
+    f = np.clip(np.where(flat[j], s0[j] * tau / g.lengths[j], f_curved), 0.0, 1.0)
+    return (laps * g.length + g.cum[j] + f * g.lengths[j]) - (e0 - float(ell0))
 
 
 def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

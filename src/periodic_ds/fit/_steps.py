@@ -11,15 +11,20 @@ import warnings
 
 import numpy as np
 import torch
+from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from ..datasets import estimate_period as _estimate_period
 from ..datasets import medoid_lap, split_laps
 from ..dynamics import (
     GPVelocityField,
+    PhaseRate,
+    arc_at_times,
     fit_phase_rate,
     follow_loop,
     loop_geometry,
+    loop_point,
+    nearest_on_loop,
     node_speeds,
     resample_loop,
     tangent_directions,
@@ -29,11 +34,12 @@ from ..geometry import angular_backtracking, area_centroid, winding_number
 from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
 __all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
-           "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase", "rollout_check",
-           "CHECK_LIMITS", "GOOD_ENOUGH", "PHASE_DEFAULTS"]
+           "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase",
+           "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "GOOD_ENOUGH", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
-PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6}
+PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
+                  "calibration_rounds": 2}
 
 #: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
@@ -279,7 +285,8 @@ def settled_loop(system, n_nodes: int = PHASE_DEFAULTS["n_nodes"]) -> tuple[np.n
 
 def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
                 n_harmonics: int = PHASE_DEFAULTS["n_harmonics"], ridge: float = PHASE_DEFAULTS["ridge"],
-                hold_period: bool = False, demonstrations=None):
+                hold_period: bool = False, demonstrations=None,
+                calibration_rounds: int = PHASE_DEFAULTS["calibration_rounds"]):
     """The phase law of ``system`` (docs/design.md, section 2.9): its system, or ``None``, and a record.
 
     The loop is :func:`settled_loop`; each demonstration is followed along
@@ -288,7 +295,8 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     by the demonstrated speed and held at each demonstration's first sample;
     ``t'`` is kept above ``(Λ/2π) / v̄`` (``v̄`` the speed bound), so that
     the law never asks for more than the bound allows and the period stays
-    ``2πκ``.
+    ``2πκ``.  The rate is then refined against the reproductions themselves
+    (:func:`calibrate_phase`, ``calibration_rounds`` rounds; 0 skips it).
     Only the speed along the level set changes, so eq. 15 holds as before.
     ``demonstrations`` (user coordinates, default the system's own) are the
     recordings the timing is learned from: all laps, even where the shape
@@ -302,25 +310,116 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     if nodes is None:
         return None, {"phase_law": False, "phase_reason": reason}
     geometry = loop_geometry(nodes)
+    recordings = system.demonstrations if demonstrations is None else demonstrations
     phases, times, weights = [], [], []
-    for d in system.demonstrations if demonstrations is None else demonstrations:
+    for d in recordings:
         xn = system.normalised_plane(d)
         phases.append(follow_loop(geometry, xn))
         times.append(np.arange(len(xn)) * system.dt)
         speed = np.linalg.norm(np.gradient(xn, system.dt, axis=0), axis=1)
         weights.append(speed + 1e-3 * max(float(np.median(speed)), 1e-300))
+    period = system.period if hold_period and system.period_measured else None
     try:
-        rate = fit_phase_rate(phases, times, weights, n_harmonics=n_harmonics, ridge=ridge,
-                              period=system.period if hold_period and system.period_measured else None)
+        rate = fit_phase_rate(phases, times, weights, n_harmonics=n_harmonics, ridge=ridge, period=period)
     except ValueError as exc:
         return None, {"phase_law": False, "phase_reason": str(exc)}
-    # never faster along the loop than the speed bound: t'(φ) ≥ (Λ/2π) / v̄ (normalised units)
+    rate = bounded_rate(system, geometry, rate)
+    law = system.replace(tangential="phase", phase_loop=nodes, phase_speed=node_speeds(geometry, rate),
+                         speed_gain=1.0)
+    laps = float(sum(p[-1] - p[0] for p in phases) / (2 * np.pi))
+    record = {"phase_law": True, "phase_reason": "", "phase_laps": laps}
+    if calibration_rounds > 0:
+        law, rate, calib = calibrate_phase(law, rate, recordings, rounds=calibration_rounds,
+                                           hold_period=period is not None)
+        record.update(calib)
+    record["phase_period_s"] = rate.period
+    return law, record
+
+
+def bounded_rate(system, geometry, rate: PhaseRate) -> PhaseRate:
+    """``rate`` with ``t'(φ) ≥ (Λ/2π) / v̄`` (normalised units): never faster along the loop than the speed bound."""
     v_bound = system.max_speed / system.scale
-    rate = rate._replace(min_fraction=float(min(1.0, geometry.length / (2 * np.pi * v_bound * rate.kappa))))
-    speeds = node_speeds(geometry, rate)
-    law = system.replace(tangential="phase", phase_loop=nodes, phase_speed=speeds, speed_gain=1.0)
-    return law, {"phase_law": True, "phase_reason": "", "phase_period_s": rate.period,
-                 "phase_laps": float(sum(p[-1] - p[0] for p in phases) / (2 * np.pi))}
+    return rate._replace(min_fraction=float(min(1.0, geometry.length / (2 * np.pi * v_bound * rate.kappa))))
+
+
+def _reproduction_error(system, recordings) -> tuple[float, list[np.ndarray]]:
+    """Mean squared plane distance (normalised units) of the reproductions from each recording's first sample.
+
+    Also returns the reproductions' normalised planes, one ``(n_d, 2)`` per recording.
+    """
+    planes, total, count = [], 0.0, 0
+    for d in recordings:
+        path = system.rollout(d[0], t_max=(len(d) - 1) * system.dt, dt=system.dt)
+        planes.append(system.normalised_plane(path))
+        total += float(((planes[-1] - system.normalised_plane(d)) ** 2).sum())
+        count += len(d)
+    return total / count, planes
+
+
+def calibrate_phase(law, rate: PhaseRate, recordings, *, rounds: int = PHASE_DEFAULTS["calibration_rounds"],
+                    hold_period: bool = False, max_nfev: int = 30):
+    """Refine the phase rate so that the reproductions keep the demonstrated time (docs/design.md, section 2.9).
+
+    :func:`~periodic_ds.dynamics.fit_phase_rate` fits the time of each
+    phase; what Table II measures is the distance at each time between the
+    reproduction from a recording's first sample and the recording.  Each
+    round rolls the current law out from every recording's first sample
+    (the real system, eq. 15 and all) and splits each reproduction into its
+    arc length along the loop and its offset from it.  The rate
+    coefficients ``(log κ, b, c)`` are then fitted by
+    :func:`scipy.optimize.least_squares` to the recordings, with the
+    reproduction's motion along the loop given exactly by
+    :func:`~periodic_ds.dynamics.arc_at_times` and the measured transient
+    (the gap between the rolled-out and the exact arc length, and the
+    offset) held fixed.  A round's law is kept only if its real
+    reproductions are closer, so calibration never makes them worse.
+    ``hold_period`` keeps ``κ``.  Returns ``(law, rate, record)``; the
+    record holds the reproductions' RMS plane distance to the recordings
+    (user units) before and after, and the number of rounds kept.
+    """
+    geometry = loop_geometry(law.phase_loop)
+    nodes_arc = []
+    targets = [law.normalised_plane(d) for d in recordings]
+    times = [np.arange(len(d)) * law.dt for d in recordings]
+    for x in targets:
+        j, f, _ = nearest_on_loop(geometry, x[0])
+        nodes_arc.append(float(geometry.cum[j] + f * geometry.lengths[j]))
+    n_h = len(rate.cos_coef)
+
+    def rate_of(p):
+        kappa = rate.kappa if hold_period else float(np.exp(p[0]))
+        return bounded_rate(law, geometry, PhaseRate(kappa, p[1:1 + n_h].copy(), p[1 + n_h:].copy()))
+
+    best_err, planes = _reproduction_error(law, recordings)
+    start_err = best_err
+    kept = 0
+    p = np.concatenate([[np.log(rate.kappa)], rate.cos_coef, rate.sin_coef])
+    current = law
+    for _ in range(int(rounds)):
+        shifts, offsets = [], []
+        for t, ell0, plane in zip(times, nodes_arc, planes):
+            real = follow_loop(geometry, plane) * geometry.length / (2 * np.pi)
+            real = real - real[0] + ell0
+            shifts.append(real - arc_at_times(geometry, current.phase_speed, ell0, t))
+            offsets.append(plane - loop_point(geometry, real))
+
+        def residual(q, shifts=shifts, offsets=offsets):
+            speeds = node_speeds(geometry, rate_of(q))
+            return np.concatenate([
+                (loop_point(geometry, arc_at_times(geometry, speeds, ell0, t) + sh) + off - x).ravel()
+                for x, t, ell0, sh, off in zip(targets, times, nodes_arc, shifts, offsets)])
+
+        q = least_squares(residual, p, x_scale="jac", max_nfev=max_nfev).x
+        candidate_rate = rate_of(q)
+        candidate = law.replace(phase_speed=node_speeds(geometry, candidate_rate))
+        err, cand_planes = _reproduction_error(candidate, recordings)
+        if not err < best_err:
+            break
+        best_err, planes, p, current, rate = err, cand_planes, q, candidate, candidate_rate
+        kept += 1
+    return current, rate, {"phase_calibration_rounds": kept,
+                           "phase_rmse_before": float(np.sqrt(start_err) * law.scale),
+                           "phase_rmse_after": float(np.sqrt(best_err) * law.scale)}
 
 
 def rollout_check(system) -> dict:
