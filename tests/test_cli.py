@@ -16,7 +16,8 @@ def test_demo_writes_model_figures_and_metrics(tmp_path):
     out = tmp_path / "demo"
     res = runner.invoke(app, ["demo", "-o", str(out), "--epochs", "40"])
     assert res.exit_code == 0, res.output
-    for name in ("model.safetensors", "energy.png", "vector_field.png", "energy_time.png", "metrics.json"):
+    for name in ("model.safetensors", "panel.png", "energy.png", "vector_field.png", "energy_time.png",
+                 "metrics.json"):
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["worst_over_starts"]) >= {"mean", "worst", "coverage_worst", "min_speed"}
@@ -42,7 +43,12 @@ def test_fit_rollout_plot(tmp_path):
     assert {"rmse", "sea", "loop_mean_rel", "frechet", "dtw", "period_error", "basin_coverage"} <= set(ev)
     res = runner.invoke(app, ["plot", str(model), "-o", str(tmp_path / "figs"), "--t-max", "2"])
     assert res.exit_code == 0, res.output
-    assert (tmp_path / "figs" / "vector_field.png").exists()
+    assert (tmp_path / "figs" / "vector_field.png").exists() and (tmp_path / "figs" / "panel.png").exists()
+    res = runner.invoke(app, ["plot", str(model), "-o", str(tmp_path / "named"), "--t-max", "1", "--data",
+                              str(data), "--units", "m"])
+    assert res.exit_code == 0 and "panel.png" in res.output, res.output
+    res = runner.invoke(app, ["plot", str(model), "-o", str(tmp_path / "x"), "--data", str(tmp_path / "no.csv")])
+    assert res.exit_code == 2 and "error" in res.output
 
 
 def test_fit_3d_laps_option(tmp_path):

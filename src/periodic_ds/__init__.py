@@ -6,13 +6,14 @@ field whose trajectories converge onto that loop and keep cycling along it
 (after "Learning an autonomous dynamic system to encode complex periodic human
 motion skills", the paper in ``shared/paper``).
 
->>> from periodic_ds import PeriodicDS, datasets
+>>> from periodic_ds import PeriodicDS, datasets, plot
 >>> demo = datasets.synthetic("rose")
 >>> model = PeriodicDS(random_state=0, epochs=300).fit(demo)   # doctest: +SKIP
 >>> paths = model.rollout([[0.0, 0.0], [2.0, 2.0]], t_max=10.0)  # doctest: +SKIP
+>>> fig = plot(model, demo)   # the standard panel, a matplotlib Figure  # doctest: +SKIP
 
 The public names load on first use (PEP 562), so ``import periodic_ds`` does
-not import torch or compile anything.
+not import torch or matplotlib or compile anything.
 """
 
 from __future__ import annotations
@@ -28,11 +29,12 @@ _LAZY = {
     "PeriodicDS": "periodic_ds.fit",
     "PeriodicSystem": "periodic_ds.system",
     "Demonstration": "periodic_ds.datasets",
+    "plot": "periodic_ds.plotting",
 }
 _SUBMODULES = ("baselines", "datasets", "dynamics", "energy", "evaluation", "fit", "geometry", "integrate", "io",
                "metrics", "plotting", "runtime", "sim", "system", "tuning", "verify")
 
-__all__ = ["PeriodicDS", "PeriodicSystem", "Demonstration", "DemonstrationError", "ModelFileError",
+__all__ = ["PeriodicDS", "PeriodicSystem", "Demonstration", "plot", "DemonstrationError", "ModelFileError",
            "NotFittedError", "TuningError", *_SUBMODULES, "__version__"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
@@ -56,6 +58,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     )
     from .datasets import Demonstration
     from .fit import PeriodicDS
+    from .plotting import plot
     from .system import PeriodicSystem
 
 

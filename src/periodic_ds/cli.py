@@ -138,16 +138,33 @@ def plot(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
     output: Path = typer.Option(..., "-o", "--output", help="Folder for the figures."),
     t_max: float = typer.Option(20.0, help="Rollout duration (s)."),
+    data: str | None = typer.Option(None, help="The demonstration to draw (dataset name, 'synthetic[:KIND]' or "
+                                                  "file): gives the titles its name and the axes its units; "
+                                                  "default: what the model learned from."),
+    data_dir: Path | None = typer.Option(None, help="Data folder for --data."),
+    name: str | None = typer.Option(None, help="Dataset name for the titles (default: the --data "
+                                                  "demonstration's name, else the model file's name)."),
+    units: str | None = typer.Option(None, help="Units of the positions for the axis labels, e.g. 'm' "
+                                                   "(default: the demonstration's, else 'data units')."),
 ):
-    """Energy contours, vector field with reproductions, and V(t)."""
+    """The standard panel (panel.png: energy contours, vector field with rollouts, V(t)) and each part alone."""
     _setup()
     from .evaluation import reproduce
     from .io import write_json
-    from .plotting import write_figures
+    from .plotting import plot as plot_panel
+    from .plotting import save_figure, write_figures
 
     model = _load_model(model_path)
+    try:
+        demo = None if data is None else _load_demo(data, data_dir, False)[0]
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(exc)
+    if name is None and demo is None:
+        name = model_path.stem
     summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
-    files = write_figures(model, output, t, paths, energies, name=model_path.stem)
+    fig = plot_panel(model, demo, rollouts=(t, paths, energies), name=name, units=units)
+    files = [save_figure(fig, output / "panel.png")]
+    files += write_figures(model, output, t, paths, energies, name=name, units=units, demo=demo)
     files.append(write_json(output / "metrics.json", summary))
     for f in files:
         typer.echo(f"wrote {f}")
@@ -204,7 +221,8 @@ def demo(
     from .evaluation import reproduce
     from .fit import PeriodicDS
     from .io import write_json
-    from .plotting import write_figures
+    from .plotting import plot as plot_panel
+    from .plotting import save_figure, write_figures
 
     d = datasets.synthetic()
     typer.echo(f"fitting {d!r}")
@@ -213,7 +231,8 @@ def demo(
     files = [model.save(output / "model.safetensors")]
     summary, t, paths, energies = reproduce(model, t_max=20.0, dt=0.02)
     summary["training"] = model.training_
-    files += write_figures(model, output, t, paths, energies, name="synthetic")
+    files.append(save_figure(plot_panel(model, d, rollouts=(t, paths, energies)), output / "panel.png"))
+    files += write_figures(model, output, t, paths, energies, name=d.name, demo=d)
     files.append(write_json(output / "metrics.json", summary))
     w = summary["worst_over_starts"]
     typer.echo(f"settled loop: mean distance {100 * w['mean']:.2f}% / worst {100 * w['worst']:.2f}% of the "
@@ -286,7 +305,7 @@ def verify_cmd(
         _fail(exc)
     out = model_path.parent if output is None else output
     typer.echo(report.table())
-    for f in write_verify(report, out):
+    for f in write_verify(report, out, model=model):
         typer.echo(f"wrote {f}")
     if not report.passed:
         raise typer.Exit(code=1)
