@@ -17,6 +17,7 @@ import hashlib
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -83,8 +84,66 @@ def save_arrays(path, arrays: dict, header: dict) -> Path:
     return atomic_write(path, lambda tmp: save_file(arrays, tmp, metadata={"header": text}))
 
 
+_NOT_A_MODEL = "periodic-ds models are .safetensors files written by model.save()"
+
+
+def _zip_kind(path: Path) -> str:
+    """What a zip archive holds: a torch checkpoint, a NumPy .npz archive or something else (names only)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return "a damaged zip archive"
+    if any(n == "data.pkl" or n.endswith("/data.pkl") for n in names):
+        return "a torch checkpoint written by torch.save"
+    if names and all(n.endswith(".npy") for n in names):
+        return "a NumPy .npz archive"
+    return "a zip archive"
+
+
+def _sniff_file(path: Path, size: int, head: bytes) -> str | None:
+    """What a file looks like when it is not a safetensors file, or None when it could be one.
+
+    Only the leading bytes are read (and, for a zip archive, its list of
+    names): nothing is unpickled or executed.
+    """
+    if size == 0:
+        return "an empty file"
+    if head[:1] == b"\x80" and len(head) > 1 and 2 <= head[1] <= 5:
+        return "a Python pickle, e.g. a .pkl or joblib file"
+    if head[:4] == b"PK\x03\x04":
+        return _zip_kind(path)
+    if head[:6] == b"\x93NUMPY":
+        return "a NumPy .npy array"
+    if head[:8] == b"\x89HDF\r\n\x1a\n":
+        return "an HDF5 file, e.g. a Keras .h5 model"
+    if head[:2] == b"\x1f\x8b":
+        return "a gzip-compressed file"
+    if len(head) >= 9:
+        n = int.from_bytes(head[:8], "little")
+        if head[8:9] == b"{" and 0 < n <= 100_000_000:  # safetensors caps its header at 100 MB
+            return None  # a safetensors header: let the reader judge it (a truncated one is reported as such)
+    text = head.lstrip()
+    if text[:1] in (b"{", b"["):
+        try:
+            json.loads(path.read_text(encoding="utf-8"))
+            return "a JSON file"
+        except (UnicodeDecodeError, ValueError):
+            pass
+    try:
+        head.decode("utf-8")
+        return "a text file"
+    except UnicodeDecodeError:
+        return "unrecognised binary data"
+
+
 def load_arrays(path) -> tuple[dict, dict]:
     """Read a file written by :func:`save_arrays`, checking it thoroughly.
+
+    A file that is not a safetensors file (a pickle, a torch checkpoint, a
+    NumPy array, JSON, text, an empty file, ...) is recognised from its
+    leading bytes, never unpickled, and refused with a sentence naming what
+    it looks like.
 
     Returns
     -------
@@ -102,7 +161,13 @@ def load_arrays(path) -> tuple[dict, dict]:
 
     path = Path(path)
     if not path.is_file():
-        raise ModelFileError(f"model file not found: {path}")
+        raise ModelFileError(f"model file not found: {path}" if not path.exists() else
+                             f"{path} is a folder, not a model file")
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    kind = _sniff_file(path, path.stat().st_size, head)
+    if kind is not None:
+        raise ModelFileError(f"{path} is not a periodic-ds model file (it looks like {kind}); {_NOT_A_MODEL}")
     try:
         with safe_open(str(path), framework="np") as fh:
             meta = fh.metadata() or {}
@@ -112,9 +177,10 @@ def load_arrays(path) -> tuple[dict, dict]:
     try:
         header = json.loads(meta["header"])
     except (KeyError, json.JSONDecodeError) as exc:
-        raise ModelFileError(f"{path} has no valid periodic-ds header") from exc
+        raise ModelFileError(f"{path} is not a periodic-ds model file (it is a safetensors file without the "
+                             f"periodic-ds header, e.g. weights saved by another program); {_NOT_A_MODEL}") from exc
     if header.get("format") != FORMAT:
-        raise ModelFileError(f"{path} is not a periodic-ds model (format {header.get('format')!r})")
+        raise ModelFileError(f"{path} is not a periodic-ds model (format {header.get('format')!r}); {_NOT_A_MODEL}")
     version = header.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
         raise ModelFileError(
