@@ -10,11 +10,13 @@ import from it.
 * :class:`NotFittedError` -- a model used before ``fit``.
 * :class:`TuningError` -- no trial of a tuning study completed
   (:mod:`periodic_ds.tuning`).
+* :class:`DefaultDtWarning` -- positions came without a sampling period and
+  the default one was assumed.
 """
 
 from __future__ import annotations
 
-__all__ = ["DemonstrationError", "ModelFileError", "NotFittedError", "TuningError"]
+__all__ = ["DemonstrationError", "ModelFileError", "NotFittedError", "TuningError", "DefaultDtWarning"]
 
 
 class DemonstrationError(ValueError):
@@ -37,3 +39,11 @@ class NotFittedError(ValueError, AttributeError):
 
 class TuningError(RuntimeError):
     """No trial of a study completed (the errors of the failed trials are in the message)."""
+
+
+class DefaultDtWarning(UserWarning):
+    """Positions came without ``dt`` or time stamps, so the default sampling period (0.02 s) was assumed.
+
+    The message says how to pass the real one.  Silence it by passing ``dt``
+    (or ``times``), not by filtering it: every speed and the period scale with it.
+    """

@@ -10,22 +10,23 @@ are cut in :mod:`._laps`.
 from __future__ import annotations
 
 import types
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import DemonstrationError
+from ..errors import DefaultDtWarning, DemonstrationError
 from ._arrays import (
     _as_float_array,
-    _check_finite_rows,
     _frozen,
     _positions_2d,
     _positive_int,
     _validate_dt,
     _validate_times,
 )
+from ._cleaning import estimate_velocity, resolve_nan
 from ._laps import split_laps
 from ._period import estimate_period
 
@@ -45,6 +46,23 @@ MIN_POINTS = 20
 DEFAULT_DT = 0.02
 
 
+def _too_few_points(shape: tuple) -> str:
+    """The message for an array with fewer than MIN_POINTS rows, with a hint when it looks transposed."""
+    n, d = shape
+    msg = f"a demonstration needs at least {MIN_POINTS} points, got {n}"
+    if d > n:
+        msg += (f" (the array has shape {shape}: rows must be samples and columns coordinates; it looks "
+                "transposed, e.g. the (dim, n_points) layout of pydmps: pass X.T)")
+    return msg
+
+
+def warn_default_dt(what: str, fix: str, stacklevel: int = 3) -> None:
+    """Warn that the default sampling period was assumed (:class:`~periodic_ds.errors.DefaultDtWarning`)."""
+    warnings.warn(
+        f"{what}: assumed dt = {DEFAULT_DT} s ({1 / DEFAULT_DT:g} Hz), which sets every speed and the period; "
+        f"if the samples are not {DEFAULT_DT} s apart, {fix}", DefaultDtWarning, stacklevel=stacklevel)
+
+
 # --------------------------------------------------------------------------
 # the container
 # --------------------------------------------------------------------------
@@ -62,15 +80,15 @@ class Demonstration:
     positions : array_like, shape (n, d)
         Sampled positions, one row per time step, ``n >= 20`` and ``d >= 1``.
     velocities : array_like, shape (n, d), optional
-        Velocities at the same samples. When omitted they are computed by
-        second-order finite differences (:func:`numpy.gradient` along the time
-        axis, one-sided second-order at both ends) using ``times`` when given,
+        Velocities at the same samples. When omitted they are computed from
+        the positions by the ``velocity`` method, using ``times`` when given,
         else the uniform step ``dt``.
     dt : float, optional
-        Sampling period in seconds. Defaults to 0.02 when ``times`` is not
-        given, and to the median step of ``times`` when it is (an explicit
-        value is then kept as the nominal step; ``times`` still drives the
-        finite differences).
+        Sampling period in seconds. Defaults to the median step of ``times``
+        when it is given (an explicit value is then kept as the nominal step;
+        ``times`` still drives the velocities). With neither ``dt`` nor
+        ``times``, 0.02 is assumed and a
+        :class:`~periodic_ds.errors.DefaultDtWarning` says so.
     name : str, default "demo"
         Label used in messages and ``repr``.
     times : array_like, shape (n,), optional
@@ -78,7 +96,26 @@ class Demonstration:
         ``times[0] == 0``.
     meta : mapping, optional
         Free-form provenance information (source file, dropped rows, ...),
-        stored as a read-only mapping.
+        stored as a read-only mapping. The ``nan`` and ``velocity`` options
+        add what they did (``nan``, ``nan_rows``; ``velocity``, ``window``,
+        ``polyorder``).
+    nan : {"raise", "drop", "interpolate"}, default "raise"
+        Rows holding NaN (in positions, velocities or times): refused with
+        the rows named (``"raise"``), removed with their time stamps, so the
+        gap stays in time (``"drop"``), or filled by a cubic spline in time
+        through each column's other samples (``"interpolate"``; NaN rows
+        before the first or after the last complete row are dropped).
+        Infinite values are always refused.
+    velocity : {"gradient", "savgol"}, default "gradient"
+        How velocities are computed when not given: second-order finite
+        differences (:func:`numpy.gradient`, one-sided second order at both
+        ends), or a Savitzky-Golay derivative
+        (:func:`scipy.signal.savgol_filter`, cubic, ``deriv=1``), which
+        survives measurement noise; the fit's speed bound is the largest of
+        these speeds.
+    window : int, optional
+        Savitzky-Golay window in samples (odd, at least 5); default about
+        0.1 s. Only with ``velocity="savgol"``.
 
     Attributes
     ----------
@@ -94,8 +131,9 @@ class Demonstration:
     Raises
     ------
     DemonstrationError
-        If positions are not a 2-D real array, have fewer than 20 rows or no
-        column, contain NaN/inf (the row is named), are all identical; if the
+        If positions are not a 2-D real array, have fewer than 20 rows (with
+        a hint when the array looks transposed) or no column, contain inf or
+        (with ``nan="raise"``) NaN (the rows are named), are all identical; if the
         velocities have another shape, contain NaN/inf or are all zero; if
         ``dt`` is not a positive finite number; if ``times`` has the wrong
         shape or is not strictly increasing (the row is named).
@@ -119,6 +157,10 @@ class Demonstration:
         name: str = "demo",
         times: Any = None,
         meta: Mapping[str, Any] | None = None,
+        *,
+        nan: str = "raise",
+        velocity: str = "gradient",
+        window: int | None = None,
     ) -> None:
         pos = _as_float_array(positions, "positions")
         if pos.ndim != 2:
@@ -131,10 +173,24 @@ class Demonstration:
         if d < 1:
             raise DemonstrationError(f"positions need at least one column, got shape {pos.shape}")
         if n < MIN_POINTS:
+            raise DemonstrationError(_too_few_points(pos.shape))
+        vel = None if velocities is None else _as_float_array(velocities, "velocities")
+        if vel is not None and vel.shape != pos.shape:
             raise DemonstrationError(
-                f"a demonstration needs at least {MIN_POINTS} points, got {n}"
-            )
-        _check_finite_rows(pos, "positions")
+                f"velocities must have the same shape as positions {pos.shape}, got {vel.shape}")
+        t = None if times is None else _as_float_array(times, "times")
+        if t is not None and (t.ndim != 1 or t.shape[0] != n):
+            raise DemonstrationError(f"times must have shape ({n},) to match positions, got shape {t.shape}")
+        if dt is None and t is None:
+            warn_default_dt("Demonstration(positions) got neither dt nor times",
+                            "pass Demonstration(positions, dt=<seconds>) or times=<time stamps>")
+        dt_given = None if dt is None else _validate_dt(dt)
+        pos, vel, t, nan_info = resolve_nan(pos, vel, t, DEFAULT_DT if dt_given is None else dt_given, nan)
+        if pos.shape[0] < MIN_POINTS:
+            raise DemonstrationError(
+                f"a demonstration needs at least {MIN_POINTS} points, {pos.shape[0]} remain after dropping "
+                f"the {len(nan_info['nan_rows'])} rows with NaN")
+        n = pos.shape[0]
         extent = np.ptp(pos, axis=0)
         if not np.any(extent > 1e-12 * max(1.0, float(np.abs(pos).max()))):
             raise DemonstrationError(
@@ -142,24 +198,23 @@ class Demonstration:
                 "the demonstration does not move"
             )
 
-        if times is not None:
-            t = _validate_times(times, n)
-            step = float(np.median(np.diff(t)))
-            dt_value = step if dt is None else _validate_dt(dt)
+        uniform = t is None  # implicit time stamps dt * arange(n): finite differences use the step itself
+        t = None if uniform else _validate_times(t, n)
+        if dt_given is not None:
+            dt_value = dt_given
         else:
-            dt_value = DEFAULT_DT if dt is None else _validate_dt(dt)
+            dt_value = DEFAULT_DT if times is None else float(np.median(np.diff(t)))
+        if uniform:
             t = dt_value * np.arange(n, dtype=np.float64)
 
-        if velocities is None:
-            vel = np.gradient(pos, t if times is not None else dt_value, axis=0, edge_order=2)
-        else:
-            vel = _as_float_array(velocities, "velocities")
-            if vel.shape != pos.shape:
-                raise DemonstrationError(
-                    f"velocities must have the same shape as positions {pos.shape}, "
-                    f"got {vel.shape}"
-                )
-            _check_finite_rows(vel, "velocities")
+        extra = dict(nan_info)
+        if vel is None:
+            vel, info = estimate_velocity(pos, t, velocity, window, spacing=dt_value if uniform else None)
+            extra.update(info)
+        elif velocity != "gradient" or window is not None:
+            raise DemonstrationError(
+                "velocity= and window= say how to compute velocities from positions, but velocities were given; "
+                "omit them or leave velocities out")
         if not np.any(vel):
             raise DemonstrationError("velocities are all zero: the demonstration does not move")
 
@@ -168,7 +223,7 @@ class Demonstration:
         self._times = _frozen(t)
         self._dt = dt_value
         self._name = str(name)
-        self._meta = types.MappingProxyType(dict(meta or {}))
+        self._meta = types.MappingProxyType({**dict(meta or {}), **extra})
 
     # -- read-only attributes -------------------------------------------------
     @property
@@ -504,16 +559,22 @@ def approach_length(
        second half (unless given);
     2. the second half of the trajectory (which holds more than one loop and
        no approach) is the *loop region* ``R``; ``diag`` is its bounding-box
-       diagonal and ``d_i`` the distance of sample ``i`` of the first half to
-       the nearest point of ``R`` (a :class:`scipy.spatial.cKDTree` query);
-    3. the approach ends at the first ``i`` with ``d_i <= tol * diag`` from
-       which the motion *stays* near the loops: at least 70 % of the next
-       ``T/4`` samples have ``d <= 5 * tol * diag`` (this rejects an approach
-       that merely crosses the loop on its way).
+       diagonal and ``d_i`` the distance of sample ``i`` to the nearest point
+       of ``R`` (a :class:`scipy.spatial.cKDTree` query);
+    3. ``e_i`` is the distance of sample ``i`` to the path one period later
+       (the nearest of the samples ``i + T - w ... i + T + w``, ``w = T/5``,
+       which allows for laps of uneven duration), relative to ``diag``: small
+       where the motion repeats itself, large on the approach even where it
+       crosses the loops;
+    4. the loops' own lap-to-lap spread is the median ``m`` of ``e`` on the
+       second half, and the *periodic* threshold is ``θ = 4 m``, kept within
+       ``[tol, 5 tol]``;
+    5. the approach ends at the first ``i`` with ``d_i <= tol`` and
+       ``e_i <= θ`` from which the motion *stays* periodic: at least 70 % of
+       the next ``T/4`` samples have ``e <= θ``.
 
     Hand-guided loops differ from each other by a few percent of their size,
-    which is why the rule looks for the first *entry* into the loop region
-    rather than requiring every later point to be within ``tol``. Use all
+    which is why the threshold is measured on the loops themselves. Use all
     recorded coordinates (e.g. x, y and z) for the detection: a vertical
     approach is invisible in the x-y projection.
 
@@ -561,29 +622,53 @@ def approach_length(
     if diag == 0:
         raise DemonstrationError(f"{label} does not move in its second half")
     d = cKDTree(region).query(x[:half])[0] / diag
-    near = d <= tol
+    e = _next_lap_distance(x, period) / diag
+    spread = e[half:]
+    theta = float(np.clip(4.0 * np.median(spread), tol, 5.0 * tol)) if spread.size >= 5 else 5.0 * tol
+    e = e[:half]
     window = max(1, period // 4)
-    close = (d <= 5 * tol).astype(np.float64)
-    # fraction of "close" samples in [i, i + window), clipped at the half's end
+    close = (e <= theta).astype(np.float64)
+    # fraction of periodic samples in [i, i + window), clipped at the half's end
     csum = np.concatenate(([0.0], np.cumsum(close)))
     starts = np.arange(half)
     ends = np.minimum(starts + window, half)
     frac = (csum[ends] - csum[starts]) / np.maximum(ends - starts, 1)
-    ok = np.flatnonzero(near & (frac >= 0.7))
+    ok = np.flatnonzero((d <= tol) & (e <= theta) & (frac >= 0.7))
     if ok.size == 0:
         raise DemonstrationError(
             f"{label}: no sample of its first half comes within {tol:g} x size of its "
-            "later loops; cannot locate the first loop"
+            "later loops and repeats one period later; cannot locate the first loop"
         )
     return int(ok[0])
+
+
+def _next_lap_distance(x: np.ndarray, period: int, shift: float = 0.2, block: int = 512) -> np.ndarray:
+    """Distance of each sample ``i`` to the nearest of ``x[i + T - w : i + T + w + 1]``, ``w = shift * T``.
+
+    Returns an array of shape ``(m,)`` for the samples ``i < m = n - T - w``
+    (at least the first half when ``T`` is a period found by
+    :func:`estimate_period` on the second half), in blocks of rows to bound memory.
+    """
+    n = x.shape[0]
+    w = max(1, int(round(shift * period)))
+    m = max(n // 2, n - period - w)
+    offsets = np.arange(period - w, period + w + 1)
+    out = np.empty(m)
+    for a in range(0, m, block):
+        i = np.arange(a, min(a + block, m))
+        idx = np.minimum(i[:, None] + offsets[None, :], n - 1)
+        out[i] = np.linalg.norm(x[idx] - x[i, None, :], axis=2).min(axis=1)
+    return out
 
 
 def as_demonstrations(demonstrations, owner: str, dim: int | None = None) -> list[Demonstration]:
     """Normalise ``fit``'s argument to a non-empty list of :class:`Demonstration`.
 
     Accepts a :class:`Demonstration`, an ``(n, d)`` array of positions (sampled
-    at the default ``dt = 0.02``), or a non-empty list/tuple of either.  All
-    demonstrations must have the same dimension (``dim`` when given).
+    at the default ``dt = 0.02``, with a
+    :class:`~periodic_ds.errors.DefaultDtWarning` naming the fix), or a
+    non-empty list/tuple of either.  All demonstrations must have the same
+    dimension (``dim`` when given).
 
     Raises
     ------
@@ -602,7 +687,12 @@ def as_demonstrations(demonstrations, owner: str, dim: int | None = None) -> lis
             f"positions; got {type(demonstrations).__name__}"
             + (" (empty)" if isinstance(demonstrations, (list, tuple)) else "")
         )
-    demos = [d if isinstance(d, Demonstration) else Demonstration(np.asarray(d)) for d in items]
+    raw = [k for k, d in enumerate(items) if not isinstance(d, Demonstration)]
+    if raw:
+        warn_default_dt(f"{owner}.fit got a raw array of positions without a sampling period",
+                        f"wrap it as {owner}().fit(Demonstration(X, dt=<seconds>)) (or times=<time stamps>), "
+                        "or read it with datasets.load_file(path, dt=...)", stacklevel=4)
+    demos = [d if isinstance(d, Demonstration) else Demonstration(np.asarray(d), dt=DEFAULT_DT) for d in items]
     dims = sorted({d.dim for d in demos})
     if len(dims) > 1:
         raise DemonstrationError(f"{owner}: demonstrations have mixed dimensions {dims}")
