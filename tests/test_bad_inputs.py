@@ -47,7 +47,7 @@ def model_file(tmp_path_factory):
     ("1 2\n", "single data line"),
     ("1 2\n3 four\n" * 20, "non-numeric value 'four' on line 2"),
     ("".join(f"{x} {y}\n" for x, y in np.vstack([CIRCLE[:30], [np.nan, 0], CIRCLE[31:]])),
-     "NaN or inf value on line 31"),
+     r"NaN \(missing\) value on line 31; pass nan="),
 ], ids=["empty file", "one line", "non-numeric text", "NaN row in a file"])
 def test_bad_files(tmp_path, text, phrase):
     p = tmp_path / "demo.txt"
@@ -216,10 +216,62 @@ def test_newer_format_version(model_file, tmp_path):
 def test_not_a_model_and_missing(tmp_path):
     p = tmp_path / "junk.safetensors"
     p.write_text("hello")
-    with pytest.raises(ModelFileError, match="not a readable periodic-ds model"):
+    with pytest.raises(ModelFileError, match=r"not a periodic-ds model file \(it looks like a text file\)"):
         PeriodicDS.load(p)
     with pytest.raises(ModelFileError, match="not found"):
         PeriodicDS.load(tmp_path / "missing.safetensors")
+
+
+def _pickle_bytes():
+    import pickle
+
+    return pickle.dumps({"weights": [1.0, 2.0]})
+
+
+def _torch_checkpoint(path):
+    import torch
+
+    torch.save({"w": torch.zeros(3)}, path)
+
+
+def _npz(path):
+    np.savez(path, x=np.zeros(3))
+
+
+@pytest.mark.parametrize("name, make, looks_like", [
+    ("model.pkl", lambda p: p.write_bytes(_pickle_bytes()), "a Python pickle"),
+    ("model.pt", _torch_checkpoint, "a torch checkpoint"),
+    ("model.safetensors", lambda p: p.write_bytes(b""), "an empty file"),
+    ("model.bin", lambda p: p.write_bytes(np.random.default_rng(0).bytes(2048)), "unrecognised binary data"),
+    ("model.json", lambda p: p.write_text(json.dumps({"format": "periodic-ds-model", "w": [1, 2]})), "a JSON file"),
+    ("model.npz", _npz, "a NumPy .npz archive"),
+    ("model.npy", lambda p: np.save(p, np.zeros(3)), "a NumPy .npy array"),
+], ids=["pickle", "torch", "empty", "random bytes", "json", "npz", "npy"])
+def test_files_that_are_not_models_are_named(tmp_path, monkeypatch, name, make, looks_like):
+    import pickle
+
+    p = tmp_path / name
+    make(p)
+
+    def no_unpickling(*args, **kwargs):
+        raise AssertionError("the model loader unpickled a file")
+
+    monkeypatch.setattr(pickle, "load", no_unpickling)
+    monkeypatch.setattr(pickle, "loads", no_unpickling)
+    with pytest.raises(ModelFileError) as info:
+        PeriodicDS.load(p)
+    msg = str(info.value)
+    assert msg.startswith(f"{p} is not a periodic-ds model file (it looks like {looks_like}")
+    assert "written by model.save()" in msg
+
+
+def test_a_foreign_safetensors_file_is_named(tmp_path):
+    from safetensors.numpy import save_file
+
+    p = tmp_path / "weights.safetensors"
+    save_file({"w": np.zeros(3, np.float32)}, str(p))
+    with pytest.raises(ModelFileError, match="safetensors file without the periodic-ds header"):
+        PeriodicDS.load(p)
 
 
 # ---------------------------------------------------------------- saving is atomic

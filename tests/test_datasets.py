@@ -493,7 +493,7 @@ def test_load_file_errors(tmp_path):
         "header_only.txt": ("x y\n", "header line but no data"),
         "text.txt": ("x y\n1 2\n3 4\nfoo bar\n5 6\n", r"non-numeric value 'foo' on line 4"),
         "ragged.txt": ("1 2\n3 4\n5\n", "line 3 has 1 columns, expected 2"),
-        "nan.txt": ("1 2\n3 4\nnan 6\n7 8\n", "NaN or inf value on line 3"),
+        "nan.txt": ("1 2\n3 4\nnan 6\n7 8\n", r"NaN \(missing\) value on line 3; pass nan='drop'"),
         "short.txt": ("1 2\n3 4\n5 7\n", "at least 20 points, got 3"),
     }
     for fname, (text, pattern) in cases.items():

@@ -19,7 +19,7 @@ Examples
 >>> circle = datasets.load("circle")   # doctest: +SKIP
 """
 
-from ..errors import DemonstrationError
+from ..errors import DefaultDtWarning, DemonstrationError
 from ._checks import check_loop, loop_problems, self_intersections
 from ._demonstration import (
     MIN_POINTS,
@@ -32,6 +32,7 @@ from ._demonstration import (
 from ._laps import medoid_lap, split_laps
 from ._loaders import (
     ENV_VAR,
+    UNITS,
     DatasetInfo,
     DatasetNotFoundError,
     available,
@@ -49,10 +50,12 @@ __all__ = [
     "loop_problems",
     "self_intersections",
     "ENV_VAR",
+    "UNITS",
     "MIN_POINTS",
     "SYNTHETIC_KINDS",
     "DatasetInfo",
     "DatasetNotFoundError",
+    "DefaultDtWarning",
     "Demonstration",
     "DemonstrationError",
     "approach_length",

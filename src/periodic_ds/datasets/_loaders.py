@@ -7,6 +7,7 @@ The data are not part of the package: they live in a folder (by default
 
 from __future__ import annotations
 
+import difflib
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -18,11 +19,13 @@ import numpy as np
 
 from ..errors import DemonstrationError
 from ._arrays import _positive_int
-from ._demonstration import MIN_POINTS, Demonstration, approach_length
+from ._cleaning import NAN_MODES, rows_text
+from ._demonstration import DEFAULT_DT, MIN_POINTS, Demonstration, approach_length, warn_default_dt
 from ._synthetic import synthetic
 
 __all__ = [
     "ENV_VAR",
+    "UNITS",
     "DatasetInfo",
     "DatasetNotFoundError",
     "available",
@@ -277,7 +280,12 @@ _resolve = data_dir  # the public name is shadowed by parameters below
 # text / npy parsing
 # --------------------------------------------------------------------------
 
-_TIME_NAMES = {"t", "time", "times", "timestamp", "timestamps", "time_s", "t_s", "sec", "s"}
+_TIME_NAMES = {"t", "time", "times", "timestamp", "timestamps", "time_s", "t_s", "sec", "s", "t[s]", "time[s]"}
+
+#: Length units accepted by ``units=``: metres per unit.
+UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "µm": 1e-6}
+
+_DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+(?:[eE][+-]?\d+)?|[+-]?\d+")
 
 
 def _split_line(line: str, delimiter: str | None) -> list[str]:
@@ -294,12 +302,46 @@ def _is_number(token: str) -> bool:
     return True
 
 
-def _read_text(path: Path) -> tuple[np.ndarray, list[str] | None]:
+def _sniff(line: str) -> tuple[str | None, bool]:
+    """Column separator of a data line and whether its numbers use a decimal comma.
+
+    ``;`` or a tab separates columns whenever present, and then a comma is a
+    decimal comma (``0,5;1,25``); a line of whitespace-separated tokens that
+    all read as decimal-comma numbers (``0,5 1,25``) has decimal commas too;
+    otherwise a comma separates columns.
+    """
+    if ";" in line:
+        return ";", "," in line
+    if "\t" in line and len(line.split("\t")) > 1:
+        return "\t", "," in line
+    if "," in line:
+        words = line.split()
+        if len(words) > 1 and all(_DECIMAL_COMMA.fullmatch(w) for w in words):
+            return None, True
+        return ",", False
+    return None, False
+
+
+def _separator_hint(token: str, delimiter: str | None, decimal_comma: bool) -> str:
+    if decimal_comma:
+        return ("; the file was read with decimal commas (columns separated by "
+                f"{'spaces' if delimiter is None else repr(delimiter)}): check that every number is written "
+                "the same way")
+    if any(c in token for c in ",;"):
+        return ("; the file seems to mix separators: with decimal commas (0,5), separate the columns with ';' "
+                "or tabs, else use decimal points")
+    return ""
+
+
+def _read_text(path: Path) -> tuple[np.ndarray, list[str] | None, np.ndarray]:
     """Parse a whitespace/comma/semicolon/tab separated numeric table.
 
-    Returns the table, shape (rows, cols), and the header tokens (or None).
+    Returns the table, shape (rows, cols), which may hold NaN (written
+    ``nan``, or an empty field between separators), the header tokens (or
+    None) and the 1-based file line number of each row, shape (rows,).
     Blank lines and lines starting with ``#`` are ignored; a first non-blank
-    line made of non-numeric text is taken as a header.
+    line made of non-numeric text is taken as a header.  Decimal commas are
+    read when ``;``, tabs or spaces separate the columns (see :func:`_sniff`).
     """
     try:
         text = path.read_text(encoding="utf-8-sig")
@@ -312,31 +354,32 @@ def _read_text(path: Path) -> tuple[np.ndarray, list[str] | None]:
     ]
     if not lines:
         raise DemonstrationError(f"{path}: file is empty (no data lines)")
-    first = lines[0][1]
-    if "," in first:
-        delimiter: str | None = ","
-    elif ";" in first:
-        delimiter = ";"
-    elif "\t" in first and len(first.split("\t")) > 1:
-        delimiter = "\t"
-    else:
-        delimiter = None
+    delimiter, decimal_comma = _sniff(lines[1][1] if len(lines) > 1 else lines[0][1])
+
+    def tokens(line: str) -> list[str]:
+        out = _split_line(line, delimiter)
+        if delimiter is not None:
+            out = [tok if tok else "nan" for tok in out]  # an empty field is a missing value
+        return [tok.replace(",", ".") for tok in out] if decimal_comma else out
+
     header: list[str] | None = None
-    tokens0 = _split_line(first, delimiter)
+    tokens0 = tokens(lines[0][1])
     if not any(_is_number(t) for t in tokens0):
-        header = tokens0
+        header = _split_line(lines[0][1], delimiter)
         lines = lines[1:]
         if not lines:
             raise DemonstrationError(f"{path}: file has a header line but no data lines")
-    rows = [_split_line(ln, delimiter) for _, ln in lines]
+    rows = [tokens(ln) for _, ln in lines]
     ncols = len(rows[0])
     widths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
     bad = np.flatnonzero(widths != ncols)
     if bad.size:
         k = int(bad[0])
+        hint = (" (if the numbers have decimal commas, separate the columns with ';' or tabs)"
+                if delimiter == "," else "")
         raise DemonstrationError(
             f"{path}: line {lines[k][0]} has {widths[k]} columns, expected {ncols} "
-            f"like line {lines[0][0]}"
+            f"like line {lines[0][0]}{hint}"
         )
     if header is not None and len(header) != ncols:
         header = None  # a free-text title line rather than column names
@@ -349,21 +392,30 @@ def _read_text(path: Path) -> tuple[np.ndarray, list[str] | None]:
                 if not _is_number(tok):
                     raise DemonstrationError(
                         f"{path}: non-numeric value {tok!r} on line {lineno}: {ln[:80]!r}"
+                        + _separator_hint(tok, delimiter, decimal_comma)
                     ) from None
         raise  # pragma: no cover - float() and numpy disagree
-    bad_rows = np.flatnonzero(~np.isfinite(table).all(axis=1))
-    if bad_rows.size:
-        k = int(bad_rows[0])
-        raise DemonstrationError(
-            f"{path}: NaN or inf value on line {lines[k][0]} "
-            f"({bad_rows.size} such line{'s' if bad_rows.size > 1 else ''})"
-        )
     if table.shape[0] == 1:
         raise DemonstrationError(
             f"{path}: file holds a single data line (line {lines[0][0]}); a demonstration "
             f"needs at least {MIN_POINTS} rows"
         )
-    return table, header
+    return table, header, np.array([ln for ln, _ in lines])
+
+
+def _check_table(path: Path, table: np.ndarray, where: Any, nan: str) -> None:
+    """Refuse inf anywhere and NaN unless ``nan`` accepts it, naming the lines (``where(rows) -> str``)."""
+    flat = table.reshape(-1, table.shape[-1])
+    inf = np.flatnonzero(np.isinf(flat).any(axis=1))
+    if inf.size:
+        raise DemonstrationError(f"{path}: inf value on {where(inf)}: inf is not a missing value; fix the file")
+    if nan not in NAN_MODES:
+        raise DemonstrationError(f"nan must be one of {', '.join(map(repr, NAN_MODES))}, got {nan!r}")
+    missing = np.flatnonzero(np.isnan(flat).any(axis=1))
+    if missing.size and nan == "raise":
+        raise DemonstrationError(
+            f"{path}: NaN (missing) value on {where(missing)}; pass nan='drop' to remove those lines or "
+            "nan='interpolate' to fill them in time (command line: --nan drop / --nan interpolate)")
 
 
 def _read_npy(path: Path) -> np.ndarray:
@@ -381,107 +433,127 @@ def _read_npy(path: Path) -> np.ndarray:
         )
     if arr.size == 0:
         raise DemonstrationError(f"{path}: array is empty, shape {arr.shape}")
-    arr = arr.astype(np.float64)
-    flat = arr.reshape(-1, arr.shape[-1])
-    bad = np.flatnonzero(~np.isfinite(flat).all(axis=1))
-    if bad.size:
-        k = int(bad[0])
-        where = f"row {k}" if arr.ndim == 2 else f"demo {k // arr.shape[1]}, row {k % arr.shape[1]}"
-        raise DemonstrationError(f"{path}: NaN or inf value at {where}")
-    return arr
+    return arr.astype(np.float64)
+
+
+def _npy_rows(arr: np.ndarray):
+    """``where(rows)`` naming flat rows of an (n, c) or (k, n, c) array."""
+    def where(rows):
+        if arr.ndim == 2:
+            return rows_text(rows)
+        k = int(rows[0])
+        return f"demo {k // arr.shape[1]}, row {k % arr.shape[1]} ({rows.size} bad row{'s' * (rows.size > 1)})"
+    return where
 
 
 def _looks_like_time(col: np.ndarray) -> bool:
-    """Whether a column looks like time stamps (possibly with a few glitches).
+    """Whether a column looks like time stamps: increasing in even steps (possibly with a few glitches).
 
-    At least 90 % of the steps are positive, the median step is positive and
-    the largest step is at most 10 times the median. Glitches (repeated or
-    decreasing stamps) are then reported by :class:`Demonstration` with the
-    row, rather than the column being silently taken as a coordinate.
+    The median step is positive and at least 90 % of the steps are within
+    25 % of it (NaN entries are ignored).  A coordinate of a looping motion
+    goes back and forth and never passes.  Glitches (repeated or decreasing
+    stamps) are then reported by :class:`Demonstration` with the row, rather
+    than the column being silently taken as a coordinate.
     """
-    steps = np.diff(col)
-    if steps.size == 0:
+    steps = np.diff(col[np.isfinite(col)])
+    if steps.size < 2:
         return False
     med = float(np.median(steps))
-    return bool(np.mean(steps > 0) >= 0.9 and med > 0 and float(steps.max()) <= 10 * med)
+    return bool(med > 0 and np.mean(np.abs(steps - med) <= 0.25 * med) >= 0.9)
 
 
 def _looks_like_velocity(pos: np.ndarray, vel: np.ndarray, t: np.ndarray | None) -> bool:
-    """Whether ``vel`` agrees with finite differences of ``pos`` (correlation > 0.9)."""
+    """Whether ``vel`` agrees with finite differences of ``pos`` (correlation > 0.9; rows with NaN left out)."""
     fd = np.gradient(pos, t if t is not None else 1.0, axis=0)
-    a = fd - fd.mean(axis=0)
-    b = vel - vel.mean(axis=0)
+    ok = np.isfinite(fd).all(axis=1) & np.isfinite(vel).all(axis=1)
+    if ok.sum() < 3:
+        return False
+    a = fd[ok] - fd[ok].mean(axis=0)
+    b = vel[ok] - vel[ok].mean(axis=0)
     den = np.sqrt((a * a).sum() * (b * b).sum())
     return bool(den > 0 and (a * b).sum() / den > 0.9)
 
 
-def _as_index_list(value: Any, ncols: int, what: str) -> list[int]:
-    idx = np.atleast_1d(np.asarray(value))
-    if idx.ndim != 1 or idx.size == 0 or idx.dtype.kind not in "iu":
-        raise DemonstrationError(f"columns[{what!r}] must be a non-empty list of ints, got {value!r}")
-    if np.any(idx >= ncols) or np.any(idx < -ncols):
-        raise DemonstrationError(
-            f"columns[{what!r}] = {idx.tolist()} out of range for a table with {ncols} columns"
-        )
-    return [int(i) % ncols for i in idx]
+def _column(value: Any, header: list[str] | None, ncols: int, what: str) -> int:
+    """One column index from an int (negative allowed) or a header name."""
+    if isinstance(value, str):
+        if header is None:
+            raise DemonstrationError(
+                f"{what}: column {value!r} is named, but the file has no header line; give column indices "
+                f"instead (0 is the first of its {ncols} columns)")
+        names = [h.strip().casefold() for h in header]
+        if value.strip().casefold() not in names:
+            raise DemonstrationError(f"{what}: no column named {value!r}; the header names {', '.join(header)}")
+        return names.index(value.strip().casefold())
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise DemonstrationError(f"{what}: a column is an index or a header name, got {value!r}")
+    if not -ncols <= int(value) < ncols:
+        raise DemonstrationError(f"{what}: column {value} out of range for a table with {ncols} columns")
+    return int(value) % ncols
+
+
+def _columns(value: Any, header: list[str] | None, ncols: int, what: str) -> list[int]:
+    items = [value] if isinstance(value, (str, int, np.integer)) else list(np.atleast_1d(np.asarray(value, object)))
+    if not items:
+        raise DemonstrationError(f"{what} must name at least one column, got {value!r}")
+    return [_column(v.item() if isinstance(v, np.generic) else v, header, ncols, what) for v in items]
+
+
+def _find_time(table: np.ndarray, header: list[str] | None, candidates: list[int]) -> int | None:
+    """The time column among ``candidates``: named by the header, else the first or last if evenly increasing."""
+    if header is not None:
+        for c in candidates:
+            if header[c].strip().casefold() in _TIME_NAMES:
+                return c
+    if len(candidates) < 2:
+        return None
+    for c in (candidates[0], candidates[-1]):
+        if _looks_like_time(table[:, c]):
+            return c
+    return None
 
 
 def _split_table(
     table: np.ndarray,
     header: list[str] | None,
-    columns: Mapping[str, Any] | Sequence[int] | None,
+    columns: Mapping[str, Any] | Sequence[int | str] | None,
     time_column: int | str | None,
-) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None]:
-    """Split a table (rows, cols) into times (or None), positions, velocities (or None)."""
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, int | None]:
+    """Split a table (rows, cols) into times (or None), positions, velocities (or None) and the time column."""
     ncols = table.shape[1]
-    if columns is not None:
-        if isinstance(columns, Mapping):
-            unknown = set(columns) - {"time", "position", "velocity"}
-            if unknown:
-                raise DemonstrationError(
-                    f"columns has unknown keys {sorted(unknown)}; use 'time', 'position', "
-                    "'velocity'"
-                )
-            if "position" not in columns:
-                raise DemonstrationError("columns must give the 'position' column indices")
-            pos_idx = _as_index_list(columns["position"], ncols, "position")
-            vel = columns.get("velocity")
-            vel_idx = None if vel is None else _as_index_list(vel, ncols, "velocity")
-            tcol = columns.get("time")
-            t_idx = None if tcol is None else _as_index_list(tcol, ncols, "time")
-            if t_idx is not None and len(t_idx) != 1:
-                raise DemonstrationError("columns['time'] must be a single column index")
-        else:
-            pos_idx = _as_index_list(columns, ncols, "position")
-            vel_idx, t_idx = None, None
+    if isinstance(columns, Mapping):
+        unknown = set(columns) - {"time", "position", "velocity"}
+        if unknown:
+            raise DemonstrationError(
+                f"columns has unknown keys {sorted(unknown)}; use 'time', 'position', 'velocity'")
+        if "position" not in columns:
+            raise DemonstrationError("columns must give the 'position' columns")
+        pos_idx = _columns(columns["position"], header, ncols, "columns['position']")
+        vel = columns.get("velocity")
+        vel_idx = None if vel is None else _columns(vel, header, ncols, "columns['velocity']")
+        tcol = columns.get("time")
+        t_col = None if tcol is None else _columns(tcol, header, ncols, "columns['time']")
+        if t_col is not None and len(t_col) != 1:
+            raise DemonstrationError("columns['time'] must be a single column")
         if vel_idx is not None and len(vel_idx) != len(pos_idx):
             raise DemonstrationError(
-                f"columns: {len(pos_idx)} position columns but {len(vel_idx)} velocity columns"
-            )
-        t = None if t_idx is None else table[:, t_idx[0]]
-        v = None if vel_idx is None else table[:, vel_idx]
-        return t, table[:, pos_idx], v
-
-    # time column
-    t_col: int | None
+                f"columns: {len(pos_idx)} position columns but {len(vel_idx)} velocity columns")
+        t_idx = None if t_col is None else t_col[0]
+        return (None if t_idx is None else table[:, t_idx], table[:, pos_idx],
+                None if vel_idx is None else table[:, vel_idx], t_idx)
+    pos_idx = None if columns is None else _columns(columns, header, ncols, "columns")
     if time_column == "auto":
-        named = header is not None and header[0].strip().casefold() in _TIME_NAMES
-        odd = ncols >= 3 and ncols % 2 == 1
-        t_col = 0 if named or (odd and _looks_like_time(table[:, 0])) else None
+        t_col = _find_time(table, header, list(range(ncols))) if pos_idx is None else None
     elif time_column is None or time_column is False:
         t_col = None
-    elif isinstance(time_column, (int, np.integer)) and not isinstance(time_column, bool):
-        if not -ncols <= int(time_column) < ncols:
-            raise DemonstrationError(
-                f"time_column {time_column} out of range for a table with {ncols} columns"
-            )
-        t_col = int(time_column) % ncols
     else:
-        raise DemonstrationError(
-            f"time_column must be 'auto', None or a column index, got {time_column!r}"
-        )
-    rest = [c for c in range(ncols) if c != t_col]
+        t_col = _column(time_column, header, ncols, "time_column")
+        if pos_idx is not None and t_col in pos_idx:
+            raise DemonstrationError(f"time_column {time_column!r} is also one of the position columns")
     t = None if t_col is None else table[:, t_col]
+    if pos_idx is not None:
+        return t, table[:, pos_idx], None, t_col
+    rest = [c for c in range(ncols) if c != t_col]
     m = len(rest)
     if m == 0:
         raise DemonstrationError("the table has no position column besides the time column")
@@ -489,45 +561,82 @@ def _split_table(
         half = m // 2
         pos, vel = table[:, rest[:half]], table[:, rest[half:]]
         if t is not None and np.any(np.diff(t) <= 0):
-            return t, pos, vel  # let Demonstration report the bad time stamp
+            return t, pos, vel, t_col  # let Demonstration report the bad time stamp
         if _looks_like_velocity(pos, vel, t):
-            return t, pos, vel
-    return t, table[:, rest], None
+            return t, pos, vel, t_col
+    return t, table[:, rest], None, t_col
+
+
+def _units_factor(units: str | None) -> float | None:
+    if units is None:
+        return None
+    key = str(units).strip()
+    if key not in UNITS:
+        raise DemonstrationError(
+            f"units must be one of {', '.join(map(repr, UNITS))} (the file's length unit; positions are scaled "
+            f"to metres), got {units!r}")
+    return UNITS[key]
+
+
+def _no_such_file(p: Path) -> str:
+    """``"no such file: <path>"``, with the near names of its folder when there are some."""
+    msg = f"no such file: {p}"
+    folder = p.parent if str(p.parent) else Path(".")
+    try:
+        names = [c.name for c in folder.iterdir() if c.is_file()] if folder.is_dir() else []
+    except OSError:
+        names = []
+    near = difflib.get_close_matches(p.name, names, n=3, cutoff=0.6)
+    if near:
+        msg += f" (did you mean {', '.join(repr(str(folder / n)) for n in near)}?)"
+    elif not folder.is_dir():
+        msg += f" (the folder {folder} does not exist either)"
+    return msg
 
 
 def load_file(
     path: str | os.PathLike[str],
     *,
     dt: float | None = None,
-    columns: Mapping[str, Any] | Sequence[int] | None = None,
+    columns: Mapping[str, Any] | Sequence[int | str] | None = None,
     time_column: int | str | None = "auto",
+    units: str | None = None,
+    nan: str = "raise",
+    velocity: str | None = None,
+    window: int | None = None,
     name: str | None = None,
 ) -> Demonstration | list[Demonstration]:
     """Read a demonstration from a text (.txt, .csv, ...) or ``.npy`` file.
 
     Text files: numbers separated by whitespace, commas, semicolons or tabs
     (detected from the first data line); blank lines and ``#`` comments are
-    ignored and a first line of non-numeric text is a header. ``.npy`` files
+    ignored and a first line of non-numeric text is a header (its names can
+    then be used in ``columns`` and ``time_column``). With ``;`` or tab
+    separators a comma is a decimal comma (``0,5;1,25`` reads 0.5 and 1.25),
+    and so are commas inside space-separated numbers (``0,5 1,25``). An
+    empty field between separators is a missing value (NaN). ``.npy`` files
     are read with ``allow_pickle=False``; a 2-D array ``(n, c)`` is one
     table, a 3-D array ``(k, n, c)`` is ``k`` tables (a list of
     demonstrations; a leading axis of length 1 gives a single one).
 
     Column layout, when ``columns`` is not given:
 
-    * time: with ``time_column="auto"``, column 0 is the time if the header
-      names it (``t``, ``time``, ``timestamp``), or if the table has an odd
-      number (>= 3) of columns and column 0 increases (at least 90 % positive
-      steps, largest step at most 10 times the median; the time stamps must
-      then be strictly increasing, else the offending row is reported);
-      ``time_column=<int>`` forces a column, ``None`` means no time column;
+    * time: with ``time_column="auto"``, a column the header names ``t``,
+      ``time`` or ``timestamp``, else the first or the last column if its
+      values increase in even steps (median step positive, at least 90 % of
+      the steps within 25 % of it; the time stamps must then be strictly
+      increasing, else the offending row is reported). ``time_column=<int or
+      name>`` forces a column, ``None`` means no time column. Time stamps
+      are in seconds;
     * the ``m`` other columns: if ``m >= 4`` is even and the second half
       matches the finite differences of the first half (correlation > 0.9),
       they are ``positions | velocities`` (e.g. ``x y z vx vy vz``);
       otherwise all ``m`` columns are positions and velocities are computed
-      by finite differences.
+      from them.
 
-    ``columns`` describes the layout explicitly, either as a list of position
-    column indices, or as a mapping
+    ``columns`` describes the layout explicitly: a list of position columns
+    (indices from 0, or header names; there is then no time column unless
+    ``time_column`` names one), or a mapping
     ``{"time": 0, "position": [1, 2], "velocity": [4, 5]}`` (``"time"`` and
     ``"velocity"`` optional; ``time_column`` is then ignored).
 
@@ -536,12 +645,32 @@ def load_file(
     path : str or path-like
         File to read.
     dt : float, optional
-        Sampling period; default 0.02 s without a time column, the median
-        time step with one.
-    columns : list of int or mapping, optional
+        Sampling period in seconds, for a file without time stamps. Without
+        it (and without a time column) 0.02 s is assumed and a
+        :class:`~periodic_ds.errors.DefaultDtWarning` says so. Given together
+        with a time column, it must agree with the median time step (within
+        1 %); pass ``time_column=None`` to ignore the time stamps.
+    columns : list of int or str, or mapping, optional
         Explicit column layout (see above).
-    time_column : "auto", int or None, default "auto"
+    time_column : "auto", int, str or None, default "auto"
         Which column holds time stamps (see above).
+    units : {"m", "cm", "mm", "um"}, optional
+        Length unit of the file's positions (and velocities, per second):
+        they are scaled to metres and ``meta["units"]`` is ``"m"``
+        (``meta["file_units"]`` keeps the file's). Default: the values are
+        kept as they are and no unit is recorded. Give it for robot data in
+        millimetres: the simulation and the speed bounds read metres.
+    nan : {"raise", "drop", "interpolate"}, default "raise"
+        Lines with a missing value (``nan`` or an empty field): refused with
+        the line numbers named, dropped, or interpolated in time (see
+        :class:`Demonstration`).
+    velocity : {"gradient", "savgol"}, optional
+        Compute velocities from the positions by finite differences or a
+        Savitzky-Golay derivative (see :class:`Demonstration`), ignoring any
+        velocity columns. Default: the file's velocity columns when it has
+        them, else finite differences.
+    window : int, optional
+        Savitzky-Golay window in samples (with ``velocity="savgol"``).
     name : str, optional
         Demonstration name; default the file stem (``"<stem>[i]"`` in a list).
 
@@ -553,30 +682,54 @@ def load_file(
     Raises
     ------
     DatasetNotFoundError
-        If the file does not exist.
+        If the file does not exist ("no such file: ...", with near names of
+        its folder).
     DemonstrationError
         For an empty file, a single data line, non-numeric text (the line is
-        named), NaN/inf values (the line is named), ragged rows, bad
-        ``columns`` or any invalid demonstration.
+        named), inf values or NaN with ``nan="raise"`` (the lines are named,
+        and the option), ragged rows, bad ``columns``, ``units`` or ``dt``,
+        or any invalid demonstration.
     """
     p = Path(path).expanduser()
     if not p.is_file():
-        raise DatasetNotFoundError(f"demonstration file not found: {p}")
+        raise DatasetNotFoundError(_no_such_file(p) if not p.exists() else f"{p} is a folder, not a file")
+    factor = _units_factor(units)
     label = p.stem if name is None else str(name)
     if p.suffix.lower() == ".npy":
         arr = _read_npy(p)
+        _check_table(p, arr, _npy_rows(arr), nan)
         tables = [arr] if arr.ndim == 2 else list(arr)
         headers: list[list[str] | None] = [None] * len(tables)
     else:
-        table, header = _read_text(p)
+        table, header, lineno = _read_text(p)
+        _check_table(p, table, lambda rows: rows_text(lineno[rows], word="line"), nan)
         tables, headers = [table], [header]
+    meta: dict[str, Any] = {"source": str(p)}
+    if factor is not None:
+        meta.update(units="m", file_units=str(units).strip())
     demos = []
     for k, (table, header) in enumerate(zip(tables, headers)):
-        t, pos, vel = _split_table(table, header, columns, time_column)
+        t, pos, vel, t_col = _split_table(table, header, columns, time_column)
+        if velocity is not None:
+            vel = None
+        if factor is not None:
+            pos, vel = pos * factor, None if vel is None else vel * factor
+        if t is not None and dt is not None:
+            step = float(np.nanmedian(np.diff(t)))
+            if not abs(step - float(dt)) <= 0.01 * float(dt):
+                raise DemonstrationError(
+                    f"{p}: column {t_col} holds time stamps (median step {step:.6g} s) but dt={dt!r} was given; "
+                    "pass time_column=None (command line: --time-column none) to use dt instead, or leave dt out")
+        if t is None and dt is None:
+            warn_default_dt(f"{p} has no time column and no dt was given",
+                            "pass load_file(path, dt=<seconds>) (command line: --dt), or time_column= if a column "
+                            "holds the time stamps")
         nm = label if len(tables) == 1 else f"{label}[{k}]"
+        extra = {} if t_col is None or columns is not None or time_column != "auto" else {"time_column": t_col}
         try:
             demos.append(
-                Demonstration(pos, vel, dt=dt, name=nm, times=t, meta={"source": str(p)})
+                Demonstration(pos, vel, dt=DEFAULT_DT if dt is None and t is None else dt, name=nm, times=t,
+                              meta={**meta, **extra}, nan=nan, velocity=velocity or "gradient", window=window)
             )
         except DemonstrationError as exc:
             raise DemonstrationError(f"{p}: {exc}") from exc
@@ -697,6 +850,7 @@ def load(
 
     if ds.layout == "npy":
         arr = _read_npy(path)
+        _check_table(path, arr, _npy_rows(arr), "raise")
         stack = arr[None] if arr.ndim == 2 else arr
         raws = [
             Demonstration(a, dt=0.02, name=ds.name if len(stack) == 1 else f"{ds.name}[{k}]",
@@ -704,7 +858,8 @@ def load(
             for k, a in enumerate(stack)
         ]
     else:
-        table, _ = _read_text(path)
+        table, _, lineno = _read_text(path)
+        _check_table(path, table, lambda rows: rows_text(lineno[rows], word="line"), "raise")
         if ds.layout == "xy":
             raws = [Demonstration(table[:, :2], dt=0.02, name=ds.name, meta=meta)]
         elif ds.layout == "xyz_v":
@@ -719,24 +874,60 @@ def load(
     return out[0] if len(out) == 1 else out
 
 
-def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None) -> list[Demonstration]:
+def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None,
+              **file_options: Any) -> list[Demonstration]:
     """Demonstrations named by one string, as the command line takes them.
 
     Parameters
     ----------
     spec : str
-        A txt/csv/npy file that exists (:func:`load_file`), ``"synthetic"``
-        or ``"synthetic:KIND"`` (:func:`~periodic_ds.datasets.synthetic`,
-        default kind "rose"), else a dataset name (:func:`load`).
+        A file that exists (:func:`load_file`), ``"synthetic"`` or
+        ``"synthetic:KIND"`` (:func:`~periodic_ds.datasets.synthetic`,
+        default kind "rose"), else a dataset name (:func:`load`). A spec
+        that looks like a path (it has a suffix or a folder) but names no
+        file is reported as a missing file; a bare name that is neither a
+        file nor a dataset says both.
     data_dir : path-like, optional
         Data folder for a dataset name.
+    **file_options
+        Keyword arguments of :func:`load_file` (``dt``, ``columns``,
+        ``time_column``, ``units``, ``nan``, ``velocity``, ``window``); they
+        apply to files only (a dataset's layout is known).
 
     Returns
     -------
     list of Demonstration
+
+    Raises
+    ------
+    DatasetNotFoundError
+        For a path that names no file.
+    DemonstrationError
+        For a name that is neither a file nor a dataset, or file options
+        given with a dataset name.
     """
-    if spec == "synthetic" or spec.startswith("synthetic:"):
+    path = Path(spec).expanduser()
+    if path.is_file():
+        demo = load_file(path, **file_options)
+        return demo if isinstance(demo, list) else [demo]
+    is_synthetic = spec == "synthetic" or spec.startswith("synthetic:")
+    if not is_synthetic and (path.suffix or len(path.parts) > 1):
+        msg = _no_such_file(path)
+        ds = _INDEX.get(_key(path.stem))
+        if ds is not None:
+            msg += f"; {ds.name!r} (without the suffix) is a bundled dataset"
+        raise DatasetNotFoundError(msg)
+    if not is_synthetic and _key(spec) not in _INDEX:
+        names = ", ".join(d.name for d in _DATASETS)
+        raise DemonstrationError(
+            f"{spec!r} is neither a file (no such file: {path.absolute()}) nor a bundled dataset (unknown dataset "
+            f"{spec!r}; available: {names}, synthetic, synthetic:KIND)")
+    if file_options:
+        given = ", ".join(f"{k}= (--{k.replace('_', '-')})" for k in file_options)
+        raise DemonstrationError(
+            f"the file options {given} apply only to demonstration files; {spec!r} is a bundled dataset, read "
+            "with its known layout and sampling period")
+    if is_synthetic:
         return [synthetic(spec.partition(":")[2] or "rose")]
-    path = Path(spec)
-    demo = load_file(path) if path.suffix and path.exists() else load(spec, data_dir=data_dir)
+    demo = load(spec, data_dir=data_dir)
     return demo if isinstance(demo, list) else [demo]
