@@ -18,10 +18,55 @@ def _setup():
     torch.set_num_threads(int(os.environ.get("PERIODIC_DS_THREADS", "1")))
 
 
-def _load_demo(data: str, data_dir: Path | None, xy_only: bool):
+# How a demonstration file is read: the options of datasets.load_file, shared by every command that reads one.
+_DT = typer.Option(None, "--dt", help="Sampling period of a file without time stamps (s); default 0.02 with a "
+                                      "warning.")
+_TIME_COLUMN = typer.Option(None, "--time-column", help="Column of time stamps (s): index from 0 or header name, "
+                                                        "'none' for no time column (default: auto-detected from "
+                                                        "the header or evenly increasing values).")
+_COLUMNS = typer.Option(None, "--columns", help="Position columns, comma separated: indices from 0 or header names, "
+                                                "e.g. '1,2,3' or 'x,y'.")
+_UNITS = typer.Option(None, "--units", help="Length unit of the file (m, cm, mm, um): positions are scaled to "
+                                            "metres.")
+_NAN = typer.Option(None, "--nan", help="Lines with missing values: raise (default), drop or interpolate.")
+_VELOCITY = typer.Option(None, "--velocity", help="Velocities from positions: 'gradient' (finite differences) or "
+                                                  "'savgol' (Savitzky-Golay, for noisy recordings); default: the "
+                                                  "file's velocity columns, else finite differences.")
+
+
+def _index_or_name(token: str):
+    token = token.strip()
+    return int(token) if token.lstrip("-").isdigit() else token
+
+
+def _file_options(dt=None, time_column=None, columns=None, units=None, nan=None, velocity=None) -> dict:
+    """The load_file keywords the user gave on the command line (none: the defaults)."""
+    opts = {}
+    if dt is not None:
+        opts["dt"] = dt
+    if time_column is not None:
+        opts["time_column"] = None if time_column.strip().lower() == "none" else _index_or_name(time_column)
+    if columns is not None:
+        opts["columns"] = [_index_or_name(c) for c in columns.split(",") if c.strip()]
+    for key, value in (("units", units), ("nan", nan), ("velocity", velocity)):
+        if value is not None:
+            opts[key] = value
+    return opts
+
+
+def _load_demo(data: str, data_dir: Path | None, xy_only: bool, options: dict | None = None):
+    import warnings
+
     from . import datasets
 
-    demos = datasets.load_spec(data, data_dir=data_dir)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", datasets.DefaultDtWarning)
+        demos = datasets.load_spec(data, data_dir=data_dir, **(options or {}))
+    for w in caught:
+        if issubclass(w.category, datasets.DefaultDtWarning):
+            typer.secho(f"warning: {w.message}", fg=typer.colors.YELLOW, err=True)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     if xy_only:
         demos = [d.select([0, 1]) if d.dim > 2 else d for d in demos]
     return demos
@@ -75,13 +120,19 @@ def fit(
     n_init: int = typer.Option(5, "--n-init", help="Most trainings of V, each checked by rollouts (1: one "
                                                    "training, no rollout check; faster)."),
     quiet: bool = typer.Option(False, help="No progress bar."),
+    dt: float | None = _DT,
+    time_column: str | None = _TIME_COLUMN,
+    columns: str | None = _COLUMNS,
+    units: str | None = _UNITS,
+    nan: str | None = _NAN,
+    velocity: str | None = _VELOCITY,
 ):
     """Learn a model from a demonstration and save it."""
     _setup()
     from .fit import PeriodicDS
 
     try:
-        demos = _load_demo(data, data_dir, xy_only)
+        demos = _load_demo(data, data_dir, xy_only, _file_options(dt, time_column, columns, units, nan, velocity))
         kw = dict(mu3=0.0, tangential="none", laps="all") if paper else dict(laps=laps)
         model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
                            n_init=n_init, **kw).fit(demos)
@@ -253,6 +304,12 @@ def simulate(
                                                   "file); default: what the model learned from, which is one "
                                                   "lap for a 3-D model with laps='auto'."),
     data_dir: Path | None = typer.Option(None, help="Data folder for --data."),
+    dt: float | None = _DT,
+    time_column: str | None = _TIME_COLUMN,
+    columns: str | None = _COLUMNS,
+    units: str | None = _UNITS,
+    nan: str | None = _NAN,
+    velocity: str | None = _VELOCITY,
 ):
     """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
 
@@ -266,7 +323,11 @@ def simulate(
     try:
         from . import sim
 
-        demo = model.demonstrations_[0] if data is None else _load_demo(data, data_dir, False)[0].positions
+        options = _file_options(dt, time_column, columns, units, nan, velocity)
+        if data is None and options:
+            raise ValueError("--dt, --time-column, --columns, --units, --nan and --velocity describe the --data file; "
+                             "give --data as well")
+        demo = model.demonstrations_[0] if data is None else _load_demo(data, data_dir, False, options)[0].positions
         sim.check_reachable(model.demonstrations_[0], z=sim.HOME_EE[2])
         result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every)
         files = sim.write_outputs(result, output, demonstration=demo)
@@ -325,6 +386,12 @@ def tune_cmd(
     base: str = typer.Option("{}", help="JSON of fixed PeriodicDS parameters, e.g. '{\"gp_max_points\": 150}'."),
     verify_basin: int = typer.Option(4, help="Basin starts per axis of each trial's verify run (0: no rollouts)."),
     data_dir: Path | None = typer.Option(None, help="Data folder."),
+    dt: float | None = _DT,
+    time_column: str | None = _TIME_COLUMN,
+    columns: str | None = _COLUMNS,
+    units: str | None = _UNITS,
+    nan: str | None = _NAN,
+    velocity: str | None = _VELOCITY,
 ):
     """Tune gamma, mu1, rate, width and center_init with Optuna on a held-out loop.
 
@@ -335,10 +402,12 @@ def tune_cmd(
     import json
 
     from .io import write_json
-    from .tuning import TuningError, load_demonstrations, tune
+    from .tuning import TuningError, tune
 
     try:
-        demos = load_demonstrations(data, data_dir=data_dir)
+        demos = [d.select([0, 1]) if d.dim > 2 else d
+                 for d in _load_demo(data, data_dir, False, _file_options(dt, time_column, columns, units, nan,
+                                                                           velocity))]
         fixed = json.loads(base)
         output.mkdir(parents=True, exist_ok=True)
         res = tune(demos, n_trials=trials, storage=storage if storage else output / "tune.db", study_name=study,
