@@ -17,7 +17,7 @@ from scipy.signal import savgol_filter
 from ..errors import DemonstrationError
 
 __all__ = ["NAN_MODES", "VELOCITY_METHODS", "SAVGOL_POLYORDER", "SAVGOL_SECONDS", "resolve_nan",
-           "estimate_velocity", "rows_text"]
+           "SAVGOL_MIN_WINDOW", "estimate_velocity", "rows_text"]
 
 #: Accepted values of the ``nan=`` option.
 NAN_MODES = ("raise", "drop", "interpolate")
@@ -25,8 +25,10 @@ NAN_MODES = ("raise", "drop", "interpolate")
 VELOCITY_METHODS = ("gradient", "savgol")
 #: Polynomial order of the Savitzky-Golay derivative.
 SAVGOL_POLYORDER = 3
-#: Default Savitzky-Golay window, in seconds (rounded to an odd number of samples, at least 5).
-SAVGOL_SECONDS = 0.1
+#: Default Savitzky-Golay window, in seconds (rounded to an odd number of samples, at least SAVGOL_MIN_WINDOW).
+SAVGOL_SECONDS = 0.15
+#: Smallest default window (samples): a 5-sample cubic derivative is a sharper stencil, not a smoother one.
+SAVGOL_MIN_WINDOW = 7
 
 
 def rows_text(rows: np.ndarray, offset: int = 0, word: str = "row", limit: int = 5) -> str:
@@ -133,11 +135,11 @@ def _interpolate(arr: np.ndarray, t: np.ndarray, keep: np.ndarray) -> np.ndarray
 
 
 def savgol_window(n: int, dt: float, window: int | None) -> int:
-    """The Savitzky-Golay window in samples: ``window`` if given, else an odd count spanning about 0.1 s."""
+    """The Savitzky-Golay window in samples: ``window`` if given, else an odd count spanning about 0.15 s (>= 7)."""
     smallest = SAVGOL_POLYORDER + 1 if SAVGOL_POLYORDER % 2 == 0 else SAVGOL_POLYORDER + 2  # odd, above the order
     if window is None:
         w = int(round(SAVGOL_SECONDS / dt))
-        w = max(w if w % 2 else w + 1, smallest)
+        w = max(w if w % 2 else w + 1, SAVGOL_MIN_WINDOW)
     else:
         if (isinstance(window, (bool, np.bool_)) or not isinstance(window, (int, np.integer))
                 or window % 2 == 0 or window <= SAVGOL_POLYORDER):
@@ -168,8 +170,8 @@ def estimate_velocity(pos: np.ndarray, t: np.ndarray, method: str = "gradient",
         derivative of the time stamps (the chain rule), so mildly uneven time
         stamps are handled.
     window : int, optional
-        Savitzky-Golay window (odd number of samples); default: about 0.1 s
-        at the median time step, at least 5 samples.
+        Savitzky-Golay window (odd number of samples); default: about 0.15 s
+        at the median time step, at least 7 samples.
     spacing : float, optional
         The uniform step of ``t``, when it is ``spacing * arange(n)``: the
         finite differences then use the step itself.

@@ -114,8 +114,8 @@ class Demonstration:
         survives measurement noise; the fit's speed bound is the largest of
         these speeds.
     window : int, optional
-        Savitzky-Golay window in samples (odd, at least 5); default about
-        0.1 s. Only with ``velocity="savgol"``.
+        Savitzky-Golay window in samples (odd, greater than 3); default
+        about 0.15 s, at least 7 samples. Only with ``velocity="savgol"``.
 
     Attributes
     ----------

@@ -327,7 +327,7 @@ def _separator_hint(token: str, delimiter: str | None, decimal_comma: bool) -> s
         return ("; the file was read with decimal commas (columns separated by "
                 f"{'spaces' if delimiter is None else repr(delimiter)}): check that every number is written "
                 "the same way")
-    if any(c in token for c in ",;"):
+    if any(c in token for c in ",;") or (delimiter == "," and " " in token):
         return ("; the file seems to mix separators: with decimal commas (0,5), separate the columns with ';' "
                 "or tabs, else use decimal points")
     return ""
