@@ -84,3 +84,68 @@ def test_datasets_lists_names():
         pytest.skip("shared data folder not present")
     res = runner.invoke(app, ["datasets"])
     assert res.exit_code == 0 and "RShape" in res.output and "synthetic" in res.output
+
+
+def _capture_fit(monkeypatch):
+    """Replace PeriodicDS.fit by a recorder that stops the command (no training): returns the list it fills."""
+    seen = []
+
+    def fake_fit(self, demos, y=None):
+        seen.extend(demos)
+        raise ValueError("stopped before training")
+
+    monkeypatch.setattr(PeriodicDS, "fit", fake_fit)
+    return seen
+
+
+def test_fit_file_options_reach_the_loader(tmp_path, monkeypatch):
+    seen = _capture_fit(monkeypatch)
+    t = np.arange(300) * 0.01
+    pos = np.c_[50 * np.cos(2 * np.pi * t / 1.5), 30 * np.sin(2 * np.pi * t / 1.5)]  # millimetres, 100 Hz
+    data = tmp_path / "named.csv"
+    np.savetxt(data, np.c_[pos[:, 1], pos[:, 0], t], delimiter=",", header="y,x,stamp", comments="")
+    res = runner.invoke(app, ["fit", str(data), "-o", str(tmp_path / "m.safetensors"), "--columns", "x,y",
+                              "--time-column", "stamp", "--units", "mm", "--velocity", "savgol"])
+    assert res.exit_code == 2 and "stopped before training" in res.output, res.output
+    (demo,) = seen
+    np.testing.assert_allclose(demo.positions, pos / 1000)
+    assert demo.dt == pytest.approx(0.01) and demo.meta["units"] == "m" and demo.meta["velocity"] == "savgol"
+    seen.clear()
+    bare = tmp_path / "xy.txt"
+    np.savetxt(bare, pos)
+    res = runner.invoke(app, ["fit", str(bare), "-o", str(tmp_path / "m.safetensors"), "--dt", "0.01",
+                              "--columns", "1,0", "--time-column", "none"])
+    assert res.exit_code == 2 and "warning" not in res.output, res.output
+    assert seen[0].dt == 0.01
+    np.testing.assert_array_equal(seen[0].positions, pos[:, ::-1])
+
+
+def test_fit_warns_about_an_assumed_dt_and_names_bad_options(tmp_path, monkeypatch):
+    seen = _capture_fit(monkeypatch)
+    data = tmp_path / "xy.txt"
+    t = np.arange(300) * 0.01
+    np.savetxt(data, np.c_[np.cos(4 * t), np.sin(4 * t)])
+    res = runner.invoke(app, ["fit", str(data), "-o", str(tmp_path / "m.safetensors")])
+    assert "warning:" in res.output and "assumed dt = 0.02 s" in res.output and "--dt" in res.output
+    assert seen and seen[0].dt == 0.02
+    for args, phrase in [(["--units", "inch"], "units must be one of"),
+                         (["--nan", "skip"], "nan must be one of"),
+                         (["--columns", "x,y"], "no header line"),
+                         (["--velocity", "spline"], "velocity must be one of")]:
+        res = runner.invoke(app, ["fit", str(data), "-o", str(tmp_path / "m.safetensors"), *args])
+        assert res.exit_code == 2 and phrase in res.output, (args, res.output)
+
+
+def test_missing_files_and_names_on_the_command_line(tmp_path):
+    res = runner.invoke(app, ["fit", str(tmp_path / "missing.csv"), "-o", str(tmp_path / "m.safetensors")])
+    assert res.exit_code == 2 and "no such file:" in res.output and "unknown dataset" not in res.output
+    res = runner.invoke(app, ["fit", "nosuchthing", "-o", str(tmp_path / "m.safetensors")])
+    assert res.exit_code == 2 and "neither a file" in res.output and "bundled dataset" in res.output
+
+
+@pytest.mark.parametrize("command", ["fit", "tune", "simulate"])
+def test_commands_that_read_a_demonstration_take_the_file_options(command):
+    res = runner.invoke(app, [command, "--help"], terminal_width=200)
+    assert res.exit_code == 0
+    for option in ("--dt", "--time-column", "--columns", "--units", "--nan", "--velocity"):
+        assert option in res.output, (command, option)

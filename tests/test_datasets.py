@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -609,3 +610,303 @@ def test_estimate_period_seconds_is_the_sample_period_times_dt():
     assert math.isnan(D.estimate_period_seconds(_turns_of_circle(100, 1), 0.01))
     with pytest.raises(DemonstrationError, match="dt is required"):
         D.estimate_period_seconds(x)
+
+
+# --------------------------------------------------------------------------
+# files read right, or refused with the fix named (issue 15)
+# --------------------------------------------------------------------------
+
+
+def _ellipse(n=400, dt=0.01, period=1.5):
+    """Times (n,), positions (n, 2) in metres of an ellipse 0.1 m x 0.06 m and its analytic velocities."""
+    t = np.arange(n) * dt
+    w = 2 * np.pi / period
+    pos = np.c_[0.05 * np.cos(w * t), 0.03 * np.sin(w * t)]
+    vel = np.c_[-0.05 * w * np.sin(w * t), 0.03 * w * np.cos(w * t)]
+    return t, pos, vel
+
+
+def test_headerless_t_x_y_z_csv_takes_its_time_column_from_the_values(tmp_path):
+    t, pos, _ = _ellipse()
+    path = tmp_path / "txyz.csv"
+    np.savetxt(path, np.c_[t + 3.0, pos, np.full(len(t), 0.3)], delimiter=",")  # t, x, y, z: four columns
+    demo = D.load_file(path)
+    assert demo.dim == 3 and demo.dt == pytest.approx(0.01)
+    np.testing.assert_allclose(demo.times, t + 3.0)
+    # uneven stamps (+-10 % jitter) are still time; a time column last is found too
+    rng = np.random.default_rng(0)
+    jittered = 3.0 + np.cumsum(0.01 * (1 + rng.uniform(-0.1, 0.1, len(t))))
+    np.savetxt(path, np.c_[pos, jittered], delimiter=",")
+    demo = D.load_file(path)
+    assert demo.dim == 2 and demo.dt == pytest.approx(0.01, rel=0.05)
+    # a loop's coordinates are never taken for time: three position columns stay three
+    np.savetxt(path, np.c_[pos, pos[:, 0] * pos[:, 1]], delimiter=",")
+    with pytest.warns(D.DefaultDtWarning, match="dt"):
+        assert D.load_file(path).dim == 3
+
+
+def test_load_file_dt_warns_when_assumed_and_is_used_when_given(tmp_path):
+    t, pos, vel = _ellipse()
+    path = tmp_path / "xy100.txt"
+    np.savetxt(path, pos)
+    with pytest.warns(D.DefaultDtWarning, match=r"assumed dt = 0.02 s.*load_file\(path, dt=<seconds>\).*--dt"):
+        slow = D.load_file(path)
+    assert D.estimate_period_seconds(slow.positions, slow.dt) == pytest.approx(3.0, rel=0.01)  # twice the truth
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", D.DefaultDtWarning)
+        demo = D.load_file(path, dt=0.01)
+    assert D.estimate_period_seconds(demo.positions, demo.dt) == pytest.approx(1.5, rel=0.01)
+    np.testing.assert_allclose(demo.velocities, vel, atol=0.01 * np.abs(vel).max())
+
+
+def test_load_file_columns_and_time_column_by_name_or_index(tmp_path):
+    t, pos, _ = _ellipse()
+    path = tmp_path / "named.csv"
+    np.savetxt(path, np.c_[pos[:, 1], t, pos[:, 0], np.zeros(len(t))], delimiter=",", header="y,time,x,extra",
+               comments="")
+    demo = D.load_file(path, columns=["x", "y"], time_column="time")
+    np.testing.assert_allclose(demo.positions, pos)
+    np.testing.assert_allclose(demo.times, t)
+    same = D.load_file(path, columns=[2, 0], time_column=1)
+    np.testing.assert_array_equal(same.positions, demo.positions)
+    mapped = D.load_file(path, columns={"time": "TIME", "position": ["x", "y"]})
+    np.testing.assert_array_equal(mapped.times, demo.times)
+    with pytest.raises(DemonstrationError, match="no column named 'z'; the header names y, time, x, extra"):
+        D.load_file(path, columns=["x", "z"], time_column="time")
+    with pytest.raises(DemonstrationError, match="also one of the position columns"):
+        D.load_file(path, columns=["x", "time"], time_column="time")
+    bare = tmp_path / "bare.txt"
+    np.savetxt(bare, pos)
+    with pytest.raises(DemonstrationError, match="no header line; give column indices"):
+        D.load_file(bare, columns=["x", "y"], dt=0.01)
+
+
+def test_load_file_dt_that_contradicts_the_time_stamps_is_refused(tmp_path):
+    t, pos, _ = _ellipse()
+    path = tmp_path / "txy.txt"
+    np.savetxt(path, np.c_[t, pos])
+    with pytest.raises(DemonstrationError, match=r"median step 0.01 s\) but dt=0.02.*time_column=None"):
+        D.load_file(path, dt=0.02)
+    assert D.load_file(path, dt=0.01).dt == 0.01
+    ignored = D.load_file(path, dt=0.02, time_column=None)
+    assert ignored.dim == 3 and ignored.dt == 0.02
+
+
+def test_load_file_units_scale_to_metres_and_are_recorded(tmp_path):
+    t, pos, vel = _ellipse()
+    path = tmp_path / "mm.txt"
+    np.savetxt(path, np.c_[t, 1000 * pos, 1000 * vel])  # t x y vx vy, millimetres
+    demo = D.load_file(path, units="mm")
+    np.testing.assert_allclose(demo.positions, pos)
+    np.testing.assert_allclose(demo.velocities, vel)
+    assert demo.meta["units"] == "m" and demo.meta["file_units"] == "mm"
+    assert "units" not in D.load_file(path).meta
+    with pytest.raises(DemonstrationError, match="units must be one of 'm', 'cm', 'mm'.*got 'inch'"):
+        D.load_file(path, units="inch")
+
+
+def test_raw_arrays_without_dt_warn_with_the_fix():
+    _, pos, _ = _ellipse()
+    with pytest.warns(D.DefaultDtWarning, match=r"assumed dt = 0.02 s.*Demonstration\(positions, dt=<seconds>\)"):
+        demo = Demonstration(pos)
+    assert demo.dt == 0.02
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", D.DefaultDtWarning)
+        Demonstration(pos, dt=0.01)
+        Demonstration(pos, times=np.arange(len(pos)) * 0.01)
+        D.as_demonstrations(Demonstration(pos, dt=0.01), "PeriodicDS")
+    with pytest.warns(D.DefaultDtWarning, match=r"PeriodicDS.fit got a raw array.*Demonstration\(X, dt=<seconds>\)"):
+        (demo,) = D.as_demonstrations(pos, "PeriodicDS")
+    assert demo.dt == 0.02
+
+
+def test_fit_refuses_targets_y():
+    from periodic_ds import PeriodicDS
+
+    _, pos, vel = _ellipse()
+    with pytest.raises((TypeError, ValueError), match="y must be None"):
+        PeriodicDS(epochs=1).fit(Demonstration(pos, dt=0.01), vel)
+
+
+@pytest.mark.parametrize("shape", [(2, 500), (3, 200)])
+def test_transposed_arrays_get_a_hint(shape):
+    X = np.random.default_rng(0).normal(size=shape)
+    with pytest.raises(DemonstrationError, match=rf"at least 20 points, got {shape[0]} .*transposed.*pass X\.T"):
+        Demonstration(X, dt=0.01)
+
+
+def test_too_few_points_without_a_transposed_look_has_no_hint():
+    with pytest.raises(DemonstrationError) as info:
+        Demonstration(np.random.default_rng(0).normal(size=(5, 2)), dt=0.01)
+    assert "transposed" not in str(info.value)
+
+
+def test_transposed_npy_file_gets_the_hint(tmp_path):
+    _, pos, _ = _ellipse()
+    np.save(tmp_path / "dmp.npy", pos.T)
+    with pytest.raises(DemonstrationError, match=r"dmp.npy: .*pass X\.T"):
+        D.load_file(tmp_path / "dmp.npy", dt=0.01)
+
+
+@pytest.mark.parametrize("sep, comma_line", [(";", "0,5;1,25"), ("\t", "0,5\t1,25"), (" ", "0,5 1,25")],
+                         ids=["semicolon", "tab", "space"])
+def test_decimal_commas_are_read(tmp_path, sep, comma_line):
+    _, pos, _ = _ellipse(n=60)
+    lines = [comma_line] + [sep.join(f"{v:.6f}".replace(".", ",") for v in row) for row in pos]
+    path = tmp_path / "comma.csv"
+    path.write_text("x;y\n".replace(";", sep) * (sep != " ") + "\n".join(lines) + "\n")
+    demo = D.load_file(path, dt=0.01)
+    np.testing.assert_allclose(demo.positions[0], [0.5, 1.25])
+    np.testing.assert_allclose(demo.positions[1:], pos, atol=1e-6)
+
+
+def test_mixed_separators_are_named(tmp_path):
+    path = tmp_path / "mixed.csv"
+    path.write_text("".join(f"{i},5 {i},25,{i}\n" for i in range(30)))
+    with pytest.raises(DemonstrationError, match="non-numeric value.*mix separators.*';' or tabs"):
+        D.load_file(path, dt=0.01)
+
+
+def test_a_mistyped_path_is_a_missing_file_with_near_names(tmp_path):
+    _, pos, _ = _ellipse()
+    np.savetxt(tmp_path / "loop.csv", pos, delimiter=",")
+    with pytest.raises(DatasetNotFoundError, match=r"no such file: .*lop\.csv \(did you mean .*loop\.csv"):
+        D.load_file(tmp_path / "lop.csv")
+    with pytest.raises(DatasetNotFoundError, match=r"no such file: .*missing\.csv"):
+        D.load_spec(str(tmp_path / "missing.csv"))
+    with pytest.raises(DatasetNotFoundError, match=r"no such file: missing\.csv"):
+        D.load_spec("missing.csv")
+
+
+def test_a_bare_name_that_is_neither_says_both():
+    with pytest.raises(DemonstrationError, match=r"'nosuchthing' is neither a file \(no such file: .*\) nor a bundled "
+                                                 r"dataset \(unknown dataset 'nosuchthing'; available: RShape"):
+        D.load_spec("nosuchthing")
+
+
+@needs_data
+def test_a_dataset_name_with_a_suffix_and_file_options_on_a_dataset_are_named():
+    with pytest.raises(DatasetNotFoundError, match=r"no such file: circle\.txt; 'circle' \(without the suffix\)"):
+        D.load_spec("circle.txt")
+    with pytest.raises(DemonstrationError, match=r"dt= \(--dt\) apply only to demonstration files"):
+        D.load_spec("circle", dt=0.01)
+
+
+def _with_nan(pos, rows):
+    bad = pos.copy()
+    bad[rows, 0] = np.nan
+    return bad
+
+
+def test_nan_rows_are_refused_with_the_rows_and_the_option():
+    _, pos, _ = _ellipse()
+    with pytest.raises(DemonstrationError, match=r"NaN values at rows 10, 11, 200 \(3 in total\); pass nan='drop'.*"
+                                                 r"nan='interpolate'"):
+        Demonstration(_with_nan(pos, [10, 11, 200]), dt=0.01)
+
+
+def test_nan_drop_keeps_the_gap_in_time():
+    t, pos, _ = _ellipse()
+    demo = Demonstration(_with_nan(pos, [10, 11, 200]), dt=0.01, nan="drop")
+    keep = np.setdiff1d(np.arange(len(t)), [10, 11, 200])
+    np.testing.assert_allclose(demo.positions, pos[keep])
+    np.testing.assert_allclose(demo.times, t[keep])
+    assert demo.dt == 0.01 and demo.meta["nan_rows"] == [10, 11, 200]
+
+
+def test_nan_interpolate_fills_in_time():
+    t, pos, _ = _ellipse()
+    demo = Demonstration(_with_nan(pos, [10, 11, 12, 200]), dt=0.01, nan="interpolate")
+    assert demo.n_points == len(t)
+    np.testing.assert_allclose(demo.positions, pos, atol=1e-5)  # a cubic spline through a smooth curve
+    np.testing.assert_allclose(demo.times, t)
+    edge = Demonstration(_with_nan(pos, [0, 1, 399]), dt=0.01, nan="interpolate")  # nothing to interpolate between
+    np.testing.assert_allclose(edge.times, t[2:399])
+
+
+def test_inf_is_never_taken_for_a_missing_value():
+    _, pos, _ = _ellipse()
+    bad = pos.copy()
+    bad[7, 1] = np.inf
+    for mode in ("raise", "drop", "interpolate"):
+        with pytest.raises(DemonstrationError, match="inf values at row 7: inf is not a missing value"):
+            Demonstration(bad, dt=0.01, nan=mode)
+    with pytest.raises(DemonstrationError, match="nan must be one of 'raise', 'drop', 'interpolate'"):
+        Demonstration(pos, dt=0.01, nan="skip")
+
+
+def test_load_file_nan_names_the_lines_and_drops_or_interpolates(tmp_path):
+    t, pos, _ = _ellipse()
+    path = tmp_path / "gaps.csv"
+    rows = [",".join(f"{v:.9f}" for v in r) for r in np.c_[t, pos]]
+    rows[5] = f"{t[5]:.9f},nan,{pos[5, 1]:.9f}"
+    rows[6] = f"{t[6]:.9f},,{pos[6, 1]:.9f}"  # an empty field is a missing value
+    path.write_text("t,x,y\n" + "\n".join(rows) + "\n")
+    with pytest.raises(DemonstrationError, match=r"NaN \(missing\) value on lines 7, 8 \(2 in total\); pass "
+                                                 r"nan='drop'.*--nan drop"):
+        D.load_file(path)
+    dropped = D.load_file(path, nan="drop")
+    assert dropped.n_points == len(t) - 2 and dropped.meta["nan_rows"] == [5, 6]
+    filled = D.load_file(path, nan="interpolate")
+    np.testing.assert_allclose(filled.positions, pos, atol=1e-6)
+
+
+def test_savgol_velocity_is_exact_on_a_cubic_and_survives_noise():
+    t = np.arange(200) * 0.01
+    cubic = np.c_[t ** 3 - t, 2 * t ** 2 + t]  # a cubic fit reproduces a cubic: its derivative is exact
+    demo = Demonstration(cubic, dt=0.01, velocity="savgol", window=11)
+    np.testing.assert_allclose(demo.velocities, np.c_[3 * t ** 2 - 1, 4 * t + 1], atol=1e-9)
+    assert demo.meta["velocity"] == "savgol" and demo.meta["window"] == 11
+    # uneven time stamps: the chain rule keeps it right
+    tu = np.cumsum(0.01 * (1 + 0.05 * np.sin(np.arange(200))))
+    uneven = Demonstration(np.c_[tu ** 3, tu ** 2], times=tu, velocity="savgol", window=9)
+    np.testing.assert_allclose(uneven.velocities[5:-5], np.c_[3 * tu ** 2, 2 * tu][5:-5], rtol=0.02, atol=1e-3)
+    # +-0.5 mm jitter on a 0.1 m loop at 100 Hz: the peak speed stays near the true one
+    tt, pos, vel = _ellipse(n=600)
+    noisy = pos + np.random.default_rng(0).uniform(-5e-4, 5e-4, pos.shape)
+    true_peak = np.linalg.norm(vel, axis=1).max()
+    fd = Demonstration(noisy, dt=0.01).speed.max()
+    sg = Demonstration(noisy, dt=0.01, velocity="savgol").speed.max()
+    assert abs(sg / true_peak - 1) < 0.1 < fd / true_peak - 1
+
+
+def test_savgol_options_are_checked():
+    _, pos, vel = _ellipse()
+    with pytest.raises(DemonstrationError, match="window must be an odd number of samples"):
+        Demonstration(pos, dt=0.01, velocity="savgol", window=10)
+    with pytest.raises(DemonstrationError, match="velocity must be one of 'gradient', 'savgol'"):
+        Demonstration(pos, dt=0.01, velocity="spline")
+    with pytest.raises(DemonstrationError, match="window applies to velocity='savgol' only"):
+        Demonstration(pos, dt=0.01, window=11)
+    with pytest.raises(DemonstrationError, match="velocities were given"):
+        Demonstration(pos, vel, dt=0.01, velocity="savgol")
+
+
+def test_load_file_velocity_option_replaces_the_velocity_columns(tmp_path):
+    t, pos, vel = _ellipse()
+    path = tmp_path / "xyv.txt"
+    np.savetxt(path, np.c_[t, pos, 3 * vel])  # velocity columns that are off by a factor of 3
+    assert np.allclose(D.load_file(path).velocities, 3 * vel)
+    demo = D.load_file(path, velocity="savgol")
+    np.testing.assert_allclose(demo.velocities, vel, atol=0.01 * np.abs(vel).max())
+
+
+def _approach_case():
+    """An approach of 100 samples from a home pose 0.19 m away that crosses a loop drawn 3 times (186 per lap)."""
+    loops = D.synthetic("rose", n_loops=3, points_per_loop=186).positions * 0.1 + np.array([0.5, 0.0])
+    home = loops[0] + 0.19 * np.array([np.cos(2.95), np.sin(2.95)])
+    s = np.linspace(0.0, 1.0, 100, endpoint=False)[:, None]
+    pos = np.vstack([home + s * (loops[0] - home), loops])
+    return pos + np.random.default_rng(0).normal(0, 3e-4, pos.shape), loops
+
+
+def test_trim_approach_removes_an_approach_that_crosses_the_loop():
+    pos, loops = _approach_case()
+    diag = _diag(loops)
+    crossing = np.flatnonzero(np.linalg.norm(pos[:100, None] - loops[None, ::4], axis=2).min(axis=1) < 0.03 * diag)
+    assert crossing.size and crossing[0] < 80  # the approach passes over the loop well before it joins it
+    demo = Demonstration(pos, dt=0.01, name="approached")
+    trimmed = demo.trim_approach()
+    removed = demo.n_points - trimmed.n_points
+    assert 90 <= removed <= 105
+    D.check_loop(trimmed)  # what is left is one simple loop, drawn three times
