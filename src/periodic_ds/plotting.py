@@ -116,10 +116,10 @@ def plot_energy(ax, X, Y, V, *, demonstrations=(), center=None, level=1.0, n_lev
         levels[0] = 0.0
     cs = ax.contourf(X, Y, V, levels=levels, cmap="viridis", extend="max", zorder=0)
     for i, d in enumerate(demonstrations):
-        ax.plot(d[:, 0], d[:, 1], "o", ms=2.5, mew=0, color="tab:orange", zorder=_Z["demo"],
+        ax.plot(d[:, 0], d[:, 1], "o", ms=2, mew=0, color="tab:orange", zorder=_Z["demo"],
                 label="demonstration" if i == 0 else None)
     for i, c in enumerate(level_set_curves(X, Y, V, level)):
-        ax.plot(c[:, 0], c[:, 1], "-", color="red", lw=1.1, zorder=_Z["level"],
+        ax.plot(c[:, 0], c[:, 1], "-", color="red", lw=1.3, zorder=_Z["level"],
                 label=LEVEL_LABEL if i == 0 else None)
     if center is not None:
         ax.plot(center[0], center[1], "X", color="white", mec="black", ms=10, mew=1, zorder=_Z["centre"],
