@@ -48,9 +48,12 @@ def run(task):
     rep = verify(model)
     crit = rep["critical_points"]
     r = evaluate(model, demo.positions, demo.dt, basin_n=0)
-    one = float(model.fit_times_["energy_s"][0])
+    kept = int(model.training_["kept_attempt"])
+    one = float(model.fit_times_["energy_s"][kept])  # one training of the energy that was kept
     return {"dataset": name, "energy": energy, "fit_s": fit_s, "one_training_s": one,
             "fit_over_training": fit_s / one, "trainings": int(model.training_["attempts"]),
+            "attempt_energies": list(model.training_["attempt_energies"]), "kept": kept,
+            "training_s": [float(v) for v in model.fit_times_["energy_s"]],
             "passed": bool(rep.passed), "failed_checks": [c.name for c in rep.checks if not c.passed],
             "critical_points": crit.message, "warnings": sorted({str(w.message)[:160] for w in caught}),
             "loop_mean": r["loop_mean_rel"], "loop_worst": r["loop_worst_rel"],
@@ -62,35 +65,44 @@ def main(argv=None):
     ap.add_argument("-o", "--output", default="benchmarks/results/certified")
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--energies", nargs="+", default=["auto", "flow", "neum"], choices=["auto", "flow", "neum"])
     args = ap.parse_args(argv)
     from tqdm.auto import tqdm
 
-    from periodic_ds.io import write_json
+    from periodic_ds.io import atomic_write, write_json
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [(n, e) for e in ("flow", "neum") for n in args.datasets]
+    tasks = [(n, e) for e in args.energies for n in args.datasets]
     with ProcessPoolExecutor(max(1, args.jobs), mp_context=multiprocessing.get_context("spawn")) as ex:
         results = list(tqdm(ex.map(run, tasks), total=len(tasks), desc="certified"))
     lines = ["# The paper's energy against the flow energy: verify on every 2-D dataset", "",
              "`PeriodicDS(energy_type=..., random_state=0)`, every other setting at its default; `verify(model)` with "
-             "its default (strict) limits. `fit / training` = the fit's wall time over its first training of V, "
-             "in the same fit. Loop distances: settled loop to the demonstration, % of its diagonal. Command: "
+             "its default (strict) limits (`auto`, the default: the paper's energy first, the flow next, "
+             "alternating; the first candidate that passes both validations is kept). `trainings`: the energy of "
+             "each training run, `*` the kept one. `fit / training` = the fit's wall time over one training of "
+             "the kept energy, in the same fit. Loop distances: settled loop to the demonstration, % of its "
+             "diagonal. Command: "
              f"`python benchmarks/certified.py -o {out}`.", "",
              "| dataset | energy | verify | failed checks | critical points | trainings | fit (s) | fit / training "
-             "| loop mean | loop worst | cover worst | warnings |", "|" + "---|" * 12]
+             "| loop mean | loop worst | cover worst | RMSE | warnings |", "|" + "---|" * 13]
     for name in args.datasets:
         for r in [x for x in results if x["dataset"] == name]:
+            runs = " ".join(e + ("*" if i == r["kept"] else "")
+                            for i, e in enumerate(r["attempt_energies"]))
             lines.append(f"| {name} | {r['energy']} | {'pass' if r['passed'] else '**fail**'} | "
-                         f"{', '.join(r['failed_checks']) or '–'} | {r['critical_points'][:90]} | {r['trainings']} | "
+                         f"{', '.join(r['failed_checks']) or '–'} | {r['critical_points'][:90]} | {runs} | "
                          f"{r['fit_s']:.1f} | {r['fit_over_training']:.2f} | {100 * r['loop_mean']:.2f}% | "
-                         f"{100 * r['loop_worst']:.2f}% | {100 * r['cover_worst']:.2f}% | {len(r['warnings'])} |")
-    for e in ("flow", "neum"):
+                         f"{100 * r['loop_worst']:.2f}% | {100 * r['cover_worst']:.2f}% | {r['rmse']:.4g} | "
+                         f"{len(r['warnings'])} |")
+    for e in args.energies:
         rs = [r for r in results if r["energy"] == e]
         lines += ["", f"- `{e}`: verify passes on {sum(r['passed'] for r in rs)} of {len(rs)}; no warning on "
                   f"{sum(not r['warnings'] for r in rs)}; fit within 1.5 trainings on "
                   f"{sum(r['fit_over_training'] <= 1.5 for r in rs)}."]
-    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    lines += ["", "Warnings raised by the fits:", ""]
+    lines += [f"- {r['dataset']} ({r['energy']}): {w}" for r in results for w in r["warnings"]] or ["- none"]
+    atomic_write(out / "REPORT.md", lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
     write_json(out / "results.json", results)
     print(f"wrote {out / 'REPORT.md'}")
 

@@ -9,6 +9,7 @@ import torch
 from periodic_ds import PeriodicDS, PeriodicSystem, runtime
 from periodic_ds import _runtime_numba as nb
 from periodic_ds.energy import FlowEnergy, train_flow
+from periodic_ds.energy._shared import value_and_gradient
 from periodic_ds.verify import verify
 from tolerances import assert_same_formula
 
@@ -50,6 +51,29 @@ def test_gradient_matches_finite_differences(warped, rng):
     # below 1e3 for six layers of width 12) over h, twice (once from each step)
     tol = np.abs(fd2 - fd) / 3 + 2 * 1e3 * U * np.abs(v.detach().numpy())[:, None] / h
     assert np.all(np.abs(g.numpy() - fd) <= tol)
+
+
+def test_forward_mode_gradient_matches_autograd(warped, rng):
+    """The closed-form ``∇V = 2 J_Φᵀ z`` against autograd's gradient of ``V``, and so are the training gradients.
+
+    Both are the chain rule of one float64 formula in different orders, so
+    they agree to rounding (``KERNEL_RTOL``); so do the gradients of a loss on
+    ``∇V`` with respect to the parameters (one backward pass against
+    autograd's double backward).
+    """
+    x = torch.tensor(rng.uniform(-2, 2, size=(64, 2)))
+    flow = FlowEnergy(width=12, n_layers=6, center=[0.2, -0.1]).double()
+    flow.load_state_dict(warped.state_dict())
+    v, g = flow.energy_and_gradient(x, create_graph=True)
+    va, ga = value_and_gradient(flow, x, create_graph=True)
+    assert_same_formula(v.detach().numpy(), va.detach().numpy())
+    assert_same_formula(g.detach().numpy(), ga.detach().numpy())
+    grads = []
+    for grad_v in (g, ga):
+        flow.zero_grad()
+        (grad_v[:, 0] ** 2 + torch.sin(grad_v[:, 1])).sum().backward(retain_graph=True)
+        grads.append(np.concatenate([p.grad.numpy().ravel() for p in flow.parameters()]))
+    assert_same_formula(grads[0], grads[1])
 
 
 def test_kernel_matches_the_torch_reference(warped, rng):

@@ -19,6 +19,7 @@ from periodic_ds.metrics import (
     period_error,
     period_slice,
     rmse,
+    stall_limit,
     swept_error_area,
     tail,
     time_to_converge,
@@ -289,3 +290,24 @@ def test_periodic_floor_needs_a_period():
     line = np.stack([np.linspace(0, 1, 200), np.zeros(200)], 1)
     with pytest.raises(ValueError, match="no period"):
         periodic_floor(line, 0.02)
+
+
+def _circle_with_slow_stretch(slow, n_fast=900, n_slow=300, dt=0.01):
+    """A unit circle at speed 1, with one stretch of ``n_slow`` samples at speed ``slow``."""
+    speed = np.r_[np.ones(n_fast // 2), np.full(n_slow, slow), np.ones(n_fast - n_fast // 2)]
+    theta = np.concatenate([[0.0], np.cumsum(speed[:-1]) * dt])
+    return np.c_[np.cos(theta), np.sin(theta)], dt
+
+
+@pytest.mark.parametrize("slow, expected", [(1.0, 0.3), (0.4, 0.2), (0.3, 0.15), (0.02, 0.075)])
+def test_stall_limit_follows_the_demonstrations_slowest_stretch(slow, expected):
+    """Limit ``min(0.3, max(own / 2, 0.075))``, ``own`` the slowest windowed speed over the median (1).
+
+    The window (1 s = 100 samples) fits inside the slow stretch (300 samples),
+    so the demonstration's own slowest stretch is ``slow`` up to the chord
+    of a 0.01 rad step (relative 4e-6).
+    """
+    x, dt = _circle_with_slow_stretch(slow)
+    limit, own = stall_limit(x, dt, window_s=1.0)
+    assert own == pytest.approx(slow, rel=1e-4)
+    assert limit == pytest.approx(expected, rel=1e-4)

@@ -234,8 +234,8 @@ class _FakeReport(types.SimpleNamespace):
 
 
 @pytest.mark.parametrize("qualities, kept, attempts", [
-    ([0.9, 0.5, None], 0.5, 3),   # the passing candidate closest to the demonstration, not the first to pass
-    ([None, 0.2, 0.1], 0.2, 2),   # a candidate within a third of every limit ends the restarts
+    ([0.9, 0.5, None], 0.9, 1),   # the first candidate that passes both validations ends the restarts
+    ([None, 0.2, 0.1], 0.2, 2),
     ([None, None, None], None, 3),  # none passes: the smallest excess
 ])
 def test_restart_selection(rose, monkeypatch, qualities, kept, attempts):
@@ -275,7 +275,10 @@ def test_restart_selection_prefers_candidates_that_pass_the_grid_checks(rose, mo
         warnings.simplefilter("ignore")
         m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none").fit(rose)
     t = m.training_
-    assert t["attempts"] == 3 and t["quick_check_passed"] and t["quality"] == 0.5
+    # the first passes the rollouts but not the grid checks; the second passes both and ends the restarts
+    assert t["attempts"] == 2 and t["quick_check_passed"] and t["quality"] == 0.6
+    assert t["attempt_energies"] == ["neum", "flow"] and t["kept_attempt"] == 1 and t["energy"] == "flow"
+    assert m.system_.energy_model.kind == "flow"
 
 
 def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):

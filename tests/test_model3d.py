@@ -7,6 +7,7 @@ import torch
 from periodic_ds import Demonstration, ModelFileError, PeriodicDS
 from periodic_ds.geometry import point_to_curve_distance
 from periodic_ds.metrics import bounding_box_diagonal
+from test_transformed import check_equivariance, spatial_rotation
 from tolerances import assert_same_formula
 
 
@@ -204,3 +205,9 @@ def test_tracker_keeps_the_height_across_the_band(model3d):
     for side in (1, -1):
         f = m.tracker_.predict(pn + side * m.track_band * n)[:, 0]
         assert np.abs(f - y[:, 2]).max() < 0.05 * span
+
+
+@pytest.mark.parametrize("scale, offset, tempo", [(1.8, (0.5, -1.0, 2.0), 1.0), (0.4, (0.0, 0.0, 0.0), 2.5)])
+def test_transformed_3d_is_equivariant(model3d, rng, scale, offset, tempo):
+    """Rotation, scale, offset and tempo of a tracked skill: the tracked coordinates move with the plane."""
+    check_equivariance(model3d.system_, scale, spatial_rotation(), np.array(offset), tempo, rng)

@@ -8,7 +8,7 @@ from . import metrics
 from .datasets import estimate_period
 from .dynamics import follow_loop, loop_geometry, loop_point
 from .grids import default_starts, grid_starts
-from .metrics import bounding_box_diagonal, loop_errors, min_speed, tail
+from .metrics import bounding_box_diagonal, loop_errors, min_speed, stall_limit, tail
 from .system import as_system
 
 __all__ = ["reproduce", "evaluate", "timing_oracle"]
@@ -36,7 +36,9 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
         Per start and aggregated: ``mean``/``worst`` distance of the settled
         loop to the demonstration, ``coverage_*`` distances of the
         demonstration to the loop, ``min_speed`` (relative to the
-        demonstration's median speed), final ``|V − c| / c``, and
+        demonstration's median speed; aggregated with its limit
+        ``min_speed_limit`` and the demonstration's own ``demo_min_speed``,
+        :func:`periodic_ds.metrics.stall_limit`), final ``|V − c| / c``, and
         ``period_ratio``: the settled rollout's period over the demonstrated
         one (``system.period``; the rollouts' by :func:`periodic_ds.datasets.estimate_period`).
     t : ndarray (n_steps + 1,)
@@ -54,13 +56,15 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
     period = model.period  # seconds
     frac = max(settle_fraction, 1.5 * period / t_max)
     settled = tail(paths, min(frac, 0.5))
+    first_demo = model.demonstrations[0]
     if in_plane and demo.shape[-1] > 2:
         settled, demo = model.to_plane(settled), model.to_plane(demo)
         diag = bounding_box_diagonal(demo)
-        first = model.to_plane(model.demonstrations[0])
-        demo_speed = np.median(np.linalg.norm(np.diff(first, axis=0), axis=-1)) / model.dt
+        first_demo = model.to_plane(model.demonstrations[0])
+        demo_speed = np.median(np.linalg.norm(np.diff(first_demo, axis=0), axis=-1)) / model.dt
     # the period of each settled rollout, from its last half (at least 1.25 periods needed)
     periods = [estimate_period(p) for p in tail(paths, 0.5)]
+    speed_limit, demo_slowest = stall_limit(first_demo, model.dt, max(1, settled.shape[1] // 10) * dt)
     per = []
     for k, loop in enumerate(settled):  # a handful of starts; each is vectorised
         e = loop_errors(loop, demo)
@@ -74,6 +78,7 @@ def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=
     agg = {key: float(max(p[key] for p in per)) for key in ("mean", "worst", "coverage_mean", "coverage_worst",
                                                              "final_level_error")}
     agg["min_speed"] = float(min(p["min_speed"] for p in per))
+    agg["min_speed_limit"], agg["demo_min_speed"] = speed_limit, demo_slowest
     ratios = [p["period_ratio"] for p in per if p["period_ratio"] is not None]
     agg["period_ratio_range"] = [float(min(ratios)), float(max(ratios))] if ratios else None
     summary = {"diagonal": diag, "t_max": t_max, "dt": dt, "settled_fraction": min(frac, 0.5),

@@ -25,6 +25,7 @@ __all__ = [
     "bounding_box_diagonal",
     "tail",
     "min_speed",
+    "stall_limit",
     "rmse",
     "swept_error_area",
     "hausdorff",
@@ -112,6 +113,42 @@ def min_speed(trajectories, dt, window=None) -> np.ndarray:
     c = np.concatenate([np.zeros(step.shape[:-1] + (1,)), np.cumsum(step, axis=-1)], axis=-1)
     windowed = (c[..., w:] - c[..., :-w]) / (w * dt)
     return windowed.min(axis=-1)
+
+
+def stall_limit(demonstration, dt: float, window_s: float, ratio: float = 0.3) -> tuple[float, float]:
+    """The limit of the ``min_speed`` checks, and the demonstration's own slowest stretch.
+
+    A settled loop stalls when its slowest stretch (:func:`min_speed` over
+    windows of ``window_s`` seconds) runs far below the demonstrated median
+    speed.  The limit is ``ratio`` of that median, or half the
+    demonstration's own slowest stretch over windows of the same duration,
+    whichever is lower: a system that replays the demonstrated timing
+    (``tangential="phase"``) is as slow as the demonstration where the
+    demonstration was slow, and that is not a stall (docs/design.md,
+    section 2.18).  A stall, a stretch that tends to zero speed, fails both.
+
+    Parameters
+    ----------
+    demonstration : ndarray (n, d)
+    dt : float
+        Its sample time (s).
+    window_s : float
+        Window duration (s) of the rollout's ``min_speed``.
+    ratio : float
+        The limit for a demonstration that is never slow.
+
+    Returns
+    -------
+    (limit, demo_ratio) : tuple of float
+        Both relative to the demonstrated median speed.
+    """
+    x = np.asarray(demonstration, float)
+    median = float(np.median(np.linalg.norm(np.diff(x, axis=0), axis=-1))) / dt
+    if not median > 0:
+        return float(ratio), float("nan")
+    w = int(np.clip(round(window_s / dt), 1, len(x) - 1))
+    own = float(min_speed(x, dt, window=w)) / median
+    return float(min(ratio, max(0.5 * own, 0.25 * ratio))), own
 
 
 # --------------------------------------------------------------------------

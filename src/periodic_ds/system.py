@@ -36,6 +36,7 @@ import torch
 from . import _torch_law, io, runtime
 from ._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ._version import __version__
+from .control import Controller
 from .datasets import demonstration_period
 from .dynamics import GPVelocityField, loop_geometry, loop_lap_time, loop_phase
 from .energy import FlowEnergy, NeumEnergy
@@ -132,6 +133,7 @@ class PeriodicSystem:
     phase_speed: np.ndarray | None = None
     tempo: float = 1.0
     _kernel: runtime.RuntimeState = field(init=False)
+    _identity_frame: bool = field(init=False)
     center: np.ndarray = field(init=False)
 
     def __post_init__(self):
@@ -150,6 +152,8 @@ class PeriodicSystem:
             raise ValueError(f"a system needs at least 2 dimensions, got {dim}")
         if not np.allclose(self.frame_basis.T @ self.frame_basis, np.eye(dim), atol=1e-9):
             raise ValueError("frame basis is not orthonormal")
+        set_(self, "_identity_frame", bool(dim == 2 and not self.frame_origin.any()
+                                          and np.array_equal(self.frame_basis, np.eye(2))))
         if self.tangential not in TANGENTIAL_MODES:
             raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
         if self.tangential == "phase":
@@ -220,6 +224,41 @@ class PeriodicSystem:
         """The same system ``tempo`` times as fast: identical paths, laps of ``period / tempo`` (the DMP's ``1/τ``)."""
         return self.replace(tempo=float(tempo))
 
+    def transformed(self, scale: float = 1.0, rotation=None, offset=None, tempo: float = 1.0) -> PeriodicSystem:
+        """The skill moved, rescaled, rotated and sped up, without refitting: ``x'(t) = s R x(k t) + o``.
+
+        Every trajectory of the new system is the image of one of this
+        system's, ``x'(t) = s·R·x(k·t) + o``, and its velocity field is
+        ``v'(x') = k s R v(Rᵀ(x' − o)/s)``: the frame becomes
+        ``origin' = s R origin + o``, ``basis' = R basis``, the
+        normalisation ``offset' = s·offset``, ``scale' = s·scale``, the
+        speed bound ``s·max_speed`` (``speed_limit`` is then
+        ``k s`` times this one's), the tracked coordinates' target ``s·f``
+        and the tempo ``k·tempo``.  ``V``, the GP fields and the phase law
+        live in normalised coordinates and do not change, so every
+        guarantee carries over (the DMP's goal, amplitude and ``τ``).
+
+        Parameters
+        ----------
+        scale : float
+            ``s > 0``.
+        rotation : array-like (D, D), optional
+            An orthogonal matrix ``R`` (default the identity).
+        offset : array-like (D,), optional
+            ``o`` (user units; default zero).
+        tempo : float
+            ``k > 0``.
+
+        Returns
+        -------
+        PeriodicSystem
+        """
+        return _transformed(self, scale, rotation, offset, tempo)
+
+    def controller(self, dt: float = 0.001, max_acceleration: float | None = None) -> Controller:
+        """A :class:`periodic_ds.control.Controller` for a control loop of period ``dt`` (s): ``step(x) -> u``."""
+        return Controller(self, dt=dt, max_acceleration=max_acceleration)
+
     def phase(self, x) -> np.ndarray:
         """Phase ``φ(x) ∈ [0, 2π)`` of states ``(..., D) -> (...)``: where the nearest loop point is along the loop.
 
@@ -248,15 +287,15 @@ class PeriodicSystem:
 
     # ------------------------------------------------------ coordinates
     def frame_coords(self, x: np.ndarray) -> np.ndarray:
-        """``y = (x − frame_origin) @ frame_basis``, ``(..., D) -> (..., D)`` (the identity for planar systems)."""
-        if self.n_features == 2:
+        """``y = (x − frame_origin) @ frame_basis``, ``(..., D) -> (..., D)`` (identity for a plain planar frame)."""
+        if self._identity_frame:
             return x
         with np.errstate(over="ignore", invalid="ignore"):
             return (x - self.frame_origin) @ self.frame_basis
 
     def from_frame(self, y: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`frame_coords`, ``(..., D) -> (..., D)``."""
-        if self.n_features == 2:
+        if self._identity_frame:
             return y
         return y @ self.frame_basis.T + self.frame_origin
 
@@ -279,7 +318,7 @@ class PeriodicSystem:
         if p.ndim < 1 or p.shape[-1] != 2:
             raise ValueError(f"p must have shape (..., 2), got {p.shape}")
         if self.n_features == 2:
-            return p.copy()
+            return self.from_frame(p.copy())
         z = self.tracker.predict((p - self.offset) / self.scale) + np.asarray(offset, float)
         return self.from_frame(np.concatenate([p, z], axis=-1))
 
@@ -325,10 +364,10 @@ class PeriodicSystem:
             v, ok = v.detach().numpy().astype(float), ok.numpy()
         elif self.n_features == 2:  # field() has the multi-threaded kernel for large batches
             w, ok = runtime.field(self._kernel, (y - self.offset) / self.scale)
-            return w * self.scale, ok
+            v = w * self.scale
         else:
             v, ok = runtime.field_full(self._kernel, y)
-        return (v if self.n_features == 2 else v @ self.frame_basis.T), ok
+        return (v if self._identity_frame else v @ self.frame_basis.T), ok
 
     def velocity(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """Corrected velocity ``o(x) + u(x)`` (eqs. 10–15, eq. 16 for tracked coordinates), ``(..., D) -> (..., D)``.
@@ -407,57 +446,12 @@ class PeriodicSystem:
     # -------------------------------------------------------- file data
     def to_arrays(self) -> tuple[dict, dict]:
         """The system as named float arrays and a JSON-able record of its constants (no I/O)."""
-        arrays = {f"energy.{k}": v.detach().cpu().numpy() for k, v in self.energy_model.state_dict().items()}
-        arrays.update({f"gp.{k}": np.asarray(v, float) for k, v in self.gp.get_state().items()})
-        arrays["offset"] = np.asarray(self.offset, float)
-        arrays["frame.origin"] = np.asarray(self.frame_origin, float)
-        arrays["frame.basis"] = np.asarray(self.frame_basis, float)
-        if self.tracker is not None:
-            arrays.update({f"track.{k}": np.asarray(v, float) for k, v in self.tracker.get_state().items()})
-        arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(self.demonstrations)})
-        if self.phase_loop is not None:
-            arrays["phase.loop"] = np.asarray(self.phase_loop, float)
-            arrays["phase.speed"] = np.asarray(self.phase_speed, float)
-        fitted = {"scale": self.scale, "orientation": self.orientation, "max_speed": self.max_speed,
-                  "speed_gain": self.speed_gain, "level": self.level, "rate": self.rate,
-                  "tangential": self.tangential, "track_gain": self.track_gain, "dt": self.dt,
-                  "period": self.period, "period_measured": self.period_measured,
-                  "width": int(self.energy_model.width), "eta": float(getattr(self.energy_model, "eta", 0.0)),
-                  "energy": getattr(self.energy_model, "kind", "neum"),
-                  "n_layers": int(getattr(self.energy_model, "n_layers", 0)),
-                  "n_demonstrations": len(self.demonstrations), "n_features": self.n_features,
-                  "laps": dict(self.laps), "tempo": self.tempo}
-        return arrays, fitted
+        return _to_arrays(self)
 
     @classmethod
     def from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
         """Inverse of :meth:`to_arrays`; ``KeyError``/``ValueError`` on inconsistent data."""
-        dim = int(fitted["n_features"])
-        if fitted.get("energy", "neum") == "flow":
-            energy = FlowEnergy(width=int(fitted["width"]), n_layers=int(fitted["n_layers"])).double()
-        else:
-            energy = NeumEnergy(2, width=int(fitted["width"]), eta=float(fitted["eta"])).double()
-        state = {k[len("energy."):]: torch.as_tensor(np.asarray(v), dtype=torch.float64)
-                 for k, v in arrays.items() if k.startswith("energy.")}
-        energy.load_state_dict(state, strict=True)
-        gp = GPVelocityField.from_state({k[len("gp."):]: v for k, v in arrays.items() if k.startswith("gp.")})
-        track = {k[len("track."):]: v for k, v in arrays.items() if k.startswith("track.")}
-        tracker = GPVelocityField.from_state(track) if dim > 2 else None
-        laps = dict(fitted.get("laps") or {"mode": "all", "n_laps": None})
-        if laps.get("mode") not in ("all", "medoid") or (
-                laps["mode"] == "medoid" and not int(laps["stop"]) > int(laps["start"])):
-            raise ValueError(f"invalid laps record {laps!r}")
-        return cls(energy_model=energy, gp=gp, tracker=tracker, offset=arrays["offset"],
-                   scale=float(fitted["scale"]), frame_origin=arrays["frame.origin"],
-                   frame_basis=arrays["frame.basis"], level=float(fitted["level"]), rate=float(fitted["rate"]),
-                   max_speed=float(fitted["max_speed"]), orientation=float(fitted["orientation"]),
-                   speed_gain=float(fitted["speed_gain"]), tangential=str(fitted["tangential"]),
-                   track_gain=float(fitted["track_gain"]),
-                   demonstrations=[arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))],
-                   dt=float(fitted["dt"]), period=float(fitted["period"]),
-                   period_measured=bool(fitted["period_measured"]), laps=laps,
-                   phase_loop=arrays.get("phase.loop"), phase_speed=arrays.get("phase.speed"),
-                   tempo=float(fitted.get("tempo", 1.0)))
+        return _from_arrays(cls, arrays, fitted)
 
     def save(self, path, *, params: Mapping | None = None, training: Mapping | None = None):
         """Write the system to ``path`` (safetensors + JSON header, atomic; see :mod:`periodic_ds.io`).
@@ -517,6 +511,87 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
         fitted["period"], fitted["period_measured"] = demonstration_period(demos, float(fitted["dt"]), lap=lap,
                                                                            plane=plane)
     return arrays, fitted
+
+
+def _transformed(system: PeriodicSystem, scale, rotation, offset, tempo) -> PeriodicSystem:
+    """:meth:`PeriodicSystem.transformed` (kept outside the class to keep it short)."""
+    d = system.n_features
+    s, k = float(scale), float(tempo)
+    if not (np.isfinite(s) and s > 0 and np.isfinite(k) and k > 0):
+        raise ValueError(f"scale and tempo must be positive and finite, got scale={scale!r}, tempo={tempo!r}")
+    rot = np.eye(d) if rotation is None else np.asarray(rotation, float)
+    if rot.shape != (d, d) or not np.all(np.isfinite(rot)):
+        raise ValueError(f"rotation must be a finite ({d}, {d}) matrix, got shape {rot.shape}")
+    if not np.allclose(rot.T @ rot, np.eye(d), atol=1e-9):
+        raise ValueError("rotation must be orthogonal (Rᵀ R = I); for a rotation from angles or a quaternion, "
+                         "use scipy.spatial.transform.Rotation(...).as_matrix()")
+    o = np.zeros(d) if offset is None else np.asarray(offset, float)
+    if o.shape != (d,) or not np.all(np.isfinite(o)):
+        raise ValueError(f"offset must be a finite vector of shape ({d},), got {np.shape(offset)}")
+    tracker = None
+    if system.tracker is not None:
+        state = dict(system.tracker.get_state())
+        state["alpha"], state["y_mean"] = s * state["alpha"], s * state["y_mean"]
+        tracker = GPVelocityField.from_state(state)
+    return system.replace(
+        frame_origin=s * (rot @ system.frame_origin) + o, frame_basis=rot @ system.frame_basis,
+        offset=s * system.offset, scale=s * system.scale, max_speed=s * system.max_speed, tracker=tracker,
+        tempo=k * system.tempo, demonstrations=[s * (dm @ rot.T) + o for dm in system.demonstrations])
+
+
+def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
+    """:meth:`PeriodicSystem.to_arrays`."""
+    arrays = {f"energy.{k}": v.detach().cpu().numpy() for k, v in system.energy_model.state_dict().items()}
+    arrays.update({f"gp.{k}": np.asarray(v, float) for k, v in system.gp.get_state().items()})
+    arrays["offset"] = np.asarray(system.offset, float)
+    arrays["frame.origin"] = np.asarray(system.frame_origin, float)
+    arrays["frame.basis"] = np.asarray(system.frame_basis, float)
+    if system.tracker is not None:
+        arrays.update({f"track.{k}": np.asarray(v, float) for k, v in system.tracker.get_state().items()})
+    arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(system.demonstrations)})
+    if system.phase_loop is not None:
+        arrays["phase.loop"] = np.asarray(system.phase_loop, float)
+        arrays["phase.speed"] = np.asarray(system.phase_speed, float)
+    fitted = {"scale": system.scale, "orientation": system.orientation, "max_speed": system.max_speed,
+              "speed_gain": system.speed_gain, "level": system.level, "rate": system.rate,
+              "tangential": system.tangential, "track_gain": system.track_gain, "dt": system.dt,
+              "period": system.period, "period_measured": system.period_measured,
+              "width": int(system.energy_model.width), "eta": float(getattr(system.energy_model, "eta", 0.0)),
+              "energy": getattr(system.energy_model, "kind", "neum"),
+              "n_layers": int(getattr(system.energy_model, "n_layers", 0)),
+              "n_demonstrations": len(system.demonstrations), "n_features": system.n_features,
+              "laps": dict(system.laps), "tempo": system.tempo}
+    return arrays, fitted
+
+
+def _from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
+    """:meth:`PeriodicSystem.from_arrays`."""
+    dim = int(fitted["n_features"])
+    if fitted.get("energy", "neum") == "flow":
+        energy = FlowEnergy(width=int(fitted["width"]), n_layers=int(fitted["n_layers"])).double()
+    else:
+        energy = NeumEnergy(2, width=int(fitted["width"]), eta=float(fitted["eta"])).double()
+    state = {k[len("energy."):]: torch.as_tensor(np.asarray(v), dtype=torch.float64)
+             for k, v in arrays.items() if k.startswith("energy.")}
+    energy.load_state_dict(state, strict=True)
+    gp = GPVelocityField.from_state({k[len("gp."):]: v for k, v in arrays.items() if k.startswith("gp.")})
+    track = {k[len("track."):]: v for k, v in arrays.items() if k.startswith("track.")}
+    tracker = GPVelocityField.from_state(track) if dim > 2 else None
+    laps = dict(fitted.get("laps") or {"mode": "all", "n_laps": None})
+    if laps.get("mode") not in ("all", "medoid") or (
+            laps["mode"] == "medoid" and not int(laps["stop"]) > int(laps["start"])):
+        raise ValueError(f"invalid laps record {laps!r}")
+    return cls(energy_model=energy, gp=gp, tracker=tracker, offset=arrays["offset"],
+               scale=float(fitted["scale"]), frame_origin=arrays["frame.origin"],
+               frame_basis=arrays["frame.basis"], level=float(fitted["level"]), rate=float(fitted["rate"]),
+               max_speed=float(fitted["max_speed"]), orientation=float(fitted["orientation"]),
+               speed_gain=float(fitted["speed_gain"]), tangential=str(fitted["tangential"]),
+               track_gain=float(fitted["track_gain"]),
+               demonstrations=[arrays[f"demo.{i}"] for i in range(int(fitted["n_demonstrations"]))],
+               dt=float(fitted["dt"]), period=float(fitted["period"]),
+               period_measured=bool(fitted["period_measured"]), laps=laps,
+               phase_loop=arrays.get("phase.loop"), phase_speed=arrays.get("phase.speed"),
+               tempo=float(fitted.get("tempo", 1.0)))
 
 
 class TorchVectorField(torch.nn.Module):

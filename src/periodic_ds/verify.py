@@ -52,6 +52,7 @@ from .metrics import (
     min_speed,
     rollout_horizon,
     settled_on_loop,
+    stall_limit,
 )
 from .system import as_system
 
@@ -347,7 +348,9 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
         (criterion of :func:`periodic_ds.metrics.settled_on_loop`).
     min_speed_ratio : float, default 0.3
         Smallest windowed speed on the settled loops, relative to the
-        demonstrated median speed.
+        demonstrated median speed, lowered to half the demonstration's own
+        slowest stretch where that is slower
+        (:func:`periodic_ds.metrics.stall_limit`).
     direction_threshold : float, default 0.9
         Smallest share of settled-loop samples whose velocity points within
         90° of the velocity of the nearest demonstrated sample.
@@ -467,16 +470,18 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
                               "demo_start_settles": bool(first), "tol": res["tol"]}))
         if "min_speed" in names:
             demo_speed = float(np.median(np.linalg.norm(np.diff(demos[0], axis=0), axis=-1)) / model.dt)
+            limit, own = stall_limit(demos[0], model.dt, max(1, n_tail // 10) * dt, min_speed_ratio)
             use = np.concatenate([[bool(first)], basin_ok])
             if use.any():
                 ratio = float(min_speed(paths[use, -n_tail:], dt).min()) / demo_speed
                 msg = (f"slowest stretch of the settled loops runs at {ratio:.2f}x the demonstrated median "
-                       f"speed ({int(use.sum())} settled rollouts)")
+                       f"speed ({int(use.sum())} settled rollouts); limit {limit:.2f}x: {min_speed_ratio:g}x, "
+                       f"or half the demonstration's own slowest stretch ({own:.2f}x), whichever is lower")
             else:
                 ratio = float("nan")
                 msg = "no rollout settled on the loop, so its speed cannot be measured"
-            out.append(Check("min_speed", bool(ratio >= min_speed_ratio), ratio, min_speed_ratio, msg,
-                             {"demo_median_speed": demo_speed}))
+            out.append(Check("min_speed", bool(ratio >= limit), ratio, limit, msg,
+                             {"demo_median_speed": demo_speed, "demo_min_speed": own}))
         if "direction" in names:
             use = np.concatenate([[bool(first)], basin_ok])
             if use.any():

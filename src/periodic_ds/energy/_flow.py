@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from ._shared import value_and_gradient, weight_penalty
+from ._shared import weight_penalty
 
 __all__ = ["FlowEnergy", "flow_layout", "flow_loss", "train_flow", "MAX_LOG_SCALE"]
 
@@ -54,6 +54,17 @@ class _Coupling(nn.Module):
     def forward(self, u):
         out = self.l3(torch.tanh(self.l2(torch.tanh(self.l1(u)))))
         return MAX_LOG_SCALE * torch.tanh(out[..., :1]), out[..., 1:]
+
+    def with_derivative(self, u):
+        """``s, t`` and their derivatives ``ds/du, dt/du`` at ``u (..., 1)``, by forward-mode tangents."""
+        h1 = torch.tanh(self.l1(u))
+        d1 = (1 - h1 * h1) * self.l1.weight[:, 0]
+        h2 = torch.tanh(self.l2(h1))
+        d2 = (1 - h2 * h2) * (d1 @ self.l2.weight.T)
+        out = self.l3(h2)
+        dout = d2 @ self.l3.weight.T
+        ts = torch.tanh(out[..., :1])
+        return MAX_LOG_SCALE * ts, out[..., 1:], MAX_LOG_SCALE * (1 - ts * ts) * dout[..., :1], dout[..., 1:]
 
 
 class FlowEnergy(nn.Module):
@@ -101,14 +112,48 @@ class FlowEnergy(nn.Module):
             y = torch.cat([u, v], dim=-1) if d == 0 else torch.cat([v, u], dim=-1)
         return y
 
+    def transform_and_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``Φ(x) (..., 2)`` and its Jacobian ``J_Φ(x) (..., 2, 2)`` (rows: components), by forward-mode tangents.
+
+        Per layer: a rotation maps the rows by ``R``; a coupling keeps the
+        row of ``u`` and maps that of ``v`` to ``e^{s} J_v + (v e^{s} s'(u) + t'(u)) J_u``.
+        The two coordinates and the two rows are kept as separate tensors
+        (no slicing of a stacked one), which keeps autograd's backward cheap.
+        """
+        a, b = x[..., 0:1], x[..., 1:2]  # the coordinates, (..., 1) each
+        one, zero = torch.ones_like(a), torch.zeros_like(a)
+        ja, jb = torch.cat([one, zero], -1), torch.cat([zero, one], -1)  # their gradient rows, (..., 2)
+        for k, coupling in enumerate(self.couplings):
+            c, s = torch.cos(self.angles[k]), torch.sin(self.angles[k])
+            a, b = c * a - s * b, s * a + c * b
+            ja, jb = c * ja - s * jb, s * ja + c * jb
+            u, v, ju, jv = (a, b, ja, jb) if k % 2 == 0 else (b, a, jb, ja)
+            log_s, t, dlog_s, dt = coupling.with_derivative(u)
+            scale = torch.exp(log_s)
+            jv = scale * jv + (v * scale * dlog_s + dt) * ju
+            v = v * scale + t
+            a, b, ja, jb = (u, v, ju, jv) if k % 2 == 0 else (v, u, jv, ju)
+        return torch.cat([a, b], -1), torch.stack([ja, jb], -2)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Energy ``V(x)``, ``(..., 2) -> (...)``."""
         z = self.transform(x) - self.transform(self.center[None])[0]
         return (z * z).sum(-1)
 
     def energy_and_gradient(self, x: torch.Tensor, create_graph: bool = False):
-        """``V (...)`` and ``∇V (..., 2)`` at ``x (..., 2)`` by automatic differentiation."""
-        return value_and_gradient(self, x, create_graph)
+        """``V (...)`` and ``∇V = 2 J_Φᵀ (Φ(x) − Φ(x_c))`` ``(..., 2)`` at ``x (..., 2)``.
+
+        In closed form through :meth:`transform_and_jacobian`, so that a loss
+        on ``∇V`` needs one backward pass, not autograd's double backward
+        (the tests compare it with autograd's gradient of :meth:`forward`).
+        ``create_graph=False`` detaches the result.
+        """
+        with torch.set_grad_enabled(create_graph or torch.is_grad_enabled()):
+            y, jac = self.transform_and_jacobian(x)
+            z = y - self.transform(self.center[None])[0]
+            v = (z * z).sum(-1)
+            g = 2.0 * (jac * z[..., :, None]).sum(-2)
+        return (v, g) if create_graph else (v.detach(), g.detach())
 
     def weight_penalty(self) -> torch.Tensor:
         """Sum of squared weights of the couplings' networks (biases and angles excluded)."""

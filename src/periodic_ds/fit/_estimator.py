@@ -64,12 +64,16 @@ class PeriodicDS(BaseEstimator):
         Hidden width of the four networks.
     eta : float, default=0.1
         ``η`` of eq. 1, in normalised units.
-    energy_type : {"neum", "flow"}, default="neum"
+    energy_type : {"auto", "neum", "flow"}, default="auto"
         The energy: the paper's (eqs. 1–3, :class:`~periodic_ds.energy.NeumEnergy`,
         with ``width``, ``eta``, ``mu3``, ``use_trend``), or a radial energy
         behind a learned diffeomorphism (:class:`~periodic_ds.energy.FlowEnergy`,
         ``flow_layers`` couplings of width ``flow_width``), which has no critical
         point but its centre by construction (docs/design.md, section 2.17).
+        ``"auto"`` alternates them over the restarts, the paper's first: the
+        first candidate that passes both validations is kept, so a shape the
+        paper's energy certifies costs one training, and one it does not
+        (a spurious critical point near the loop) gets the flow next.
     flow_layers, flow_width : int, default=8, 32
     use_trend : bool, default=True
         Include ``J_t``.
@@ -90,8 +94,9 @@ class PeriodicDS(BaseEstimator):
         Subsample size of the GP of ``o(x)``.
     n_init : int, default=5
         Most trainings of ``V`` from new random weights; each is checked by
-        rollouts and by :func:`periodic_ds.verify.quick_check`, and the best
-        is kept (``training_``).  ``1``: no rollout check.
+        rollouts and by :func:`periodic_ds.verify.quick_check`.  The first
+        that passes both ends the restarts; if none does, the best is kept
+        (``training_``).  ``1``: no rollout check.
     band : float, default=0.05
         Offset of the points inside/outside the loop used by ``J_s``
         (normalised units: the RMS radius is 1).
@@ -125,7 +130,9 @@ class PeriodicDS(BaseEstimator):
     demonstrations_ : list of ndarray (n_k, D)
         The demonstrated positions learned from (user units).
     training_ : dict
-        Loss terms of the kept training and its validation scores.
+        Loss terms of the kept training and its validation scores;
+        ``attempt_energies`` (the energy of each training), ``kept_attempt``
+        and ``energy`` (the kept one's).
     fit_times_ : dict
         Seconds: ``original_system_s``, ``energy_s`` and ``validation_s`` (one
         entry per training).
@@ -133,7 +140,7 @@ class PeriodicDS(BaseEstimator):
     """
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=0.01,
-                 width=10, eta=0.1, energy_type="neum", flow_layers=8, flow_width=32, use_trend=True,
+                 width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_width=32, use_trend=True,
                  learn_center=True, center_init="inner",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
@@ -237,36 +244,44 @@ class PeriodicDS(BaseEstimator):
             # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
             key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
             if best is None or key < best[0]:
-                best = (key, system, terms, report)
-            # a flow energy has no spurious critical point to find: the first that passes both checks is kept
-            good_enough = 1.0 if self.energy_type == "flow" else steps.GOOD_ENOUGH
-            if key[0] == 0 and not key[1] and key[2] <= good_enough:
+                best = (key, system, terms, report, k)
+            if key[0] == 0 and not key[1]:  # the first that passes both validations is kept
                 break
-        _, system, terms, report = best
+        _, system, terms, report, kept = best
         report = quick_check(system) if report is None else report
         self.system_ = system
         self.demonstrations_ = list(system.demonstrations)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
-        self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary())
+        self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary(),
+                              attempt_energies=[self._energy_kind(k) for k in range(len(scores))], kept_attempt=kept,
+                              energy=self._energy_kind(kept))
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
         self._warn(report, terms, len(scores))
         return self
 
+    def _energy_kind(self, k: int) -> str:
+        """The energy of candidate ``k``: ``energy_type``, or for ``"auto"`` the paper's first, then alternating."""
+        if self.energy_type != "auto":
+            return self.energy_type
+        return "neum" if k % 2 == 0 else "flow"
+
     def _candidate(self, data, c0, base, k, recordings):
         """One training of ``V`` (eqs. 4–7), its system with the rhythm calibrated, and its checks."""
-        desc = f"learning V ({k + 1}/{self.n_init})"
+        kind = self._energy_kind(k)
+        desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
         t0 = time.perf_counter()
-        if self.energy_type == "flow":
+        epochs = self._epochs(kind)
+        if kind == "flow":
             energy = FlowEnergy(width=self.flow_width, n_layers=self.flow_layers, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=self._epochs,
+            terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=epochs,
                                lr=self.lr, progress=self.verbose, desc=desc, level=self.level, gamma=self.gamma,
                                mu1=self.mu1, mu3=self.mu3)
         else:
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_energy(energy, data, epochs=self._epochs, lr=self.lr, progress=self.verbose, desc=desc,
+            terms = train_energy(energy, data, epochs=epochs, lr=self.lr, progress=self.verbose, desc=desc,
                                  level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
                                  use_trend=self.use_trend)
         train_s = time.perf_counter() - t0
@@ -291,9 +306,8 @@ class PeriodicDS(BaseEstimator):
             check_s = time.perf_counter() - t0
         return system, terms, report, (train_s, check_s)
 
-    @property
-    def _epochs(self) -> int:
-        return int(self.epochs) if self.epochs is not None else (1000 if self.energy_type == "flow" else 2000)
+    def _epochs(self, kind: str) -> int:
+        return int(self.epochs) if self.epochs is not None else (1000 if kind == "flow" else 2000)
 
     @staticmethod
     def _warn(report, terms, n_trainings):
@@ -324,9 +338,9 @@ class PeriodicDS(BaseEstimator):
         for name in ("mu1", "mu2", "mu3", "band", "track_band"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        if self.energy_type not in ("neum", "flow"):
-            raise ValueError(f"energy_type must be 'neum' or 'flow', got {self.energy_type!r}")
-        if int(self._epochs) < 1 or int(self.flow_layers) < 1 or int(self.flow_width) < 1:
+        if self.energy_type not in ("auto", "neum", "flow"):
+            raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
+        if min(self._epochs("flow"), self._epochs("neum"), int(self.flow_layers), int(self.flow_width)) < 1:
             raise ValueError("epochs, flow_layers and flow_width must be positive integers")
         if int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
             raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
@@ -379,6 +393,14 @@ class PeriodicDS(BaseEstimator):
     def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4") -> np.ndarray:
         """:meth:`PeriodicSystem.rollout`: ``(m, D) -> (m, n_steps + 1, D)``."""
         return self.system_.rollout(x0, t_max=t_max, dt=dt, method=method)
+
+    def transformed(self, scale: float = 1.0, rotation=None, offset=None, tempo: float = 1.0) -> PeriodicSystem:
+        """:meth:`PeriodicSystem.transformed`: the fitted system moved, scaled, rotated, sped up: ``s R x(k t) + o``."""
+        return self.system_.transformed(scale=scale, rotation=rotation, offset=offset, tempo=tempo)
+
+    def controller(self, dt: float = 0.001, max_acceleration: float | None = None):
+        """:meth:`PeriodicSystem.controller`: a stateful ``step(x_measured) -> velocity`` for a control loop."""
+        return self.system_.controller(dt=dt, max_acceleration=max_acceleration)
 
     def forward(self, t, x: torch.Tensor) -> torch.Tensor:
         """:meth:`PeriodicSystem.forward`: the torch vector field ``(t, x (..., D)) -> ẋ (..., D)``."""

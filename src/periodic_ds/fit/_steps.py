@@ -35,7 +35,7 @@ from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rol
 
 __all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
            "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase",
-           "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "GOOD_ENOUGH", "PHASE_DEFAULTS"]
+           "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
@@ -43,8 +43,6 @@ PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
 
 #: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
-#: a passing candidate within this fraction of every distance limit ends the restarts
-GOOD_ENOUGH = 1 / 3
 
 
 def frame(positions: np.ndarray, plane) -> tuple[np.ndarray, np.ndarray]:
@@ -441,6 +439,7 @@ def rollout_check(system) -> dict:
     mean, worst, cover, speed = w["mean"], w["worst"], w["coverage_worst"], w["min_speed"]
     lim = CHECK_LIMITS
     rel = (mean / lim["mean"], worst / lim["worst"], cover / lim["coverage"])
-    excess = sum(max(0.0, r - 1) for r in rel) + max(0.0, 1 - speed / lim["min_speed"])
+    speed_lim = min(lim["min_speed"], w["min_speed_limit"])  # stall_limit: as slow as the demonstration may be
+    excess = sum(max(0.0, r - 1) for r in rel) + max(0.0, 1 - speed / speed_lim)
     return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
             "passed": bool(excess == 0), "score": float(excess), "quality": float(max(rel[:2]))}

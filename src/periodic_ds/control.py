@@ -1,0 +1,128 @@
+"""A real-time controller around a fitted system: one velocity command per control period.
+
+:class:`Controller` is what a robot's control loop holds (libfranka or
+ros2_control at 1 kHz, or a simulator): ``step(x_measured)`` returns the
+commanded velocity, limited in speed by the system's bound and, optionally,
+in acceleration.  The law itself is autonomous (the phase is a function of
+the state), so the only state the controller keeps is its last command,
+for the acceleration limit, and the modulation in force.
+
+It takes the system by its interface (``velocity``, ``transformed``,
+``speed_limit``, ``n_features``), so this module imports nothing from the
+package and :class:`periodic_ds.system.PeriodicSystem` can hand one out.
+docs/design.md, section 2.19, says what it guarantees and why.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Controller"]
+
+
+class Controller:
+    """Velocity commands from a fitted system for a control loop of period ``dt``.
+
+    Parameters
+    ----------
+    system : PeriodicSystem
+        The fitted system (``model.system_``); :meth:`PeriodicSystem.controller` makes one.
+    dt : float
+        Control period (s), 0.001 for a 1 kHz loop.
+    max_acceleration : float, optional
+        Bound on ``‖u_k − u_{k−1}‖ / dt`` (user units per s²); ``None``: no bound.
+
+    Notes
+    -----
+    Each :meth:`step` computes the system's velocity at the measured state,
+    moves the last command towards it by at most ``max_acceleration · dt``,
+    then scales it into the speed bound of the modulation in force.  The
+    command is therefore always finite and ``‖u‖ ≤ speed_limit``.  It also
+    moves by at most ``max_acceleration · dt`` per step, except at a step
+    where a new modulation has lowered the speed bound below the last
+    command: there the speed bound wins.  A measured state that is not
+    finite (a sensor fault) commands a stop, reached within the acceleration
+    limit, and sets :attr:`last_state_ok` to ``False``.
+    """
+
+    def __init__(self, system, dt: float = 0.001, max_acceleration: float | None = None):
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be positive and finite, got {dt!r}")
+        if max_acceleration is not None:
+            max_acceleration = float(max_acceleration)
+            if not (np.isfinite(max_acceleration) and max_acceleration > 0):
+                raise ValueError(f"max_acceleration must be positive and finite or None, got {max_acceleration!r}")
+        self._base = system
+        self._system = system
+        self.dt = dt
+        self.max_acceleration = max_acceleration
+        self._modulation = {"scale": 1.0, "rotation": None, "offset": None, "tempo": 1.0}
+        self._command = np.zeros(system.n_features)
+        self.last_state_ok = True
+
+    # ------------------------------------------------------------ state
+    @property
+    def system(self):
+        """The system in force: the fitted one, transformed by the modulation in force."""
+        return self._system
+
+    @property
+    def command(self) -> np.ndarray:
+        """The last commanded velocity ``(D,)`` (a copy)."""
+        return self._command.copy()
+
+    @property
+    def speed_limit(self) -> float:
+        """The speed bound of the modulation in force (user units per s)."""
+        return float(self._system.speed_limit)
+
+    @property
+    def modulation(self) -> dict:
+        """``scale``, ``rotation``, ``offset`` and ``tempo`` in force (see :meth:`modulate`)."""
+        return dict(self._modulation)
+
+    def reset(self, command=None) -> None:
+        """Forget the last command (zero, or ``command (D,)`` for a robot already moving); keeps the modulation."""
+        c = np.zeros(self._base.n_features) if command is None else np.asarray(command, float).reshape(-1)
+        if c.shape != (self._base.n_features,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"command must be a finite vector of shape ({self._base.n_features},)")
+        norm = float(np.linalg.norm(c))
+        self._command = c * min(1.0, self.speed_limit / norm) if norm > 0 else c
+        self.last_state_ok = True
+
+    def modulate(self, *, scale=None, rotation=None, offset=None, tempo=None) -> None:
+        """Change the modulation while running: the skill becomes ``system.transformed(...)`` of these values.
+
+        Arguments left out keep their value in force; the values are those of
+        :meth:`periodic_ds.system.PeriodicSystem.transformed`, relative to the
+        fitted system.  The next :meth:`step` obeys the new speed bound.
+        """
+        new = dict(self._modulation)
+        for name, value in (("scale", scale), ("rotation", rotation), ("offset", offset), ("tempo", tempo)):
+            if value is not None:
+                new[name] = value
+        self._system = self._base.transformed(**new)  # validates; the old modulation stays if it raises
+        self._modulation = new
+
+    # ------------------------------------------------------------ step
+    def step(self, x_measured) -> np.ndarray:
+        """The velocity command ``(D,)`` for the measured state ``x_measured (D,)`` (user units)."""
+        x = np.asarray(x_measured, float).reshape(-1)
+        d = self._base.n_features
+        if x.shape != (d,):
+            raise ValueError(f"x_measured must have shape ({d},), got {np.shape(x_measured)}")
+        self.last_state_ok = bool(np.all(np.isfinite(x)))
+        target = self._system.velocity(x[None])[0] if self.last_state_ok else np.zeros(d)
+        u = target
+        if self.max_acceleration is not None:
+            delta = target - self._command
+            norm = float(np.linalg.norm(delta))
+            reach = self.max_acceleration * self.dt
+            if norm > reach:
+                u = self._command + delta * (reach / norm)
+        speed, limit = float(np.linalg.norm(u)), self.speed_limit
+        if speed > limit:
+            u = u * (limit / speed)
+        self._command = np.array(u, dtype=float)
+        return self._command.copy()
