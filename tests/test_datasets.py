@@ -910,3 +910,14 @@ def test_trim_approach_removes_an_approach_that_crosses_the_loop():
     removed = demo.n_points - trimmed.n_points
     assert 90 <= removed <= 105
     D.check_loop(trimmed)  # what is left is one simple loop, drawn three times
+
+
+def test_a_row_index_column_is_neither_time_nor_a_coordinate(tmp_path):
+    _, pos, _ = _ellipse()
+    path = tmp_path / "pandas.csv"
+    np.savetxt(path, np.c_[np.arange(len(pos)), pos], delimiter=",", fmt=["%d", "%.12e", "%.12e"])
+    with pytest.warns(D.DefaultDtWarning, match="column 0 counts the samples"):
+        demo = D.load_file(path)
+    np.testing.assert_allclose(demo.positions, pos, atol=1e-12)
+    assert demo.dt == 0.02 and demo.meta["index_column"] == 0
+    assert D.load_file(path, dt=0.01).dt == 0.01

@@ -499,6 +499,14 @@ def _columns(value: Any, header: list[str] | None, ncols: int, what: str) -> lis
     return [_column(v.item() if isinstance(v, np.generic) else v, header, ncols, what) for v in items]
 
 
+def _is_row_index(col: np.ndarray, header: list[str] | None, c: int) -> bool:
+    """Whether an evenly increasing column counts samples (integers in steps of 1) rather than naming seconds."""
+    if header is not None and header[c].strip().casefold() in _TIME_NAMES:
+        return False
+    ok = col[np.isfinite(col)]
+    return bool(np.all(ok == np.round(ok)) and np.median(np.diff(ok)) == 1)
+
+
 def _find_time(table: np.ndarray, header: list[str] | None, candidates: list[int]) -> int | None:
     """The time column among ``candidates``: named by the header, else the first or last if evenly increasing."""
     if header is not None:
@@ -554,6 +562,8 @@ def _split_table(
     if pos_idx is not None:
         return t, table[:, pos_idx], None, t_col
     rest = [c for c in range(ncols) if c != t_col]
+    if time_column == "auto" and t is not None and _is_row_index(t, header, t_col):
+        t = None  # 0, 1, 2, ... (e.g. pandas' index column): a sample count, not seconds, and not a coordinate
     m = len(rest)
     if m == 0:
         raise DemonstrationError("the table has no position column besides the time column")
@@ -627,7 +637,8 @@ def load_file(
       the steps within 25 % of it; the time stamps must then be strictly
       increasing, else the offending row is reported). ``time_column=<int or
       name>`` forces a column, ``None`` means no time column. Time stamps
-      are in seconds;
+      are in seconds; an unnamed column of consecutive integers (a row
+      index, as pandas writes one) is left out and gives no time;
     * the ``m`` other columns: if ``m >= 4`` is even and the second half
       matches the finite differences of the first half (correlation > 0.9),
       they are ``positions | velocities`` (e.g. ``x y z vx vy vz``);
@@ -721,11 +732,14 @@ def load_file(
                     f"{p}: column {t_col} holds time stamps (median step {step:.6g} s) but dt={dt!r} was given; "
                     "pass time_column=None (command line: --time-column none) to use dt instead, or leave dt out")
         if t is None and dt is None:
-            warn_default_dt(f"{p} has no time column and no dt was given",
+            what = (f"{p} has no time column (column {t_col} counts the samples 0, 1, 2, ...: it is left out) "
+                    if t_col is not None else f"{p} has no time column ")
+            warn_default_dt(what + "and no dt was given",
                             "pass load_file(path, dt=<seconds>) (command line: --dt), or time_column= if a column "
                             "holds the time stamps")
         nm = label if len(tables) == 1 else f"{label}[{k}]"
-        extra = {} if t_col is None or columns is not None or time_column != "auto" else {"time_column": t_col}
+        auto = t_col is not None and columns is None and time_column == "auto"
+        extra = {} if not auto else {"time_column": t_col} if t is not None else {"index_column": t_col}
         try:
             demos.append(
                 Demonstration(pos, vel, dt=DEFAULT_DT if dt is None and t is None else dt, name=nm, times=t,
