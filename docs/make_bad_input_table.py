@@ -188,6 +188,60 @@ def main(quick: bool = False):
                 f"stale hidden temporary files left: {len(left)} (.{target.name}.*.tmp; nothing can remove "
                 "them when the process dies)")
 
+    def warned(fn):
+        """Run ``fn``; an accepted case that warns reports the warning."""
+        def run():
+            with warnings.catch_warnings(record=True) as rec:
+                warnings.simplefilter("always")
+                out = fn()
+            said = [f"{x.category.__name__}: {x.message}" for x in rec]
+            return ("accepted, warns" if said else "**accepted**", "; ".join(said) + (f" → {out}" if out else ""))
+        return run
+
+    ellipse_t = np.arange(400) * 0.01
+    ellipse = np.c_[0.05 * np.cos(ellipse_t * 4), 0.03 * np.sin(ellipse_t * 4)]
+
+    def headerless_txyz():
+        p = tmp / "txyz.csv"
+        np.savetxt(p, np.c_[ellipse_t + 3, ellipse, np.full(400, 0.3)], delimiter=",")
+        d = datasets.load_file(p)
+        return f"read as {d.dim}-D positions with dt {d.dt:.3g} s from column {d.meta['time_column']} (time stamps)"
+
+    def xy_file():
+        p = tmp / "xy100.txt"
+        np.savetxt(p, ellipse)
+        d = datasets.load_file(p)
+        return f"dt {d.dt} s"
+
+    def decimal_commas():
+        p = write("comma.csv", "x;y\n" + "".join(f"{a:.5f};{b:.5f}\n".replace(".", ",") for a, b in ellipse))
+        d = datasets.load_file(p, dt=0.01)
+        return f"read as {d.positions[0].round(5).tolist()} … ({d.n_points} rows)"
+
+    def nan_option(mode):
+        def run():
+            bad = ellipse.copy()
+            bad[[30, 31]] = np.nan
+            d = Demonstration(bad, dt=0.01, nan=mode)
+            return f"nan={mode!r}: {d.n_points} samples, meta {dict(d.meta)}"
+        return run
+
+    def approach():
+        loops = datasets.synthetic("rose", n_loops=3, points_per_loop=186).positions * 0.1 + np.array([0.5, 0.0])
+        home = loops[0] + 0.19 * np.array([np.cos(2.95), np.sin(2.95)])
+        s = np.linspace(0.0, 1.0, 100, endpoint=False)[:, None]
+        pos = np.vstack([home + s * (loops[0] - home), loops]) + np.random.default_rng(0).normal(0, 3e-4, (658, 2))
+        d = Demonstration(pos, dt=0.01)
+        kept = d.trim_approach()
+        check_loop(kept)
+        return (f"an approach of 100 samples from a home pose 0.19 m away that crosses the loop: trim_approach() "
+                f"removed {d.n_points - kept.n_points}; check_loop passes on the rest")
+
+    def torch_file():
+        p = tmp / "model.pt"
+        torch.save({"w": torch.zeros(3)}, p)
+        return PeriodicDS.load(p)
+
     cases = [
         ("empty file", lambda: datasets.load_file(write("empty.txt", ""))),
         ("one line", lambda: datasets.load_file(write("one.txt", "1 2\n"))),
@@ -221,6 +275,24 @@ def main(quick: bool = False):
         ("model file from a newer library, same format", newer_library_same_format),
         ("not a model file", lambda: PeriodicDS.load(write("junk.safetensors", "hello"))),
         ("missing model file", lambda: PeriodicDS.load(tmp / "missing.safetensors")),
+        ("headerless t,x,y,z CSV", headerless_txyz),
+        ("x,y file sampled at 100 Hz, no dt given", warned(xy_file)),
+        ("raw array passed to fit without dt", warned(lambda: datasets.as_demonstrations(ellipse, "PeriodicDS")
+                                                      and "")),
+        ("fit(X, y) with targets y", lambda: PeriodicDS(epochs=1).fit(Demonstration(ellipse, dt=0.01), ellipse)),
+        ("array shaped (2, n) (pydmps layout)", lambda: Demonstration(ellipse.T, dt=0.01)),
+        ("decimal commas with ';'", decimal_commas),
+        ("mixed separators", lambda: datasets.load_file(write("mixed.csv", "".join(
+            f"{i},5 {i},25,{i}\n" for i in range(30))), dt=0.01)),
+        ("mistyped file path", lambda: datasets.load_spec(str(tmp / "missing.csv"))),
+        ("a name that is neither a file nor a dataset", lambda: datasets.load_spec("Qshape")),
+        ("NaN rows, dropped on request", nan_option("drop")),
+        ("NaN rows, interpolated on request", nan_option("interpolate")),
+        ("approach from a home pose that crosses the loop", approach),
+        ("a pickle given as a model", lambda: PeriodicDS.load(write("model.pkl", data=b"\x80\x04\x95" + bytes(40)))),
+        ("a torch checkpoint given as a model", torch_file),
+        ("an empty file given as a model", lambda: PeriodicDS.load(write("empty.safetensors", data=b""))),
+        ("a JSON file given as a model", lambda: PeriodicDS.load(write("model.json", '{"weights": [1, 2]}'))),
         ("save fails with an error mid-write", save_fails(OSError)),
         ("save interrupted (Ctrl-C) mid-write", save_fails(KeyboardInterrupt)),
         ("process killed mid-save", save_killed),
