@@ -106,7 +106,10 @@ def dataset_report(windows) -> None:
             err = float(np.sqrt(np.mean(np.sum((est.velocities - measured) ** 2, axis=1)))) / scale
             cells.append(f"{err:9.3f}  {peak(est) / mpeak:10.3f}")
         print(f"{name:10s} {raw.n_points:5d} {raw.dt:8.4f} {mpeak:14.3f}   " + "   ".join(f"{c:>22s}" for c in cells))
-    print("(default Savitzky-Golay window: about 0.15 s, at least 7 samples: 7 at dt 0.02 s, 21 at dt 0.0076 s)")
+    probe = synthetic_loop()[1]
+    used = {dt: Demonstration(probe, dt=dt, velocity="savgol").meta["window"] for dt in (0.02, 0.0076)}
+    print("(default Savitzky-Golay window: about 0.15 s, at least 7 samples: "
+          + ", ".join(f"{w} at dt {dt:g} s" for dt, w in used.items()) + ")")
     print("\nposition-only recordings (drawing units per second; no measured velocity to compare with)")
     for name in ["RShape", "SShape", "OShape", "IShape", "star2"]:
         raw = datasets.load(name, drop_approach=False)
