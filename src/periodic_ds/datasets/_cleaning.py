@@ -135,10 +135,10 @@ def _interpolate(arr: np.ndarray, t: np.ndarray, keep: np.ndarray) -> np.ndarray
 
 
 def savgol_window(n: int, dt: float, window: int | None) -> int:
-    """The Savitzky-Golay window in samples: ``window`` if given, else an odd count spanning about 0.15 s (>= 7)."""
+    """The Savitzky-Golay window in samples: ``window`` if given, else the smallest odd count >= 0.15 s / dt (>= 7)."""
     smallest = SAVGOL_POLYORDER + 1 if SAVGOL_POLYORDER % 2 == 0 else SAVGOL_POLYORDER + 2  # odd, above the order
     if window is None:
-        w = int(round(SAVGOL_SECONDS / dt))
+        w = int(np.ceil(SAVGOL_SECONDS / dt * (1 - 1e-6)))  # the tolerance: 0.15 / 0.02 is 7.4999... in floats
         w = max(w if w % 2 else w + 1, SAVGOL_MIN_WINDOW)
     else:
         if (isinstance(window, (bool, np.bool_)) or not isinstance(window, (int, np.integer))
@@ -170,8 +170,9 @@ def estimate_velocity(pos: np.ndarray, t: np.ndarray, method: str = "gradient",
         derivative of the time stamps (the chain rule), so mildly uneven time
         stamps are handled.
     window : int, optional
-        Savitzky-Golay window (odd number of samples); default: about 0.15 s
-        at the median time step, at least 7 samples.
+        Savitzky-Golay window (odd number of samples); default: the smallest
+        odd number of samples spanning 0.15 s at the median time step (9 at
+        0.02 s, 15 at 0.01 s), at least 7.
     spacing : float, optional
         The uniform step of ``t``, when it is ``spacing * arange(n)``: the
         finite differences then use the step itself.
@@ -190,7 +191,8 @@ def estimate_velocity(pos: np.ndarray, t: np.ndarray, method: str = "gradient",
         if window is not None:
             raise DemonstrationError("window applies to velocity='savgol' only; pass velocity='savgol' as well")
         return np.gradient(pos, t if spacing is None else spacing, axis=0, edge_order=2), {}
-    w = savgol_window(pos.shape[0], float(np.median(np.diff(t))), window)
+    step = float(np.median(np.diff(t))) if spacing is None else spacing
+    w = savgol_window(pos.shape[0], step, window)
     dx = savgol_filter(pos, w, SAVGOL_POLYORDER, deriv=1, axis=0)
     dt = savgol_filter(t, w, SAVGOL_POLYORDER, deriv=1)
     if not np.all(dt > 0):  # a wild time stamp: fall back to the plain rate of the time stamps
