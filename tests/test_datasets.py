@@ -872,6 +872,8 @@ def test_savgol_velocity_is_exact_on_a_cubic_and_survives_noise():
 
 def test_savgol_options_are_checked():
     _, pos, vel = _ellipse()
+    for dt, window in [(0.02, 9), (0.01, 15), (0.001, 151), (0.1, 7)]:  # odd, spanning 0.15 s, at least 7 samples
+        assert Demonstration(pos, dt=dt, velocity="savgol").meta["window"] == window
     with pytest.raises(DemonstrationError, match="window must be an odd number of samples"):
         Demonstration(pos, dt=0.01, velocity="savgol", window=10)
     with pytest.raises(DemonstrationError, match="velocity must be one of 'gradient', 'savgol'"):
