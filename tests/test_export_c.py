@@ -6,14 +6,19 @@ evaluations of the same formula in the same order: the C code transcribes
 kernel's order, its vectorisable ``exp`` reproduced bit for bit) and calls
 the same libm functions (``exp``, ``log1p``, ``tanh``, ``sin``, ``cos``,
 ``sqrt``).  It is compiled with ``-ffp-contract=off``, so no multiply-add is
-fused.  What remains is a different libm (each call within an ulp or so of
-the true value) and, for 3-D skills, the frame's matrix products, which
-NumPy hands to BLAS (its own summation order, possibly fused): a few ulps in
-the coordinates, which the tracking law's difference ``z − f(p)`` can raise
-to about ``1e-13`` of the velocity.  ``RTOL = 1e-9`` per state (relative to
-that state's velocity, the issue's bound) is four orders of magnitude above
-that and six below what a wrong branch, sign or constant does (``1e-3`` of
-the speed or more).
+fused.  What remains is rounding of three kinds: a different libm (each
+call within an ulp or so of the true value); the flow energy's hidden
+``tanh``, which the C file takes from the kernel's vectorisable ``exp`` (a
+last-bit difference in ``Φ``); and, for 3-D skills, the frame's matrix
+products, which NumPy hands to BLAS (its own summation order, possibly
+fused).  Two places amplify such last bits: the tracking law's difference
+``z − f(p)``, and next to the flow's centre the difference ``Φ(x) − Φ(x_c)``
+that ``∇V`` is made of, by ``‖Φ‖ / ‖Φ(x) − Φ(x_c)‖`` (about ``1e5`` at
+``1e-5`` normalised units from the centre, where the centre states below
+lie).  That leaves the velocities within about ``1e-10`` of each other
+relative to each state's velocity, and ``RTOL = 1e-9`` per state (the
+issue's bound) sits above it and six orders of magnitude below what a wrong
+branch, sign or constant does (``1e-3`` of the speed or more).
 
 The states cover the loop, the box around it (feasible and infeasible
 corrections), ten times the demonstration's box, the centre (``∇V ≈ 0``) and
