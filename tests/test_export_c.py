@@ -36,7 +36,7 @@ import numpy as np
 import pytest
 import torch
 
-from periodic_ds import Demonstration, PeriodicDS
+from periodic_ds import Demonstration, NotFittedError, PeriodicDS
 from periodic_ds.export_c import c_source, export_c
 from test_architecture import _graph
 
@@ -56,8 +56,13 @@ def _rotation(axis, angle):
 
 
 @pytest.fixture(scope="module")
-def planar(rose):
-    return PeriodicDS(**FIT).fit(rose).system_
+def planar_model(rose):
+    return PeriodicDS(**FIT).fit(rose)
+
+
+@pytest.fixture(scope="module")
+def planar(planar_model):
+    return planar_model.system_
 
 
 @pytest.fixture(scope="module")
@@ -216,8 +221,11 @@ def test_export_writes_the_source_atomically(planar, tmp_path):
     assert sorted(p.name for p in path.parent.iterdir()) == ["model.c"]  # and no temporary file
 
 
-def test_rejects_what_is_not_a_system():
-    with pytest.raises(TypeError):
+def test_takes_a_system_or_a_fitted_estimator(planar_model):
+    assert c_source(planar_model) == c_source(planar_model.system_)
+    with pytest.raises(NotFittedError):
+        c_source(PeriodicDS())
+    with pytest.raises(TypeError, match="PeriodicSystem"):
         c_source(object())
 
 
@@ -338,7 +346,8 @@ def test_prefixed_export_equals_the_default_one(planar, tmp_path):
     np.testing.assert_array_equal(v1, v2)
 
 
-def test_export_c_sits_above_the_system_and_below_the_estimator():
+def test_export_c_sits_below_the_system():
+    """``export_c`` reaches the kernels but not the system, so that ``PeriodicSystem`` can delegate to it."""
     edges, _ = _graph()
     reached, todo = set(), ["periodic_ds.export_c"]
     while todo:
@@ -346,6 +355,6 @@ def test_export_c_sits_above_the_system_and_below_the_estimator():
             if t not in reached:
                 reached.add(t)
                 todo.append(t)
-    assert "periodic_ds.system" in reached
-    above = ("fit", "tuning", "verify", "evaluation", "cli", "sim", "plotting", "baselines", "benchmark")
+    assert "periodic_ds.runtime" in reached and "periodic_ds._runtime_numba" in reached
+    above = ("system", "fit", "tuning", "verify", "evaluation", "cli", "sim", "plotting", "baselines", "benchmark")
     assert not [r for r in reached if r.split(".")[1:2] and r.split(".")[1] in above]

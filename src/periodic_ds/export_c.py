@@ -56,7 +56,7 @@ from . import _runtime_numba as nb
 from . import io
 from ._version import __version__
 from .energy._flow import flow_layout
-from .system import PeriodicSystem, as_system
+from .runtime import RuntimeState
 
 __all__ = ["export_c", "c_source"]
 
@@ -862,7 +862,23 @@ def _flow_rotations(k) -> np.ndarray:
     return np.array([[math.cos(a), math.sin(a)] for a in angles]).reshape(-1, 2)
 
 
-def _header(system: PeriodicSystem, prefix: str) -> str:
+def _system_of(obj):
+    """The fitted system of ``obj``: a ``PeriodicSystem`` or a fitted estimator's ``system_``.
+
+    The system is taken by what it has (``kernel_state``, ``n_features``,
+    ``frame_origin``, ``frame_basis``), so that :mod:`periodic_ds.system` can
+    call this module without an import cycle.  ``TypeError`` for anything
+    else; an estimator that is not fitted raises its ``NotFittedError``.
+    """
+    if not hasattr(obj, "kernel_state") and callable(getattr(type(obj), "fit", None)):
+        obj = obj.system_
+    if not (isinstance(getattr(obj, "kernel_state", None), RuntimeState)
+            and all(hasattr(obj, n) for n in ("n_features", "frame_origin", "frame_basis"))):
+        raise TypeError(f"export_c needs a PeriodicSystem or a fitted estimator, got {type(obj).__name__}")
+    return obj
+
+
+def _header(system, prefix: str) -> str:
     k = system.kernel_state
     energy = "flow (docs/design.md, section 2.17)" if k.energy_kind == "flow" else "NEUM (eqs. 1-3)"
     up = prefix.upper()
@@ -916,15 +932,13 @@ def _header(system: PeriodicSystem, prefix: str) -> str:
 
 
 def c_source(system, *, prefix: str = "periodic_ds") -> str:
-    """The C99 text of ``system``'s law (module docstring): a :class:`PeriodicSystem` or a fitted estimator.
+    """The C99 text of ``system``'s law (module docstring): a ``PeriodicSystem`` or a fitted estimator.
 
     ``prefix`` names the entry points (``{prefix}_velocity``) and the macros
     (``{PREFIX}_DIM``, ...); it must be a C identifier.  ``ValueError`` for a
     bad prefix or a non-finite number in the state.
     """
-    system = as_system(system)
-    if not isinstance(system, PeriodicSystem):
-        raise TypeError(f"export_c needs a PeriodicSystem, got {type(system).__name__}")
+    system = _system_of(system)
     if not isinstance(prefix, str) or not _PREFIX.match(prefix):
         raise ValueError(f"prefix must be a C identifier, got {prefix!r}")
     k = system.kernel_state
