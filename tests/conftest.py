@@ -27,3 +27,11 @@ def small_model(rose):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def neum_model(rose):
+    """The same loop with the paper's energy (``energy_type="neum"``), for what only that energy has."""
+    from periodic_ds import PeriodicDS
+
+    return PeriodicDS(energy_type="neum", epochs=300, random_state=0, gp_max_points=150, n_init=1).fit(rose)

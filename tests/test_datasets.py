@@ -724,7 +724,7 @@ def test_fit_refuses_targets_y():
     from periodic_ds import PeriodicDS
 
     _, pos, vel = _ellipse()
-    with pytest.raises((TypeError, ValueError), match="y must be None"):
+    with pytest.raises(ValueError, match="y must be None"):
         PeriodicDS(epochs=1).fit(Demonstration(pos, dt=0.01), vel)
 
 

@@ -221,8 +221,12 @@ def test_export_writes_the_source_atomically(planar, tmp_path):
     assert sorted(p.name for p in path.parent.iterdir()) == ["model.c"]  # and no temporary file
 
 
-def test_takes_a_system_or_a_fitted_estimator(planar_model):
+def test_takes_a_system_or_a_fitted_estimator(planar_model, tmp_path):
     assert c_source(planar_model) == c_source(planar_model.system_)
+    # the methods model.export_c and system.export_c write the same file
+    assert planar_model.export_c(tmp_path / "a.c").read_text() == c_source(planar_model)
+    assert planar_model.system_.export_c(tmp_path / "b.c", prefix="r").read_text() == c_source(planar_model,
+                                                                                                prefix="r")
     with pytest.raises(NotFittedError):
         c_source(PeriodicDS())
     with pytest.raises(TypeError, match="PeriodicSystem"):

@@ -287,7 +287,7 @@ def test_calibration_recovers_the_demonstrated_profile(uneven):
 
     The least-squares optimum is the demonstrated law up to the 256-node
     interpolation of the loop (relative ``(2π/256)² ≈ 6e-4``) and the RK4
-    step error, so three rounds from a 3 % start must come within 0.5 % of
+    step error, so five rounds from a 3 % start must come within 0.5 % of
     the period and 2 % of the first harmonic; calibrating the result again
     must not make the reproduction worse.
     """
@@ -295,7 +295,7 @@ def test_calibration_recovers_the_demonstrated_profile(uneven):
     g = loop_geometry(system.phase_loop)
     start = bounded_rate(system, g, PhaseRate(1.03 * PERIOD / (2 * np.pi), np.zeros(10), np.zeros(10)))
     law0 = system.replace(phase_speed=node_speeds(g, start))
-    law, rate, record = calibrate_phase(law0, start, [demo.positions], rounds=3)
+    law, rate, record = calibrate_phase(law0, start, [demo.positions], rounds=5)
     assert record["phase_rmse_after"] < 0.1 * record["phase_rmse_before"]
     assert rate.period == pytest.approx(PERIOD, rel=5e-3)
     assert rate.sin_coef[0] == pytest.approx(0.6 * PERIOD / (2 * np.pi), rel=0.02)

@@ -16,6 +16,12 @@ from periodic_ds.integrate import rk4
 from tolerances import assert_same_formula, rollout_atol
 
 
+@pytest.fixture(params=["small_model", "neum_model"])
+def either_model(request):
+    """The default (flow) model and the paper-energy model: the kernel's two energies."""
+    return request.getfixturevalue(request.param)
+
+
 def _state(model, **kw):
     args = dict(orientation=model.orientation_, speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
                 vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential, offset=model.offset_,
@@ -70,11 +76,11 @@ def _points(model, rng, n=400):
     ])
 
 
-def test_field_matches_the_model(small_model, rng):
-    state = _state(small_model)
-    xn = _points(small_model, rng)
+def test_field_matches_the_model(either_model, rng):
+    state = _state(either_model)
+    xn = _points(either_model, rng)
     w, ok = runtime.field(state, xn)
-    ref_w, ref_ok = _reference(small_model, xn)
+    ref_w, ref_ok = _reference(either_model, xn)
     assert_same_formula(w, ref_w)
     np.testing.assert_array_equal(ok, ref_ok)
     assert not ok[-2:].any()  # far guard
@@ -82,13 +88,13 @@ def test_field_matches_the_model(small_model, rng):
 
 @pytest.mark.parametrize("tangential", ["phase", "speed", "floor", "none"])
 @pytest.mark.parametrize("vmax_scale", [1.0, 0.05])
-def test_field_all_branches(small_model, rng, tangential, vmax_scale):
+def test_field_all_branches(either_model, rng, tangential, vmax_scale):
     """Tangential modes, and a speed bound small enough that many states are infeasible."""
-    vmax_n = vmax_scale * small_model.max_speed_ / small_model.scale_
-    state = _state(small_model, tangential=tangential, vmax_n=vmax_n, speed_gain=1.3, rate=2.0)
-    xn = _points(small_model, rng)
+    vmax_n = vmax_scale * either_model.max_speed_ / either_model.scale_
+    state = _state(either_model, tangential=tangential, vmax_n=vmax_n, speed_gain=1.3, rate=2.0)
+    xn = _points(either_model, rng)
     w, ok = runtime.field(state, xn)
-    ref_w, ref_ok = _reference(small_model, xn, vmax_n, tangential, speed_gain=1.3, rate=2.0)
+    ref_w, ref_ok = _reference(either_model, xn, vmax_n, tangential, speed_gain=1.3, rate=2.0)
     assert_same_formula(w, ref_w)
     np.testing.assert_array_equal(ok, ref_ok)
     if vmax_scale < 1:
@@ -97,11 +103,11 @@ def test_field_all_branches(small_model, rng, tangential, vmax_scale):
     assert np.all(np.linalg.norm(w, axis=-1) <= vmax_n * (1 + 1e-12))
 
 
-def test_energy_and_gradient(small_model, rng):
-    state = _state(small_model)
+def test_energy_and_gradient(either_model, rng):
+    state = _state(either_model)
     x = rng.uniform(-3, 3, size=(300, 2))
     V, g = runtime.energy_and_gradient(state, x)
-    Vr, gr = small_model.energy_.energy_and_gradient(torch.as_tensor(x))
+    Vr, gr = either_model.energy_.energy_and_gradient(torch.as_tensor(x))
     assert_same_formula(V, Vr.detach().numpy())
     assert_same_formula(g, gr.numpy())
 
@@ -201,9 +207,9 @@ def test_backend_is_compiled_only(small_model, rng):
                 call(bad)
 
 
-def test_kernel_reads_the_layout_it_is_given(small_model, rng):
-    """The kernel takes the parameter offsets from state.layout (energy_layout), none of its own."""
-    state = _state(small_model)
+def test_kernel_reads_the_layout_it_is_given(neum_model, rng):
+    """The kernel takes the paper energy's parameter offsets from state.layout (energy_layout), none of its own."""
+    state = _state(neum_model)
     xn = rng.uniform(-2, 2, size=(50, 2))
     pad = 7
     shifted = state._replace(energy=np.concatenate([np.full(pad, np.nan), state.energy]), layout=state.layout + pad)

@@ -31,8 +31,8 @@ _LAZY = {
     "Demonstration": "periodic_ds.datasets",
     "plot": "periodic_ds.plotting",
 }
-_SUBMODULES = ("baselines", "control", "datasets", "dynamics", "energy", "evaluation", "fit", "geometry",
-               "integrate", "io", "metrics", "plotting", "runtime", "sim", "system", "tuning", "verify")
+_SUBMODULES = ("baselines", "control", "datasets", "dynamics", "energy", "evaluation", "export_c", "fit",
+               "geometry", "integrate", "io", "metrics", "plotting", "runtime", "sim", "system", "tuning", "verify")
 
 __all__ = ["PeriodicDS", "PeriodicSystem", "Demonstration", "plot", "DemonstrationError", "ModelFileError",
            "NotFittedError", "TuningError", *_SUBMODULES, "__version__"]
@@ -45,6 +45,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
         dynamics,
         energy,
         evaluation,
+        export_c,
         fit,
         geometry,
         integrate,

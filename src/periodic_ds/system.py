@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from . import _torch_law, io, runtime
+from . import export_c as _export_c
 from ._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ._version import __version__
 from .control import Controller
@@ -254,6 +255,10 @@ class PeriodicSystem:
         PeriodicSystem
         """
         return _transformed(self, scale, rotation, offset, tempo)
+
+    def export_c(self, path, *, prefix: str = "periodic_ds"):
+        """Write the whole law as one C99 file (:func:`periodic_ds.export_c.export_c`); returns the path."""
+        return _export_c.export_c(self, path, prefix=prefix)
 
     def controller(self, dt: float = 0.001, max_acceleration: float | None = None) -> Controller:
         """A :class:`periodic_ds.control.Controller` for a control loop of period ``dt`` (s): ``step(x) -> u``."""

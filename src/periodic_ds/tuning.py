@@ -90,8 +90,9 @@ SEARCH_SPACE = {
     "center_init": ("categorical", ("inner", "centroid", "mean")),
 }
 #: Fixed settings of every trial (overridden by ``base_params``): ``level`` is fixed at 1 so
-#: that ``rate`` is the convergence rate; one training per trial (``n_init=1``).
-DEFAULT_BASE = {"level": 1.0, "n_init": 1, "gp_max_points": 200}
+#: that ``rate`` is the convergence rate; one training per trial (``n_init=1``); the search
+#: space (``width``) is the paper energy's, so the trials train it.
+DEFAULT_BASE = {"level": 1.0, "n_init": 1, "gp_max_points": 200, "energy_type": "neum"}
 #: Exceptions that mark a trial as failed (recorded) instead of stopping the study.
 TRIAL_ERRORS = (DemonstrationError, ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError)
 DEFAULT_DB = "periodic_ds_tune.db"

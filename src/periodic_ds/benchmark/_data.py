@@ -19,7 +19,7 @@ PUBLISHED = {
 
 #: The paper's own choices where ours differ: its loss (no J_s), its system
 #: (``tangential="none"``), the centre started at the data mean, one training.
-PAPER_PARAMS = {"mu3": 0.0, "tangential": "none", "center_init": "mean", "n_init": 1}
+PAPER_PARAMS = {"energy_type": "neum", "mu3": 0.0, "tangential": "none", "center_init": "mean", "n_init": 1}
 
 METHOD_LABELS = {"ours": "ours (periodic-ds)", "paper": "paper's choices", "dmp": "rhythmic DMP",
                  "gp": "GP periodic"}

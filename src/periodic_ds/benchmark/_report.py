@@ -240,7 +240,7 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     abl = [(k.split("/", 1)[1], r) for k, r in sorted(ok.items()) if k.startswith("ablation/")]
     if abl:
         _grid_figure(out / "ablation.png", abl, "RShape ablations (one training each)")
-        lines += ["## Fig. 5: ablations on RShape (one training each, no restarts)", ""]
+        lines += ["## Fig. 5: ablations on RShape (the paper's energy, one training each, no restarts)", ""]
         rows = [[k, _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]), _pct(r["loop_coverage_worst_rel"]),
                  _f(r["rmse"]), _f(r.get("basin_coverage"), 3), _f(r["training"].get("level_error"), 3)]
                 for k, r in abl]
@@ -250,7 +250,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     noise = [(k.split("/", 1)[1], r) for k, r in sorted(ok.items()) if k.startswith("noise/")]
     if noise:
         _grid_figure(out / "noise.png", [(f"σ = {k}", r) for k, r in noise], "RShape with demonstration noise")
-        lines += ["## Fig. 5 (h–j): robustness to demonstration noise (σ relative to the diagonal)", ""]
+        lines += ["## Fig. 5 (h–j): robustness to demonstration noise (the paper's energy; σ relative to the "
+                  "diagonal)", ""]
         rows = [[k, _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]), _pct(r["loop_coverage_worst_rel"]),
                  _f(r["rmse"]), _f(r.get("basin_coverage"), 3)] for k, r in noise]
         lines += _table(["σ", "loop mean", "loop worst", "cover worst", "RMSE", "basin"], rows)
@@ -260,8 +261,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     mu = sorted(((float(k.split("/", 1)[1]), r) for k, r in ok.items() if k.startswith("mu1/")),
                 key=lambda item: item[0])
     if mu:
-        lines += ["## Table I: sweep over μ1 (RShape, one training each)", ""]
-        rows = [[_f(m, 3), _f(r["training"]["J1"], 3), _f(r["training"]["Jc"], 3), _f(r["training"]["Jt"], 3),
+        lines += ["## Table I: sweep over μ1 (RShape, the paper's energy, one training each)", ""]
+        rows = [[_f(m, 3), _f(r["training"]["J1"], 3), _f(r["training"]["Jc"], 3), _f(r["training"].get("Jt"), 3),
                  _f(r["training"].get("level_error"), 3), _pct(r["loop_mean_rel"]), _pct(r["loop_worst_rel"]),
                  _f(r["rmse"]), _f(r.get("basin_coverage"), 3)] for m, r in mu]
         lines += _table(["μ1", "J1", "Jc", "Jt", "mean abs(V-c)", "loop mean", "loop worst", "RMSE", "basin"],

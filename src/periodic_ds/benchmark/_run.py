@@ -104,7 +104,8 @@ def _specs(quick, out):
     basin = 3 if quick else 8
     t_max = 10.0 if quick else 30.0
     heavy = {"epochs": epochs}
-    sweep = {"epochs": epochs, "n_init": 1}  # one training each: the effect, not the restarts
+    # one training each: the effect, not the restarts; the paper's energy, whose loss terms (J_t, J_s) and μ1 they vary
+    sweep = {"epochs": epochs, "n_init": 1, "energy_type": "neum"}
     datasets2d = ["RShape", "star2"] if quick else DATASETS_2D
     table2 = ["star2", "RShape"] if quick else TABLE2
     specs = []

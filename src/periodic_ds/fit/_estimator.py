@@ -64,16 +64,17 @@ class PeriodicDS(BaseEstimator):
         Hidden width of the four networks.
     eta : float, default=0.1
         ``η`` of eq. 1, in normalised units.
-    energy_type : {"auto", "neum", "flow"}, default="auto"
+    energy_type : {"auto", "flow", "neum"}, default="auto"
         The energy: the paper's (eqs. 1–3, :class:`~periodic_ds.energy.NeumEnergy`,
         with ``width``, ``eta``, ``mu3``, ``use_trend``), or a radial energy
         behind a learned diffeomorphism (:class:`~periodic_ds.energy.FlowEnergy`,
         ``flow_layers`` couplings of width ``flow_width``), which has no critical
         point but its centre by construction (docs/design.md, section 2.17).
-        ``"auto"`` alternates them over the restarts, the paper's first: the
-        first candidate that passes both validations is kept, so a shape the
-        paper's energy certifies costs one training, and one it does not
-        (a spurious critical point near the loop) gets the flow next.
+        ``"auto"`` (the default) alternates them over the restarts, the flow
+        first: a shape the flow fits is certified by construction, and one it
+        does not fit (a thin, deeply concave loop) gets the paper's energy as
+        the next candidate.  In every case the first candidate that passes
+        both validations ends the restarts.
     flow_layers, flow_width : int, default=8, 32
     use_trend : bool, default=True
         Include ``J_t``.
@@ -191,7 +192,8 @@ class PeriodicDS(BaseEstimator):
         self
         """
         if y is not None:
-            raise TypeError("fit takes the demonstrations only: their velocities are the targets (y must be None)")
+            raise ValueError("fit(X, y): y must be None (it is not used); the velocities come from the positions and "
+                             "their time stamps (or pass Demonstration(positions, velocities, dt=...))")
         self._check_params()
         demos = as_demonstrations(demonstrations, type(self).__name__)
         dim = demos[0].dim
@@ -261,10 +263,10 @@ class PeriodicDS(BaseEstimator):
         return self
 
     def _energy_kind(self, k: int) -> str:
-        """The energy of candidate ``k``: ``energy_type``, or for ``"auto"`` the paper's first, then alternating."""
+        """The energy of candidate ``k``: ``energy_type``, or for ``"auto"`` the flow first, then alternating."""
         if self.energy_type != "auto":
             return self.energy_type
-        return "neum" if k % 2 == 0 else "flow"
+        return "flow" if k % 2 == 0 else "neum"
 
     def _candidate(self, data, c0, base, k, recordings):
         """One training of ``V`` (eqs. 4–7), its system with the rhythm calibrated, and its checks."""
@@ -285,7 +287,7 @@ class PeriodicDS(BaseEstimator):
                                  level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
                                  use_trend=self.use_trend)
         train_s = time.perf_counter() - t0
-        terms.update(steps.validation_score(energy, data, self.level))
+        terms.update(steps.validation_score(energy, data, self.level), energy_kind=kind)
         energy = energy.double()
         orientation = steps.travel_orientation(energy, data)
         if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
@@ -311,21 +313,28 @@ class PeriodicDS(BaseEstimator):
 
     @staticmethod
     def _warn(report, terms, n_trainings):
+        """One warning per real problem, each naming its remedy."""
         if not report.passed:
+            failed = [c for c in report.checks if not c.passed]
+            remedy = ("energy_type='flow' has no spurious critical point by construction"
+                      if terms.get("energy_kind") == "neum" and any(c.name == "critical_points" for c in failed)
+                      else "a larger n_init or more epochs gives the restarts more candidates")
             warnings.warn("the learned model fails the quick verify checks: "
-                          + "; ".join(f"{c.name}: {c.message}" for c in report.checks if not c.passed)
-                          + " (periodic_ds.verify.verify(model) gives the full report)", RuntimeWarning,
-                          stacklevel=3)
+                          + "; ".join(f"{c.name}: {c.message}" for c in failed)
+                          + f". Remedy: {remedy}; periodic_ds.verify.verify(model) gives the full report.",
+                          RuntimeWarning, stacklevel=3)
         if terms.get("phase_law") is False:
             warnings.warn(f"the timing law could not be learned ({terms.get('phase_reason')}); the system moves "
-                          "along the loop at the demonstrated speed (tangential='speed') instead", RuntimeWarning,
-                          stacklevel=3)
+                          "along the loop at the demonstrated speed (tangential='speed') instead. Remedy: a "
+                          "recording of at least one whole lap that goes round one way, or tangential='speed' to "
+                          "ask for this law", RuntimeWarning, stacklevel=3)
         if "passed" in terms and not terms["passed"]:
             warnings.warn(
                 f"none of {n_trainings} trainings of V passed the rollout check (settled loop mean "
                 f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "
                 f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
-                "kept the closest. More epochs or n_init may help.", RuntimeWarning, stacklevel=3)
+                "kept the closest. Remedy: a larger n_init or more epochs; for the paper's energy, "
+                "energy_type='flow'.", RuntimeWarning, stacklevel=3)
 
     def _check_params(self):
         if self.dtype not in _DTYPES:
@@ -397,6 +406,10 @@ class PeriodicDS(BaseEstimator):
     def transformed(self, scale: float = 1.0, rotation=None, offset=None, tempo: float = 1.0) -> PeriodicSystem:
         """:meth:`PeriodicSystem.transformed`: the fitted system moved, scaled, rotated, sped up: ``s R x(k t) + o``."""
         return self.system_.transformed(scale=scale, rotation=rotation, offset=offset, tempo=tempo)
+
+    def export_c(self, path, *, prefix: str = "periodic_ds"):
+        """:meth:`PeriodicSystem.export_c`: the whole law as one C99 file depending only on libm."""
+        return self.system_.export_c(path, prefix=prefix)
 
     def controller(self, dt: float = 0.001, max_acceleration: float | None = None):
         """:meth:`PeriodicSystem.controller`: a stateful ``step(x_measured) -> velocity`` for a control loop."""
