@@ -41,6 +41,7 @@ def test_fit_rollout_plot(tmp_path):
     assert res.exit_code == 0, res.output
     ev = json.loads((tmp_path / "ev.json").read_text())
     assert {"rmse", "sea", "loop_mean_rel", "frechet", "dtw", "period_error", "basin_coverage"} <= set(ev)
+    assert "verdict:" in res.output and "data units²" in res.output and "swept error area" in res.output
     res = runner.invoke(app, ["plot", str(model), "-o", str(tmp_path / "figs"), "--t-max", "2"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "figs" / "vector_field.png").exists() and (tmp_path / "figs" / "panel.png").exists()

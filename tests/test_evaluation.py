@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from periodic_ds.evaluation import evaluate
+from periodic_ds.evaluation import CORE_LIMITS, describe, evaluate
 
 
 class _Circle:
@@ -45,3 +45,18 @@ def test_slower_demonstration_shows_in_time_aligned_measures_only():
     assert res["loop_mean_rel"] < 1e-4  # but the loop is the same
     assert abs(res["period_error"] - 0.2) < 0.02  # 4 s vs 5 s
     assert "basin_coverage" not in res
+
+
+def test_describe_gives_units_definitions_and_verdicts():
+    result = {"rmse": 0.5, "sea": 2.0, "loop_mean_rel": 0.01, "loop_worst_rel": 0.07, "basin_coverage": 0.95,
+              "period_demo": 4.0, "loop_mean": 123.0}
+    rows = {r["measure"]: r for r in describe(result, units="m")}
+    assert "loop_mean" not in rows  # raw distances: their relative forms are listed
+    assert rows["rmse"]["unit"] == "m" and rows["sea"]["unit"] == "m²" and rows["period_demo"]["unit"] == "s"
+    assert rows["loop_mean_rel"]["unit"] == "%" and rows["loop_mean_rel"]["value"] == 1.0
+    assert rows["loop_mean_rel"]["verdict"].startswith("pass")  # 1 % ≤ 2 %
+    assert rows["loop_worst_rel"]["verdict"].startswith("fail")  # 7 % > 6 %
+    assert rows["basin_coverage"]["verdict"].startswith("pass")  # 95 % ≥ 90 %
+    assert rows["rmse"]["verdict"] == ""  # no core limit on the time-aligned measures
+    assert all(r["definition"] for r in rows.values())
+    assert CORE_LIMITS["loop_worst_rel"] == 0.06

@@ -226,17 +226,25 @@ def evaluate(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
     output: Path | None = typer.Option(None, "-o", "--output", help="JSON file for the metrics."),
     basin: int = typer.Option(8, help="Basin-coverage grid per axis (0 to skip)."),
+    units: str = typer.Option("data units", help="Name of the demonstration's length unit (e.g. m)."),
 ):
-    """Accuracy of a model on its own demonstration: time-aligned and phase-free measures."""
+    """Accuracy of a model on its own demonstration: time-aligned and phase-free measures, with a verdict."""
     _setup()
+    from .evaluation import describe
     from .evaluation import evaluate as evaluate_method
     from .io import write_json
 
     model = _load_model(model_path)
     result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin)
-    width = max(map(len, result))
-    for key, val in result.items():
-        typer.echo(f"{key:<{width}}  {val:.6g}")
+    rows = describe(result, units=units)
+    width = max(len(r["measure"]) for r in rows)
+    for r in rows:
+        typer.echo(f"{r['measure']:<{width}}  {r['value']:>10.4g} {r['unit']:<12} {r['verdict']:<14} "
+                   f"{r['definition']}")
+    verdicts = [r["verdict"] for r in rows if r["verdict"]]
+    failed = [r["measure"] for r in rows if r["verdict"].startswith("fail")]
+    typer.echo(f"verdict: {'within' if not failed else 'OUTSIDE'} the core check's phase-free limits"
+               + (f" ({', '.join(failed)})" if failed else f" ({len(verdicts)} measures)"))
     if output is not None:
         typer.echo(f"wrote {write_json(output, result)}")
 

@@ -11,7 +11,61 @@ from .grids import default_starts, grid_starts
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, stall_limit, tail
 from .system import as_system
 
-__all__ = ["reproduce", "evaluate", "timing_oracle"]
+__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "CORE_LIMITS"]
+
+#: the core check's phase-free limits (``benchmarks/core_check.py``): fractions of the diagonal,
+#: basin coverage at least this share of the starts
+CORE_LIMITS = {"loop_mean_rel": 0.02, "loop_worst_rel": 0.06, "loop_coverage_mean_rel": 0.02,
+               "loop_coverage_worst_rel": 0.06, "basin_coverage": 0.9}
+
+#: measure -> (unit, "length"/"area"/"time"/"share"/"ratio" kind, one-line definition)
+_MEASURES = {
+    "rmse": ("length", "time-aligned RMSE: root mean squared distance between the reproduction from the "
+                       "demonstration's first point and the demonstration, sample by sample (Table II)"),
+    "sea": ("area", "swept error area between the reproduction and the demonstration, sample by sample (Table II)"),
+    "loop_mean_rel": ("share", "mean distance of the settled loop to the demonstration, of its diagonal"),
+    "loop_worst_rel": ("share", "largest distance of the settled loop to the demonstration, of its diagonal"),
+    "loop_coverage_mean_rel": ("share", "mean distance of the demonstration to the settled loop, of its diagonal"),
+    "loop_coverage_worst_rel": ("share", "largest distance of the demonstration to the settled loop, of its "
+                                         "diagonal"),
+    "frechet": ("length", "Fréchet distance of one settled lap to one demonstrated lap (cyclically aligned)"),
+    "dtw": ("length", "dynamic-time-warping mean matched distance of one settled lap to one demonstrated lap"),
+    "period_demo": ("time", "demonstrated period"),
+    "period_reproduction": ("time", "period of the settled reproduction"),
+    "period_error": ("share", "relative error of the reproduced period"),
+    "time_to_converge": ("time", "time after which the reproduction stays within 6% of the diagonal of the "
+                                 "demonstration"),
+    "basin_coverage": ("share", "share of a grid of starts (box 1.5x the demonstration) that settle on the loop"),
+    "diagonal": ("length", "diagonal of the demonstration's bounding box"),
+}
+
+
+def describe(result: dict, units: str = "data units") -> list[dict]:
+    """The rows of :func:`evaluate`'s result for a reader: value, unit, definition and verdict.
+
+    ``units`` names the demonstration's length unit (``"m"``, say).  Each
+    row is a dict with ``measure``, ``value``, ``unit``, ``definition`` and
+    ``verdict`` (``"pass"``/``"fail"`` against :data:`CORE_LIMITS` where the
+    core check has a limit, else ``""``).  Raw distances (``loop_mean`` …)
+    are left out: their ``*_rel`` forms are listed.
+    """
+    unit_of = {"length": units, "area": f"{units}²", "time": "s", "share": "%"}
+    rows = []
+    for name, (kind, text) in _MEASURES.items():
+        if name not in result:
+            continue
+        value = float(result[name])
+        limit = CORE_LIMITS.get(name)
+        verdict = ""
+        if limit is not None:
+            ok = value >= limit if name == "basin_coverage" else value <= limit
+            verdict = ("pass" if ok else "fail") + f" ({'≥' if name == 'basin_coverage' else '≤'} "\
+                      f"{100 * limit:g}%)"
+        shown = 100 * value if kind == "share" else value
+        rows.append({"measure": name, "value": shown, "unit": unit_of[kind], "definition": text,
+                     "verdict": verdict})
+    return rows
+
 
 
 def reproduce(model, t_max=30.0, dt=0.02, n_starts=8, n_grid=4, settle_fraction=0.3, in_plane=False):
