@@ -260,3 +260,16 @@ def test_render_frames_offscreen(tmp_path):
         pytest.skip(f"no offscreen OpenGL (EGL) here: {proc.stdout.strip()}")
     frames = tmp_path / "frames.png"
     assert frames.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tracking_warnings_name_the_scale_and_the_speed():
+    """A path 20 mm off a 100 mm loop (20 % > 2 %) and a 50 % velocity miss warn; a close run does not."""
+    demo = 0.05 * np.c_[np.cos(np.linspace(0, 2 * np.pi, 100)), np.sin(np.linspace(0, 2 * np.pi, 100))]
+    diag = float(np.linalg.norm(demo.max(0) - demo.min(0)))
+    good = {"path_to_demo_mean": 0.01 * diag, "tracking_error_relative": 0.05}
+    assert sim.tracking_warnings(good, demo) == []
+    bad = {"path_to_demo_mean": 0.02, "tracking_error_relative": 0.5}
+    texts = sim.tracking_warnings(bad, demo)
+    assert len(texts) == 2
+    assert "wrong scale" in texts[0] and "units" in texts[0] and "20.0 mm" in texts[0]
+    assert "50%" in texts[1]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -347,6 +348,8 @@ def simulate(
     except (ImportError, FileNotFoundError, ValueError) as exc:
         _fail(exc)
     typer.echo(files["summary"].read_text().rstrip())  # the summary write_outputs computed, not a second one
+    for text in sim.tracking_warnings(json.loads(files["summary"].read_text()), demo):
+        typer.secho(f"warning: {text}", fg=typer.colors.YELLOW, err=True)
     for f in files.values():
         typer.echo(f"wrote {f}")
 

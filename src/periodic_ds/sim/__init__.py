@@ -17,7 +17,15 @@ build the model raise an :class:`ImportError` naming the extra.
 >>> write_outputs(result, "sim-out", model.demonstrations_[0])  # doctest: +SKIP
 """
 
-from ._controller import DEFAULT_MAX_SPEED, PandaVelocityController, SimResult, as_velocity_function, simulate
+from ._controller import (
+    DEFAULT_MAX_SPEED,
+    POOR_TRACKING,
+    PandaVelocityController,
+    SimResult,
+    as_velocity_function,
+    simulate,
+    tracking_warnings,
+)
 from ._figures import demonstration_3d, plot_energy, plot_path3d, plot_tracking, tracking_data
 from ._outputs import TRAJECTORY_KEYS, render_frames, write_outputs
 from ._panda import (
@@ -36,6 +44,8 @@ from ._panda import (
 
 __all__ = [
     "simulate",
+    "tracking_warnings",
+    "POOR_TRACKING",
     "SimResult",
     "PandaVelocityController",
     "as_velocity_function",

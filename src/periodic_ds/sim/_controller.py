@@ -161,6 +161,34 @@ class SimResult:
         return {key: (None if isinstance(v, float) and not np.isfinite(v) else v) for key, v in out.items()}
 
 
+#: poor tracking: a path farther from the demonstration than this share of its diagonal on average (the core
+#: check's mean limit), or a velocity tracking error above this share of the commanded speed
+POOR_TRACKING = {"path_to_demo_mean": 0.02, "tracking_error_relative": 0.2}
+
+
+def tracking_warnings(summary: dict, demonstration) -> list[str]:
+    """What a run's summary shows went wrong, each with its likely cause and fix (``[]`` for a good run).
+
+    ``summary`` is :meth:`SimResult.summary` with ``demonstration`` (m, 2 or 3,
+    metres) given; the limits are :data:`POOR_TRACKING`.
+    """
+    demo = np.asarray(demonstration, float)
+    diag = float(np.linalg.norm(demo.max(0) - demo.min(0)))
+    out = []
+    mean = summary.get("path_to_demo_mean")
+    if mean is not None and diag > 0 and mean > POOR_TRACKING["path_to_demo_mean"] * diag:
+        out.append(f"the arm's path stays {1e3 * mean:.1f} mm from the demonstration on average "
+                   f"({100 * mean / diag:.0f}% of its {1e3 * diag:.0f} mm diagonal): the model is likely at the "
+                   "wrong scale or out of reach. Fit on positions in metres in the robot's base frame (load_file "
+                   "units=..., CLI --units), or move it with model.transformed(scale=..., offset=...)")
+    rel = summary.get("tracking_error_relative")
+    if rel is not None and rel > POOR_TRACKING["tracking_error_relative"]:
+        out.append(f"the arm's velocity misses the command by {100 * rel:.0f}% on average: the command is beyond "
+                   "what the arm can follow there (joint limits or speed); a lower --max-speed or a skill moved "
+                   "towards the arm's workspace helps")
+    return out
+
+
 def is_model(field) -> bool:
     """Whether ``field`` looks like a fitted model (``velocity`` and ``n_features_in_``, or a PeriodicSystem)."""
     return isinstance(field, PeriodicSystem) or (hasattr(field, "velocity") and hasattr(field, "n_features_in_"))
