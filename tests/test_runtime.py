@@ -1,5 +1,7 @@
 """The compiled run-time kernel (periodic_ds.runtime) against the torch reference."""
 
+import io
+
 import numpy as np
 import pytest
 import torch
@@ -269,3 +271,16 @@ def _child_field(x):
     from periodic_ds import runtime
 
     return runtime.field(runtime._dummy_state(), x)[0]
+
+
+def test_first_compile_is_announced_once(monkeypatch, tmp_path):
+    """With no cache index on disk the first call says what is happening; later calls and a warm cache are silent."""
+    monkeypatch.setattr(runtime, "_ANNOUNCED", [])
+    monkeypatch.setattr(runtime.nb.rollout_batch._cache._cache_file, "_index_path", str(tmp_path / "none.nbi"))
+    out = io.StringIO()
+    assert runtime.announce_first_compile(out) is True
+    assert "compiling the run-time kernels" in out.getvalue() and "first run only" in out.getvalue()
+    assert runtime.announce_first_compile(out) is False  # once per process
+    monkeypatch.setattr(runtime, "_ANNOUNCED", [])
+    (tmp_path / "none.nbi").write_text("")
+    assert runtime.announce_first_compile(io.StringIO()) is False  # a warm cache: nothing to say

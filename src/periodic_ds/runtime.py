@@ -48,6 +48,8 @@ Tempo: ``export_runtime(..., tempo=k)`` multiplies every rate of the law by
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from typing import NamedTuple
 
@@ -137,6 +139,31 @@ def _gp_arrays(gp, n_in=2):
     return X, A, m, float(gp.amplitude_), float(gp.length_scale_)
 
 
+_ANNOUNCED = []  # one message per process
+
+
+def announce_first_compile(stream=None) -> bool:
+    """Say once, before it starts, that the compiled kernels are being built (first run only, a minute or two).
+
+    numba compiles the kernels on their first call and caches them on disk
+    beside the package; a cold first run is otherwise a silent minute.
+    Returns whether the message was written (``False`` when the cache
+    exists, after the first call, or when numba's cache cannot be located).
+    """
+    if _ANNOUNCED:
+        return False
+    _ANNOUNCED.append(True)
+    try:
+        index = nb.rollout_batch._cache._cache_file._index_path  # numba's on-disk cache index of one kernel
+    except AttributeError:
+        return False
+    if os.path.exists(index):
+        return False
+    print("periodic-ds: compiling the run-time kernels (first run only, about 1-2 minutes; cached in "
+          f"{os.path.dirname(index)})", file=sys.stderr if stream is None else stream, flush=True)
+    return True
+
+
 def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, tangential,
                    track_gp=None, k_track=1.0, offset=None, scale=1.0, vmax=None, phase_loop=None,
                    phase_speed=None, tempo=1.0) -> RuntimeState:
@@ -170,6 +197,7 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     tempo : float
         Multiplies every rate of the law (see the module docstring); ``> 0``.
     """
+    announce_first_compile()
     if tangential not in _MODES:
         raise ValueError(f"tangential must be one of {sorted(_MODES)}, got {tangential!r}")
     kind = getattr(energy, "kind", "neum")
