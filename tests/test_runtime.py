@@ -284,3 +284,12 @@ def test_first_compile_is_announced_once(monkeypatch, tmp_path):
     monkeypatch.setattr(runtime, "_ANNOUNCED", [])
     (tmp_path / "none.nbi").write_text("")
     assert runtime.announce_first_compile(io.StringIO()) is False  # a warm cache: nothing to say
+
+
+def test_rollout_in_blocks_takes_the_same_steps(small_model, rng):
+    """With a progress bar the rollout runs in blocks of steps, each from the last one's end: the same result."""
+    x0 = small_model.demonstrations_[0][:3] + rng.normal(scale=0.1, size=(3, 2))
+    plain = small_model.rollout(x0, t_max=5.0, dt=0.01, progress=False)
+    blocks = small_model.rollout(x0, t_max=5.0, dt=0.01, progress=True)
+    np.testing.assert_array_equal(blocks, plain)
+    np.testing.assert_array_equal(small_model.rollout(x0[0], t_max=0.005, dt=0.01, progress=True), x0[0][None])

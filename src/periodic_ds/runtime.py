@@ -54,6 +54,7 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from . import _runtime_numba as nb
 from ._backend import COMPILED, DEFAULT_BACKEND, check_backend
@@ -356,11 +357,18 @@ def field_full(state: RuntimeState, y, backend=DEFAULT_BACKEND):
     return v.reshape(lead + (2 + state.q,)), feas.reshape(lead)
 
 
-def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_BACKEND):
+#: state-steps above which a rollout shows a progress bar (about ten seconds of integration)
+PROGRESS_MIN_WORK = 2_000_000
+
+
+def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_BACKEND, progress=None):
     """Integrate :func:`field_full` from each start ``y0 (m, 2 + q)`` (or ``(2 + q,)``).
 
     Same steps as :func:`periodic_ds.integrate.rk4`; returns ``(m, n_steps + 1, 2 + q)``
-    (``(n_steps + 1, 2 + q)`` for a single start).
+    (``(n_steps + 1, 2 + q)`` for a single start).  ``progress`` (default:
+    when ``m · n_steps`` exceeds :data:`PROGRESS_MIN_WORK`) integrates in
+    100 blocks of steps under a tqdm bar; the steps, and so the result, are
+    the same.
     """
     _compiled(backend)
     if method not in ("rk4", "euler"):
@@ -370,7 +378,22 @@ def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_
     pts, _ = _as_points(np.atleast_2d(y0), 2 + state.q, "y0")
     n_steps = int(n_steps)
     out = np.empty((len(pts), n_steps + 1, pts.shape[1]))
-    nb.rollout_batch(state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha,
-                     state.gp_y_mean, state.phase, state.track_X, state.track_alpha, state.track_y_mean, pts,
-                     float(dt), n_steps, method == "rk4", out)
+    show = len(pts) * n_steps > PROGRESS_MIN_WORK if progress is None else bool(progress)
+    block = max(1, -(-n_steps // 100)) if show else max(1, n_steps)
+    bar = tqdm(total=n_steps, desc="rollout", unit="step", disable=not show, leave=False)
+    start, done = pts, 0
+    while True:  # blocks of steps, each starting where the last one ended
+        k = min(block, n_steps - done)
+        part = out[:, done:done + k + 1] if done + k + 1 <= n_steps + 1 else out[:, done:]
+        seg = np.empty((len(pts), k + 1, pts.shape[1]))
+        nb.rollout_batch(state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha,
+                         state.gp_y_mean, state.phase, state.track_X, state.track_alpha, state.track_y_mean,
+                         np.ascontiguousarray(start), float(dt), k, method == "rk4", seg)
+        part[...] = seg
+        done += k
+        bar.update(k)
+        if done >= n_steps:
+            break
+        start = seg[:, -1]
+    bar.close()
     return out[0] if single else out

@@ -386,7 +386,7 @@ class PeriodicSystem:
         """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., D) -> (...)``."""
         return self.velocity_and_feasible(x, backend)[1]
 
-    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4") -> np.ndarray:
+    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None) -> np.ndarray:
         """Integrate the system from one or many start points at once (compiled kernel).
 
         Parameters
@@ -397,6 +397,8 @@ class PeriodicSystem:
         dt : float
             Fixed step (s).
         method : {"rk4", "euler"}
+        progress : bool, optional
+            A progress bar (default: for long rollouts, :data:`periodic_ds.runtime.PROGRESS_MIN_WORK`).
 
         Returns
         -------
@@ -410,7 +412,8 @@ class PeriodicSystem:
             raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
         if method not in ("rk4", "euler"):
             raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
-        traj = runtime.rollout(self._kernel, self.frame_coords(xs), dt, int(round(t_max / dt)), method=method)
+        traj = runtime.rollout(self._kernel, self.frame_coords(xs), dt, int(round(t_max / dt)), method=method,
+                               progress=progress)
         traj = self.from_frame(traj)
         return traj[0] if single else traj
 

@@ -399,9 +399,9 @@ class PeriodicDS(BaseEstimator):
         """:meth:`PeriodicSystem.from_plane`: ``(..., 2) -> (..., D)``."""
         return self.system_.from_plane(p, offset)
 
-    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4") -> np.ndarray:
+    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None) -> np.ndarray:
         """:meth:`PeriodicSystem.rollout`: ``(m, D) -> (m, n_steps + 1, D)``."""
-        return self.system_.rollout(x0, t_max=t_max, dt=dt, method=method)
+        return self.system_.rollout(x0, t_max=t_max, dt=dt, method=method, progress=progress)
 
     def transformed(self, scale: float = 1.0, rotation=None, offset=None, tempo: float = 1.0) -> PeriodicSystem:
         """:meth:`PeriodicSystem.transformed`: the fitted system moved, scaled, rotated, sped up: ``s R x(k t) + o``."""
