@@ -396,6 +396,11 @@ def tune_cmd(
     timeout: float | None = typer.Option(None, help="Stop starting trials after this many seconds."),
     base: str = typer.Option("{}", help="JSON of fixed PeriodicDS parameters, e.g. '{\"gp_max_points\": 150}'."),
     verify_basin: int = typer.Option(4, help="Basin starts per axis of each trial's verify run (0: no rollouts)."),
+    until_complete: int | None = typer.Option(None, help="Stop once the study (all workers) has this many complete "
+                                                         "trials: run the same command again to resume to it."),
+    stale_after: float = typer.Option(600.0, help="Seconds without a heartbeat after which another worker's RUNNING "
+                                                  "trial is failed and its parameters retried (database storages; at "
+                                                  "least the 60 s heartbeat)."),
     data_dir: Path | None = typer.Option(None, help="Data folder."),
     dt: float | None = _DT,
     time_column: str | None = _TIME_COLUMN,
@@ -422,7 +427,8 @@ def tune_cmd(
         fixed = json.loads(base)
         output.mkdir(parents=True, exist_ok=True)
         res = tune(demos, n_trials=trials, storage=storage if storage else output / "tune.db", study_name=study,
-                   timeout=timeout, random_state=seed, epochs=epochs, base_params=fixed, verify_basin=verify_basin)
+                   timeout=timeout, random_state=seed, epochs=epochs, base_params=fixed, verify_basin=verify_basin,
+                   until_complete=until_complete, stale_after=stale_after)
     except (FileNotFoundError, ValueError, TuningError, ImportError) as exc:
         _fail(exc)
     path = write_json(output / "best_params.json", res.best_params)

@@ -40,6 +40,16 @@ several processes (or machines, with a server database URL) can work on one
 study: run ``python -m periodic_ds.tuning --data NAME --storage URL --study
 NAME`` (or ``periodic-ds tune``) in each.  Failed trials (bad data, a
 diverging fit) are recorded with their error and do not stop the study.
+
+A worker that dies mid-trial (killed, its machine lost) leaves its trial
+RUNNING.  Database studies therefore keep a heartbeat: each running trial
+records one every :data:`HEARTBEAT_INTERVAL` seconds, and a RUNNING trial
+whose last heartbeat is older than :data:`STALE_AFTER` seconds is marked
+FAIL by the next worker that starts :func:`tune` or a trial on the study,
+which then queues the same parameters again (once), so the interrupted point
+is not lost.  Resuming is running the same command again; ``until_complete``
+(``--until-complete``) stops once the whole study holds that many complete
+trials.
 """
 
 from __future__ import annotations
@@ -77,6 +87,9 @@ __all__ = [
     "suggest_params",
     "default_params",
     "resolve_storage",
+    "fail_stale_trials",
+    "HEARTBEAT_INTERVAL",
+    "STALE_AFTER",
     "load_demonstrations",
     "main",
 ]
@@ -96,6 +109,12 @@ DEFAULT_BASE = {"level": 1.0, "n_init": 1, "gp_max_points": 200, "energy_type": 
 #: Exceptions that mark a trial as failed (recorded) instead of stopping the study.
 TRIAL_ERRORS = (DemonstrationError, ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError)
 DEFAULT_DB = "periodic_ds_tune.db"
+#: Seconds between the heartbeats of a running trial in a database storage.
+HEARTBEAT_INTERVAL = 60
+#: Seconds without a heartbeat after which a RUNNING trial counts as its worker's death.  Generous:
+#: a live worker that misses heartbeats this long (a long compiled call holding the interpreter)
+#: would have its trial failed under it.
+STALE_AFTER = 600
 
 
 def _optuna():
@@ -311,12 +330,27 @@ def suggest_params(trial) -> dict:
 # --------------------------------------------------------------------------
 
 
-def resolve_storage(storage=None):
+def resolve_storage(storage=None, *, heartbeat: float | None = HEARTBEAT_INTERVAL,
+                    stale_after: float | None = STALE_AFTER):
     """An Optuna storage from ``None``, a path, a URL, ``"memory"`` or a storage object.
 
     ``None`` is the SQLite file ``periodic_ds_tune.db`` in the current
     folder; a path without ``://`` is an SQLite file; SQLite URLs get a 60 s
-    lock timeout so that several processes can share the file.
+    lock timeout so that several processes can share the file.  Any other
+    URL (``postgresql+psycopg://user:password@host/database``, ...) is
+    passed to SQLAlchemy, which needs that database's driver (psycopg 3 for
+    ``postgresql+psycopg://``; a plain ``postgresql://`` uses SQLAlchemy's
+    default driver, psycopg 3 from SQLAlchemy 2.1 and psycopg2 before).
+    Creating the tables of an empty database is retried (five tries), as
+    workers started together race to create them.
+
+    Database storages (files and URLs) keep a heartbeat of running trials
+    every ``heartbeat`` seconds (whole seconds, at least 1; ``None`` or 0:
+    none), and a RUNNING trial whose last heartbeat is older than
+    ``stale_after`` seconds (default :data:`STALE_AFTER`, at least
+    ``heartbeat``) is failed by :func:`fail_stale_trials` and its parameters
+    queued once more (Optuna's ``RetryHeartbeatStaleTrialCallback``).  Storage
+    objects and ``"memory"`` are returned as they are.
 
     Returns
     -------
@@ -336,7 +370,55 @@ def resolve_storage(storage=None):
         path.parent.mkdir(parents=True, exist_ok=True)
         url = f"sqlite:///{path}"
     kw = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
-    return optuna.storages.RDBStorage(url, engine_kwargs=kw), url
+    beat = {}
+    with warnings.catch_warnings():  # the heartbeat is "experimental" in Optuna
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        if heartbeat:
+            interval = max(1, int(np.ceil(float(heartbeat))))
+            grace = max(interval, int(np.ceil(float(STALE_AFTER if stale_after is None else stale_after))))
+            beat = {"heartbeat_interval": interval, "grace_period": grace}
+            if hasattr(optuna.storages, "RetryHeartbeatStaleTrialCallback"):  # Optuna >= 4.9
+                beat["heartbeat_stale_trial_callback"] = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+            else:
+                beat["failed_trial_callback"] = optuna.storages.RetryFailedTrialCallback(max_retry=1)
+        return _rdb_storage(url, kw, beat), url
+
+
+def _rdb_storage(url, engine_kwargs, beat, tries=5):
+    """``RDBStorage(url)``, retried: workers starting at once on an empty database race to create its tables."""
+    optuna = _optuna()
+
+    for k in range(tries):
+        try:
+            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs, **beat)
+        except ImportError:  # no driver for this database: no retry helps
+            raise
+        except Exception:  # noqa: BLE001 - a duplicate table or type created by another worker meanwhile, ...
+            if k == tries - 1:
+                raise
+            time.sleep(0.5 * (k + 1))
+
+
+def fail_stale_trials(study) -> list:
+    """Mark the study's RUNNING trials whose worker stopped beating as FAIL.
+
+    Returns the numbers of the trials that were RUNNING before the call and
+    are FAIL after it.
+
+    Only storages with a heartbeat (see :func:`resolve_storage`) have stale
+    trials; for others this returns ``[]``.  A failed stale trial's
+    parameters are queued again (once), so the next trial of any worker
+    runs them.  Safe to call from several workers at once: each trial is
+    failed by one of them.
+    """
+    optuna = _optuna()
+
+    before = {t.number for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+    return sorted(t.number for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,))
+                  if t.number in before)
 
 
 def _create_study(name, storage, sampler, pruner, tries=5):
@@ -356,7 +438,8 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
          timeout: float | None = None, random_state: int | None = 0, n_jobs: int = 1, base_params=None,
          epochs: int = 1000, holdout_fraction: float | None = None, prune: bool = True,
          verify_grid: int = 60, verify_basin: int = 4, penalty: float = 0.05, t_max: float | None = None,
-         dt: float | None = None, show_progress: bool = False) -> TuneResult:
+         dt: float | None = None, show_progress: bool = False, until_complete: int | None = None,
+         heartbeat: float | None = HEARTBEAT_INTERVAL, stale_after: float | None = STALE_AFTER) -> TuneResult:
     """Search PeriodicDS hyperparameters that reproduce a held-out loop best.
 
     Parameters
@@ -394,6 +477,16 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
         See :func:`holdout_score`.
     show_progress : bool
         Optuna's progress bar.
+    until_complete : int, optional
+        Stop once the whole study (every worker) holds this many COMPLETE
+        trials; none are run when it already does.  ``n_trials`` still caps
+        this call.  With several workers the study may end a few trials over
+        (those already running finish).  This is how an interrupted study is
+        resumed to its target.
+    heartbeat, stale_after : float or None
+        See :func:`resolve_storage` (database storages only).  On start,
+        trials of dead workers are failed and their parameters queued again
+        (:func:`fail_stale_trials`); Optuna repeats that before every trial.
 
     Returns
     -------
@@ -415,11 +508,20 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
     holdouts = [s[1] for s in splits]
     base = {**DEFAULT_BASE, **(base_params or {})}
     base.setdefault("random_state", 0 if random_state is None else int(random_state))
-    store, url = resolve_storage(storage)
+    store, url = resolve_storage(storage, heartbeat=heartbeat, stale_after=stale_after)
     sampler = optuna.samplers.TPESampler(seed=random_state, n_startup_trials=min(5, max(1, n_trials)))
     pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0) if prune else \
         optuna.pruners.NopPruner()
     study = _create_study(study_name, store, sampler, pruner)
+    fail_stale_trials(study)
+    n_run = int(n_trials)
+    callbacks = []
+    if until_complete is not None:
+        n_done = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
+        if n_done >= int(until_complete):
+            n_run = 0
+        callbacks.append(optuna.study.MaxTrialsCallback(int(until_complete),
+                                                        states=(optuna.trial.TrialState.COMPLETE,)))
     if not study.trials:  # the first trial of a new study is the library's defaults, so tuning can only match or gain
         defaults = default_params()
         study.enqueue_trial(defaults, skip_if_exists=True)
@@ -458,8 +560,9 @@ def tune(demonstrations, *, n_trials: int = 30, storage=None, study_name: str = 
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        study.optimize(objective, n_trials=int(n_trials), timeout=timeout, n_jobs=int(n_jobs),
-                       catch=TRIAL_ERRORS, show_progress_bar=show_progress)
+        if n_run:
+            study.optimize(objective, n_trials=n_run, timeout=timeout, n_jobs=int(n_jobs), catch=TRIAL_ERRORS,
+                           callbacks=callbacks, show_progress_bar=show_progress)
     return _result(study, url, base)
 
 
@@ -542,7 +645,8 @@ def main(argv=None) -> int:
 
     ``python -m periodic_ds.tuning --data NAME --storage URL --study NAME
     --trials N [--epochs E] [--seed S] [--timeout T] [--base JSON]
-    [--output FILE] [--worker]``.  Exit code 0 when the study has a completed
+    [--until-complete N] [--heartbeat S] [--stale-after S] [--output FILE]
+    [--worker]``.  Exit code 0 when the study has a completed
     trial, 2 on bad data or when none completed.
     """
     import argparse
@@ -559,6 +663,12 @@ def main(argv=None) -> int:
     p.add_argument("--verify-grid", type=int, default=60)
     p.add_argument("--verify-basin", type=int, default=4)
     p.add_argument("--no-prune", action="store_true")
+    p.add_argument("--until-complete", type=int, default=None,
+                   help="stop once the study (all workers) has this many complete trials")
+    p.add_argument("--heartbeat", type=float, default=HEARTBEAT_INTERVAL,
+                   help="seconds between heartbeats of a running trial (0: none)")
+    p.add_argument("--stale-after", type=float, default=STALE_AFTER,
+                   help="seconds without a heartbeat after which a RUNNING trial is failed and retried")
     p.add_argument("--output", default=None, help="write the best parameters (JSON) here")
     p.add_argument("--worker", action="store_true", help="only print one summary line")
     a = p.parse_args(argv)
@@ -570,7 +680,8 @@ def main(argv=None) -> int:
         demos = load_demonstrations(a.data)
         res = tune(demos, n_trials=a.trials, storage=a.storage, study_name=a.study, timeout=a.timeout,
                    random_state=a.seed, base_params=json.loads(a.base), epochs=a.epochs, prune=not a.no_prune,
-                   verify_grid=a.verify_grid, verify_basin=a.verify_basin)
+                   verify_grid=a.verify_grid, verify_basin=a.verify_basin, until_complete=a.until_complete,
+                   heartbeat=a.heartbeat, stale_after=a.stale_after)
     except (DemonstrationError, TuningError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}")
         return 2
