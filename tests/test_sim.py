@@ -273,3 +273,169 @@ def test_tracking_warnings_name_the_scale_and_the_speed():
     assert len(texts) == 2
     assert "wrong scale" in texts[0] and "units" in texts[0] and "20.0 mm" in texts[0]
     assert "50%" in texts[1]
+
+
+# ------------------------------------------------------------------ disturbances
+LAP_S = 4.0  # s per lap of the synthetic circle below
+
+
+def _synthetic_circle(theta, radius, n=None):
+    """Points at angles ``theta`` (rad) and radii ``radius`` (m) about CENTER in x-y, shape (n, 2)."""
+    return np.column_stack([CENTER[0] + radius * np.cos(theta), CENTER[1] + radius * np.sin(theta)])
+
+
+def test_recovery_measures_closed_form_exponential_return():
+    """r = R + a e^{−k (t − t₁)} after a push over [t₀, t₁]: max deviation a, return ln(a / tol) / k, no skip."""
+    t = np.arange(0.0, 12.0, 1e-3)
+    omega = 2 * np.pi / LAP_S
+    a, k, t0, t1 = 0.01, 3.0, 5.0, 5.2
+    r = np.full_like(t, RADIUS)
+    push = (t >= t0) & (t < t1)
+    r[push] += a * (t[push] - t0) / (t1 - t0)
+    r[t >= t1] += a * np.exp(-k * (t[t >= t1] - t1))
+    path = _synthetic_circle(omega * t, r)
+    loop = circle_polyline(2000)[:-1]  # one lap, open: the measures close it
+    m = sim.recovery_measures(t, path, loop, t0, t1)
+    assert m["max_deviation"] == pytest.approx(a, abs=1e-5)
+    assert m["return_time"] == pytest.approx(np.log(a / 2e-3) / k, abs=2e-3)
+    assert m["returned_at"] == pytest.approx(t1 + m["return_time"])
+    assert m["undisturbed_progress"] == pytest.approx(m["progress"], abs=1e-3)  # rate estimated: 1/4 lap per s
+    assert abs(m["phase_shift"]) < 1e-3 and m["skipped_share"] < 1e-3 and not m["skipped"]
+    assert sim.phase_rate(t, path, loop, t0) == pytest.approx(1 / LAP_S, rel=1e-3)
+    # never back: the radius stays 5 mm out
+    r2 = np.where(t >= t1, RADIUS + 0.005, RADIUS)
+    never = sim.recovery_measures(t, _synthetic_circle(omega * t, r2), loop, t0, t1)
+    assert never["return_time"] is None and never["returned_at"] is None
+    assert never["max_deviation"] == pytest.approx(0.005, abs=1e-5)
+    # a small push that stays within 2 mm has returned at once
+    r3 = RADIUS + 1e-3 * push
+    assert sim.recovery_measures(t, _synthetic_circle(omega * t, r3), loop, t0, t1)["return_time"] == 0.0
+
+
+def test_recovery_measures_hold_resume_or_skip():
+    """Held for 1 s of a 4 s lap: resuming where it stopped is 1/4 lap behind, skips nothing; a clock jumps 1/4."""
+    t = np.arange(0.0, 10.0, 1e-3)
+    omega = 2 * np.pi / LAP_S
+    t0, t1 = 5.0, 6.0
+    loop = circle_polyline(2000)
+    resume = omega * (t - np.clip(t - t0, 0.0, t1 - t0))
+    clock = np.where((t >= t0) & (t < t1), omega * t0, omega * t)  # frozen, then where the clock is
+    m = sim.recovery_measures(t, _synthetic_circle(resume, RADIUS), loop, t0, t1, held=True, rate=1 / LAP_S)
+    assert m["return_time"] == 0.0 and m["skipped_share"] < 1e-3 and not m["skipped"]
+    assert m["phase_shift"] == pytest.approx(-0.25, abs=2e-3)
+    m = sim.recovery_measures(t, _synthetic_circle(clock, RADIUS), loop, t0, t1, held=True, rate=1 / LAP_S)
+    assert m["skipped_share"] == pytest.approx(0.25, abs=2e-3) and m["skipped"]
+    assert abs(m["phase_shift"]) < 2e-3
+    # the undisturbed run as the reference instead of a rate: the same answer
+    und = _synthetic_circle(omega * t, RADIUS)
+    m2 = sim.recovery_measures(t, _synthetic_circle(clock, RADIUS), loop, t0, t1, held=True, undisturbed=und)
+    assert m2["skipped_share"] == pytest.approx(0.25, abs=2e-3)
+    np.testing.assert_allclose(sim.loop_phase(loop[:-1], loop), np.linspace(0, 1, 2000)[:-1], atol=1e-9)
+
+
+def _outward_push(res, t_push, force):
+    """A push of ``force`` N along the circle's outward radius at the arm's position at ``t_push``."""
+    d = res.ee_pos[int(np.argmin(np.abs(res.t - t_push)))] - CENTER
+    d[2] = 0.0
+    return [{"t": t_push, "duration": 0.2, "force": tuple(force * d / np.linalg.norm(d))}]
+
+
+def test_push_displaces_the_end_effector_within_the_speed_bound(controller, circle_run):
+    t_push, bound, seconds = 3.0, 0.2, 4.0
+    demo = np.column_stack([circle_polyline(), np.full(400, CENTER[2])])
+    undisturbed = sim.simulate(circle_3d, seconds, controller=controller, max_speed=bound)
+    base = undisturbed.ee_pos
+    shift, dev = {}, {}
+    for force in (30.0, 120.0):
+        res = sim.simulate(circle_3d, seconds, controller=controller, max_speed=bound,
+                           pushes=_outward_push(circle_run, t_push, force))
+        assert np.linalg.norm(res.ee_cmd_vel, axis=1).max() <= bound * (1 + 1e-12)
+        assert res.max_cmd_speed <= bound * (1 + 1e-12)
+        before = res.t < t_push
+        np.testing.assert_allclose(res.ee_pos[before], base[before], atol=1e-9)  # nothing before the push
+        shift[force] = np.linalg.norm(res.ee_pos - base, axis=1).max()
+        summary = res.summary(demo)
+        assert summary["speed_bound_respected"]
+        (d,) = summary["disturbances"]
+        assert d["kind"] == "push" and d["force"] == pytest.approx(res.pushes[0]["force"])
+        dev[force] = d["max_deviation"]
+        assert d["max_deviation_mm"] == pytest.approx(1e3 * d["max_deviation"])
+        assert d["return_time"] is not None and d["return_time"] < 1.0
+    assert shift[120.0] > 2 * shift[30.0] > 0
+    still = sim.recovery_measures(undisturbed.t, base, demo, t_push, t_push + 0.2)["max_deviation"]
+    assert dev[120.0] > dev[30.0] > still, (dev, still)
+
+
+def test_hold_keeps_the_end_effector_still(controller):
+    t_hold, duration = 2.5, 0.5
+    res = sim.simulate(circle_3d, 3.5, controller=controller, holds=[{"t": t_hold, "duration": duration}])
+    held = (res.t >= t_hold) & (res.t < t_hold + duration)
+    assert held.sum() == 500
+    assert np.ptp(res.ee_pos[held], axis=0).max() < 1e-12
+    assert np.ptp(res.q[held], axis=0).max() < 1e-12
+    assert np.abs(res.qdot[held]).max() == 0.0 and np.abs(res.ee_vel[held]).max() == 0.0
+    assert np.linalg.norm(res.ee_cmd_vel[held], axis=1).min() > 0.05  # the controller runs on, unaware
+    after = res.t >= t_hold + duration + 0.1
+    assert np.linalg.norm(res.ee_vel[after], axis=1).min() > 0.05  # released, it moves again
+    assert res.holds == ({"t": t_hold, "duration": duration},)
+    # an autonomous field resumes where it was held: nothing skipped, behind an undisturbed run by the hold
+    (d,) = res.summary(np.column_stack([circle_polyline(), np.full(400, CENTER[2])]))["disturbances"]
+    assert d["kind"] == "hold" and d["return_time"] == 0.0 and not d["skipped"]
+    lap_s = 2 * np.pi * RADIUS / SPEED
+    assert d["phase_shift"] == pytest.approx(-duration / lap_s, abs=0.02)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"pushes": {"t": 0.1, "duration": 0.1, "force": (1, 0, 0)}}, "list of dicts"),
+    ({"pushes": [{"t": 0.1, "duration": 0.1}]}, "missing"),
+    ({"pushes": [{"t": 0.1, "duration": 0.1, "force": (1, 0, 0), "torque": 0}]}, "unknown"),
+    ({"pushes": [{"t": 0.1, "duration": 0.1, "force": (1, 0)}]}, "3 finite numbers"),
+    ({"pushes": [{"t": 0.1, "duration": 0.1, "force": (np.nan, 0, 0)}]}, "3 finite numbers"),
+    ({"pushes": [{"t": 0.1, "duration": 0.1, "force": "east"}]}, "3 finite numbers"),
+    ({"pushes": [{"t": -0.1, "duration": 0.1, "force": (1, 0, 0)}]}, "t >= 0"),
+    ({"holds": [{"t": 0.1, "duration": 0.0}]}, "duration > 0"),
+    ({"holds": [{"t": "soon", "duration": 0.1}]}, "must be a number"),
+    ({"holds": [{"t": 0.2, "duration": 0.5}]}, "after the end of the run"),
+    ({"holds": [{"t": 0.1, "duration": 0.1}, {"t": 0.15, "duration": 0.1}]}, "overlap"),
+    ({"holds": [{"t": 0.1, "duration": 0.2}], "pushes": [{"t": 0.2, "duration": 0.05, "force": (1, 0, 0)}]},
+     "cannot be pushed"),
+])
+def test_bad_disturbances_are_refused(controller, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        sim.simulate(circle_3d, 0.5, controller=controller, **kwargs)
+
+
+def test_time_varying_field_gets_the_time_and_a_reference_is_tracked(controller):
+    seen = []
+
+    def field(x, t):
+        seen.append(t)
+        return np.zeros(3)
+
+    field.time_varying = True
+    sim.simulate(field, 0.01, controller=controller)
+    np.testing.assert_allclose(seen, np.arange(10) * 1e-3, atol=1e-12)
+    # a reference moving at 2 cm/s along y from the start, tracked with gain 10/s
+    start = controller.reset()
+    tt = np.arange(0.0, 3.001, 0.002)
+    ref = sim.TrackedReference(tt, start + np.outer(tt, [0.0, 0.02, 0.0]), gain=10.0)
+    np.testing.assert_allclose(ref.at(1.001)[0], start + [0.0, 0.02002, 0.0], atol=1e-12)
+    np.testing.assert_allclose(ref.at(1.001)[1], [0.0, 0.02, 0.0], atol=1e-12)
+    res = sim.simulate(ref, 2.0, controller=controller, record_every=10)
+    err = np.linalg.norm(res.ee_pos[-1] - ref.at(res.t[-1])[0])
+    assert err < 5e-4, err
+
+
+def test_dmp_field_follows_the_dmp_rollout():
+    from periodic_ds import datasets
+    from periodic_ds.baselines import RhythmicDMP
+
+    demo = datasets.synthetic("ellipse", noise=0.0)
+    dmp = RhythmicDMP().fit(demo)
+    x0 = demo.positions[0]
+    field = sim.dmp_field(dmp, x0, 2.0, gain=5.0, dt=0.01)
+    path = dmp.rollout(x0, t_max=2.0, dt=0.01)
+    np.testing.assert_allclose(field.positions, path)
+    r, rdot = field.at(1.0)
+    np.testing.assert_allclose(field(r, 1.0), rdot)  # on the reference: its velocity alone
+    np.testing.assert_allclose(field(r - 0.1, 1.0), rdot + 0.5)

@@ -6,7 +6,11 @@ end-effector site is the flange, which the robot demonstrations recorded).
 :func:`simulate` runs a 1 kHz Cartesian velocity controller (damped least
 squares, orientation hold, null-space posture, joint position and velocity
 limits) that commands ``ẋ = f(x)`` at the measured end-effector position; a
-planar model gets its height held at ``z_ref``.
+planar model gets its height held at ``z_ref``.  ``pushes`` (an external
+force on the end effector) and ``holds`` (the arm blocked) disturb the run;
+the summary then reports how the arm recovered from each
+(:func:`recovery_measures`), and :func:`dmp_field` drives the arm with a
+clock-driven rhythmic DMP for comparison.
 
 Needs the ``sim`` extra: ``pip install 'periodic-ds[sim]'`` (MuJoCo and
 pybullet).  Importing this package works without them; the functions that
@@ -25,6 +29,18 @@ from ._controller import (
     as_velocity_function,
     simulate,
     tracking_warnings,
+)
+from ._disturb import (
+    RECOVERY_WINDOW,
+    RETURN_TOL,
+    SKIP_TOL,
+    TrackedReference,
+    check_disturbances,
+    dmp_field,
+    loop_phase,
+    phase_rate,
+    recovery_measures,
+    reference_loop,
 )
 from ._figures import demonstration_3d, plot_energy, plot_path3d, plot_tracking, tracking_data
 from ._outputs import TRAJECTORY_KEYS, render_frames, write_outputs
@@ -49,6 +65,16 @@ __all__ = [
     "SimResult",
     "PandaVelocityController",
     "as_velocity_function",
+    "check_disturbances",
+    "recovery_measures",
+    "loop_phase",
+    "phase_rate",
+    "reference_loop",
+    "TrackedReference",
+    "dmp_field",
+    "RETURN_TOL",
+    "RECOVERY_WINDOW",
+    "SKIP_TOL",
     "write_outputs",
     "render_frames",
     "load_panda",

@@ -20,6 +20,11 @@ Each physics step (``opt.timestep``, 1 ms):
 A planar field (a fitted model with ``n_features_in_ == 2``, or
 ``planar=True``) gives ``v_xy = f(x_xy)`` and the height is held by
 ``v_z = −k_z (z − z_ref)``; ``z_ref`` defaults to the start height.
+
+A callable with ``time_varying = True`` is called as ``f(x, t)``, ``t`` the
+simulated time (s) since the start.  Pushes (an external force on the end
+effector) and holds (the arm blocked) are described in
+:mod:`periodic_ds.sim._disturb`.
 """
 
 from __future__ import annotations
@@ -31,6 +36,14 @@ import numpy as np
 
 from ..geometry import point_to_curve_distance
 from ..system import PeriodicSystem
+from ._disturb import (
+    RECOVERY_WINDOW,
+    check_disturbances,
+    phase_rate,
+    recovery_measures,
+    reference_loop,
+    step_schedule,
+)
 from ._panda import EE_SITE, JOINT_VELOCITY_LIMITS, Q_HOME, _require_mujoco, load_panda
 
 __all__ = ["DEFAULT_MAX_SPEED", "SimResult", "PandaVelocityController", "simulate", "as_velocity_function"]
@@ -78,6 +91,10 @@ class SimResult:
         Physics steps simulated.
     wall_time : float
         Wall-clock seconds of the loop.
+    pushes, holds : tuple of dict
+        The disturbances applied (normalised as by
+        :func:`periodic_ds.sim._disturb.check_disturbances`): pushes
+        ``{"t", "duration", "force"}`` (s, s, N), holds ``{"t", "duration"}``.
     """
 
     t: np.ndarray
@@ -97,12 +114,14 @@ class SimResult:
     dt: float = 0.001
     n_steps: int = 0
     wall_time: float = float("nan")
+    pushes: tuple = ()
+    holds: tuple = ()
 
     def tracking_error(self) -> np.ndarray:
         """Velocity tracking error ``‖ee_vel − ee_cmd_vel‖``, m/s, shape (n,)."""
         return np.linalg.norm(self.ee_vel - self.ee_cmd_vel, axis=1)
 
-    def summary(self, demonstration=None) -> dict:
+    def summary(self, demonstration=None, *, loop=None) -> dict:
         """Scalar measures of the run; the path ones over its last half.
 
         Parameters
@@ -112,11 +131,22 @@ class SimResult:
             the path to the demonstration polyline is measured in 3-D; with 2
             columns in x-y, and the height deviation ``|z − z_ref|`` is
             reported separately.
+        loop : array-like of shape (p, 3) or (p, 2), optional
+            One lap, m, the phase of the disturbance measures is taken along
+            (default :func:`periodic_ds.sim._disturb.reference_loop` of the
+            demonstration, its medoid lap).
 
         Returns
         -------
-        dict of str to float, int, bool or None
-            NaN values are given as ``None`` (JSON ``null``).
+        dict of str to float, int, bool, None or list
+            NaN values are given as ``None`` (JSON ``null``).  With a
+            demonstration and disturbances, ``"disturbances"`` is a list with
+            one dict per push and hold in time order: ``kind`` ("push" or
+            "hold"), ``t``, ``duration`` (s), ``force`` (N, pushes), and the
+            measures of :func:`periodic_ds.sim._disturb.recovery_measures`
+            against the demonstration (every lap) over the 5 s after its
+            release (see :meth:`disturbance_measures`), plus
+            ``max_deviation_mm``.
         """
         late = self.t >= 0.5 * self.t[-1]
         err = self.tracking_error()[late]
@@ -158,7 +188,39 @@ class SimResult:
             out["path_to_demo_space"] = "xy" if k == 2 else "xyz"
             out["path_to_demo_mean"] = float(dist.mean())
             out["path_to_demo_max"] = float(dist.max())
-        return {key: (None if isinstance(v, float) and not np.isfinite(v) else v) for key, v in out.items()}
+        out = {key: (None if isinstance(v, float) and not np.isfinite(v) else v) for key, v in out.items()}
+        if demonstration is not None and (self.pushes or self.holds):
+            out["disturbances"] = self.disturbance_measures(demo, loop=loop)
+        return out
+
+    def disturbance_measures(self, demonstration, *, loop=None) -> list[dict]:
+        """The recovery from each push and hold (see :meth:`summary`), in time order.
+
+        The deviation is measured to ``demonstration`` (m, 2 or 3 columns,
+        metres; x-y only for 2), the phase along ``loop`` (default its
+        medoid lap); each window runs from the disturbance's start to
+        :data:`~periodic_ds.sim._disturb.RECOVERY_WINDOW` (5 s) after its
+        release, or to the next one's start or the end of the run if sooner
+        (so that the loop's own distance to the demonstration elsewhere is
+        not taken for the disturbance's); the undisturbed phase rate is
+        estimated from the path before the first disturbance
+        (:func:`periodic_ds.sim._disturb.phase_rate`) and used for all.
+        """
+        demo = np.asarray(demonstration, float)
+        k = demo.shape[1]
+        lap = reference_loop(demo) if loop is None else np.asarray(loop, float)[:, :k]
+        events = sorted([("push", p) for p in self.pushes] + [("hold", h) for h in self.holds],
+                        key=lambda e: e[1]["t"])
+        path = self.ee_pos[:, :k]
+        rate = phase_rate(self.t, path, lap, events[0][1]["t"]) if events else None
+        out = []
+        for i, (kind, e) in enumerate(events):
+            stop = min(events[i + 1][1]["t"] if i + 1 < len(events) else np.inf,
+                       e["t"] + e["duration"] + RECOVERY_WINDOW, float(self.t[-1]))
+            m = recovery_measures(self.t, path, lap, e["t"], e["t"] + e["duration"], stop=stop,
+                                  held=kind == "hold", reference=demo, rate=rate)
+            out.append({"kind": kind, **e, **m, "max_deviation_mm": 1e3 * m["max_deviation"]})
+        return out
 
 
 #: poor tracking: a path farther from the demonstration than this share of its diagonal on average (the core
@@ -210,7 +272,9 @@ def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
     ----------
     field : callable or fitted model
         A callable ``(3,) -> (3,)`` (or ``(2,) -> (2,)`` with ``planar=True``),
-        or a model exposing ``velocity(x)`` and ``n_features_in_``.
+        or a model exposing ``velocity(x)`` and ``n_features_in_``.  A
+        callable with the attribute ``time_varying = True`` is called as
+        ``field(x, t)``, ``t`` in seconds.
     planar : bool, optional
         Default: ``n_features_in_ == 2`` for a model, False for a callable.
     z_ref, k_z : float
@@ -219,7 +283,9 @@ def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
     Returns
     -------
     fn : callable
-        ``x (3,) -> v (3,)`` (a fresh array each call).
+        ``fn(x, t=0.0)``: ``x (3,) -> v (3,)`` (a fresh array each call);
+        ``t`` (s) reaches the field only if it is time-varying, which
+        ``fn.time_varying`` tells.
     planar : bool
     """
     if is_model(field):
@@ -238,10 +304,14 @@ def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
     else:
         raise TypeError(f"field must be callable or a fitted model with velocity(), got {type(field).__name__}")
     k = 2 if planar else 3
+    timed = bool(getattr(field, "time_varying", False)) and not is_model(field)
+
+    def call(x, t):
+        return base(x, t) if timed else base(x)
 
     if planar:
-        def fn(x):
-            vxy = np.asarray(base(x[:2]), dtype=float)
+        def fn(x, t=0.0):
+            vxy = np.asarray(call(x[:2], t), dtype=float)
             if vxy.shape != (2,):
                 raise ValueError(f"the planar velocity field must return shape (2,), got {vxy.shape}")
             out = np.empty(3)
@@ -249,13 +319,14 @@ def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
             out[2] = -k_z * (x[2] - z_ref)
             return out
     else:
-        def fn(x):
-            v = np.asarray(base(x), dtype=float)
+        def fn(x, t=0.0):
+            v = np.asarray(call(x, t), dtype=float)
             if v.shape != (3,):
                 raise ValueError(f"the velocity field must return shape (3,), got {v.shape}")
             return v
 
     fn.dim = k
+    fn.time_varying = timed
     return fn, planar
 
 
@@ -335,13 +406,14 @@ class PandaVelocityController:
         return self.data.site_xpos[self.site_id].copy()
 
     # -------------------------------------------------------------------- run
-    def run(self, fn, n_steps, *, max_speed, record_every=1, field_every=1):
+    def run(self, fn, n_steps, *, max_speed, record_every=1, field_every=1, push_force=None, held=None):
         """Step the simulation ``n_steps`` times from the current state.
 
         Parameters
         ----------
         fn : callable
-            ``x (3,) -> v (3,)`` in m/s, base frame.
+            ``x (3,) -> v (3,)`` in m/s, base frame; called ``fn(x, t)`` (``t``
+            in s since the start of this run) if ``fn.time_varying`` is True.
         n_steps : int
         max_speed : float
             Bound on ``‖v‖``, m/s.
@@ -350,6 +422,14 @@ class PandaVelocityController:
         field_every : int
             Evaluate ``fn`` every this many steps (zero-order hold in between);
             the inverse kinematics still runs every step.
+        push_force : ndarray of shape (n_steps, 3), optional
+            External force on the end-effector site at each step, N, base
+            frame (``mj_applyFT`` at the site's position into
+            ``qfrc_applied``).
+        held : ndarray of shape (n_steps,) of bool, optional
+            Steps at which the arm is blocked: the controller runs as usual,
+            but after the physics step the joints are put back where they
+            were at the start of the hold, at rest.
 
         Returns
         -------
@@ -362,6 +442,15 @@ class PandaVelocityController:
             raise ValueError("n_steps, record_every and field_every must be positive integers")
         if not max_speed > 0:
             raise ValueError(f"max_speed must be positive, got {max_speed}")
+        push_force = None if push_force is None else np.asarray(push_force, float)
+        held = None if held is None else np.asarray(held, bool)
+        if push_force is not None and push_force.shape != (n_steps, 3):
+            raise ValueError(f"push_force must have shape ({n_steps}, 3), got {push_force.shape}")
+        if held is not None and held.shape != (n_steps,):
+            raise ValueError(f"held must have shape ({n_steps},), got {held.shape}")
+        pushing = np.zeros(n_steps, bool) if push_force is None else np.any(push_force != 0, axis=1)
+        holding = np.zeros(n_steps, bool) if held is None else held
+        timed = bool(getattr(fn, "time_varying", False))
         n_rec = (n_steps + record_every - 1) // record_every
         rec_t = np.empty(n_rec)
         rec_x, rec_v, rec_xd = np.empty((n_rec, 3)), np.empty((n_rec, 3)), np.empty((n_rec, 3))
@@ -385,6 +474,10 @@ class PandaVelocityController:
         step1, step2, jac_site = mj.mj_step1, mj.mj_step2, mj.mj_jacSite
         mat2quat, mulquat, quat2vel = mj.mju_mat2Quat, mj.mju_mulQuat, mj.mju_quat2Vel
         t0_sim = d.time
+        body = int(m.site_bodyid[sid])
+        qfrc_applied, no_torque = d.qfrc_applied, np.zeros(3)
+        apply_ft = mj.mj_applyFT
+        q_held = None
         v = np.zeros(3)
         max_cmd, worst = 0.0, np.inf
         r = 0
@@ -393,7 +486,7 @@ class PandaVelocityController:
             step1(m, d)
             jac_site(m, d, jacp, jacr, sid)
             if k % field_every == 0:
-                v = fn(xpos.copy())
+                v = fn(xpos.copy(), d.time - t0_sim) if timed else fn(xpos.copy())
                 speed = norm(v)
                 if not np.isfinite(speed):
                     raise ValueError(f"the velocity field returned {v} at x={xpos.tolist()} "
@@ -429,7 +522,20 @@ class PandaVelocityController:
                 rec_q[r] = qpos
                 rec_qd[r] = qvel
                 r += 1
+            if pushing[k]:
+                qfrc_applied[:] = 0.0
+                apply_ft(m, d, push_force[k], no_torque, xpos.copy(), body, qfrc_applied)
+            elif k and pushing[k - 1]:
+                qfrc_applied[:] = 0.0
+            if holding[k] and q_held is None:
+                q_held = qpos.copy()  # where the hold blocks the joints
             step2(m, d)
+            if holding[k]:
+                qpos[:] = q_held
+                qvel[:] = 0.0
+            else:
+                q_held = None
+        qfrc_applied[:] = 0.0
         wall = time.perf_counter() - wall
         margin = min((qpos - q_lo).min(), (q_hi - qpos).min())  # the final state too
         worst = min(worst, margin)
@@ -440,7 +546,7 @@ class PandaVelocityController:
 
 
 def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, planar=None, z_ref=None,
-             k_z=5.0, field_every=1, controller=None, **controller_kw) -> SimResult:
+             k_z=5.0, field_every=1, pushes=None, holds=None, controller=None, **controller_kw) -> SimResult:
     """Replay a Cartesian velocity field on the simulated Panda.
 
     Parameters
@@ -450,7 +556,9 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
         fitted model exposing ``velocity(x)``, ``energy(x)`` (batched
         ``(..., d) -> (...)``), ``max_speed_``, ``n_features_in_`` (2 or 3) and
         ``level_``.  A model with 2 features is planar: ``v_xy = f(x_xy)``,
-        ``v_z = −k_z (z − z_ref)``.
+        ``v_z = −k_z (z − z_ref)``.  A callable with ``time_varying = True``
+        is called as ``field(x, t)``, ``t`` the simulated time in s (e.g.
+        :class:`periodic_ds.sim.TrackedReference`, :func:`periodic_ds.sim.dmp_field`).
     seconds : float
         Simulated duration, s (``round(seconds / dt)`` physics steps).
     max_speed : float, optional
@@ -470,6 +578,16 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
     field_every : int
         Evaluate the field every this many physics steps (held in between);
         1 (default) evaluates it at 1 kHz.
+    pushes : list of dict, optional
+        External forces on the end effector, each
+        ``{"t": s, "duration": s, "force": (fx, fy, fz)}`` (N, base frame),
+        applied at the end-effector site over ``[t, t + duration)``.
+    holds : list of dict, optional
+        Times the arm is blocked, each ``{"t": s, "duration": s}``: the
+        joints stay where they were at ``t``, at rest, while the controller
+        runs on unaware (:mod:`periodic_ds.sim._disturb`).  Windows must lie
+        within the run; pushes may not overlap each other or a hold, nor
+        holds each other (``ValueError``).
     controller : PandaVelocityController, optional
         Reuse a controller (and its compiled model); else a new one is made.
     **controller_kw
@@ -484,6 +602,7 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
     """
     if not (np.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be positive, got {seconds}")
+    pushes, holds = check_disturbances(pushes, holds, float(seconds))
     if controller is None:
         controller = PandaVelocityController(**controller_kw)
     elif controller_kw:
@@ -495,12 +614,15 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
     if max_speed is None:
         max_speed = _model_constants(model)[1] if model is not None else DEFAULT_MAX_SPEED
     n_steps = max(1, int(round(seconds / controller.dt)))
+    push_force, held = step_schedule(pushes, holds, n_steps, controller.dt)
     out = controller.run(fn, n_steps, max_speed=float(max_speed), record_every=record_every,
-                         field_every=field_every)
+                         field_every=field_every, push_force=push_force if pushes else None,
+                         held=held if holds else None)
     if model is not None:
         V = np.asarray(model.energy(out["ee_pos"][:, : fn.dim]), float).reshape(-1)
         level = _model_constants(model)[2]
     else:
         V = np.full(len(out["t"]), np.nan)
         level = float("nan")
-    return SimResult(V=V, level=level, planar=planar, z_ref=z_hold if planar else float("nan"), **out)
+    return SimResult(V=V, level=level, planar=planar, z_ref=z_hold if planar else float("nan"), pushes=pushes,
+                     holds=holds, **out)
