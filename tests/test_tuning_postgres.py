@@ -62,11 +62,11 @@ def postgres_url():
     # the server refuses to run as root: then it runs as 'postgres' (made by the package), in a folder under /tmp
     # that this user can reach
     root = Path(tempfile.mkdtemp(prefix="periodic-ds-pg-", dir="/tmp" if as_root and os.path.isdir("/tmp") else None))
-    as_user, owner = [], None
-    if as_root:
+    as_user, owner = {}, None
+    if as_root:  # subprocess switches the user itself: no runuser/su binary needed (CI's PATH may lack /usr/sbin)
         user = "postgres" if _has_user("postgres") else "nobody"
         owner = pwd.getpwnam(user)
-        as_user = ["runuser", "-u", user, "--"]
+        as_user = {"user": owner.pw_uid, "group": owner.pw_gid, "extra_groups": []}
     data, sock, log, pwfile = root / "data", root, root / "server.log", root / "pw"
     pwfile.write_text("s3cret\n")
     for path in (root, pwfile) if owner else ():
@@ -74,7 +74,7 @@ def postgres_url():
     port = _free_port()
 
     def run(*cmd):
-        out = subprocess.run(as_user + [str(c) for c in cmd], capture_output=True, text=True, timeout=60)
+        out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=60, **as_user)
         assert out.returncode == 0, f"{cmd[0]} failed:\n{out.stdout}\n{out.stderr}"
 
     try:
@@ -86,8 +86,8 @@ def postgres_url():
         yield f"postgresql+psycopg://tuner:s3cret@127.0.0.1:{port}/tuning"  # psycopg: the 'test' extra
     finally:
         if (data / "postmaster.pid").exists():
-            subprocess.run(as_user + [str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"],
-                           capture_output=True, timeout=60)
+            subprocess.run([str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"],
+                           capture_output=True, timeout=60, **as_user)
         shutil.rmtree(root, ignore_errors=True)
 
 
