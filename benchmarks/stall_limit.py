@@ -99,7 +99,7 @@ def main(argv=None):
                    f"(half the demonstration's slowest, {curves['own']:.2f}×)")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("windowed speed / demonstrated median speed")
-        ax.set_title(f"{args.figure}: the settled loop is as slow as the demonstration, not stalled")
+        ax.set_title(f"{args.figure}: windowed speed of the demonstration and of the settled loop, and the limits")
         ax.set_ylim(bottom=0)
         ax.legend(loc="upper right", fontsize=8)
         atomic_write(out / "stall_limit.png", lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
