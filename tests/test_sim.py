@@ -439,3 +439,22 @@ def test_dmp_field_follows_the_dmp_rollout():
     r, rdot = field.at(1.0)
     np.testing.assert_allclose(field(r, 1.0), rdot)  # on the reference: its velocity alone
     np.testing.assert_allclose(field(r - 0.1, 1.0), rdot + 0.5)
+
+
+def test_cli_simulate_takes_pushes_and_holds(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from periodic_ds import cli
+
+    model = FakePlanarModel()
+    model.demonstrations_ = [circle_polyline()]
+    monkeypatch.setattr(cli, "_load_model", lambda path: model)
+    out = tmp_path / "cli"
+    r = CliRunner().invoke(cli.app, ["simulate", "fake.safetensors", "--seconds", "0.6", "-o", str(out),
+                                     "--push", "0.1,0.1,30,0,0", "--hold", "0.3,0.1"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["disturbances"]) == 2
+    r = CliRunner().invoke(cli.app, ["simulate", "fake.safetensors", "--seconds", "0.6", "-o", str(out),
+                                     "--push", "0.1,0.1,30"])
+    assert r.exit_code == 2 and "T,DURATION,FX,FY,FZ" in r.output

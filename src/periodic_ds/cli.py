@@ -301,6 +301,17 @@ def demo(
         typer.echo(f"wrote {f}")
 
 
+def _disturbance(text: str, n: int, form: str) -> list[float]:
+    """``n`` comma-separated numbers from ``text``; ``ValueError`` naming the expected form otherwise."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n:
+        raise ValueError(f"{text!r} is not of the form {form} ({n} numbers separated by commas)")
+    return values
+
+
 @app.command()
 def simulate(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
@@ -319,6 +330,9 @@ def simulate(
     units: str | None = _UNITS,
     nan: str | None = _NAN,
     velocity: str | None = _VELOCITY,
+    push: list[str] = typer.Option([], "--push", help="A push T,DURATION,FX,FY,FZ (s, s, N in the base frame); "
+                                                      "repeat for more."),
+    hold: list[str] = typer.Option([], "--hold", help="The arm held still: T,DURATION (s); repeat for more."),
 ):
     """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
 
@@ -338,7 +352,11 @@ def simulate(
                              "give --data as well")
         demo = model.demonstrations_[0] if data is None else _load_demo(data, data_dir, False, options)[0].positions
         sim.check_reachable(model.demonstrations_[0], z=sim.HOME_EE[2])
-        result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every)
+        pushes = [_disturbance(p, 5, "--push T,DURATION,FX,FY,FZ") for p in push]
+        holds = [_disturbance(h, 2, "--hold T,DURATION") for h in hold]
+        result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every,
+                              pushes=[{"t": p[0], "duration": p[1], "force": tuple(p[2:])} for p in pushes] or None,
+                              holds=[{"t": h[0], "duration": h[1]} for h in holds] or None)
         files = sim.write_outputs(result, output, demonstration=demo)
         if render:
             try:
