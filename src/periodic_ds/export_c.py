@@ -98,6 +98,18 @@ def _define(name: str, value, note: str = "") -> str:
 # Each part is the transcription of the kernel named in its comment; the expressions keep the
 # kernel's operand order and grouping, so both evaluate the same float64 operations.
 
+#: the Taylor coefficients of exp(r) (degree 13, highest first), as ``_runtime_numba._expneg_parts`` has them;
+#: the scalar, SSE2 and AVX2 copies of ``pds_expneg`` evaluate them by Horner's rule
+_EXP_TAYLOR = ("1.0 / 6227020800.0", "1.0 / 479001600.0", "1.0 / 39916800.0", "1.0 / 3628800.0", "1.0 / 362880.0",
+               "1.0 / 40320.0", "1.0 / 5040.0", "1.0 / 720.0", "1.0 / 120.0", "1.0 / 24.0", "1.0 / 6.0", "0.5",
+               "1.0", "1.0")
+
+
+def _horner(first: str, step: str) -> str:
+    """The Horner chain of :data:`_EXP_TAYLOR` in ``p``: ``first`` sets it, ``step`` (with ``{c}``) advances it."""
+    return "\n".join([f"    {first.format(c=_EXP_TAYLOR[0])};"] + [f"    {step.format(c=c)};" for c in _EXP_TAYLOR[1:]])
+
+
 _C_EXP = r"""
 /* exp(-t) for t >= 0 as _runtime_numba._expneg_parts computes it: Cody-Waite reduction, degree-13
    Taylor polynomial and 2^-k built from its bits (floor by truncation: the argument is positive).
@@ -109,20 +121,7 @@ static double pds_expneg(double t)
     int ki = v == v ? (int)v : 0;
     double kf = (double)ki, r = (kf * PDS_LN2_HI - x) + kf * PDS_LN2_LO, p, f;
     uint64_t bits = (uint64_t)(1023 - ki) << 52;
-    p = 1.0 / 6227020800.0;
-    p = p * r + 1.0 / 479001600.0;
-    p = p * r + 1.0 / 39916800.0;
-    p = p * r + 1.0 / 3628800.0;
-    p = p * r + 1.0 / 362880.0;
-    p = p * r + 1.0 / 40320.0;
-    p = p * r + 1.0 / 5040.0;
-    p = p * r + 1.0 / 720.0;
-    p = p * r + 1.0 / 120.0;
-    p = p * r + 1.0 / 24.0;
-    p = p * r + 1.0 / 6.0;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+@HORNER_SCALAR@
     memcpy(&f, &bits, sizeof f);
     return p * f;
 }
@@ -139,20 +138,7 @@ static __m128d pds_expneg2(__m128d t)
                            _mm_mul_pd(kf, _mm_set1_pd(PDS_LN2_LO)));
     __m128i e = _mm_sub_epi32(_mm_set1_epi32(1023), ki);
     __m128d f = _mm_castsi128_pd(_mm_slli_epi64(_mm_unpacklo_epi32(e, _mm_setzero_si128()), 52));
-    __m128d p = _mm_set1_pd(1.0 / 6227020800.0);
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 479001600.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 39916800.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 3628800.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 362880.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 40320.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 5040.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 720.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 120.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 24.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0 / 6.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(0.5));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0));
-    p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd(1.0));
+@HORNER_SSE2@
     return _mm_mul_pd(p, f);
 }
 #endif
@@ -169,24 +155,16 @@ PDS_AVX2 static __m256d pds_expneg4(__m256d t)
                               _mm256_mul_pd(kf, _mm256_set1_pd(PDS_LN2_LO)));
     __m128i e = _mm_sub_epi32(_mm_set1_epi32(1023), ki);
     __m256d f = _mm256_castsi256_pd(_mm256_slli_epi64(_mm256_cvtepu32_epi64(e), 52));
-    __m256d p = _mm256_set1_pd(1.0 / 6227020800.0);
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 479001600.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 39916800.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 3628800.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 362880.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 40320.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 5040.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 720.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 120.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 24.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0 / 6.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(0.5));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0));
-    p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd(1.0));
+@HORNER_AVX2@
     return _mm256_mul_pd(p, f);
 }
 #endif
 """
+_C_EXP = (_C_EXP.replace("@HORNER_SCALAR@", _horner("p = {c}", "p = p * r + {c}"))
+          .replace("@HORNER_SSE2@", _horner("__m128d p = _mm_set1_pd({c})",
+                                            "p = _mm_add_pd(_mm_mul_pd(p, r), _mm_set1_pd({c}))"))
+          .replace("@HORNER_AVX2@", _horner("__m256d p = _mm256_set1_pd({c})",
+                                            "p = _mm256_add_pd(_mm256_mul_pd(p, r), _mm256_set1_pd({c}))")))
 
 _C_EXPN = r"""
 /* e[i] = pds_expneg(t[i]) for i < n */
