@@ -24,9 +24,14 @@ from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+from periodic_ds.evaluation import CORE_LIMITS  # noqa: E402 - after the backend is set
+
 DATASETS = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
             "Z_shape", "J_shape"]
-LIMITS = {"mean": 0.02, "worst": 0.06, "coverage_mean": 0.02, "coverage_worst": 0.06}
+#: the core limits, by the names of ``reproduce``'s summary (one copy: ``periodic_ds.evaluation.CORE_LIMITS``)
+LIMITS = {"mean": CORE_LIMITS["loop_mean_rel"], "worst": CORE_LIMITS["loop_worst_rel"],
+          "coverage_mean": CORE_LIMITS["loop_coverage_mean_rel"],
+          "coverage_worst": CORE_LIMITS["loop_coverage_worst_rel"]}
 
 
 def run_one(name, out, params):

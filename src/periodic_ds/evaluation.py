@@ -13,8 +13,8 @@ from .system import as_system
 
 __all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "CORE_LIMITS"]
 
-#: the core check's phase-free limits (``benchmarks/core_check.py``): fractions of the diagonal,
-#: basin coverage at least this share of the starts
+#: the core check's phase-free limits (``benchmarks/core_check.py`` reads them here): fractions of the
+#: diagonal, basin coverage at least this share of the starts
 CORE_LIMITS = {"loop_mean_rel": 0.02, "loop_worst_rel": 0.06, "loop_coverage_mean_rel": 0.02,
                "loop_coverage_worst_rel": 0.06, "basin_coverage": 0.9}
 
