@@ -78,8 +78,9 @@ def main(argv=None):
         results = list(tqdm(ex.map(run, tasks), total=len(tasks), desc="certified"))
     lines = ["# The paper's energy against the flow energy: verify on every 2-D dataset", "",
              "`PeriodicDS(energy_type=..., random_state=0)`, every other setting at its default; `verify(model)` with "
-             "its default (strict) limits (`auto`, the default: the paper's energy first, the flow next, "
-             "alternating; the first candidate that passes both validations is kept). `trainings`: the energy of "
+             "its default (strict) limits (`auto`, the default: the flow first, the paper's energy next, "
+             "then whichever has ranked best so far; "
+             "the first candidate that passes both validations is kept). `trainings`: the energy of "
              "each training run, `*` the kept one. `fit / training` = the fit's wall time over one training of "
              "the kept energy, in the same fit. Loop distances: settled loop to the demonstration, % of its "
              "diagonal. Command: "

@@ -70,11 +70,13 @@ class PeriodicDS(BaseEstimator):
         behind a learned diffeomorphism (:class:`~periodic_ds.energy.FlowEnergy`,
         ``flow_layers`` couplings of width ``flow_width``), which has no critical
         point but its centre by construction (docs/design.md, section 2.17).
-        ``"auto"`` (the default) alternates them over the restarts, the flow
-        first: a shape the flow fits is certified by construction, and one it
-        does not fit (a thin, deeply concave loop) gets the paper's energy as
-        the next candidate.  In every case the first candidate that passes
-        both validations ends the restarts.
+        ``"auto"`` (the default) tries the flow first and the paper's energy
+        second; later restarts go to whichever kind has ranked best so far
+        (:func:`periodic_ds.fit._steps.energy_schedule`): a shape the flow fits
+        is certified by construction, and one it does not fit (a thin, deeply
+        concave loop) spends its restarts on the paper's energy.  In every
+        case the first candidate that passes both validations ends the
+        restarts.
     flow_layers, flow_width : int, default=8, 32
     use_trend : bool, default=True
         Include ``J_t``.
@@ -234,17 +236,19 @@ class PeriodicDS(BaseEstimator):
 
         c0 = steps.initial_center(self.center_init, npos, to_normalised)
         data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=_DTYPES[self.dtype])
-        best, scores = None, []
+        best, scores, kinds, best_by_kind = None, [], [], {}
         rng = np.random.default_rng(self.random_state)
         for k in range(self.n_init):
             torch.manual_seed(int(rng.integers(2**31)))
-            system, terms, report, seconds = self._candidate(data, c0, base, k, recordings)
+            kinds.append(steps.energy_schedule(self.energy_type, k, best_by_kind))
+            system, terms, report, seconds = self._candidate(data, c0, base, k, kinds[-1], recordings)
             timings["energy_s"].append(seconds[0])
             if seconds[1] is not None:
                 timings["validation_s"].append(seconds[1])
             scores.append(float(terms["score"]))
             # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
             key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
+            best_by_kind[kinds[-1]] = min(key, best_by_kind.get(kinds[-1], key))
             if best is None or key < best[0]:
                 best = (key, system, terms, report, k)
             if key[0] == 0 and not key[1]:  # the first that passes both validations is kept
@@ -255,22 +259,14 @@ class PeriodicDS(BaseEstimator):
         self.demonstrations_ = list(system.demonstrations)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary(),
-                              attempt_energies=[self._energy_kind(k) for k in range(len(scores))], kept_attempt=kept,
-                              energy=self._energy_kind(kept))
+                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept])
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
         self._warn(report, terms, len(scores))
         return self
 
-    def _energy_kind(self, k: int) -> str:
-        """The energy of candidate ``k``: ``energy_type``, or for ``"auto"`` the flow first, then alternating."""
-        if self.energy_type != "auto":
-            return self.energy_type
-        return "flow" if k % 2 == 0 else "neum"
-
-    def _candidate(self, data, c0, base, k, recordings):
-        """One training of ``V`` (eqs. 4–7), its system with the rhythm calibrated, and its checks."""
-        kind = self._energy_kind(k)
+    def _candidate(self, data, c0, base, k, kind, recordings):
+        """One training of ``V`` (eqs. 4–7) of energy ``kind``, its system with the rhythm calibrated, its checks."""
         desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
         t0 = time.perf_counter()
         epochs = self._epochs(kind)

@@ -33,9 +33,9 @@ from ..evaluation import reproduce
 from ..geometry import angular_backtracking, area_centroid, winding_number
 from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
-__all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
-           "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase",
-           "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
+__all__ = ["energy_schedule", "frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point",
+           "initial_center", "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop",
+           "learn_phase", "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
@@ -43,6 +43,26 @@ PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
 
 #: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
+
+
+def energy_schedule(energy_type: str, k: int, best: dict) -> str:
+    """The energy of restart ``k``.
+
+    ``energy_type`` ``"flow"`` or ``"neum"`` is that energy every time.  For
+    ``"auto"``: the flow first and the paper's energy second; from the third
+    restart on, the kind whose best candidate so far ranks first (``best``
+    maps a kind to its best ranking key, the estimator's ``(score, grid
+    checks failed, quality)``, lower is better), alternating on a tie.  So a
+    shape the flow cannot bend to (a thin, deeply concave loop) spends its
+    remaining restarts on the paper's energy, and one the flow fits is not
+    handed to the energy with the spurious critical points (docs/design.md,
+    section 2.17).
+    """
+    if energy_type != "auto":
+        return energy_type
+    if k < 2 or set(best) != {"flow", "neum"} or best["flow"] == best["neum"]:
+        return "flow" if k % 2 == 0 else "neum"
+    return min(best, key=best.get)
 
 
 def frame(positions: np.ndarray, plane) -> tuple[np.ndarray, np.ndarray]:
