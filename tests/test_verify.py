@@ -169,3 +169,18 @@ def test_cli_verify(small_model, tmp_path):
     assert "verdict:" in res.output and (tmp_path / "v" / "verify.png").stat().st_size > 0
     res = CliRunner().invoke(app, ["verify", str(tmp_path / "missing.safetensors")])
     assert res.exit_code == 2 and "not found" in res.output
+
+
+def test_progress_names_every_stage_and_changes_nothing(capsys):
+    """``progress=True`` draws one bar over the stages that run, on stderr, and gives the same report."""
+    from periodic_ds._progress import Stages
+
+    model = TwoWellModel()
+    quiet = verify(model, grid=40, basin=0)
+    capsys.readouterr()
+    shown = verify(model, grid=40, basin=0, progress=True)
+    err = capsys.readouterr().err
+    assert "verify" in err and "stages" in err and "level set" in err and "rollouts" not in err  # basin=0: none
+    assert [(c.name, c.passed, c.value) for c in shown.checks] == [(c.name, c.passed, c.value) for c in quiet.checks]
+    with pytest.raises(ValueError, match="unknown stage 'plot'"):
+        Stages("x", ["a"], enabled=False).start("plot")

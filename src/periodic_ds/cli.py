@@ -201,6 +201,7 @@ def plot(
 ):
     """The standard panel (panel.png: energy contours, vector field with rollouts, V(t)) and each part alone."""
     _setup()
+    from ._progress import Stages
     from .evaluation import reproduce
     from .io import write_json
     from .plotting import plot as plot_panel
@@ -213,11 +214,15 @@ def plot(
         _fail(exc)
     if name is None and demo is None:
         name = model_path.stem
-    summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
-    fig = plot_panel(model, demo, rollouts=(t, paths, energies), name=name, units=units)
-    files = [save_figure(fig, output / "panel.png")]
-    files += write_figures(model, output, t, paths, energies, name=name, units=units, demo=demo)
-    files.append(write_json(output / "metrics.json", summary))
+    with Stages("plot", ["rollouts", "panel", "figures"]) as stages:
+        stages.start("rollouts")
+        summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
+        stages.start("panel")
+        fig = plot_panel(model, demo, rollouts=(t, paths, energies), name=name, units=units)
+        files = [save_figure(fig, output / "panel.png")]
+        stages.start("figures")
+        files += write_figures(model, output, t, paths, energies, name=name, units=units, demo=demo)
+        files.append(write_json(output / "metrics.json", summary))
     for f in files:
         typer.echo(f"wrote {f}")
 
@@ -236,7 +241,7 @@ def evaluate(
     from .io import write_json
 
     model = _load_model(model_path)
-    result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin)
+    result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin, progress=True)
     rows = describe(result, units=units)
     width = max(len(r["measure"]) for r in rows)
     for r in rows:
@@ -390,7 +395,7 @@ def verify_cmd(
 
     model = _load_model(model_path)
     try:
-        report = verify(model, grid=grid, basin=basin)
+        report = verify(model, grid=grid, basin=basin, progress=True)
     except ValueError as exc:
         _fail(exc)
     out = model_path.parent if output is None else output

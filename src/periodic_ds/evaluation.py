@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import metrics
+from ._progress import Stages
 from .datasets import estimate_period
 from .dynamics import follow_loop, loop_geometry, loop_point
 from .grids import default_starts, grid_starts
@@ -154,7 +155,8 @@ def _spread_starts(model, demo, n_starts, n_grid, diag):
     return np.vstack([first, model.from_plane(s2, offset=lift[:, None])])
 
 
-def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0, basin_n=8, return_aligned=False):
+def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0, basin_n=8, return_aligned=False,
+             progress=False):
     """All accuracy measures of a method on one demonstration, in one harness.
 
     Works for any object with ``rollout(x0, t_max, dt)`` (``PeriodicDS`` and
@@ -182,6 +184,8 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
 
     return_aligned : bool
         Also return the time-aligned rollout ``(n, 2)`` as ``"aligned"``.
+    progress : bool, default False
+        A progress bar over the stages (rollouts, measures, basin), on stderr.
 
     Returns
     -------
@@ -189,7 +193,15 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
         Distances in the data's units; ``*_rel`` entries divided by the
         bounding-box diagonal.
     """
-    demo = np.asarray(demonstration, float)
+    plan = ["rollouts", "measures"] + (["basin coverage"] if basin_n else [])
+    with Stages("evaluate", plan, enabled=progress) as stages:
+        return _evaluate(method, np.asarray(demonstration, float), dt, settle_periods, min_duration, basin_n,
+                         return_aligned, stages)
+
+
+def _evaluate(method, demo, dt, settle_periods, min_duration, basin_n, return_aligned, stages) -> dict:
+    """:func:`evaluate`'s body."""
+    stages.start("rollouts")
     n = len(demo)
     diag = bounding_box_diagonal(demo)
     p = estimate_period(demo)
@@ -198,6 +210,7 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
     # one batched rollout: the demonstration's first point, then the basin grid
     starts = demo[:1] if not basin_n else np.vstack([demo[:1], metrics.basin_starts(demo, basin_n)])
     paths = np.asarray(method.rollout(starts, t_max=duration, dt=dt)).reshape(len(starts), -1, demo.shape[1])
+    stages.start("measures")
     long = paths[0]
     aligned = long[:n]
     out = {"diagonal": diag, "rmse": float(metrics.rmse(aligned, demo)),
@@ -217,6 +230,7 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
         "time_to_converge": float(metrics.time_to_converge(long, demo, dt, 0.06 * diag)),
     })
     if basin_n:
+        stages.start("basin coverage")
         out["basin_coverage"] = metrics.settled_on_loop(paths[1:], demo)["coverage"]
     if return_aligned:
         out["aligned"] = aligned

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._progress import Stages
 from .geometry import point_to_curve_distance, winding_number
 from .metrics import (
     basin_starts,
@@ -294,13 +295,18 @@ class PlanarView:
         return self.system.to_plane(self.system.rollout(self._lift(x0), t_max=t_max, dt=dt, method=method))
 
 
+_SETTINGS = ("grid", "margin", "n_rays", "ray_points", "basin", "basin_margin", "near_loop", "critical_tol",
+             "feasible_band", "infeasible_tol", "coverage_threshold", "min_speed_ratio", "direction_threshold",
+             "level_tol")
+
+
 def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray_points: int = 300,
            basin: int = 8, basin_margin: float = 0.25, t_max: float | None = None, dt: float | None = None,
            near_loop: float = 0.1, critical_tol: float = 0.05, feasible_band: float = 0.03,
            infeasible_tol: float = 0.01,
            coverage_threshold: float = 0.9, min_speed_ratio: float = 0.3, direction_threshold: float = 0.9,
            level_tol: float = 0.02,
-           checks=None) -> VerifyReport:
+           checks=None, progress: bool = False) -> VerifyReport:
     """Check a fitted model's guarantees on a grid, along rays and by rollouts.
 
     A model with tracked coordinates is checked in its periodic plane
@@ -359,6 +365,9 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
         (fraction of the diagonal); the Hausdorff distance may be 3 times it.
     checks : iterable of str, optional
         Subset of :data:`CHECKS` to run (default all).
+    progress : bool, default False
+        A progress bar over the stages (grid and rays, critical points,
+        feasibility, speed bound, rollouts, level set), on stderr.
 
     Returns
     -------
@@ -385,6 +394,20 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
                     min_speed_ratio=min_speed_ratio, direction_threshold=direction_threshold, level_tol=level_tol,
                     checks=list(names))
 
+    rollouts = bool(basin) and bool({"basin_coverage", "min_speed", "direction"} & set(names))
+    plan = [stage for stage, run in (("grid and rays", True),
+                                     ("critical points", bool({"positive", "critical_points"} & set(names))),
+                                     ("feasibility", "feasible" in names), ("speed bound", "bounded" in names),
+                                     ("rollouts", rollouts), ("level set", "level_set" in names)) if run]
+    with Stages("verify", plan, enabled=progress) as stages:
+        return _verify(model, names, settings, stages, rollouts, t_max, dt)
+
+
+def _verify(model, names, settings, stages, rollouts, t_max, dt) -> VerifyReport:
+    """:func:`verify`'s body, with its arguments checked and its settings gathered."""
+    (grid, margin, n_rays, ray_points, basin, basin_margin, near_loop, critical_tol, feasible_band, infeasible_tol,
+     coverage_threshold, min_speed_ratio, direction_threshold, level_tol) = (settings[k] for k in _SETTINGS)
+    stages.start("grid and rays")
     demos = [np.asarray(d, float) for d in model.demonstrations]
     demo = np.concatenate(demos)
     diag = bounding_box_diagonal(demo)
@@ -422,6 +445,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
     crit = _empty_critical()
 
     if {"positive", "critical_points"} & set(names):
+        stages.start("critical points")
         crit = critical_points(model, X, Y, G, V=V, center=center, level=level, demonstration=demo,
                                tol=critical_tol, near_loop=near_loop)
     if "positive" in names:
@@ -430,9 +454,11 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
     if "critical_points" in names:
         out.append(_check_critical(crit, crossings, V_ray, level, diag))
     if "feasible" in names:
+        stages.start("feasibility")
         infeasible = ~np.asarray(model.feasible(pts), bool)
         out.append(_check_feasible(infeasible, dist, r_grid, feasible_band, infeasible_tol))
     if "bounded" in names:
+        stages.start("speed bound")
         vel = np.asarray(model.velocity(pts), float)
         vr = np.asarray(model.velocity(rays), float)
         bound = float(model.max_speed) * (1 + 1e-9)
@@ -447,7 +473,8 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
                          {"n_bad": n_bad}))
 
     basin_xy = basin_ok = settled = None
-    if basin and ({"basin_coverage", "min_speed", "direction"} & set(names)):
+    if rollouts:
+        stages.start("rollouts")
         period = model.period
         t_max = rollout_horizon(period) if t_max is None else float(t_max)
         dt = min(0.05, period / 60) if dt is None else float(dt)
@@ -494,6 +521,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
 
     curves = []
     if "level_set" in names:
+        stages.start("level set")
         curves = level_set_curves(X, Y, V, level)
         out.append(_check_level_set(curves, center, demo, diag, level_tol))
 
