@@ -47,6 +47,7 @@ from ._outputs import TRAJECTORY_KEYS, render_frames, write_outputs
 from ._panda import (
     EE_SITE,
     HOME_EE,
+    JOINT_ACCELERATION_LIMITS,
     JOINT_NAMES,
     JOINT_TORQUE_LIMITS,
     JOINT_VELOCITY_LIMITS,
@@ -93,6 +94,7 @@ __all__ = [
     "JOINT_NAMES",
     "JOINT_VELOCITY_LIMITS",
     "JOINT_TORQUE_LIMITS",
+    "JOINT_ACCELERATION_LIMITS",
     "TRAJECTORY_KEYS",
     "DEFAULT_MAX_SPEED",
 ]

@@ -6,16 +6,32 @@ Each physics step (``opt.timestep``, 1 ms):
    ``mj_jacSite`` the 6 × 7 Jacobian ``J`` of the end-effector site;
 2. the commanded Cartesian velocity is ``v = f(x)`` at the measured site
    position ``x`` (base frame, m/s), scaled down to ``‖v‖ ≤ max_speed``;
-3. orientation hold: ``ω = −k_rot · e`` with ``e`` the rotation vector of
-   ``R Rₒ⁻¹`` (``Rₒ`` the site orientation at the start);
+3. orientation: for a pose skill (a model with an orientation tracker,
+   :class:`periodic_ds.dynamics.OrientationTracker`) the model's angular
+   velocity ``ω(x, R)`` (base frame, rad/s) at the measured site orientation
+   ``R``; otherwise a hold, ``ω = −k_rot · e`` with ``e`` the rotation vector
+   of ``R Rₒ⁻¹`` (``Rₒ`` the site orientation at the start);
 4. joint velocities by damped least squares with a null-space pull towards
    ``q_home``: ``q̇ = q̇ₙ + Jᵀ (J Jᵀ + λ² I)⁻¹ ([v; ω] − J q̇ₙ)``,
    ``q̇ₙ = k_null (q_home − q)``;
-5. ``q̇`` is scaled uniformly into the Panda's joint velocity limits, then each
-   joint is clipped so that it only approaches its position limit (less
-   ``limit_margin``) exponentially, at rate ``limit_gain``;
+5. ``q̇`` is scaled uniformly into the joint speed caps ``q̇̄ᵢ − δᵢ`` (below),
+   then each joint is clipped so that it only approaches its position limit
+   (less ``limit_margin``) exponentially, at rate ``limit_gain``, and no
+   faster than it can brake (``√(2 aᵢ d)`` at distance ``d``); the change from
+   the last command is limited to ``aᵢ · dt`` (the Panda's joint acceleration
+   limits ``aᵢ``, :data:`~periodic_ds.sim._panda.JOINT_ACCELERATION_LIMITS`);
 6. ``q̇`` becomes the target of the joints' velocity servos and ``mj_step2``
    integrates.
+
+Why the caps sit below the joint velocity limits ``q̇̄``: a velocity servo
+``τᵢ = kvᵢ (uᵢ − q̇ᵢ)`` on joint ``i`` of the coupled arm obeys
+``Mᵢᵢ q̈ᵢ + (kvᵢ + bᵢ) q̇ᵢ = kvᵢ uᵢ − Σ_{j≠i} Mᵢⱼ q̈ⱼ − cᵢ`` (``b`` the joint
+damping, ``c`` the Coriolis torques), so the other joints' accelerations push
+``q̇ᵢ`` past its command by up to ``δᵢ = Σ_{j≠i} |Mᵢⱼ| aⱼ / (kvᵢ + bᵢ)``.
+Commanding steps (no acceleration limit) made the measured joint speeds
+exceed the limits by 2.5 %; with the rate limit and the caps ``q̇̄ − δ``
+(``M`` read from MuJoCo at every step) they stay within them
+(``tests/test_sim.py``, ``docs/design.md`` section 2.16).
 
 A planar field (a fitted model with ``n_features_in_ == 2``, or
 ``planar=True``) gives ``v_xy = f(x_xy)`` and the height is held by
@@ -33,6 +49,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..geometry import point_to_curve_distance
 from ..system import PeriodicSystem
@@ -44,7 +61,14 @@ from ._disturb import (
     reference_loop,
     step_schedule,
 )
-from ._panda import EE_SITE, JOINT_VELOCITY_LIMITS, Q_HOME, _require_mujoco, load_panda
+from ._panda import (
+    EE_SITE,
+    JOINT_ACCELERATION_LIMITS,
+    JOINT_VELOCITY_LIMITS,
+    Q_HOME,
+    _require_mujoco,
+    load_panda,
+)
 
 __all__ = ["DEFAULT_MAX_SPEED", "SimResult", "PandaVelocityController", "simulate", "as_velocity_function"]
 
@@ -95,6 +119,16 @@ class SimResult:
         The disturbances applied (normalised as by
         :func:`periodic_ds.sim._disturb.check_disturbances`): pushes
         ``{"t", "duration", "force"}`` (s, s, N), holds ``{"t", "duration"}``.
+    qdot_cmd : ndarray of shape (n, 7)
+        Joint velocity command sent to the servos at each recorded step, rad/s.
+    ee_quat : ndarray of shape (n, 4)
+        Measured end-effector site orientation, base frame, unit quaternion
+        in SciPy's scalar-last order ``(x, y, z, w)``.
+    ee_cmd_ang_vel : ndarray of shape (n, 3)
+        Commanded angular velocity, base frame, rad/s.
+    target_quat : ndarray of shape (n, 4) or None
+        A pose skill's target orientation ``R*(p)`` at the measured
+        positions (scalar-last); None otherwise.
     """
 
     t: np.ndarray
@@ -116,6 +150,10 @@ class SimResult:
     wall_time: float = float("nan")
     pushes: tuple = ()
     holds: tuple = ()
+    qdot_cmd: np.ndarray | None = None
+    ee_quat: np.ndarray | None = None
+    ee_cmd_ang_vel: np.ndarray | None = None
+    target_quat: np.ndarray | None = None
 
     def tracking_error(self) -> np.ndarray:
         """Velocity tracking error ``‖ee_vel − ee_cmd_vel‖``, m/s, shape (n,)."""
@@ -340,7 +378,7 @@ class PandaVelocityController:
     q_home : array-like of shape (7,)
         Null-space rest posture, rad.
     k_rot : float
-        Orientation-hold gain, 1/s.
+        Orientation-hold gain, 1/s (skills without an orientation).
     k_null : float
         Null-space gain towards ``q_home``, 1/s.
     dls_damping : float
@@ -371,6 +409,9 @@ class PandaVelocityController:
         self.qdot_max = JOINT_VELOCITY_LIMITS.copy()
         self.dt = float(self.model.opt.timestep)
         self._quat0_inv = np.array([1.0, 0.0, 0.0, 0.0])
+        self.qdot_acc = JOINT_ACCELERATION_LIMITS.copy()
+        self._kv = self.model.actuator_gainprm[:, 0].copy()
+        self._last_qd = np.zeros(7)
 
     # ------------------------------------------------------------------ state
     def reset(self, q0=None):
@@ -392,6 +433,7 @@ class PandaVelocityController:
         if np.any(q0 < self.q_lo) or np.any(q0 > self.q_hi):
             raise ValueError(f"q0 is outside the joint limits: {q0} not in [{self.q_lo}, {self.q_hi}]")
         mj.mj_resetData(self.model, self.data)
+        self._last_qd = np.zeros(7)
         self.data.qpos[:] = q0
         self.data.ctrl[:] = 0.0
         mj.mj_forward(self.model, self.data)
@@ -406,7 +448,8 @@ class PandaVelocityController:
         return self.data.site_xpos[self.site_id].copy()
 
     # -------------------------------------------------------------------- run
-    def run(self, fn, n_steps, *, max_speed, record_every=1, field_every=1, push_force=None, held=None):
+    def run(self, fn, n_steps, *, max_speed, record_every=1, field_every=1, push_force=None, held=None,
+            pose_fn=None):
         """Step the simulation ``n_steps`` times from the current state.
 
         Parameters
@@ -430,6 +473,10 @@ class PandaVelocityController:
             Steps at which the arm is blocked: the controller runs as usual,
             but after the physics step the joints are put back where they
             were at the start of the hold, at rest.
+        pose_fn : callable, optional
+            ``(x (3,), R (3, 3)) -> (v (3,), ω (3,))`` (m/s, rad/s, base
+            frame; ``R`` the site orientation): a pose skill, which then
+            replaces ``fn`` and the orientation hold.
 
         Returns
         -------
@@ -454,7 +501,8 @@ class PandaVelocityController:
         n_rec = (n_steps + record_every - 1) // record_every
         rec_t = np.empty(n_rec)
         rec_x, rec_v, rec_xd = np.empty((n_rec, 3)), np.empty((n_rec, 3)), np.empty((n_rec, 3))
-        rec_q, rec_qd = np.empty((n_rec, 7)), np.empty((n_rec, 7))
+        rec_q, rec_qd, rec_u = np.empty((n_rec, 7)), np.empty((n_rec, 7)), np.empty((n_rec, 7))
+        rec_mat, rec_w = np.empty((n_rec, 9)), np.empty((n_rec, 3))
 
         sid = self.site_id
         xpos, xmat = d.site_xpos[sid], d.site_xmat[sid]
@@ -468,8 +516,13 @@ class PandaVelocityController:
         q_home, k_null, k_rot = self.q_home, self.k_null, self.k_rot
         hi_lim, lo_lim = self.q_hi - self.limit_margin, self.q_lo + self.limit_margin
         q_lo, q_hi, gain = self.q_lo, self.q_hi, self.limit_gain
-        inv_vmax = 1.0 / self.qdot_max
-        vmax, neg_vmax = self.qdot_max, -self.qdot_max
+        vmax = self.qdot_max
+        acc, acc_dt = self.qdot_acc, self.qdot_acc * self.dt
+        servo = self._kv + np.asarray(m.dof_damping).reshape(7, -1)[:, 0]
+        mass = np.zeros((7, 7))
+        full_m = mj.mj_fullM
+        last = self._last_qd
+        sqrt = np.sqrt
         solve, clip, norm = np.linalg.solve, np.clip, np.linalg.norm
         step1, step2, jac_site = mj.mj_step1, mj.mj_step2, mj.mj_jacSite
         mat2quat, mulquat, quat2vel = mj.mju_mat2Quat, mj.mju_mulQuat, mj.mju_quat2Vel
@@ -478,7 +531,7 @@ class PandaVelocityController:
         qfrc_applied, no_torque = d.qfrc_applied, np.zeros(3)
         apply_ft = mj.mj_applyFT
         q_held = None
-        v = np.zeros(3)
+        v, w_cmd = np.zeros(3), np.zeros(3)
         max_cmd, worst = 0.0, np.inf
         r = 0
         wall = time.perf_counter()
@@ -486,7 +539,12 @@ class PandaVelocityController:
             step1(m, d)
             jac_site(m, d, jacp, jacr, sid)
             if k % field_every == 0:
-                v = fn(xpos.copy(), d.time - t0_sim) if timed else fn(xpos.copy())
+                if pose_fn is not None:
+                    v, w_cmd = pose_fn(xpos.copy(), xmat.reshape(3, 3).copy())
+                    if not np.all(np.isfinite(w_cmd)):
+                        raise ValueError(f"the angular velocity is {w_cmd} at x={xpos.tolist()}")
+                else:
+                    v = fn(xpos.copy(), d.time - t0_sim) if timed else fn(xpos.copy())
                 speed = norm(v)
                 if not np.isfinite(speed):
                     raise ValueError(f"the velocity field returned {v} at x={xpos.tolist()} "
@@ -497,19 +555,28 @@ class PandaVelocityController:
                 if speed > max_cmd:
                     max_cmd = speed
             twist[:3] = v
-            mat2quat(quat, xmat)
-            mulquat(qerr, quat, qinv)
-            if qerr[0] < 0:
-                qerr *= -1.0
-            quat2vel(rotvec, qerr, 1.0)
-            twist[3:] = rotvec
-            twist[3:] *= -k_rot
+            if pose_fn is not None:
+                twist[3:] = w_cmd
+            else:
+                mat2quat(quat, xmat)
+                mulquat(qerr, quat, qinv)
+                if qerr[0] < 0:
+                    qerr *= -1.0
+                quat2vel(rotvec, qerr, 1.0)
+                twist[3:] = rotvec
+                twist[3:] *= -k_rot
             qn = k_null * (q_home - qpos)
             qd = qn + jac.T @ solve(jac @ jac.T + lam2_eye, twist - jac @ qn)
-            s = (abs(qd) * inv_vmax).max()
+            full_m(m, d, mass)
+            cap = vmax - (abs(mass) @ acc - abs(mass.diagonal()) * acc) / servo  # q̇̄ − δ (module docstring)
+            s = (abs(qd) / cap).max()
             if s > 1.0:
                 qd /= s
-            qd = clip(qd, clip(gain * (lo_lim - qpos), neg_vmax, 0.0), clip(gain * (hi_lim - qpos), 0.0, vmax))
+            room_hi, room_lo = np.maximum(hi_lim - qpos, 0.0), np.maximum(qpos - lo_lim, 0.0)
+            up = np.minimum(np.minimum(gain * room_hi, sqrt(2.0 * acc * room_hi)), cap)
+            down = np.minimum(np.minimum(gain * room_lo, sqrt(2.0 * acc * room_lo)), cap)
+            qd = clip(clip(qd, last - acc_dt, last + acc_dt), -down, up)  # the position limits win
+            last[:] = qd
             ctrl[:] = qd
             margin = min((qpos - q_lo).min(), (q_hi - qpos).min())
             if margin < worst:
@@ -521,6 +588,9 @@ class PandaVelocityController:
                 rec_xd[r] = jacp @ qvel
                 rec_q[r] = qpos
                 rec_qd[r] = qvel
+                rec_u[r] = qd
+                rec_mat[r] = xmat
+                rec_w[r] = twist[3:]
                 r += 1
             if pushing[k]:
                 qfrc_applied[:] = 0.0
@@ -539,7 +609,8 @@ class PandaVelocityController:
         wall = time.perf_counter() - wall
         margin = min((qpos - q_lo).min(), (q_hi - qpos).min())  # the final state too
         worst = min(worst, margin)
-        return dict(t=rec_t, ee_pos=rec_x, ee_cmd_vel=rec_v, ee_vel=rec_xd, q=rec_q, qdot=rec_qd,
+        return dict(t=rec_t, ee_pos=rec_x, ee_cmd_vel=rec_v, ee_vel=rec_xd, q=rec_q, qdot=rec_qd, qdot_cmd=rec_u,
+                    ee_quat=Rotation.from_matrix(rec_mat.reshape(-1, 3, 3)).as_quat(), ee_cmd_ang_vel=rec_w,
                     max_cmd_speed=float(max_cmd), speed_bound=float(max_speed),
                     joint_limit_violation=bool(worst < 0), worst_joint_margin=float(worst),
                     dt=self.dt, n_steps=n_steps, wall_time=wall)

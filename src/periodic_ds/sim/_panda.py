@@ -63,6 +63,7 @@ __all__ = [
     "JOINT_NAMES",
     "JOINT_VELOCITY_LIMITS",
     "JOINT_TORQUE_LIMITS",
+    "JOINT_ACCELERATION_LIMITS",
     "EE_SITE",
     "panda_urdf_path",
     "panda_spec",
@@ -78,6 +79,8 @@ HOME_EE = np.array([0.307, 0.0, 0.590])
 JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 #: Panda joint velocity limits, rad/s (7,).
 JOINT_VELOCITY_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+#: Panda joint acceleration limits, rad/s² (7,) (Franka's datasheet; libfranka refuses faster changes).
+JOINT_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 #: Panda joint torque limits, N m (7,).
 JOINT_TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 #: Name of the end-effector site.
