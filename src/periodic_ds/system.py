@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from . import _torch_law, io, runtime
 from . import export_c as _export_c
@@ -39,7 +40,7 @@ from ._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ._version import __version__
 from .control import Controller
 from .datasets import demonstration_period
-from .dynamics import GPVelocityField, loop_geometry, loop_lap_time, loop_phase
+from .dynamics import GPVelocityField, OrientationTracker, as_rotation, loop_geometry, loop_lap_time, loop_phase
 from .energy import FlowEnergy, NeumEnergy
 from .errors import ModelFileError, NotFittedError
 
@@ -57,8 +58,35 @@ def _frozen_array(a, shape=None) -> np.ndarray:
     return out
 
 
+class _PoseSkill:
+    """The pose-skill methods of :class:`PeriodicSystem` (kept apart to keep the class short)."""
+
+    def orientation_target(self, x) -> Rotation:
+        """A pose skill's target tool orientation ``R*(p) = R̄ exp(r(p_n))`` at states ``x (..., D)`` (world frame).
+
+        A :class:`scipy.spatial.transform.Rotation` (``.as_quat()`` is
+        scalar-last ``(x, y, z, w)``); ``ValueError`` without an orientation.
+        """
+        return _pose_tracker(self).target(self.normalised_plane(x))
+
+    def pose_velocity(self, x, rotation, backend: str = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity ``(..., D)`` and angular velocity ``ω (..., 3)`` (world frame, rad/s) at ``x``, orientation ``R``.
+
+        ``rotation``: a Rotation, quaternions ``(..., 4)`` (scalar-last) or
+        matrices ``(..., 3, 3)``, one per state (or one for all).  ``ω = ω* −
+        k·tempo·(R e)``, ``e = log(R*ᵀ R)``: ``‖e‖`` decays as ``e^{−k·tempo·t}``
+        (:class:`~periodic_ds.dynamics.OrientationTracker`); ``‖ω‖ ≤
+        tempo · attitude.max_angular_speed``.
+        """
+        return _pose_velocity(self, x, rotation, backend)
+
+    def angular_velocity(self, x, rotation, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+        """``ω (..., 3)`` of :meth:`pose_velocity` (world frame, rad/s)."""
+        return self.pose_velocity(x, rotation, backend)[1]
+
+
 @dataclass(frozen=True, eq=False, repr=False)
-class PeriodicSystem:
+class PeriodicSystem(_PoseSkill):
     """A fitted system ``ẋ = o(x) + u(x)`` (eqs. 10–15) with tracked coordinates (eq. 16).
 
     Parameters
@@ -109,6 +137,10 @@ class PeriodicSystem:
         Every rate of the law times ``tempo`` (``ẋ ← tempo · ẋ``): the same
         paths, one lap in ``period / tempo``, speed bound ``tempo · max_speed``
         (:attr:`speed_limit`).  See :meth:`with_tempo`.
+    attitude : OrientationTracker or None
+        A pose skill's tool orientation ``R*(p) = R̄ exp(r(p_n))`` and the
+        angular velocity tracking it (:meth:`pose_velocity`; docs/design.md,
+        "Pose skills"); ``None`` for a skill of positions only.
     """
 
     energy_model: NeumEnergy | FlowEnergy
@@ -133,6 +165,7 @@ class PeriodicSystem:
     phase_loop: np.ndarray | None = None
     phase_speed: np.ndarray | None = None
     tempo: float = 1.0
+    attitude: OrientationTracker | None = None
     _kernel: runtime.RuntimeState = field(init=False)
     _identity_frame: bool = field(init=False)
     center: np.ndarray = field(init=False)
@@ -194,7 +227,8 @@ class PeriodicSystem:
     def __repr__(self) -> str:
         return (f"PeriodicSystem(dim={self.n_features}, level={self.level:g}, rate={self.rate:g}, "
                 f"max_speed={self.max_speed:.4g}, period={self.period:.4g} s, tangential={self.tangential!r}"
-                + (f", tempo={self.tempo:g})" if self.tempo != 1.0 else ")"))
+                + (f", tempo={self.tempo:g}" if self.tempo != 1.0 else "")
+                + (", pose)" if self.attitude is not None else ")"))
 
     @property
     def n_features(self) -> int:
@@ -536,6 +570,9 @@ def _transformed(system: PeriodicSystem, scale, rotation, offset, tempo) -> Peri
     o = np.zeros(d) if offset is None else np.asarray(offset, float)
     if o.shape != (d,) or not np.all(np.isfinite(o)):
         raise ValueError(f"offset must be a finite vector of shape ({d},), got {np.shape(offset)}")
+    attitude = system.attitude
+    if attitude is not None and not np.allclose(rot, np.eye(d), atol=1e-12):
+        attitude = attitude.rotated(_tool_rotation(rot))
     tracker = None
     if system.tracker is not None:
         state = dict(system.tracker.get_state())
@@ -544,7 +581,41 @@ def _transformed(system: PeriodicSystem, scale, rotation, offset, tempo) -> Peri
     return system.replace(
         frame_origin=s * (rot @ system.frame_origin) + o, frame_basis=rot @ system.frame_basis,
         offset=s * system.offset, scale=s * system.scale, max_speed=s * system.max_speed, tracker=tracker,
-        tempo=k * system.tempo, demonstrations=[s * (dm @ rot.T) + o for dm in system.demonstrations])
+        tempo=k * system.tempo, demonstrations=[s * (dm @ rot.T) + o for dm in system.demonstrations],
+        attitude=attitude)
+
+
+def _tool_rotation(rot: np.ndarray) -> Rotation:
+    """The turn of the tool for a skill rotated by ``rot``: itself in 3-D, about the vertical axis in 2-D."""
+    if np.linalg.det(rot) < 0:
+        raise ValueError("a pose skill cannot be mirrored (det(rotation) = -1): a mirrored tool orientation is no "
+                         "rotation; pass a proper rotation (det = +1)")
+    if rot.shape == (3, 3):
+        return Rotation.from_matrix(rot)
+    if rot.shape == (2, 2):
+        m = np.eye(3)
+        m[:2, :2] = rot
+        return Rotation.from_matrix(m)
+    raise ValueError(f"rotating a {rot.shape[0]}-D pose skill is not defined: the tool orientation turns with a 2-D "
+                     "or 3-D skill only")
+
+
+def _pose_tracker(system: PeriodicSystem) -> OrientationTracker:
+    if system.attitude is None:
+        raise ValueError("this system has no orientation: fit it on Demonstration(positions, orientations=...) "
+                         "(unit quaternions, scalar-last (x, y, z, w)) to make a pose skill")
+    return system.attitude
+
+
+def _pose_velocity(system: PeriodicSystem, x, rotation, backend) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`PeriodicSystem.pose_velocity`."""
+    tracker = _pose_tracker(system)
+    x = system.check_states(x)
+    rot = as_rotation(rotation)
+    v = system.velocity(x, backend)
+    pdot_n = (v @ system.frame_basis)[..., :2] / system.scale
+    w = tracker.angular_velocity(system.normalised_plane(x), pdot_n, rot, rate=system.tempo)
+    return v, w
 
 
 def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
@@ -557,6 +628,8 @@ def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
     if system.tracker is not None:
         arrays.update({f"track.{k}": np.asarray(v, float) for k, v in system.tracker.get_state().items()})
     arrays.update({f"demo.{i}": np.asarray(p, float) for i, p in enumerate(system.demonstrations)})
+    if system.attitude is not None:
+        arrays.update({f"attitude.{k}": v for k, v in system.attitude.get_state().items()})
     if system.phase_loop is not None:
         arrays["phase.loop"] = np.asarray(system.phase_loop, float)
         arrays["phase.speed"] = np.asarray(system.phase_speed, float)
@@ -585,6 +658,7 @@ def _from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
     gp = GPVelocityField.from_state({k[len("gp."):]: v for k, v in arrays.items() if k.startswith("gp.")})
     track = {k[len("track."):]: v for k, v in arrays.items() if k.startswith("track.")}
     tracker = GPVelocityField.from_state(track) if dim > 2 else None
+    pose = {k[len("attitude."):]: v for k, v in arrays.items() if k.startswith("attitude.")}
     laps = dict(fitted.get("laps") or {"mode": "all", "n_laps": None})
     if laps.get("mode") not in ("all", "medoid") or (
             laps["mode"] == "medoid" and not int(laps["stop"]) > int(laps["start"])):
@@ -599,7 +673,7 @@ def _from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
                dt=float(fitted["dt"]), period=float(fitted["period"]),
                period_measured=bool(fitted["period_measured"]), laps=laps,
                phase_loop=arrays.get("phase.loop"), phase_speed=arrays.get("phase.speed"),
-               tempo=float(fitted.get("tempo", 1.0)))
+               tempo=float(fitted.get("tempo", 1.0)), attitude=OrientationTracker.from_state(pose) if pose else None)
 
 
 class TorchVectorField(torch.nn.Module):

@@ -23,9 +23,11 @@ from ..errors import DefaultDtWarning, DemonstrationError
 from ._checks import check_loop, loop_problems, self_intersections
 from ._demonstration import (
     MIN_POINTS,
+    QUATERNION_NORM_TOL,
     Demonstration,
     approach_length,
     as_demonstrations,
+    check_orientations,
     closure_error,
     is_periodic,
 )
@@ -52,6 +54,8 @@ __all__ = [
     "ENV_VAR",
     "UNITS",
     "MIN_POINTS",
+    "QUATERNION_NORM_TOL",
+    "check_orientations",
     "SYNTHETIC_KINDS",
     "DatasetInfo",
     "DatasetNotFoundError",

@@ -26,15 +26,17 @@ from ._arrays import (
     _validate_dt,
     _validate_times,
 )
-from ._cleaning import estimate_velocity, resolve_nan
+from ._cleaning import estimate_velocity, resolve_nan, rows_text
 from ._laps import split_laps
 from ._period import estimate_period
 
 __all__ = [
     "MIN_POINTS",
+    "QUATERNION_NORM_TOL",
     "Demonstration",
     "approach_length",
     "as_demonstrations",
+    "check_orientations",
     "closure_error",
     "is_periodic",
 ]
@@ -44,6 +46,43 @@ MIN_POINTS = 20
 
 #: Default sampling period (seconds) when neither ``dt`` nor ``times`` is given.
 DEFAULT_DT = 0.02
+
+#: How far from 1 a given quaternion's norm may be: closer ones are normalised, farther ones refused.
+QUATERNION_NORM_TOL = 1e-3
+
+
+def check_orientations(orientations: Any, n: int) -> np.ndarray:
+    """Orientations as unit quaternions ``(n, 4)``, scalar-last ``(x, y, z, w)`` (SciPy's order), sign-continuous.
+
+    Each row is normalised (its norm must be 1 within
+    :data:`QUATERNION_NORM_TOL`; zero is refused), then its sign is flipped
+    where needed so that consecutive rows have a non-negative dot product
+    (``q`` and ``−q`` are the same rotation; the flips make the sequence
+    continuous).  ``DemonstrationError`` naming the problem otherwise.
+    """
+    q = _as_float_array(orientations, "orientations")
+    if q.shape != (n, 4):
+        hint = " (it looks transposed: pass orientations.T)" if q.shape == (4, n) else ""
+        raise DemonstrationError(f"orientations must be unit quaternions of shape ({n}, 4), one per sample, in "
+                                 f"SciPy's scalar-last order (x, y, z, w), got shape {q.shape}{hint}")
+    bad = np.flatnonzero(~np.all(np.isfinite(q), axis=1))
+    if bad.size:
+        raise DemonstrationError(f"orientations contain NaN or infinite values ({rows_text(bad)})")
+    norm = np.linalg.norm(q, axis=1)
+    zero = np.flatnonzero(norm < 1e-12)
+    if zero.size:
+        raise DemonstrationError(f"orientations contain zero quaternions ({rows_text(zero)}), which are no rotation")
+    off = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_NORM_TOL)
+    if off.size:
+        raise DemonstrationError(
+            f"orientations are not unit quaternions ({rows_text(off)}: norms from {norm[off].min():.6g} to "
+            f"{norm[off].max():.6g}, tolerance {QUATERNION_NORM_TOL:g}); if they are rotations, pass "
+            "q / np.linalg.norm(q, axis=1, keepdims=True); a rotation matrix or Euler angles can be converted with "
+            "scipy.spatial.transform.Rotation(...).as_quat()")
+    q = q / norm[:, None]
+    flips = np.cumprod(np.where(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0, -1.0, 1.0))
+    q[1:] *= flips[:, None]
+    return q
 
 
 def _too_few_points(shape: tuple) -> str:
@@ -106,6 +145,14 @@ class Demonstration:
         through each column's other samples (``"interpolate"``; NaN rows
         before the first or after the last complete row are dropped).
         Infinite values are always refused.
+    orientations : array_like, shape (n, 4), optional
+        The tool orientation at each sample, for a pose skill: unit
+        quaternions in SciPy's scalar-last order ``(x, y, z, w)``
+        (``scipy.spatial.transform.Rotation.as_quat()``), in the frame of the
+        positions.  Normalised (norms must be 1 within
+        :data:`QUATERNION_NORM_TOL`), and their signs made continuous (see
+        :func:`check_orientations`).  Rows dropped for NaN positions are
+        dropped here too; the orientations themselves must be finite.
     velocity : {"gradient", "savgol"}, default "gradient"
         How velocities are computed when not given: second-order finite
         differences (:func:`numpy.gradient`, one-sided second order at both
@@ -122,6 +169,7 @@ class Demonstration:
     positions : ndarray, shape (n, d)
     velocities : ndarray, shape (n, d)
     times : ndarray, shape (n,)
+    orientations : ndarray, shape (n, 4), or None
     dt : float
     name : str
     n_points : int
@@ -147,7 +195,7 @@ class Demonstration:
     (100, 2)
     """
 
-    __slots__ = ("_positions", "_velocities", "_times", "_dt", "_name", "_meta")
+    __slots__ = ("_positions", "_velocities", "_times", "_dt", "_name", "_meta", "_orientations")
 
     def __init__(
         self,
@@ -161,6 +209,7 @@ class Demonstration:
         nan: str = "raise",
         velocity: str = "gradient",
         window: int | None = None,
+        orientations: Any = None,
     ) -> None:
         pos = _as_float_array(positions, "positions")
         if pos.ndim != 2:
@@ -185,11 +234,16 @@ class Demonstration:
             warn_default_dt("Demonstration(positions) got neither dt nor times",
                             "pass Demonstration(positions, dt=<seconds>) or times=<time stamps>")
         dt_given = None if dt is None else _validate_dt(dt)
+        quat = None if orientations is None else check_orientations(orientations, n)
+        t_in = None if t is None else t.copy()
         pos, vel, t, nan_info = resolve_nan(pos, vel, t, DEFAULT_DT if dt_given is None else dt_given, nan)
         if pos.shape[0] < MIN_POINTS:
             raise DemonstrationError(
                 f"a demonstration needs at least {MIN_POINTS} points, {pos.shape[0]} remain after dropping "
                 f"the {len(nan_info['nan_rows'])} rows with NaN")
+        if quat is not None and pos.shape[0] != n:  # rows dropped for NaN: the same rows, found by their time
+            stamps = (DEFAULT_DT if dt_given is None else dt_given) * np.arange(n) if t_in is None else t_in
+            quat = check_orientations(quat[np.searchsorted(stamps, t)], pos.shape[0])
         n = pos.shape[0]
         extent = np.ptp(pos, axis=0)
         if not np.any(extent > 1e-12 * max(1.0, float(np.abs(pos).max()))):
@@ -224,6 +278,7 @@ class Demonstration:
         self._dt = dt_value
         self._name = str(name)
         self._meta = types.MappingProxyType({**dict(meta or {}), **extra})
+        self._orientations = None if quat is None else _frozen(quat)
 
     # -- read-only attributes -------------------------------------------------
     @property
@@ -240,6 +295,11 @@ class Demonstration:
     def times(self) -> np.ndarray:
         """ndarray, shape (n,): strictly increasing time stamps (read-only)."""
         return self._times
+
+    @property
+    def orientations(self) -> np.ndarray | None:
+        """ndarray, shape (n, 4), or None: unit quaternions ``(x, y, z, w)``, sign-continuous (read-only)."""
+        return self._orientations
 
     @property
     def dt(self) -> float:
@@ -298,6 +358,7 @@ class Demonstration:
         times: np.ndarray,
         dt: float,
         name: str | None = None,
+        rows: Any = slice(None),
         **meta: Any,
     ) -> Demonstration:
         new_meta = dict(self._meta)
@@ -309,6 +370,7 @@ class Demonstration:
             name=self._name if name is None else name,
             times=times,
             meta=new_meta,
+            orientations=None if self._orientations is None else self._orientations[rows],
         )
 
     def with_name(self, name: str) -> Demonstration:
@@ -368,7 +430,7 @@ class Demonstration:
         sl = slice(None, None, step)
         total = int(self._meta.get("subsample", 1)) * step
         return self._derive(
-            self._positions[sl], self._velocities[sl], self._times[sl], self._dt * step,
+            self._positions[sl], self._velocities[sl], self._times[sl], self._dt * step, rows=sl,
             subsample=total,
         )
 
@@ -403,7 +465,7 @@ class Demonstration:
         sl = slice(n_first, None)
         dropped = int(self._meta.get("dropped_rows", 0)) + n_first
         return self._derive(
-            self._positions[sl], self._velocities[sl], self._times[sl], self._dt,
+            self._positions[sl], self._velocities[sl], self._times[sl], self._dt, rows=sl,
             dropped_rows=dropped,
         )
 
@@ -430,7 +492,7 @@ class Demonstration:
             stamps; empty when the demonstration does not repeat.
         """
         return [self._derive(self._positions[s], self._velocities[s], self._times[s], self._dt,
-                             name=f"{self._name}[lap {k}]", lap=k)
+                             name=f"{self._name}[lap {k}]", rows=s, lap=k)
                 for k, s in enumerate(split_laps(self._positions, period=period, anchor=anchor))]
 
     def approach_length(self, tol: float = 0.03, period: int | None = None) -> int:

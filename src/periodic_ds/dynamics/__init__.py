@@ -1,5 +1,7 @@
-"""The original system ``o(x)``, its correction ``u(x)`` (paper section III.C) and the phase law."""
+"""The original system ``o(x)``, its correction ``u(x)`` (paper section III.C) the phase law and the
+orientation of pose skills."""
 
+from ._attitude import QUATERNION_NORM_TOL, OrientationTracker, as_rotation
 from ._correction import project_velocity
 from ._gp import GPVelocityField
 from ._phase import (
@@ -19,6 +21,7 @@ from ._phase import (
 )
 from ._tangential import tangent_directions, tangential_floor
 
-__all__ = ["GPVelocityField", "project_velocity", "tangent_directions", "tangential_floor", "LoopGeometry",
+__all__ = ["GPVelocityField", "OrientationTracker", "as_rotation", "QUATERNION_NORM_TOL",
+           "project_velocity", "tangent_directions", "tangential_floor", "LoopGeometry",
            "PhaseRate", "fit_phase_rate", "follow_loop", "loop_geometry", "loop_lap_time", "loop_phase",
            "loop_speed_torch", "loop_point", "arc_at_times", "nearest_on_loop", "node_speeds", "resample_loop"]
