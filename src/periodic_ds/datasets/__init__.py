@@ -45,7 +45,7 @@ from ._loaders import (
     load_spec,
 )
 from ._period import demonstration_period, estimate_loop_period, estimate_period, estimate_period_seconds
-from ._synthetic import SYNTHETIC_KINDS, synthetic
+from ._synthetic import SYNTHETIC_KINDS, synthetic, synthetic_wiping
 
 __all__ = [
     "check_loop",
@@ -57,6 +57,7 @@ __all__ = [
     "QUATERNION_NORM_TOL",
     "check_orientations",
     "SYNTHETIC_KINDS",
+    "synthetic_wiping",
     "DatasetInfo",
     "DatasetNotFoundError",
     "DefaultDtWarning",

@@ -5,12 +5,13 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..errors import DemonstrationError
 from ._arrays import _positive_int, _validate_dt
 from ._demonstration import Demonstration
 
-__all__ = ["SYNTHETIC_KINDS", "synthetic"]
+__all__ = ["SYNTHETIC_KINDS", "synthetic", "synthetic_wiping"]
 
 # Each curve maps phase theta (any shape) to (points, derivative) of shape
 # theta.shape + (d,): c(theta) and dc/dtheta, both analytic.
@@ -187,3 +188,36 @@ def synthetic(
         meta={"source": "synthetic", "kind": key, "n_loops": n_loops,
               "points_per_loop": points_per_loop, "noise": float(noise)},
     )
+
+
+#: A tool pointing straight down (the Panda's flange at ``Q_HOME``): 180° about x, scalar-last quaternion.
+DOWN = (1.0, 0.0, 0.0, 0.0)
+
+
+def synthetic_wiping(n_laps: int = 3, n_per_lap: int = 200, period: float = 4.0, *,
+                     center=(0.42, 0.0, 0.45), axes=(0.10, 0.06), lift: float = 0.01, tilt_deg: float = 15.0,
+                     tilt_axis=(1.0, 0.0, 0.0), base_orientation=DOWN, name: str = "wiping") -> Demonstration:
+    """A wiping motion whose tool tilts along the loop: a pose-skill demonstration (m, s, no data file).
+
+    Positions ``c + (a cos θ, b sin θ, lift · sin 2θ)`` (metres, a horizontal
+    ellipse with a small height wave; the defaults are within the Panda's
+    reach), ``θ = 2π t / period``; orientations ``Rot(tilt_axis, tilt_deg ·
+    sin θ) · base_orientation`` (the tool tilts ±``tilt_deg`` about a world
+    axis, smoothly in the phase), as unit quaternions ``(x, y, z, w)``.
+    Velocities are the analytic derivatives.
+    """
+    n = _positive_int(n_laps, "n_laps") * _positive_int(n_per_lap, "n_per_lap")
+    dt = _validate_dt(float(period) / int(n_per_lap))
+    t = dt * np.arange(n)
+    w = 2 * np.pi / float(period)
+    th = w * t
+    a, b = (float(v) for v in axes)
+    c = np.asarray(center, float)
+    pos = c + np.column_stack([a * np.cos(th), b * np.sin(th), lift * np.sin(2 * th)])
+    vel = w * np.column_stack([-a * np.sin(th), b * np.cos(th), 2 * lift * np.cos(2 * th)])
+    axis = np.asarray(tilt_axis, float)
+    axis = axis / np.linalg.norm(axis)
+    tilt = Rotation.from_rotvec(np.radians(float(tilt_deg)) * np.sin(th)[:, None] * axis)
+    quat = (tilt * Rotation.from_quat(np.asarray(base_orientation, float))).as_quat()
+    return Demonstration(pos, vel, dt=dt, name=name, orientations=quat,
+                         meta={"kind": "wiping", "tilt_deg": float(tilt_deg), "period": float(period)})

@@ -5,6 +5,7 @@ from ._steps import (
     CHECK_LIMITS,
     band_samples,
     calibrate_rhythm,
+    fit_attitude,
     fit_fields,
     frame,
     initial_center,
@@ -15,5 +16,5 @@ from ._steps import (
     validation_score,
 )
 
-__all__ = ["PeriodicDS", "CHECK_LIMITS", "band_samples", "calibrate_rhythm", "fit_fields", "frame",
+__all__ = ["PeriodicDS", "CHECK_LIMITS", "band_samples", "calibrate_rhythm", "fit_attitude", "fit_fields", "frame",
            "initial_center", "inner_point", "normalise", "rollout_check", "select_laps", "validation_score"]

@@ -105,7 +105,9 @@ class PeriodicDS(BaseEstimator):
         The periodic pair of a demonstration with more than two dimensions:
         the plane of largest spread, or those two coordinates.
     track_gain : float, default=5.0
-        ``k`` of eq. 16 (1/s).
+        ``k`` of eq. 16 (1/s), and of the orientation of a pose skill
+        (demonstrations with ``orientations``: ``system_.attitude``, docs/design.md,
+        "Pose skills").
     track_max_points : int, default=1500
         Subsample size of the tracker's GP ``f`` (band copies included).
     track_band : float, default=0.03
@@ -212,11 +214,15 @@ class PeriodicDS(BaseEstimator):
         pos, vel, ys = ([a[j][s] for j, s in keep] for a in (pos, vel, ys))
         dt = float(np.median([demos[j].dt for j, _ in keep]))
         offset, scale, npos, nvel = steps.normalise(ys, [v @ basis for v in vel])
+        quats = self._orientations(demos, keep)
 
         t0 = time.perf_counter()
         gp, tracker = steps.fit_fields(npos, nvel, [y[:, 2:] for y in ys], gp_max_points=self.gp_max_points,
                                        track_max_points=self.track_max_points, track_band=self.track_band,
                                        random_state=self.random_state)
+        attitude = None if quats is None else steps.fit_attitude(
+            npos, quats, dt, gain=float(self.track_gain), speed_factor=float(self.speed_factor),
+            max_points=self.track_max_points, band=self.track_band, random_state=self.random_state)
         timings = {"original_system_s": time.perf_counter() - t0, "energy_s": [], "validation_s": []}
         lap = (laps["start"], laps["stop"]) if laps["mode"] == "medoid" else None
         period, measured = demonstration_period(pos, dt, lap=lap, plane=ys[0][:, :2])
@@ -224,7 +230,7 @@ class PeriodicDS(BaseEstimator):
                     level=float(self.level), rate=float(self.rate), tangential=self.tangential,
                     max_speed=float(self.speed_factor * np.linalg.norm(np.concatenate(vel), axis=-1).max()),
                     speed_gain=1.0, track_gain=float(self.track_gain), demonstrations=pos, dt=dt, period=period,
-                    period_measured=measured, laps=laps)
+                    period_measured=measured, laps=laps, attitude=attitude)
 
         def to_normalised(c):
             c = np.asarray(c, float).reshape(-1)
@@ -261,6 +267,18 @@ class PeriodicDS(BaseEstimator):
         self.loss_history_ = terms["history"]
         self._warn(report, terms, len(scores))
         return self
+
+    @staticmethod
+    def _orientations(demos, keep) -> list | None:
+        """The kept samples' orientations ``(n, 4)`` per kept slice, or None; all demonstrations or none have them."""
+        given = [d.orientations is not None for d in demos]
+        if not any(given):
+            return None
+        if not all(given):
+            raise DemonstrationError(f"{given.count(False)} of {len(demos)} demonstrations have no "
+                                     "orientations: a pose skill needs Demonstration(..., orientations=...) for "
+                                     "every one, or none")
+        return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
 
     def _energy_kind(self, k: int) -> str:
         """The energy of candidate ``k``: ``energy_type``, or for ``"auto"`` the flow first, then alternating."""

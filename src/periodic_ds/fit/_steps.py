@@ -13,11 +13,13 @@ import numpy as np
 import torch
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from ..datasets import estimate_period as _estimate_period
 from ..datasets import medoid_lap, split_laps
 from ..dynamics import (
     GPVelocityField,
+    OrientationTracker,
     PhaseRate,
     arc_at_times,
     fit_phase_rate,
@@ -33,9 +35,9 @@ from ..evaluation import reproduce
 from ..geometry import angular_backtracking, area_centroid, winding_number
 from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
-__all__ = ["frame", "select_laps", "normalise", "fit_fields", "band_samples", "inner_point", "initial_center",
-           "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase",
-           "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
+__all__ = ["frame", "select_laps", "normalise", "fit_fields", "fit_attitude", "band_samples", "inner_point",
+           "initial_center", "validation_score", "travel_orientation", "calibrate_rhythm", "settled_loop",
+           "learn_phase", "calibrate_phase", "bounded_rate", "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
@@ -130,6 +132,31 @@ def fit_fields(npos: list, nvel: list, zs: list, *, gp_max_points: int, track_ma
     tracker = GPVelocityField(max_points=track_max_points, random_state=random_state).fit(
         tp, tz, center_y=[True] * q)
     return gp, tracker
+
+
+def fit_attitude(npos: list, orientations: list, dt: float, *, gain: float, speed_factor: float, max_points: int,
+                 band: float, random_state=None) -> OrientationTracker:
+    """The orientation tracker of a pose skill (docs/design.md, "Pose skills").
+
+    ``orientations[k] (n_k, 4)`` are unit quaternions (scalar-last) at the
+    normalised plane points ``npos[k] (n_k, 2)``; ``r(p_n)`` is fitted like
+    the tracker ``f`` (same band copies, :func:`band_samples`), about
+    ``R̄ = Rotation.mean``.  The angular speed bound is ``speed_factor`` × the
+    largest demonstrated angular speed (consecutive samples ``dt`` apart) plus
+    ``gain · π``, the largest feedback term.
+    """
+    rates = [(Rotation.from_quat(q[1:]) * Rotation.from_quat(q[:-1]).inv()).magnitude() / dt
+             for q in orientations if len(q) > 1]
+    bound = float(speed_factor) * float(max(np.concatenate(rates).max(), 0.0)) + float(gain) * np.pi
+    rots = Rotation.from_quat(np.concatenate(orientations))
+    per_demo = [len(p) for p in npos]
+
+    def with_band(p, r):
+        parts = np.split(r, np.cumsum(per_demo)[:-1])
+        return band_samples(npos, parts, float(band))
+
+    return OrientationTracker.fit(np.concatenate(npos), rots, gain=float(gain), max_angular_speed=bound,
+                                  max_points=max_points, random_state=random_state, band_points=with_band)
 
 
 def band_samples(npos: list, zs: list, band: float) -> tuple[np.ndarray, np.ndarray]:

@@ -49,6 +49,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ..geometry import point_to_curve_distance
@@ -159,7 +160,7 @@ class SimResult:
         """Velocity tracking error ``‖ee_vel − ee_cmd_vel‖``, m/s, shape (n,)."""
         return np.linalg.norm(self.ee_vel - self.ee_cmd_vel, axis=1)
 
-    def summary(self, demonstration=None, *, loop=None) -> dict:
+    def summary(self, demonstration=None, *, loop=None, orientations=None) -> dict:
         """Scalar measures of the run; the path ones over its last half.
 
         Parameters
@@ -173,6 +174,14 @@ class SimResult:
             One lap, m, the phase of the disturbance measures is taken along
             (default :func:`periodic_ds.sim._disturb.reference_loop` of the
             demonstration, its medoid lap).
+        orientations : array-like of shape (m, 4), optional
+            The demonstrated tool orientation at each row of
+            ``demonstration`` (unit quaternions, scalar-last): adds
+            ``orientation_to_demo_deg_mean`` / ``_max``, the angle (degrees)
+            between the measured orientation and that of the nearest (in
+            position) demonstrated sample.  A pose skill's run always reports
+            ``orientation_error_deg_mean`` / ``_max`` against the model's
+            target ``R*(p)`` at the measured position.
 
         Returns
         -------
@@ -226,9 +235,43 @@ class SimResult:
             out["path_to_demo_space"] = "xy" if k == 2 else "xyz"
             out["path_to_demo_mean"] = float(dist.mean())
             out["path_to_demo_max"] = float(dist.max())
+        out.update(self._orientation_errors(late, demonstration, orientations))
         out = {key: (None if isinstance(v, float) and not np.isfinite(v) else v) for key, v in out.items()}
         if demonstration is not None and (self.pushes or self.holds):
             out["disturbances"] = self.disturbance_measures(demo, loop=loop)
+        return out
+
+    def orientation_error_deg(self, orientations=None, demonstration=None) -> np.ndarray:
+        """Angle (degrees) between the measured orientation and the target, shape (n,).
+
+        The target is the model's ``R*(p)`` (:attr:`target_quat`), or with
+        ``orientations (m, 4)`` and ``demonstration (m, 3)`` the demonstrated
+        orientation nearest in position.
+        """
+        measured = Rotation.from_quat(self.ee_quat)
+        if orientations is None:
+            if self.target_quat is None:
+                raise ValueError("this run has no orientation target (not a pose skill): pass the demonstrated "
+                                 "orientations and positions")
+            return np.degrees((Rotation.from_quat(self.target_quat).inv() * measured).magnitude())
+        demo = np.asarray(demonstration, float)
+        quat = np.asarray(orientations, float)
+        if demo.ndim != 2 or demo.shape[1] != 3 or quat.shape != (len(demo), 4):
+            raise ValueError(f"orientations (m, 4) need the demonstration's positions (m, 3), got {quat.shape} and "
+                             f"{demo.shape}")
+        nearest = cKDTree(demo).query(self.ee_pos)[1]
+        return np.degrees((Rotation.from_quat(quat[nearest]).inv() * measured).magnitude())
+
+    def _orientation_errors(self, late, demonstration, orientations) -> dict:
+        out = {}
+        if self.ee_quat is None:
+            return out
+        if self.target_quat is not None:
+            err = self.orientation_error_deg()[late]
+            out.update(orientation_error_deg_mean=float(err.mean()), orientation_error_deg_max=float(err.max()))
+        if orientations is not None and demonstration is not None:
+            err = self.orientation_error_deg(orientations, demonstration)[late]
+            out.update(orientation_to_demo_deg_mean=float(err.mean()), orientation_to_demo_deg_max=float(err.max()))
         return out
 
     def disturbance_measures(self, demonstration, *, loop=None) -> list[dict]:
@@ -301,6 +344,12 @@ def _model_constants(field) -> tuple[int, float, float]:
     system = getattr(field, "system_", None)
     bound = system.speed_limit if isinstance(system, PeriodicSystem) else field.max_speed_
     return int(field.n_features_in_), float(bound), float(field.level_)
+
+
+def _pose_system(model) -> PeriodicSystem | None:
+    """The fitted system of ``model`` if it is a pose skill (has an orientation tracker), else None."""
+    system = model if isinstance(model, PeriodicSystem) else getattr(model, "system_", None)
+    return system if isinstance(system, PeriodicSystem) and system.attitude is not None else None
 
 
 def as_velocity_function(field, *, planar=None, z_ref=0.0, k_z=5.0):
@@ -627,7 +676,10 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
         fitted model exposing ``velocity(x)``, ``energy(x)`` (batched
         ``(..., d) -> (...)``), ``max_speed_``, ``n_features_in_`` (2 or 3) and
         ``level_``.  A model with 2 features is planar: ``v_xy = f(x_xy)``,
-        ``v_z = −k_z (z − z_ref)``.  A callable with ``time_varying = True``
+        ``v_z = −k_z (z − z_ref)``.  A pose skill (a model fitted on
+        orientations) also commands its angular velocity: the arm follows
+        the model's orientation ``R*(p)`` (base frame) instead of holding
+        the start orientation.  A callable with ``time_varying = True``
         is called as ``field(x, t)``, ``t`` the simulated time in s (e.g.
         :class:`periodic_ds.sim.TrackedReference`, :func:`periodic_ds.sim.dmp_field`).
     seconds : float
@@ -686,9 +738,16 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
         max_speed = _model_constants(model)[1] if model is not None else DEFAULT_MAX_SPEED
     n_steps = max(1, int(round(seconds / controller.dt)))
     push_force, held = step_schedule(pushes, holds, n_steps, controller.dt)
+    system = _pose_system(model)
+    pose_fn = None
+    if system is not None:
+        def pose_fn(x, rot):
+            return fn(x), system.angular_velocity(x[None, :fn.dim], rot)[0]
     out = controller.run(fn, n_steps, max_speed=float(max_speed), record_every=record_every,
                          field_every=field_every, push_force=push_force if pushes else None,
-                         held=held if holds else None)
+                         held=held if holds else None, pose_fn=pose_fn)
+    if system is not None:
+        out["target_quat"] = system.orientation_target(out["ee_pos"][:, :fn.dim]).as_quat()
     if model is not None:
         V = np.asarray(model.energy(out["ee_pos"][:, : fn.dim]), float).reshape(-1)
         level = _model_constants(model)[2]
