@@ -15,9 +15,31 @@ docs/design.md, section 2.19, says what it guarantees and why.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-__all__ = ["Controller"]
+__all__ = ["Controller", "PoseCommand"]
+
+
+class PoseCommand(NamedTuple):
+    """One command of a pose skill (:meth:`Controller.step_pose`), in the skill's (world) frame.
+
+    Attributes
+    ----------
+    velocity : ndarray (D,)
+        Linear velocity, user units per s (what :meth:`Controller.step` returns).
+    angular_velocity : ndarray (3,)
+        Angular velocity ``ω``, rad/s, world frame (``Ṙ = [ω]× R``).
+    """
+
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+    @property
+    def twist(self) -> np.ndarray:
+        """``[v; ω]`` as one ``(D + 3,)`` vector (a Cartesian velocity interface's 6-vector for ``D = 3``)."""
+        return np.concatenate([self.velocity, self.angular_velocity])
 
 
 class Controller:
@@ -37,7 +59,9 @@ class Controller:
     Each :meth:`step` computes the system's velocity at the measured state,
     moves the last command towards it by at most ``max_acceleration · dt``,
     then scales it into the speed bound of the modulation in force.  The
-    command is therefore always finite and ``‖u‖ ≤ speed_limit``.  It also
+    command is therefore always finite and ``‖u‖ ≤ speed_limit``.
+    For a pose skill, :meth:`step_pose` also returns the angular velocity
+    (:class:`PoseCommand`); :meth:`step` stays the velocity alone.  It also
     moves by at most ``max_acceleration · dt`` per step, except at a step
     where a new modulation has lowered the speed bound below the last
     command: there the speed bound wins.  A measured state that is not
@@ -126,3 +150,40 @@ class Controller:
             u = u * (limit / speed)
         self._command = np.array(u, dtype=float)
         return self._command.copy()
+
+    def step_pose(self, x_measured, orientation_measured) -> PoseCommand:
+        """The velocity and angular velocity for a measured pose (pose skills only; docs/design.md, "Pose skills").
+
+        ``orientation_measured``: a :class:`scipy.spatial.transform.Rotation`,
+        a unit quaternion ``(4,)`` in scalar-last order ``(x, y, z, w)`` or a
+        matrix ``(3, 3)``, world frame.  The velocity is :meth:`step`'s (speed
+        and acceleration limits); the angular velocity is the system's
+        ``ω = ω* − k R e`` (``system.angular_velocity``), finite and at most
+        ``tempo · attitude.max_angular_speed`` (:attr:`angular_speed_limit`).
+        A non-finite position or orientation commands ``ω = 0`` and sets
+        :attr:`last_state_ok` to ``False``.
+        """
+        v = self.step(x_measured)
+        ok = self.last_state_ok
+        try:
+            q = np.asarray(getattr(orientation_measured, "as_quat", lambda: orientation_measured)(), float)
+            ok = ok and bool(np.all(np.isfinite(q)))
+        except (TypeError, ValueError):
+            ok = False
+        w = np.zeros(3)
+        if ok:
+            x = np.asarray(x_measured, float).reshape(1, -1)
+            w = np.asarray(self._system.angular_velocity(x, orientation_measured), float).reshape(3)
+            speed, limit = float(np.linalg.norm(w)), self.angular_speed_limit
+            w = w * (limit / speed) if speed > limit else w
+        self.last_state_ok = ok
+        return PoseCommand(v, w)
+
+    @property
+    def angular_speed_limit(self) -> float:
+        """The bound on ``‖ω‖`` of the modulation in force (rad/s); ``ValueError`` for a skill without orientation."""
+        attitude = getattr(self._system, "attitude", None)
+        if attitude is None:
+            raise ValueError("this skill has no orientation: step_pose needs a system fitted on "
+                             "Demonstration(..., orientations=...)")
+        return float(self._system.tempo * attitude.max_angular_speed)
