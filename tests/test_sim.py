@@ -458,3 +458,20 @@ def test_cli_simulate_takes_pushes_and_holds(tmp_path, monkeypatch):
     r = CliRunner().invoke(cli.app, ["simulate", "fake.safetensors", "--seconds", "0.6", "-o", str(out),
                                      "--push", "0.1,0.1,30"])
     assert r.exit_code == 2 and "T,DURATION,FX,FY,FZ" in r.output
+
+
+@pytest.mark.parametrize("field, max_speed", [(lambda x: np.array([0.0, 3.0, 0.0]), 3.0),
+                                              (lambda x: np.array([0.4, 0.1, -0.4]), None)])
+def test_measured_joint_speeds_never_exceed_the_velocity_limits(controller, field, max_speed):
+    """A command far beyond what the joints can do: some joints saturate, none exceeds its limit.
+
+    The command is capped at ``q̇̄ᵢ − δᵢ``, ``δᵢ = Σ_{j≠i} |Mᵢⱼ| aⱼ / (kvᵢ + bᵢ)`` the most the other joints'
+    accelerations (at most ``aⱼ``, the rate limit) can push a velocity servo past its command; the servo's own
+    first-order response does not overshoot and the joint damping only lowers the speed, so the measured
+    speeds stay at or below the limits with no tolerance beyond rounding.  (Before the rate limit and the
+    caps, commanded steps drove them 2.5 % past the limits.)
+    """
+    res = sim.simulate(field, 3.0, max_speed=max_speed, controller=controller)
+    assert np.all(np.abs(res.qdot_cmd) <= sim.JOINT_VELOCITY_LIMITS)
+    assert np.abs(res.qdot).max(0).max() > 0.5 * sim.JOINT_VELOCITY_LIMITS.min()  # the test does drive the joints
+    assert np.all(np.abs(res.qdot) <= sim.JOINT_VELOCITY_LIMITS * (1 + 1e-12))
