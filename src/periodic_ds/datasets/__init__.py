@@ -23,9 +23,11 @@ from ..errors import DefaultDtWarning, DemonstrationError
 from ._checks import check_loop, loop_problems, self_intersections
 from ._demonstration import (
     MIN_POINTS,
+    QUATERNION_NORM_TOL,
     Demonstration,
     approach_length,
     as_demonstrations,
+    check_orientations,
     closure_error,
     is_periodic,
 )
@@ -43,7 +45,7 @@ from ._loaders import (
     load_spec,
 )
 from ._period import demonstration_period, estimate_loop_period, estimate_period, estimate_period_seconds
-from ._synthetic import SYNTHETIC_KINDS, synthetic
+from ._synthetic import SYNTHETIC_KINDS, synthetic, synthetic_wiping
 
 __all__ = [
     "check_loop",
@@ -52,7 +54,10 @@ __all__ = [
     "ENV_VAR",
     "UNITS",
     "MIN_POINTS",
+    "QUATERNION_NORM_TOL",
+    "check_orientations",
     "SYNTHETIC_KINDS",
+    "synthetic_wiping",
     "DatasetInfo",
     "DatasetNotFoundError",
     "DefaultDtWarning",
