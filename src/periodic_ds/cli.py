@@ -458,5 +458,24 @@ def tune_cmd(
     typer.echo(f"wrote {path}")
 
 
+@app.command("app")
+def app_cmd(
+    host: str = typer.Option("127.0.0.1", help="Address to listen on (0.0.0.0: every interface; the page has no "
+                                               "login, so only on a network you trust)."),
+    port: int = typer.Option(8000, help="Port to listen on."),
+    open_browser: bool = typer.Option(True, "--open/--no-open", help="Open the page in the web browser."),
+):
+    """Serve the drawing page: draw a loop (or upload a CSV), fit it, drop start points, drag it, download it.
+
+    Needs the `app` extra: pip install "periodic-ds\\[app]".  Stop with Ctrl-C.
+    """
+    _setup()
+    try:
+        from .app import serve
+    except ImportError as exc:
+        _fail(exc)
+    serve(host=host, port=port, open_browser=open_browser)
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()
