@@ -150,6 +150,14 @@ def test_layers_flow_one_way():
         assert not bad, f"{mod} reaches {bad}"
 
 
+def test_nothing_but_the_cli_imports_the_app():
+    """The drawing page (``periodic_ds.app``, optional dependencies) is an application layer: a consumer only."""
+    edges, _ = _graph()
+    in_app = lambda m: m == "periodic_ds.app" or m.startswith("periodic_ds.app.")
+    bad = [m for m, targets in edges.items() if not in_app(m) and m != "periodic_ds.cli" and any(map(in_app, targets))]
+    assert not bad, bad
+
+
 def test_no_class_is_too_long():
     for path in PKG.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -158,7 +166,7 @@ def test_no_class_is_too_long():
                 assert n <= MAX_CLASS_LINES, f"{path.name}: class {node.name} has {n} lines"
 
 
-@pytest.mark.parametrize("heavy", ["torch", "numba", "matplotlib", "sklearn"])
+@pytest.mark.parametrize("heavy", ["torch", "numba", "matplotlib", "sklearn", "fastapi"])
 def test_importing_the_package_loads_no_heavy_module(heavy):
     code = f"import sys, periodic_ds; periodic_ds.__version__; print({heavy!r} in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
