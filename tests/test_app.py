@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import shutil
 import socket
+import sys
 import tempfile
 import threading
 import time
@@ -26,7 +27,7 @@ import uvicorn
 from fastapi.testclient import TestClient
 
 from periodic_ds import PeriodicDS, PeriodicSystem
-from periodic_ds.app import create_app, stroke_to_demonstration
+from periodic_ds.app import create_app, file_to_demonstration, stroke_to_demonstration
 from periodic_ds.errors import DemonstrationError
 from periodic_ds.verify import CHECKS
 
@@ -100,6 +101,31 @@ def test_bad_strokes_are_refused_naming_the_fix(points, words):
         stroke_to_demonstration(points)
     for w in words:
         assert w in str(info.value)
+
+
+def test_a_file_keeps_its_units_and_its_time_stamps(tmp_path):
+    theta = np.linspace(0, 2 * np.pi * 3, 361)
+    xy = 100 + 50 * (kidney(theta) - 0.5)  # millimetres, say, about (100, 100)
+    path = tmp_path / "loop.csv"
+    path.write_text("t,x,y\n" + "\n".join(f"{t:.4f},{x:.6f},{y:.6f}" for t, (x, y) in
+                                         zip(np.linspace(0, 12, 361), xy)))
+    prep = file_to_demonstration(path)
+    assert prep.drawn_laps == 3 and prep.demonstration.positions.shape == (300, 2)
+    assert prep.period == pytest.approx(4.0, rel=0.02)  # 12 s for three laps: from the file's time column
+    assert distance_to_kidney((prep.demonstration.positions - 100) / 50 + 0.5).max() < 2e-3
+
+
+def test_the_command_names_the_extra_when_fastapi_is_missing(monkeypatch):
+    from typer.testing import CliRunner
+
+    from periodic_ds.cli import app
+
+    for name in [m for m in sys.modules if m == "periodic_ds.app" or m.startswith("periodic_ds.app.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "fastapi", None)  # as if not installed
+    result = CliRunner().invoke(app, ["app", "--no-open"])
+    assert result.exit_code == 2
+    assert 'pip install "periodic-ds[app]"' in result.output
 
 
 # ----------------------------------------------------------------------------- API: bad input (no fit)

@@ -233,5 +233,13 @@ class JobManager:
             return self._jobs.get(job_id)
 
     def shutdown(self) -> None:
-        """Cancel queued fits and stop the worker."""
+        """Cancel queued fits and stop the worker, also in the middle of a fit (so that Ctrl-C does not wait)."""
+        terminate = getattr(self._pool, "terminate_workers", None)  # Python >= 3.14
+        if terminate is not None:
+            terminate()
+            return
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
