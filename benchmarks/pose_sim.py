@@ -70,7 +70,7 @@ def main(argv=None):
     }
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
 
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, ax = plt.subplots(figsize=(7, 4.4))
     ax.semilogy(res.t, np.maximum(err_model, 1e-4), label="to the model's target R*(p)")
     ax.semilogy(res.t, np.maximum(err_demo, 1e-4), label="to the nearest demonstrated orientation", alpha=0.8)
     ax.axhline(3.0, color="k", ls="--", lw=0.8, label="3° limit")
@@ -78,7 +78,7 @@ def main(argv=None):
     ax.set_xlabel("time (s)")
     ax.set_ylabel("orientation error (deg)")
     ax.set_title(f"Pose skill on the simulated Panda: wiping, tool tilting ±{args.tilt:g}°")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # below the axes, off the data
     fig.tight_layout()
     fig.savefig(out / "orientation_error.png", dpi=120)
     plt.close(fig)

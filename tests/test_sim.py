@@ -475,3 +475,32 @@ def test_measured_joint_speeds_never_exceed_the_velocity_limits(controller, fiel
     assert np.all(np.abs(res.qdot_cmd) <= sim.JOINT_VELOCITY_LIMITS)
     assert np.abs(res.qdot).max(0).max() > 0.5 * sim.JOINT_VELOCITY_LIMITS.min()  # the test does drive the joints
     assert np.all(np.abs(res.qdot) <= sim.JOINT_VELOCITY_LIMITS * (1 + 1e-12))
+
+
+def test_cli_simulate_brings_a_model_in_drawing_units_onto_the_arm(tmp_path, small_model):
+    """``--scale``/``--offset``: a model fitted on a loop 1 unit across, replayed 0.1 m across at (0.45, 0) m.
+
+    Moved, the arm draws it: the settled end effector runs within 5 mm of the moved demonstration, whose
+    centre is 0.45 m from the unmoved one's and which is a tenth of its size, so a scale or offset that was
+    not applied cannot pass.
+    """
+    from typer.testing import CliRunner
+
+    from periodic_ds import cli
+
+    path = tmp_path / "rose.safetensors"
+    small_model.save(path)
+    out = tmp_path / "moved"
+    r = CliRunner().invoke(cli.app, ["simulate", str(path), "--seconds", "6", "-o", str(out), "--scale", "0.1",
+                                     "--offset", "0.45,0.0"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["path_to_demo_mean"] < 0.005
+    ee = np.load(out / "trajectory.npz")["ee_pos"]
+    half = ee[len(ee) // 2:, :2]
+    moved = 0.1 * np.asarray(small_model.demonstrations_[0]) + [0.45, 0.0]
+    assert np.abs(half.mean(0) - moved.mean(0)).max() < 0.01  # the loop's centre, to 10 % of its size
+    r = CliRunner().invoke(cli.app, ["simulate", str(path), "-o", str(out), "--offset", "0.45"])
+    assert r.exit_code == 2 and "--offset X,Y" in r.output
+    r = CliRunner().invoke(cli.app, ["simulate", str(path), "-o", str(out), "--scale", "-1"])
+    assert r.exit_code == 2 and "positive" in r.output

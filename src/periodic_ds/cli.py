@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import typer
 
 app = typer.Typer(help="Learn stable dynamical systems that reproduce complex periodic motion.",
@@ -317,6 +318,20 @@ def _disturbance(text: str, n: int, form: str) -> list[float]:
     return values
 
 
+def _modulated(model, scale: float, offset: str | None, tempo: float):
+    """The fitted system of ``model`` moved by ``--scale``, ``--offset`` and ``--tempo`` (``transformed``)."""
+    from .system import PeriodicSystem
+
+    system = getattr(model, "system_", model)
+    if not isinstance(system, PeriodicSystem):
+        raise ValueError("--scale, --offset and --tempo apply to a fitted periodic-ds model")
+    if not (scale > 0 and tempo > 0 and np.isfinite(scale) and np.isfinite(tempo)):
+        raise ValueError(f"--scale and --tempo must be positive and finite, got {scale:g} and {tempo:g}")
+    dim = system.n_features
+    shift = None if offset is None else _disturbance(offset, dim, "--offset X,Y" + (",Z" if dim == 3 else ""))
+    return system.transformed(scale=scale, offset=shift, tempo=tempo)
+
+
 @app.command()
 def simulate(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
@@ -338,11 +353,18 @@ def simulate(
     push: list[str] = typer.Option([], "--push", help="A push T,DURATION,FX,FY,FZ (s, s, N in the base frame); "
                                                       "repeat for more."),
     hold: list[str] = typer.Option([], "--hold", help="The arm held still: T,DURATION (s); repeat for more."),
+    scale: float = typer.Option(1.0, "--scale", help="Resize the skill by this factor before replaying it, without "
+                                                     "refitting (e.g. 0.001 for a model fitted in millimetres)."),
+    offset: str | None = typer.Option(None, "--offset", help="Then move it by X,Y (planar) or X,Y,Z (m, base "
+                                                             "frame)."),
+    tempo: float = typer.Option(1.0, "--tempo", help="Run it this many times faster (the period divided by it)."),
 ):
     """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
 
-    The model must be fitted on positions in metres in the robot base frame; a
-    planar model draws at the home-pose height.
+    The model must be in metres in the robot base frame, or be brought there
+    by --scale and --offset (``x' = scale·x + offset``, the model's
+    ``transformed``: every guarantee carries over); a planar model draws at
+    the home-pose height.  --data is measured as given.
     """
     _setup()
     if render:
@@ -355,8 +377,11 @@ def simulate(
         if data is None and options:
             raise ValueError("--dt, --time-column, --columns, --units, --nan and --velocity describe the --data file; "
                              "give --data as well")
-        demo = model.demonstrations_[0] if data is None else _load_demo(data, data_dir, False, options)[0].positions
-        sim.check_reachable(model.demonstrations_[0], z=sim.HOME_EE[2])
+        if (scale, offset, tempo) != (1.0, None, 1.0):
+            model = _modulated(model, scale, offset, tempo)
+        learned = np.asarray(model.demonstrations[0] if hasattr(model, "demonstrations") else model.demonstrations_[0])
+        demo = learned if data is None else _load_demo(data, data_dir, False, options)[0].positions
+        sim.check_reachable(learned, z=sim.HOME_EE[2])
         pushes = [_disturbance(p, 5, "--push T,DURATION,FX,FY,FZ") for p in push]
         holds = [_disturbance(h, 2, "--hold T,DURATION") for h in hold]
         result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every,
