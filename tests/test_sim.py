@@ -504,3 +504,14 @@ def test_cli_simulate_brings_a_model_in_drawing_units_onto_the_arm(tmp_path, sma
     assert r.exit_code == 2 and "--offset X,Y" in r.output
     r = CliRunner().invoke(cli.app, ["simulate", str(path), "-o", str(out), "--scale", "-1"])
     assert r.exit_code == 2 and "positive" in r.output
+
+
+def test_progress_counts_simulated_seconds(controller, capsys):
+    """``progress=True``: a bar in simulated seconds on stderr; the run itself is the same as without it."""
+    field = lambda x: np.array([0.0, 0.05, 0.0])  # noqa: E731
+    quiet = sim.simulate(field, 1.0, controller=controller, record_every=50)
+    capsys.readouterr()
+    shown = sim.simulate(field, 1.0, controller=controller, record_every=50, progress=True)
+    err = capsys.readouterr().err
+    assert "simulating" in err and "s simulated" in err
+    np.testing.assert_array_equal(shown.ee_pos, quiet.ee_pos)  # same start, same steps: bit for bit

@@ -386,7 +386,7 @@ def simulate(
         holds = [_disturbance(h, 2, "--hold T,DURATION") for h in hold]
         result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every,
                               pushes=[{"t": p[0], "duration": p[1], "force": tuple(p[2:])} for p in pushes] or None,
-                              holds=[{"t": h[0], "duration": h[1]} for h in holds] or None)
+                              holds=[{"t": h[0], "duration": h[1]} for h in holds] or None, progress=True)
         files = sim.write_outputs(result, output, demonstration=demo)
         if render:
             try:

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
+from tqdm.auto import tqdm
 
 from ..geometry import point_to_curve_distance
 from ..system import PeriodicSystem
@@ -71,10 +72,13 @@ from ._panda import (
     load_panda,
 )
 
-__all__ = ["DEFAULT_MAX_SPEED", "SimResult", "PandaVelocityController", "simulate", "as_velocity_function"]
+__all__ = ["DEFAULT_MAX_SPEED", "PROGRESS_SECONDS", "SimResult", "PandaVelocityController", "simulate",
+           "as_velocity_function"]
 
 #: Speed bound used for a plain callable when ``max_speed`` is not given, m/s.
 DEFAULT_MAX_SPEED = 0.5
+#: Simulated seconds from which :func:`simulate` shows a progress bar by default (about 5 s of wall time).
+PROGRESS_SECONDS = 60.0
 
 
 @dataclass
@@ -498,7 +502,7 @@ class PandaVelocityController:
 
     # -------------------------------------------------------------------- run
     def run(self, fn, n_steps, *, max_speed, record_every=1, field_every=1, push_force=None, held=None,
-            pose_fn=None):
+            pose_fn=None, progress=False):
         """Step the simulation ``n_steps`` times from the current state.
 
         Parameters
@@ -526,6 +530,8 @@ class PandaVelocityController:
             ``(x (3,), R (3, 3)) -> (v (3,), ω (3,))`` (m/s, rad/s, base
             frame; ``R`` the site orientation): a pose skill, which then
             replaces ``fn`` and the orientation hold.
+        progress : bool
+            A progress bar in simulated seconds (tqdm, on stderr).
 
         Returns
         -------
@@ -583,8 +589,13 @@ class PandaVelocityController:
         v, w_cmd = np.zeros(3), np.zeros(3)
         max_cmd, worst = 0.0, np.inf
         r = 0
+        chunk = max(1, int(round(0.5 / self.dt)))  # the bar moves every half simulated second
+        bar = tqdm(total=round(n_steps * self.dt, 3), desc="simulating", unit="s", disable=not progress,
+                   leave=False, bar_format="{desc}: {n:.1f}/{total:.1f} s simulated |{bar}| {elapsed}<{remaining}")
         wall = time.perf_counter()
         for k in range(n_steps):
+            if k % chunk == chunk - 1:
+                bar.update(chunk * self.dt)
             step1(m, d)
             jac_site(m, d, jacp, jacr, sid)
             if k % field_every == 0:
@@ -655,6 +666,7 @@ class PandaVelocityController:
             else:
                 q_held = None
         qfrc_applied[:] = 0.0
+        bar.close()
         wall = time.perf_counter() - wall
         margin = min((qpos - q_lo).min(), (q_hi - qpos).min())  # the final state too
         worst = min(worst, margin)
@@ -666,7 +678,8 @@ class PandaVelocityController:
 
 
 def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, planar=None, z_ref=None,
-             k_z=5.0, field_every=1, pushes=None, holds=None, controller=None, **controller_kw) -> SimResult:
+             k_z=5.0, field_every=1, pushes=None, holds=None, controller=None, progress=None,
+             **controller_kw) -> SimResult:
     """Replay a Cartesian velocity field on the simulated Panda.
 
     Parameters
@@ -713,6 +726,9 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
         holds each other (``ValueError``).
     controller : PandaVelocityController, optional
         Reuse a controller (and its compiled model); else a new one is made.
+    progress : bool, optional
+        A progress bar in simulated seconds; default: for runs of
+        :data:`PROGRESS_SECONDS` simulated seconds or more.
     **controller_kw
         Passed to :class:`PandaVelocityController` (``k_rot``, ``k_null``,
         ``dls_damping``, ``limit_margin``, ``limit_gain``, ``mj_model``).
@@ -745,7 +761,8 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
             return fn(x), system.angular_velocity(x[None, :fn.dim], rot)[0]
     out = controller.run(fn, n_steps, max_speed=float(max_speed), record_every=record_every,
                          field_every=field_every, push_force=push_force if pushes else None,
-                         held=held if holds else None, pose_fn=pose_fn)
+                         held=held if holds else None, pose_fn=pose_fn,
+                         progress=seconds >= PROGRESS_SECONDS if progress is None else bool(progress))
     if system is not None:
         out["target_quat"] = system.orientation_target(out["ee_pos"][:, :fn.dim]).as_quat()
     if model is not None:
