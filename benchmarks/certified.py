@@ -53,6 +53,7 @@ def run(task):
     return {"dataset": name, "energy": energy, "fit_s": fit_s, "one_training_s": one,
             "fit_over_training": fit_s / one, "trainings": int(model.training_["attempts"]),
             "attempt_energies": list(model.training_["attempt_energies"]), "kept": kept,
+            "attempt_scores": [float(s) for s in model.training_["attempt_scores"]],
             "training_s": [float(v) for v in model.fit_times_["energy_s"]],
             "passed": bool(rep.passed), "failed_checks": [c.name for c in rep.checks if not c.passed],
             "critical_points": crit.message, "warnings": sorted({str(w.message)[:160] for w in caught}),
@@ -79,8 +80,7 @@ def main(argv=None):
     lines = ["# The paper's energy against the flow energy: verify on every 2-D dataset", "",
              "`PeriodicDS(energy_type=..., random_state=0)`, every other setting at its default; `verify(model)` with "
              "its default (strict) limits (`auto`, the default: the flow first, the paper's energy next, "
-             "then whichever has ranked best so far; "
-             "the first candidate that passes both validations is kept). `trainings`: the energy of "
+             "alternating; the first candidate that passes both validations is kept). `trainings`: the energy of "
              "each training run, `*` the kept one. `fit / training` = the fit's wall time over one training of "
              "the kept energy, in the same fit. Loop distances: settled loop to the demonstration, % of its "
              "diagonal. Command: "

@@ -315,18 +315,3 @@ def test_fast_velocity_matches_the_torch_reference(small_model, rng):
     ref_paths = rk4(lambda z: m.velocity(z, backend="torch"), starts, 0.02, 200)
     np.testing.assert_allclose(m.rollout(starts, t_max=4.0, dt=0.02), ref_paths, rtol=0,
                                atol=rollout_atol(4.0, m.max_speed_))
-
-
-def test_auto_schedule_follows_the_better_energy():
-    """``auto``: flow, then the paper's energy, then whichever ranks first so far (alternating on a tie)."""
-    from periodic_ds.fit._steps import energy_schedule
-
-    assert [energy_schedule("neum", k, {}) for k in range(3)] == ["neum"] * 3
-    assert [energy_schedule("flow", k, {"neum": (0.0,)}) for k in range(3)] == ["flow"] * 3
-    assert energy_schedule("auto", 0, {}) == "flow" and energy_schedule("auto", 1, {"flow": (9.3, True, 2.0)}) == "neum"
-    lost_flow = {"flow": (9.3, True, 2.0), "neum": (0.86, True, 1.2)}
-    assert [energy_schedule("auto", k, lost_flow) for k in (2, 3, 4)] == ["neum"] * 3
-    lost_neum = {"flow": (0.0, True, 0.8), "neum": (0.0, True, 0.9)}  # same score: the grid checks, then closeness
-    assert energy_schedule("auto", 2, lost_neum) == "flow"
-    tie = {"flow": (1.0, True, 1.0), "neum": (1.0, True, 1.0)}
-    assert [energy_schedule("auto", k, tie) for k in (2, 3)] == ["flow", "neum"]

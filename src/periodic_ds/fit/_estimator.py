@@ -70,13 +70,11 @@ class PeriodicDS(BaseEstimator):
         behind a learned diffeomorphism (:class:`~periodic_ds.energy.FlowEnergy`,
         ``flow_layers`` couplings of width ``flow_width``), which has no critical
         point but its centre by construction (docs/design.md, section 2.17).
-        ``"auto"`` (the default) tries the flow first and the paper's energy
-        second; later restarts go to whichever kind has ranked best so far
-        (:func:`periodic_ds.fit._steps.energy_schedule`): a shape the flow fits
-        is certified by construction, and one it does not fit (a thin, deeply
-        concave loop) spends its restarts on the paper's energy.  In every
-        case the first candidate that passes both validations ends the
-        restarts.
+        ``"auto"`` (the default) alternates them over the restarts, the flow
+        first: a shape the flow fits is certified by construction, and one it
+        does not fit (a thin, deeply concave loop) gets the paper's energy as
+        the next candidate.  In every case the first candidate that passes
+        both validations ends the restarts.
     flow_layers, flow_width : int, default=8, 32
     use_trend : bool, default=True
         Include ``J_t``.
@@ -242,11 +240,11 @@ class PeriodicDS(BaseEstimator):
 
         c0 = steps.initial_center(self.center_init, npos, to_normalised)
         data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=_DTYPES[self.dtype])
-        best, scores, kinds, best_by_kind = None, [], [], {}
+        best, scores, kinds = None, [], []
         rng = np.random.default_rng(self.random_state)
         for k in range(self.n_init):
             torch.manual_seed(int(rng.integers(2**31)))
-            kinds.append(steps.energy_schedule(self.energy_type, k, best_by_kind))
+            kinds.append(steps.energy_schedule(self.energy_type, k))
             system, terms, report, seconds = self._candidate(data, c0, base, k, kinds[-1], recordings)
             timings["energy_s"].append(seconds[0])
             if seconds[1] is not None:
@@ -254,7 +252,6 @@ class PeriodicDS(BaseEstimator):
             scores.append(float(terms["score"]))
             # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
             key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
-            best_by_kind[kinds[-1]] = min(key, best_by_kind.get(kinds[-1], key))
             if best is None or key < best[0]:
                 best = (key, system, terms, report, k)
             if key[0] == 0 and not key[1]:  # the first that passes both validations is kept

@@ -48,24 +48,16 @@ PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
 
 
-def energy_schedule(energy_type: str, k: int, best: dict) -> str:
-    """The energy of restart ``k``.
+def energy_schedule(energy_type: str, k: int) -> str:
+    """The energy of restart ``k``: ``energy_type``, or for ``"auto"`` the flow first, then alternating.
 
-    ``energy_type`` ``"flow"`` or ``"neum"`` is that energy every time.  For
-    ``"auto"``: the flow first and the paper's energy second; from the third
-    restart on, the kind whose best candidate so far ranks first (``best``
-    maps a kind to its best ranking key, the estimator's ``(score, grid
-    checks failed, quality)``, lower is better), alternating on a tie.  So a
-    shape the flow cannot bend to (a thin, deeply concave loop) spends its
-    remaining restarts on the paper's energy, and one the flow fits is not
-    handed to the energy with the spurious critical points (docs/design.md,
-    section 2.17).
+    A shape the flow fits is certified by construction; one it does not fit
+    (a thin, deeply concave loop) gets the paper's energy every other
+    restart (docs/design.md, section 2.17, with the schedules measured).
     """
     if energy_type != "auto":
         return energy_type
-    if k < 2 or set(best) != {"flow", "neum"} or best["flow"] == best["neum"]:
-        return "flow" if k % 2 == 0 else "neum"
-    return min(best, key=best.get)
+    return "flow" if k % 2 == 0 else "neum"
 
 
 def frame(positions: np.ndarray, plane) -> tuple[np.ndarray, np.ndarray]:
