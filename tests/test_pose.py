@@ -188,6 +188,29 @@ def test_controller_step_pose_is_finite_and_bounded_for_bad_inputs(pose_model):
         PeriodicSystem.replace(pose_model.system_, attitude=None).controller().step_pose([0.4, 0, 0.4], [0, 0, 0, 1.0])
 
 
+def test_controller_holds_its_angular_acceleration_limit(pose_model):
+    """``max_angular_acceleration``: ``‖ω_k − ω_{k−1}‖ ≤ a·dt`` every step, through a start 90° off, a sensor
+    fault (ω → 0 within the limit) and a tempo change; ``‖ω‖`` stays within its bound throughout."""
+    dt, a = 0.001, 2.0
+    ctl = pose_model.controller(dt=dt, max_angular_acceleration=a)
+    x = np.asarray(pose_model.system_.demonstrations[0][0], float)
+    far = [np.sin(np.pi / 4), 0.0, 0.0, np.cos(np.pi / 4)]  # 90° about x from the identity
+    inputs = [(x, far)] * 300 + [(x, [np.nan, 0, 0, 1.0])] * 50 + [(x, far)] * 100
+    last, steps = np.zeros(3), []
+    for k, (xk, qk) in enumerate(inputs):
+        if k == 400:
+            ctl.modulate(tempo=0.5)  # the angular speed bound halves
+        w = ctl.step_pose(xk, qk).angular_velocity
+        steps.append(np.linalg.norm(w - last))
+        assert np.linalg.norm(w) <= ctl.angular_speed_limit * (1 + 4 * U)
+        last = w
+    # the speed bound may cut deeper than a·dt only at the step where the tempo lowered it
+    assert max(steps[:400] + steps[401:]) <= a * dt * (1 + 4 * U)
+    assert max(steps) > 0.5 * a * dt  # the limit was reached: the commands were not all small
+    with pytest.raises(ValueError, match="max_angular_acceleration must be positive"):
+        pose_model.controller(max_angular_acceleration=-1.0)
+
+
 # ------------------------------------------------------------ simulated arm
 def test_the_simulated_tool_stays_within_3_degrees_of_the_demonstration(pose_model, wiping):
     sim = pytest.importorskip("periodic_ds.sim")

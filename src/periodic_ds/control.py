@@ -53,6 +53,8 @@ class Controller:
         Control period (s), 0.001 for a 1 kHz loop.
     max_acceleration : float, optional
         Bound on ``‖u_k − u_{k−1}‖ / dt`` (user units per s²); ``None``: no bound.
+    max_angular_acceleration : float, optional
+        Bound on ``‖ω_k − ω_{k−1}‖ / dt`` (rad/s²) of :meth:`step_pose`; ``None``: no bound.
 
     Notes
     -----
@@ -69,20 +71,19 @@ class Controller:
     limit, and sets :attr:`last_state_ok` to ``False``.
     """
 
-    def __init__(self, system, dt: float = 0.001, max_acceleration: float | None = None):
+    def __init__(self, system, dt: float = 0.001, max_acceleration: float | None = None,
+                 max_angular_acceleration: float | None = None):
         dt = float(dt)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt!r}")
-        if max_acceleration is not None:
-            max_acceleration = float(max_acceleration)
-            if not (np.isfinite(max_acceleration) and max_acceleration > 0):
-                raise ValueError(f"max_acceleration must be positive and finite or None, got {max_acceleration!r}")
         self._base = system
         self._system = system
         self.dt = dt
-        self.max_acceleration = max_acceleration
+        self.max_acceleration = _bound(max_acceleration, "max_acceleration")
+        self.max_angular_acceleration = _bound(max_angular_acceleration, "max_angular_acceleration")
         self._modulation = {"scale": 1.0, "rotation": None, "offset": None, "tempo": 1.0}
         self._command = np.zeros(system.n_features)
+        self._angular = np.zeros(3)
         self.last_state_ok = True
 
     # ------------------------------------------------------------ state
@@ -113,6 +114,7 @@ class Controller:
             raise ValueError(f"command must be a finite vector of shape ({self._base.n_features},)")
         norm = float(np.linalg.norm(c))
         self._command = c * min(1.0, self.speed_limit / norm) if norm > 0 else c
+        self._angular = np.zeros(3)
         self.last_state_ok = True
 
     def modulate(self, *, scale=None, rotation=None, offset=None, tempo=None) -> None:
@@ -138,17 +140,7 @@ class Controller:
             raise ValueError(f"x_measured must have shape ({d},), got {np.shape(x_measured)}")
         self.last_state_ok = bool(np.all(np.isfinite(x)))
         target = self._system.velocity(x[None])[0] if self.last_state_ok else np.zeros(d)
-        u = target
-        if self.max_acceleration is not None:
-            delta = target - self._command
-            norm = float(np.linalg.norm(delta))
-            reach = self.max_acceleration * self.dt
-            if norm > reach:
-                u = self._command + delta * (reach / norm)
-        speed, limit = float(np.linalg.norm(u)), self.speed_limit
-        if speed > limit:
-            u = u * (limit / speed)
-        self._command = np.array(u, dtype=float)
+        self._command = _limited(target, self._command, self.max_acceleration, self.dt, self.speed_limit)
         return self._command.copy()
 
     def step_pose(self, x_measured, orientation_measured) -> PoseCommand:
@@ -159,9 +151,11 @@ class Controller:
         matrix ``(3, 3)``, world frame.  The velocity is :meth:`step`'s (speed
         and acceleration limits); the angular velocity is the system's
         ``ω = ω* − k R e`` (``system.angular_velocity``), finite and at most
-        ``tempo · attitude.max_angular_speed`` (:attr:`angular_speed_limit`).
-        A non-finite position or orientation commands ``ω = 0`` and sets
-        :attr:`last_state_ok` to ``False``.
+        ``tempo · attitude.max_angular_speed`` (:attr:`angular_speed_limit`),
+        and moves by at most ``max_angular_acceleration · dt`` per step (the
+        speed bound wins where a new modulation lowered it).  A non-finite
+        position or orientation commands ``ω = 0`` (reached within the
+        angular acceleration limit) and sets :attr:`last_state_ok` to ``False``.
         """
         v = self.step(x_measured)
         ok = self.last_state_ok
@@ -170,14 +164,14 @@ class Controller:
             ok = ok and bool(np.all(np.isfinite(q)))
         except (TypeError, ValueError):
             ok = False
+        limit = self.angular_speed_limit
         w = np.zeros(3)
         if ok:
             x = np.asarray(x_measured, float).reshape(1, -1)
             w = np.asarray(self._system.angular_velocity(x, orientation_measured), float).reshape(3)
-            speed, limit = float(np.linalg.norm(w)), self.angular_speed_limit
-            w = w * (limit / speed) if speed > limit else w
+        self._angular = _limited(w, self._angular, self.max_angular_acceleration, self.dt, limit)
         self.last_state_ok = ok
-        return PoseCommand(v, w)
+        return PoseCommand(v, self._angular.copy())
 
     @property
     def angular_speed_limit(self) -> float:
@@ -187,3 +181,28 @@ class Controller:
             raise ValueError("this skill has no orientation: step_pose needs a system fitted on "
                              "Demonstration(..., orientations=...)")
         return float(self._system.tempo * attitude.max_angular_speed)
+
+
+def _bound(value, name: str) -> float | None:
+    """A positive finite limit, or None."""
+    if value is None:
+        return None
+    value = float(value)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be positive and finite or None, got {value!r}")
+    return value
+
+
+def _limited(target: np.ndarray, last: np.ndarray, max_rate: float | None, dt: float, limit: float) -> np.ndarray:
+    """``target`` moved to from ``last`` by at most ``max_rate · dt`` (if given), then scaled into ``limit``."""
+    u = target
+    if max_rate is not None:
+        delta = target - last
+        norm = float(np.linalg.norm(delta))
+        reach = max_rate * dt
+        if norm > reach:
+            u = last + delta * (reach / norm)
+    speed = float(np.linalg.norm(u))
+    if speed > limit:
+        u = u * (limit / speed)
+    return np.array(u, dtype=float)

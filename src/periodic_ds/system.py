@@ -294,9 +294,10 @@ class PeriodicSystem(_PoseSkill):
         """Write the whole law as one C99 file (:func:`periodic_ds.export_c.export_c`); returns the path."""
         return _export_c.export_c(self, path, prefix=prefix)
 
-    def controller(self, dt: float = 0.001, max_acceleration: float | None = None) -> Controller:
+    def controller(self, dt: float = 0.001, max_acceleration=None, max_angular_acceleration=None) -> Controller:
         """A :class:`periodic_ds.control.Controller` for a control loop of period ``dt`` (s): ``step(x) -> u``."""
-        return Controller(self, dt=dt, max_acceleration=max_acceleration)
+        return Controller(self, dt=dt, max_acceleration=max_acceleration,
+                          max_angular_acceleration=max_angular_acceleration)
 
     def phase(self, x) -> np.ndarray:
         """Phase ``φ(x) ∈ [0, 2π)`` of states ``(..., D) -> (...)``: where the nearest loop point is along the loop.

@@ -422,9 +422,10 @@ class PeriodicDS(BaseEstimator):
         """:meth:`PeriodicSystem.export_c`: the whole law as one C99 file depending only on libm."""
         return self.system_.export_c(path, prefix=prefix)
 
-    def controller(self, dt: float = 0.001, max_acceleration: float | None = None):
+    def controller(self, dt: float = 0.001, max_acceleration=None, max_angular_acceleration=None):
         """:meth:`PeriodicSystem.controller`: a stateful ``step(x_measured) -> velocity`` for a control loop."""
-        return self.system_.controller(dt=dt, max_acceleration=max_acceleration)
+        return self.system_.controller(dt=dt, max_acceleration=max_acceleration,
+                                       max_angular_acceleration=max_angular_acceleration)
 
     def forward(self, t, x: torch.Tensor) -> torch.Tensor:
         """:meth:`PeriodicSystem.forward`: the torch vector field ``(t, x (..., D)) -> ẋ (..., D)``."""
