@@ -1,6 +1,7 @@
 """The compiled run-time kernel (periodic_ds.runtime) against the torch reference."""
 
 import io
+import time
 
 import numpy as np
 import pytest
@@ -278,12 +279,48 @@ def test_first_compile_is_announced_once(monkeypatch, tmp_path):
     monkeypatch.setattr(runtime, "_ANNOUNCED", [])
     monkeypatch.setattr(runtime.nb.rollout_batch._cache._cache_file, "_index_path", str(tmp_path / "none.nbi"))
     out = io.StringIO()
-    assert runtime.announce_first_compile(out) is True
+    assert runtime.announce_first_compile(out, compile_now=False) is True
     assert "compiling the run-time kernels" in out.getvalue() and "first run only" in out.getvalue()
     assert runtime.announce_first_compile(out) is False  # once per process
     monkeypatch.setattr(runtime, "_ANNOUNCED", [])
     (tmp_path / "none.nbi").write_text("")
     assert runtime.announce_first_compile(io.StringIO()) is False  # a warm cache: nothing to say
+
+
+def test_first_compile_compiles_every_kernel_with_a_heartbeat(monkeypatch, tmp_path):
+    """On a cold cache the compile is one stage: a line every HEARTBEAT_SECONDS while it runs, then its time.
+
+    Here the kernels are already loaded, so the warm-up is quick; a slow one is stood in by a warm-up that
+    sleeps 10 heartbeats.  Each line waits at least one heartbeat, so there are at most 10 of them; and at
+    least one, unless the thread was not woken within 9 heartbeats (0.45 s).
+    """
+    monkeypatch.setattr(runtime, "_ANNOUNCED", [])
+    monkeypatch.setattr(runtime.nb.rollout_batch._cache._cache_file, "_index_path", str(tmp_path / "none.nbi"))
+    monkeypatch.setattr(runtime, "HEARTBEAT_SECONDS", 0.05)
+    calls = []
+
+    def slow_warmup(state=None):
+        calls.append(getattr(state, "width", None))
+        if state is None:
+            time.sleep(0.5)
+        return 0.0
+
+    monkeypatch.setattr(runtime, "warmup", slow_warmup)
+    out = io.StringIO()
+    assert runtime.announce_first_compile(out) is True
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("periodic-ds: compiling") and lines[-1].startswith("periodic-ds: kernels compiled")
+    assert 1 <= sum("still compiling" in line for line in lines) <= 10
+    assert len(calls) == 2  # the paper's energy's kernels and the flow's
+
+
+def test_the_flow_stand_in_compiles_and_runs_the_flow_kernels():
+    """The flow warm-up state is the identity flow: V is the squared distance to the centre (0, 0)."""
+    state = runtime._dummy_state(flow=True)
+    x = np.array([[0.3, -0.4], [1.0, 2.0]])
+    V, g = runtime.energy_and_gradient(state, x)
+    np.testing.assert_allclose(V, (x ** 2).sum(-1), rtol=1e-12)
+    np.testing.assert_allclose(g, 2 * x, rtol=1e-12)
 
 
 def test_rollout_in_blocks_takes_the_same_steps(small_model, rng):

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from typing import NamedTuple
 
@@ -59,6 +60,7 @@ from tqdm.auto import tqdm
 from . import _runtime_numba as nb
 from ._backend import COMPILED, DEFAULT_BACKEND, check_backend
 from .energy._fast import FlatEnergy, layout_offsets
+from .energy._flow import flow_layout
 
 __all__ = ["RuntimeState", "export_runtime", "field", "field_full", "rollout", "energy_and_gradient", "warmup",
            "PARALLEL_MIN"]
@@ -143,13 +145,22 @@ def _gp_arrays(gp, n_in=2):
 _ANNOUNCED = []  # one message per process
 
 
-def announce_first_compile(stream=None) -> bool:
-    """Say once, before it starts, that the compiled kernels are being built (first run only, a minute or two).
+#: Seconds between the "still compiling" lines of the first compile.
+HEARTBEAT_SECONDS = 5.0
+
+
+def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
+    """On a cold cache, say that the compiled kernels are being built, build them, and say when they are done.
 
     numba compiles the kernels on their first call and caches them on disk
-    beside the package; a cold first run is otherwise a silent minute.
-    Returns whether the message was written (``False`` when the cache
-    exists, after the first call, or when numba's cache cannot be located).
+    beside the package; a cold first run is otherwise a silent minute.  So,
+    once per process and only when the cache is missing, this writes what
+    is happening and roughly how long it takes, compiles every run-time
+    kernel at once (:func:`warmup`, for both energies) while a line every
+    :data:`HEARTBEAT_SECONDS` says it is still at it, and ends with the time
+    it took.  ``compile_now=False`` only writes the first line.  Returns
+    whether anything was written (``False`` when the cache exists, after the
+    first call, or when numba's cache cannot be located).
     """
     if _ANNOUNCED:
         return False
@@ -160,8 +171,26 @@ def announce_first_compile(stream=None) -> bool:
         return False
     if os.path.exists(index):
         return False
+    out = sys.stderr if stream is None else stream
     print("periodic-ds: compiling the run-time kernels (first run only, about 1-2 minutes; cached in "
-          f"{os.path.dirname(index)})", file=sys.stderr if stream is None else stream, flush=True)
+          f"{os.path.dirname(index)})", file=out, flush=True)
+    if compile_now:
+        done = threading.Event()
+        t0 = time.perf_counter()
+
+        def heartbeat():
+            while not done.wait(HEARTBEAT_SECONDS):
+                print(f"periodic-ds: still compiling ({time.perf_counter() - t0:.0f} s)", file=out, flush=True)
+
+        beat = threading.Thread(target=heartbeat, daemon=True)
+        beat.start()
+        try:
+            warmup()
+            warmup(_dummy_state(flow=True))
+        finally:
+            done.set()
+            beat.join()
+        print(f"periodic-ds: kernels compiled in {time.perf_counter() - t0:.0f} s", file=out, flush=True)
     return True
 
 
@@ -289,7 +318,17 @@ def warmup(state: RuntimeState | None = None) -> float:
     return time.perf_counter() - t0
 
 
-def _dummy_state():
+class _ZeroFlow:
+    """A flow energy of one coupling of width 1, all weights zero (the identity): compiles the flow kernels."""
+
+    kind, width, n_layers = "flow", 1, 1
+
+    @staticmethod
+    def flat():
+        return np.zeros(flow_layout(1, 1))
+
+
+def _dummy_state(flow: bool = False):
     fe = FlatEnergy(2, 0.1)
     fe.views["gamma"][:] = 1.0
 
@@ -304,8 +343,8 @@ def _dummy_state():
         alpha_ = np.zeros((1, 1))
         y_mean_ = np.zeros(1)
 
-    return export_runtime(fe, _GP(), orientation=1.0, speed_gain=1.0, rate=1.0, level=1.0, vmax_n=1.0,
-                          tangential="speed", track_gp=_TGP())
+    return export_runtime(_ZeroFlow() if flow else fe, _GP(), orientation=1.0, speed_gain=1.0, rate=1.0,
+                          level=1.0, vmax_n=1.0, tangential="speed", track_gp=_TGP())
 
 
 def _as_points(x, dim, name):
