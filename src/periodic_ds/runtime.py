@@ -172,7 +172,7 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
     if os.path.exists(index):
         return False
     out = sys.stderr if stream is None else stream
-    print("periodic-ds: compiling the run-time kernels (first run only, about 1-2 minutes; cached in "
+    print("periodic-ds: compiling the run-time kernels (first run only, from 20 s to 2 minutes; cached in "
           f"{os.path.dirname(index)})", file=out, flush=True)
     if compile_now:
         done = threading.Event()

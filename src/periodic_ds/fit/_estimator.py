@@ -11,6 +11,7 @@ import torch
 from sklearn.base import BaseEstimator
 
 from .._backend import DEFAULT_BACKEND
+from .._progress import Stages
 from ..datasets import Demonstration, as_demonstrations, check_loop, demonstration_period
 from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
@@ -301,22 +302,30 @@ class PeriodicDS(BaseEstimator):
         terms.update(steps.validation_score(energy, data, self.level), energy_kind=kind)
         energy = energy.double()
         orientation = steps.travel_orientation(energy, data)
-        if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
-            system = PeriodicSystem(energy_model=energy, orientation=orientation, **dict(base, tangential="speed"))
-            law, record = steps.learn_phase(system, demonstrations=recordings)
-            terms.update(record)
-            system = system if law is None else law
-        else:
-            system = PeriodicSystem(energy_model=energy, orientation=orientation, **base)
-        if self.tangential == "speed":  # per candidate, so that the rollout check sees the final system
-            system = system.replace(speed_gain=steps.calibrate_rhythm(system))
+        plan = (["timing law"] if self.tangential in ("phase", "speed") else []) + (
+            ["rollout check", "grid checks"] if self.n_init > 1 else [])
         report, check_s = None, None
-        if self.n_init > 1:
-            t0 = time.perf_counter()
-            terms.update(steps.rollout_check(system))
-            report = quick_check(system)
-            terms["quick_check_passed"] = bool(report.passed)
-            check_s = time.perf_counter() - t0
+        with Stages(f"checking V ({k + 1}/{self.n_init})", plan, enabled=self.verbose) as stages:
+            if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
+                stages.start("timing law")
+                system = PeriodicSystem(energy_model=energy, orientation=orientation,
+                                        **dict(base, tangential="speed"))
+                law, record = steps.learn_phase(system, demonstrations=recordings)
+                terms.update(record)
+                system = system if law is None else law
+            else:
+                system = PeriodicSystem(energy_model=energy, orientation=orientation, **base)
+            if self.tangential == "speed":  # per candidate, so that the rollout check sees the final system
+                stages.start("timing law")
+                system = system.replace(speed_gain=steps.calibrate_rhythm(system))
+            if self.n_init > 1:
+                t0 = time.perf_counter()
+                stages.start("rollout check")
+                terms.update(steps.rollout_check(system))
+                stages.start("grid checks")
+                report = quick_check(system)
+                terms["quick_check_passed"] = bool(report.passed)
+                check_s = time.perf_counter() - t0
         return system, terms, report, (train_s, check_s)
 
     def _epochs(self, kind: str) -> int:
