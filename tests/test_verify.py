@@ -184,3 +184,13 @@ def test_progress_names_every_stage_and_changes_nothing(capsys):
     assert [(c.name, c.passed, c.value) for c in shown.checks] == [(c.name, c.passed, c.value) for c in quiet.checks]
     with pytest.raises(ValueError, match="unknown stage 'plot'"):
         Stages("x", ["a"], enabled=False).start("plot")
+
+
+def test_rollouts_use_the_checks_step_and_it_is_resolved(small_model):
+    """verify integrates at ``check_dt`` (the fit's checks' step), and halving it changes no start's verdict."""
+    from periodic_ds.metrics import check_dt
+
+    report = verify(small_model, grid=40, basin=3, checks=["basin_coverage"])
+    assert report.settings["dt"] == check_dt(small_model.system_.period)
+    halved = verify(small_model, grid=40, basin=3, checks=["basin_coverage"], dt=report.settings["dt"] / 2)
+    np.testing.assert_array_equal(report.basin_ok, halved.basin_ok)

@@ -71,7 +71,7 @@ from .errors import DemonstrationError, TuningError
 from .fit import PeriodicDS
 from .geometry import point_to_curve_distance
 from .io import write_json
-from .metrics import bounding_box_diagonal, rollout_horizon
+from .metrics import bounding_box_diagonal, check_dt, rollout_horizon
 from .system import as_system
 from .verify import verify
 
@@ -251,7 +251,7 @@ def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | No
         Held-out loops (from :func:`split_holdout`).
     t_max, dt : float, optional
         Rollout from each held-out loop's first point; default ``max(10 s, 4
-        periods)`` (at least 3 periods) and ``min(0.05 s, period / 60)``.  Its
+        periods)`` (at least 3 periods) and :func:`~periodic_ds.metrics.check_dt`.  Its
         last 1.5 periods are the settled loop.
     verify_grid, verify_basin : int
         Size of the verify run (grid points and basin starts per axis); a
@@ -282,7 +282,7 @@ def holdout_score(model, holdouts, *, t_max: float | None = None, dt: float | No
     diag = bounding_box_diagonal(np.concatenate(list(system.demonstrations) + holdouts))
     period = system.period
     t_max = rollout_horizon(period) if t_max is None else max(float(t_max), 3.0 * period)
-    dt = min(0.05, period / 60) if dt is None else float(dt)
+    dt = check_dt(period) if dt is None else float(dt)
     starts = np.stack([h[0] for h in holdouts])
     paths = np.asarray(system.rollout(starts, t_max=t_max, dt=dt), float).reshape(len(starts), -1, 2)
     n_tail = max(2, int(round(min(0.5, 1.5 * period / t_max) * paths.shape[1])))

@@ -48,6 +48,7 @@ from .geometry import point_to_curve_distance, winding_number
 from .metrics import (
     basin_starts,
     bounding_box_diagonal,
+    check_dt,
     hausdorff,
     mean_curve_distance,
     min_speed,
@@ -333,7 +334,9 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
         Margin of the basin-start box (0.25: 1.5 times the extent).
     t_max, dt : float, optional
         Rollout duration and step (s); default ``max(10 s, 4 periods)`` and
-        ``min(0.05 s, period / 60)``.
+        :func:`periodic_ds.metrics.check_dt` (``min(0.02 s, period / 100)``,
+        the fit's own checks' step: a coarser RK4 step cuts the corners of a
+        sharp loop by more than the basin tolerance; docs/design.md, section 2.18).
     near_loop : float, default 0.1
         "Near the loop" means within this fraction of the demonstrations'
         bounding-box diagonal.
@@ -477,7 +480,7 @@ def _verify(model, names, settings, stages, rollouts, t_max, dt) -> VerifyReport
         stages.start("rollouts")
         period = model.period
         t_max = rollout_horizon(period) if t_max is None else float(t_max)
-        dt = min(0.05, period / 60) if dt is None else float(dt)
+        dt = check_dt(period) if dt is None else float(dt)
         basin_xy = basin_starts(demo, int(basin), basin_margin)
         starts = np.vstack([demos[0][:1], basin_xy])
         paths = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float)
