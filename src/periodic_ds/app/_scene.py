@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..grids import energy_grid, velocity_grid
+from ..metrics import check_dt
 from ..system import PeriodicSystem
 from ..verify import level_set_curves
 
@@ -70,9 +71,13 @@ def scene(system: PeriodicSystem, view, *, n_energy: int = 90, n_field: int = 21
 
 
 def rollout_timing(system: PeriodicSystem) -> tuple:
-    """``(t_max, dt)`` of the page's rollouts: four laps (6 to 30 s), about 60 steps per lap (5 to 50 ms)."""
+    """``(t_max, dt, stride)`` of the page's rollouts: four laps (6 to 30 s), integrated at the checks' step
+    (:func:`periodic_ds.metrics.check_dt`: a coarser RK4 step cuts a sharp loop's corners) and sent every
+    ``stride``-th step, about 60 samples per lap (5 to 50 ms apart)."""
     period = float(system.period) if np.isfinite(system.period) and system.period > 0 else 2.0
-    return float(np.clip(4 * period, 6.0, 30.0)), float(np.clip(period / 60, 0.005, 0.05))
+    dt = check_dt(period)
+    stride = max(1, int(round(float(np.clip(period / 60, 0.005, 0.05)) / dt)))
+    return float(np.clip(4 * period, 6.0, 30.0)), dt, stride
 
 
 def rollouts(system: PeriodicSystem, starts) -> dict:
@@ -87,6 +92,6 @@ def rollouts(system: PeriodicSystem, starts) -> dict:
     x0 = np.asarray(starts, float)
     if x0.ndim != 2 or x0.shape[1] != 2 or not np.all(np.isfinite(x0)):
         raise ValueError(f"starts must be a list of [x, y] pairs of finite numbers, got an array of shape {x0.shape}")
-    t_max, dt = rollout_timing(system)
-    paths = system.rollout(x0, t_max=t_max, dt=dt) if len(x0) else np.zeros((0, 1, 2))
-    return {"paths": paths.tolist(), "dt": dt, "t_max": t_max, "period": float(system.period)}
+    t_max, dt, stride = rollout_timing(system)
+    paths = system.rollout(x0, t_max=t_max, dt=dt)[:, ::stride] if len(x0) else np.zeros((0, 1, 2))
+    return {"paths": paths.tolist(), "dt": dt * stride, "t_max": t_max, "period": float(system.period)}
