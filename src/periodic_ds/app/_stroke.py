@@ -29,6 +29,7 @@ import numpy as np
 
 from ..datasets import Demonstration, load_file, loop_problems
 from ..errors import DefaultDtWarning, DemonstrationError
+from ..geometry import signed_area
 
 __all__ = ["StrokeRule", "PreparedLoop", "stroke_to_demonstration", "file_to_demonstration", "find_laps"]
 
@@ -125,12 +126,6 @@ def _resample(path: np.ndarray, n: int) -> np.ndarray:
     return np.column_stack([np.interp(target, s, path[:, k]) for k in range(2)])
 
 
-def _signed_area(lap: np.ndarray) -> float:
-    """Shoelace area of a closed polyline ``(m, 2)``: positive when it goes round anticlockwise."""
-    x, y = lap[:, 0], lap[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-
-
 def stroke_to_demonstration(points, *, times=None, rule: StrokeRule = StrokeRule(), name: str = "drawn loop",
                             source: str = "stroke") -> PreparedLoop:
     """The Demonstration fitted for a drawn stroke (the module's rule).
@@ -190,7 +185,7 @@ def stroke_to_demonstration(points, *, times=None, rule: StrokeRule = StrokeRule
     else:
         pos = np.vstack([_resample(xy[a: b + 1], rule.per_lap) for a, b in zip(starts, ends)])
     n_laps = len(pos) // rule.per_lap
-    turn = np.sign([_signed_area(lap) for lap in pos.reshape(n_laps, rule.per_lap, 2)])
+    turn = np.sign([signed_area(lap) for lap in pos.reshape(n_laps, rule.per_lap, 2)])
     if np.any(turn != turn[0]):
         raise DemonstrationError(
             f"the {source} goes round one way in some laps and the other way in others (a figure eight drawn "
