@@ -191,7 +191,7 @@ class OrientationTracker:
         lead = p.shape[:-1]
         p2 = p.reshape(-1, 2)
         rot = _flat(as_rotation(rotation), len(p2))
-        e = (self.target(p2).inv() * rot).as_rotvec()
+        e = self.error(p2, rot)
         w = self.target_rate(p2, pdot_n) - (self.gain * rate) * rot.apply(e)
         speed = np.linalg.norm(w, axis=-1, keepdims=True)
         bound = self.max_angular_speed * rate
