@@ -134,6 +134,10 @@ class Controller:
     # ------------------------------------------------------------ step
     def step(self, x_measured) -> np.ndarray:
         """The velocity command ``(D,)`` for the measured state ``x_measured (D,)`` (user units)."""
+        return self._step(x_measured)[0]
+
+    def _step(self, x_measured) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step`'s command ``(D,)`` and the system's velocity at the state, before the limits."""
         x = np.asarray(x_measured, float).reshape(-1)
         d = self._base.n_features
         if x.shape != (d,):
@@ -141,7 +145,7 @@ class Controller:
         self.last_state_ok = bool(np.all(np.isfinite(x)))
         target = self._system.velocity(x[None])[0] if self.last_state_ok else np.zeros(d)
         self._command = _limited(target, self._command, self.max_acceleration, self.dt, self.speed_limit)
-        return self._command.copy()
+        return self._command.copy(), target
 
     def step_pose(self, x_measured, orientation_measured) -> PoseCommand:
         """The velocity and angular velocity for a measured pose (pose skills only; docs/design.md, "Pose skills").
@@ -157,7 +161,7 @@ class Controller:
         position or orientation commands ``ω = 0`` (reached within the
         angular acceleration limit) and sets :attr:`last_state_ok` to ``False``.
         """
-        v = self.step(x_measured)
+        v, target = self._step(x_measured)
         ok = self.last_state_ok
         try:
             q = np.asarray(getattr(orientation_measured, "as_quat", lambda: orientation_measured)(), float)
@@ -168,7 +172,8 @@ class Controller:
         w = np.zeros(3)
         if ok:
             x = np.asarray(x_measured, float).reshape(1, -1)
-            w = np.asarray(self._system.angular_velocity(x, orientation_measured), float).reshape(3)
+            w = np.asarray(self._system.angular_velocity(x, orientation_measured, velocity=target[None]),
+                           float).reshape(3)
         self._angular = _limited(w, self._angular, self.max_angular_acceleration, self.dt, limit)
         self.last_state_ok = ok
         return PoseCommand(v, self._angular.copy())

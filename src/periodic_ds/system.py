@@ -69,20 +69,23 @@ class _PoseSkill:
         """
         return _pose_tracker(self).target(self.normalised_plane(x))
 
-    def pose_velocity(self, x, rotation, backend: str = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
+    def pose_velocity(self, x, rotation, backend: str = DEFAULT_BACKEND,
+                      velocity=None) -> tuple[np.ndarray, np.ndarray]:
         """Velocity ``(..., D)`` and angular velocity ``ω (..., 3)`` (world frame, rad/s) at ``x``, orientation ``R``.
 
         ``rotation``: a Rotation, quaternions ``(..., 4)`` (scalar-last) or
         matrices ``(..., 3, 3)``, one per state (or one for all).  ``ω = ω* −
         k·tempo·(R e)``, ``e = log(R*ᵀ R)``: ``‖e‖`` decays as ``e^{−k·tempo·t}``
         (:class:`~periodic_ds.dynamics.OrientationTracker`); ``‖ω‖ ≤
-        tempo · attitude.max_angular_speed``.
+        tempo · attitude.max_angular_speed``.  ``velocity``: this system's
+        :meth:`velocity` at ``x`` when the caller has it already (it is
+        then not computed again).
         """
-        return _pose_velocity(self, x, rotation, backend)
+        return _pose_velocity(self, x, rotation, backend, velocity)
 
-    def angular_velocity(self, x, rotation, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+    def angular_velocity(self, x, rotation, backend: str = DEFAULT_BACKEND, velocity=None) -> np.ndarray:
         """``ω (..., 3)`` of :meth:`pose_velocity` (world frame, rad/s)."""
-        return self.pose_velocity(x, rotation, backend)[1]
+        return self.pose_velocity(x, rotation, backend, velocity)[1]
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -608,12 +611,12 @@ def _pose_tracker(system: PeriodicSystem) -> OrientationTracker:
     return system.attitude
 
 
-def _pose_velocity(system: PeriodicSystem, x, rotation, backend) -> tuple[np.ndarray, np.ndarray]:
+def _pose_velocity(system: PeriodicSystem, x, rotation, backend, velocity=None) -> tuple[np.ndarray, np.ndarray]:
     """:meth:`PeriodicSystem.pose_velocity`."""
     tracker = _pose_tracker(system)
     x = system.check_states(x)
     rot = as_rotation(rotation)
-    v = system.velocity(x, backend)
+    v = system.velocity(x, backend) if velocity is None else np.asarray(velocity, float).reshape(x.shape)
     pdot_n = (v @ system.frame_basis)[..., :2] / system.scale
     w = tracker.angular_velocity(system.normalised_plane(x), pdot_n, rot, rate=system.tempo)
     return v, w

@@ -758,7 +758,8 @@ def simulate(field, seconds=30.0, *, max_speed=None, q0=None, record_every=1, pl
     pose_fn = None
     if system is not None:
         def pose_fn(x, rot):
-            return fn(x), system.angular_velocity(x[None, :fn.dim], rot)[0]
+            v = fn(x)  # its first fn.dim components are the system's velocity at x: not computed twice
+            return v, system.angular_velocity(x[None, :fn.dim], rot, velocity=v[None, :fn.dim])[0]
     out = controller.run(fn, n_steps, max_speed=float(max_speed), record_every=record_every,
                          field_every=field_every, push_force=push_force if pushes else None,
                          held=held if holds else None, pose_fn=pose_fn,
