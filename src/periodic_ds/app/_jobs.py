@@ -23,6 +23,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
+
 from ..datasets import Demonstration
 from ..errors import DemonstrationError
 from ..fit import PeriodicDS
@@ -91,8 +93,6 @@ def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
         ``fit_seconds``, ``verify_seconds``, ``energy``, ``period``; or
         ``{"error": message}`` when the fit refused the data or failed.
     """
-    import torch
-
     torch.set_num_threads(1)
     folder = Path(job_dir)
     status = _status_writer(folder)
