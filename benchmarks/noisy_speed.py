@@ -1,8 +1,11 @@
 """Speed bound from noisy positions: finite differences against Savitzky-Golay.
 
-The fit's speed bound is ``speed_factor`` (default 2) times the peak speed of
-the demonstration's velocities, and when a recording holds positions only those
-velocities are estimated from them.  This script measures that peak on
+The fit's speed bound is ``speed_factor`` (default 2) times the peak
+demonstrated speed.  When a recording holds positions only, that peak comes
+from a Savitzky-Golay derivative of the positions
+(:func:`periodic_ds.datasets.bound_speeds`), whichever velocity estimate the
+fit learns from (finite differences by default).  This script measures the
+peak of each estimate, and the bound of one default fit, on
 
 1. synthetic data with a known answer: three laps of a loop about 0.1 m across
    (an ellipse with a second harmonic, the phase rate varying along the lap),
@@ -18,7 +21,7 @@ velocities are estimated from them.  This script measures that peak on
 
 Usage::
 
-    python benchmarks/noisy_speed.py [--seeds 20] [--datasets] [--windows 7 11 21]
+    python benchmarks/noisy_speed.py [--seeds 20] [--datasets] [--windows 7 11 21] [--no-fit]
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ import torch  # noqa: E402  (the package's fit uses torch; one thread on a share
 
 torch.set_num_threads(1)
 
-from periodic_ds import datasets  # noqa: E402
+from periodic_ds import PeriodicDS, datasets  # noqa: E402
 from periodic_ds.datasets import Demonstration  # noqa: E402
 
 RATE = 100.0  # Hz
@@ -63,7 +66,7 @@ def methods(windows) -> list[tuple[str, dict]]:
     return out
 
 
-def synthetic_report(seeds: int, windows) -> None:
+def synthetic_report(seeds: int, windows, fit: bool = True) -> None:
     t, pos, vel = synthetic_loop()
     true_peak = float(np.linalg.norm(vel, axis=1).max())
     size = float(np.linalg.norm(np.ptp(pos, axis=0)))
@@ -84,7 +87,19 @@ def synthetic_report(seeds: int, windows) -> None:
             label = f"{label} ({demo.meta['window']})"
         print(f"{label:34s} {p.mean():10.3f} (max {p.max():.3f}) {p.mean() / true_peak:12.2f} "
               f"{SPEED_FACTOR * p.mean():18.3f} {np.mean(rms):16.4f}")
+    p = np.array([datasets.bound_speeds(Demonstration(pos + np.random.default_rng(seed).uniform(
+        -JITTER, JITTER, pos.shape), dt=1 / RATE)).max() for seed in range(seeds)])
+    print(f"{'the fit default (bound_speeds)':34s} {p.mean():10.3f} (max {p.max():.3f}) {p.mean() / true_peak:12.2f} "
+          f"{SPEED_FACTOR * p.mean():18.3f} {'-':>16s}")
     print(f"(speed bound = speed_factor {SPEED_FACTOR:g} x the peak; true bound {SPEED_FACTOR * true_peak:.3f} m/s)")
+    if fit:
+        noisy = Demonstration(pos + np.random.default_rng(0).uniform(-JITTER, JITTER, pos.shape), dt=1 / RATE,
+                              name="noisy loop")
+        model = PeriodicDS(random_state=0).fit(noisy)
+        ratio = model.max_speed_ / (SPEED_FACTOR * true_peak)
+        verdict = "within 10 % of the true bound" if abs(ratio - 1) <= 0.1 else "more than 10 % off the true bound"
+        print(f"a default PeriodicDS fit on seed 0: max_speed_ {model.max_speed_:.3f} m/s = {ratio:.2f} x the true "
+              f"bound ({verdict})")
 
 
 def dataset_report(windows) -> None:
@@ -122,8 +137,9 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, default=20, help="noise seeds of the synthetic loop")
     ap.add_argument("--windows", type=int, nargs="*", default=[7, 21], help="extra Savitzky-Golay windows (samples)")
     ap.add_argument("--datasets", action="store_true", help="also measure on the shared datasets")
+    ap.add_argument("--no-fit", action="store_true", help="skip the one default fit (about one training)")
     args = ap.parse_args(argv)
-    synthetic_report(args.seeds, args.windows)
+    synthetic_report(args.seeds, args.windows, fit=not args.no_fit)
     if args.datasets:
         dataset_report(args.windows)
 

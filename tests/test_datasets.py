@@ -870,6 +870,34 @@ def test_savgol_velocity_is_exact_on_a_cubic_and_survives_noise():
     assert abs(sg / true_peak - 1) < 0.1 < fd / true_peak - 1
 
 
+def test_bound_speeds_are_robust_where_estimated_and_given_velocities_are_kept():
+    # the same +-0.5 mm jitter: finite-difference velocities, but the bound's speeds are Savitzky-Golay's
+    tt, pos, vel = _ellipse(n=600)
+    noisy = pos + np.random.default_rng(1).uniform(-5e-4, 5e-4, pos.shape)
+    true_peak = np.linalg.norm(vel, axis=1).max()
+    fd = Demonstration(noisy, dt=0.01)
+    assert fd.meta["velocity"] == "gradient" and fd.speed.max() / true_peak - 1 > 0.1
+    np.testing.assert_array_equal(D.bound_speeds(fd), Demonstration(noisy, dt=0.01, velocity="savgol").speed)
+    assert abs(D.bound_speeds(fd).max() / true_peak - 1) < 0.1
+    # derived demonstrations keep the provenance, so the rule follows them
+    assert D.bound_speeds(fd.with_name("x")).max() == D.bound_speeds(fd).max()
+    # velocities given by the caller are the caller's statement of the speed: used as they are
+    given = Demonstration(noisy, 3 * vel, dt=0.01)
+    assert "velocity" not in given.meta
+    np.testing.assert_array_equal(D.bound_speeds(given), np.linalg.norm(3 * vel, axis=1))
+
+
+@pytest.mark.filterwarnings("ignore:the learned model fails the quick verify checks")  # 20 epochs: only the bound
+def test_fit_speed_bound_comes_from_bound_speeds(rose):
+    from periodic_ds import PeriodicDS
+
+    noisy = Demonstration(rose.positions + np.random.default_rng(2).uniform(-0.01, 0.01, rose.positions.shape),
+                          dt=rose.dt)
+    m = PeriodicDS(epochs=20, n_init=1, gp_max_points=60, random_state=0, tangential="speed").fit(noisy)
+    assert m.max_speed_ == pytest.approx(2.0 * D.bound_speeds(noisy).max(), rel=1e-12)
+    assert m.max_speed_ < 2.0 * noisy.speed.max()  # the jitter's finite differences would have set it higher
+
+
 def test_savgol_options_are_checked():
     _, pos, vel = _ellipse()
     for dt, window in [(0.02, 9), (0.01, 15), (0.001, 151), (0.1, 7)]:  # odd, spanning 0.15 s, at least 7 samples

@@ -181,8 +181,10 @@ def estimate_velocity(pos: np.ndarray, t: np.ndarray, method: str = "gradient",
     -------
     velocities : ndarray, shape (n, d)
     info : dict
-        ``{}`` for finite differences, ``{"velocity": "savgol", "window": w,
-        "polyorder": 3}`` for Savitzky-Golay.
+        ``{"velocity": "gradient"}`` for finite differences,
+        ``{"velocity": "savgol", "window": w, "polyorder": 3}`` for
+        Savitzky-Golay (a demonstration keeps it in ``meta``: velocities
+        given by the caller have no ``meta["velocity"]``).
     """
     if method not in VELOCITY_METHODS:
         raise DemonstrationError(
@@ -190,7 +192,7 @@ def estimate_velocity(pos: np.ndarray, t: np.ndarray, method: str = "gradient",
     if method == "gradient":
         if window is not None:
             raise DemonstrationError("window applies to velocity='savgol' only; pass velocity='savgol' as well")
-        return np.gradient(pos, t if spacing is None else spacing, axis=0, edge_order=2), {}
+        return np.gradient(pos, t if spacing is None else spacing, axis=0, edge_order=2), {"velocity": "gradient"}
     step = float(np.median(np.diff(t))) if spacing is None else spacing
     w = savgol_window(pos.shape[0], step, window)
     dx = savgol_filter(pos, w, SAVGOL_POLYORDER, deriv=1, axis=0)

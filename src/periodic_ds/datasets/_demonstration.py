@@ -36,6 +36,7 @@ __all__ = [
     "Demonstration",
     "approach_length",
     "as_demonstrations",
+    "bound_speeds",
     "check_orientations",
     "closure_error",
     "is_periodic",
@@ -158,8 +159,10 @@ class Demonstration:
         differences (:func:`numpy.gradient`, one-sided second order at both
         ends), or a Savitzky-Golay derivative
         (:func:`scipy.signal.savgol_filter`, cubic, ``deriv=1``), which
-        survives measurement noise; the fit's speed bound is the largest of
-        these speeds.
+        survives measurement noise.  Whichever is used for the velocities,
+        a fit's speed bound comes from a Savitzky-Golay derivative of the
+        positions (:func:`bound_speeds`), so that jitter cannot inflate it;
+        given velocities are used as they are.
     window : int, optional
         Savitzky-Golay window in samples (odd, greater than 3); default
         about 0.15 s, at least 7 samples. Only with ``velocity="savgol"``.
@@ -545,6 +548,23 @@ class Demonstration:
 # --------------------------------------------------------------------------
 # periodicity helpers
 # --------------------------------------------------------------------------
+
+
+def bound_speeds(demo: Demonstration) -> np.ndarray:
+    """The speeds ``(n,)`` a speed bound is taken from: noise-robust where the velocities were estimated.
+
+    Where ``demo``'s velocities were computed from its positions
+    (``meta["velocity"]`` is ``"gradient"`` or ``"savgol"``), the norms of a
+    Savitzky-Golay derivative of the positions (:func:`estimate_velocity`,
+    default window): finite differences of jittered positions overshoot the
+    true peak speed (docs/design.md, section 2.23).  Velocities given by the
+    caller are used as they are.
+    """
+    if demo.meta.get("velocity") == "gradient":
+        vel, _ = estimate_velocity(np.asarray(demo.positions), np.asarray(demo.times), "savgol")
+    else:
+        vel = demo.velocities
+    return np.linalg.norm(vel, axis=1)
 
 
 def _diagonal(x: np.ndarray) -> float:

@@ -12,7 +12,7 @@ from sklearn.base import BaseEstimator
 
 from .._backend import DEFAULT_BACKEND
 from .._progress import Stages
-from ..datasets import Demonstration, as_demonstrations, check_loop, demonstration_period
+from ..datasets import Demonstration, as_demonstrations, bound_speeds, check_loop, demonstration_period
 from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
 from ..system import TANGENTIAL_MODES, PeriodicSystem
@@ -91,7 +91,9 @@ class PeriodicDS(BaseEstimator):
         demonstrated period), at least that speed, or the paper's ``o(x)``
         alone.  The normal component, hence eq. 15, is the same in all four.
     speed_factor : float, default=2.0
-        Speed bound = ``speed_factor`` × the largest demonstrated speed.
+        Speed bound = ``speed_factor`` × the largest demonstrated speed, from a
+        Savitzky-Golay derivative of the positions where the velocities were
+        estimated (:func:`periodic_ds.datasets.bound_speeds`).
     gp_max_points : int, default=400
         Subsample size of the GP of ``o(x)``.
     n_init : int, default=5
@@ -205,6 +207,7 @@ class PeriodicDS(BaseEstimator):
                                      f"got {dim}-D")
         pos = [np.asarray(d.positions, float) for d in demos]
         vel = [np.asarray(d.velocities, float) for d in demos]
+        speeds = [bound_speeds(d) for d in demos]
         origin, basis = steps.frame(np.concatenate(pos), self.plane)
         ys = [(p - origin) @ basis for p in pos]
         for d, yk in zip(demos, ys):  # a figure eight, a line or an open stroke has no loop to learn
@@ -212,7 +215,7 @@ class PeriodicDS(BaseEstimator):
         mode = self.laps if self.laps != "auto" else ("medoid" if dim > 2 else "all")
         keep, laps = steps.select_laps(ys, mode)
         recordings = list(pos)  # every lap: the timing is learned from all of them, whichever lap the shape uses
-        pos, vel, ys = ([a[j][s] for j, s in keep] for a in (pos, vel, ys))
+        pos, vel, ys, speeds = ([a[j][s] for j, s in keep] for a in (pos, vel, ys, speeds))
         dt = float(np.median([demos[j].dt for j, _ in keep]))
         offset, scale, npos, nvel = steps.normalise(ys, [v @ basis for v in vel])
         quats = self._orientations(demos, keep)
@@ -229,7 +232,7 @@ class PeriodicDS(BaseEstimator):
         period, measured = demonstration_period(pos, dt, lap=lap, plane=ys[0][:, :2])
         base = dict(gp=gp, tracker=tracker, offset=offset, scale=scale, frame_origin=origin, frame_basis=basis,
                     level=float(self.level), rate=float(self.rate), tangential=self.tangential,
-                    max_speed=float(self.speed_factor * np.linalg.norm(np.concatenate(vel), axis=-1).max()),
+                    max_speed=float(self.speed_factor * np.concatenate(speeds).max()),
                     speed_gain=1.0, track_gain=float(self.track_gain), demonstrations=pos, dt=dt, period=period,
                     period_measured=measured, laps=laps, attitude=attitude)
 
