@@ -126,6 +126,26 @@ def test_training_fits_the_level_set():
     assert terms["level_error"] < 0.05 < before and terms["J1"] < 0.05
 
 
+def _diverging_training(lr=1.0):
+    t = np.linspace(0, 2 * np.pi, 100, endpoint=False)
+    x = torch.tensor(np.c_[1.3 * np.cos(t), 0.7 * np.sin(t) + 0.2 * np.sin(3 * t)], dtype=torch.float32)
+    xdot = torch.tensor(np.gradient(x.numpy(), axis=0), dtype=torch.float32)
+    torch.manual_seed(0)
+    e = FlowEnergy(width=8, n_layers=4)
+    return e, train_flow(e, x, xdot, epochs=300, lr=lr)
+
+
+def test_a_diverging_training_steps_back(monkeypatch):
+    """At a learning rate far too high the loss jumps by orders of magnitude; train_flow restores and slows down."""
+    e, terms = _diverging_training()
+    h = terms["history"]
+    assert terms["rollbacks"] >= 1 and np.isfinite(terms["J"]) and terms["J"] < h[0]
+    assert all(torch.isfinite(p).all() for p in e.parameters())
+    monkeypatch.setattr("periodic_ds.energy._flow.JUMP", (np.inf, np.inf))  # the same training, never stepping back
+    _, plain = _diverging_training()
+    assert plain["rollbacks"] == 0 and not plain["J"] < 10 * terms["J"]
+
+
 @pytest.fixture(scope="module")
 def flow_model(rose):
     with warnings.catch_warnings():

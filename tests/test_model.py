@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from periodic_ds import Demonstration, ModelFileError, PeriodicDS
+from periodic_ds.fit._parallel import effective_jobs
 from periodic_ds.metrics import bounding_box_diagonal, loop_errors, min_speed, tail
 from tolerances import assert_same_formula, rollout_atol
 
@@ -252,7 +253,8 @@ def test_restart_selection(rose, monkeypatch, qualities, kept, attempts):
     expect = pytest.warns(RuntimeWarning, match="none of 3") if kept is None else warnings.catch_warnings()
     with expect:
         warnings.simplefilter("ignore") if kept is not None else None
-        m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none").fit(rose)
+        m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none",
+                       n_jobs=1).fit(rose)  # the scripted checks keep state: one process
     t = m.training_
     assert t["attempts"] == attempts
     if kept is None:
@@ -274,12 +276,44 @@ def test_restart_selection_prefers_candidates_that_pass_the_grid_checks(rose, mo
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none",
-                       energy_type="auto").fit(rose)
+                       energy_type="auto", n_jobs=1).fit(rose)  # the scripted checks keep state: one process
     t = m.training_
     # the first passes the rollouts but not the grid checks; the second passes both and ends the restarts
     assert t["attempts"] == 2 and t["quick_check_passed"] and t["quality"] == 0.6
     assert t["attempt_energies"] == ["flow", "neum"] and t["kept_attempt"] == 1 and t["energy"] == "neum"
     assert getattr(m.system_.energy_model, "kind", "neum") == "neum"
+
+
+def _fails_on_flow(system, *args, **kwargs):
+    """A rollout check that depends on the candidate only: the flow candidates fail, the paper's pass."""
+    ok = getattr(system.energy_model, "kind", "neum") == "neum"
+    return {"check_mean": 0.0, "check_worst": 0.0, "check_coverage": 0.0, "check_min_speed": 1.0,
+            "passed": ok, "score": 0.0 if ok else 1.0, "quality": 0.5}
+
+
+@pytest.mark.skipif(effective_jobs(2, 2) < 2, reason="needs two cores and the fork start method (Linux)")
+def test_parallel_restarts_keep_what_the_sequential_loop_keeps(rose, monkeypatch):
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", _fails_on_flow)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
+    fits = {}
+    for n_jobs in (1, 2):
+        fits[n_jobs] = PeriodicDS(n_init=4, epochs=5, random_state=3, gp_max_points=60, tangential="none",
+                                  n_jobs=n_jobs).fit(rose)
+    one, two = fits[1].training_, fits[2].training_
+    assert one["attempt_energies"] == two["attempt_energies"] == ["flow", "neum"]
+    assert one["kept_attempt"] == two["kept_attempt"] == 1 and one["attempt_scores"] == two["attempt_scores"]
+    # the same seed for the same candidate: the same weights, bit for bit, from a child process
+    for p, q in zip(fits[1].system_.energy_model.parameters(), fits[2].system_.energy_model.parameters()):
+        assert torch.equal(p, q)
+    x = np.random.default_rng(0).normal(size=(50, 2))
+    np.testing.assert_array_equal(fits[1].velocity(x), fits[2].velocity(x))
+    assert len(fits[2].fit_times_["energy_s"]) == 2
+
+
+def test_n_jobs_is_checked(rose):
+    for bad in (0, -2, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="n_jobs must be a positive integer or -1"):
+            PeriodicDS(n_jobs=bad).fit(rose)
 
 
 def test_rhythm_is_calibrated_to_the_demonstrated_period(small_model, rose):

@@ -23,6 +23,8 @@ parameters, in one flat vector for the compiled kernel
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 from torch import nn
@@ -30,7 +32,7 @@ from tqdm.auto import tqdm
 
 from ._shared import weight_penalty
 
-__all__ = ["FlowEnergy", "flow_layout", "flow_loss", "train_flow", "MAX_LOG_SCALE"]
+__all__ = ["FlowEnergy", "flow_layout", "flow_loss", "train_flow", "MAX_LOG_SCALE", "JUMP"]
 
 #: bound on each coupling's log-scale ``|s|`` (a layer stretches by at most ``e^S``)
 MAX_LOG_SCALE = 2.0
@@ -203,15 +205,25 @@ def flow_loss(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=
     return loss, terms
 
 
+#: a loss above ``JUMP[0] × (lowest so far) + JUMP[1]`` (or not finite) is a divergence: train_flow steps back
+JUMP = (3.0, 0.05)
+
+
 def train_flow(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=None, epochs=1000, lr=0.01,
                side_batch=512, progress=False, desc="learning V (flow)", **loss_kw) -> dict:
     """Full-batch Adam on :func:`flow_loss` (torch autograd); returns the final terms (``history``: ``J`` per epoch).
 
     ``side_batch`` of the ``sides`` points are drawn afresh each epoch (torch's
-    global generator); the final terms use all of them.
+    global generator); the final terms use all of them.  A divergence (a loss
+    that is not finite, or above :data:`JUMP` relative to the lowest so far:
+    the composed couplings' scales can run away, and the loss then jumps by
+    orders of magnitude and does not come back) restores the parameters of
+    the lowest loss and halves the learning rate (docs/design.md, section
+    2.17); ``terms["rollbacks"]`` counts them.
     """
     history = np.empty(int(epochs))
     opt = torch.optim.Adam(energy.parameters(), lr=lr)
+    best, best_state, rollbacks = np.inf, copy.deepcopy(energy.state_dict()), 0
     bar = tqdm(range(int(epochs)), desc=desc, disable=not progress, leave=False)
     for i in bar:
         opt.zero_grad(set_to_none=True)
@@ -220,11 +232,19 @@ def train_flow(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides
             idx = torch.randperm(len(sides[0]))[:side_batch]
             batch = (sides[0][idx], sides[1][idx])
         loss, _ = flow_loss(energy, x, xdot, sides=batch, **loss_kw)
+        history[i] = float(loss.detach())
+        if not history[i] <= JUMP[0] * best + JUMP[1]:  # NaN included
+            energy.load_state_dict(best_state)
+            for group in opt.param_groups:
+                group["lr"] *= 0.5
+            rollbacks += 1
+            continue
+        if history[i] < best:
+            best, best_state = history[i], copy.deepcopy(energy.state_dict())
         loss.backward()
         opt.step()
-        history[i] = float(loss.detach())
         if progress and i % 50 == 0:
             bar.set_postfix(loss=f"{history[i]:.4f}")
     _, terms = flow_loss(energy, x, xdot, sides=sides, **loss_kw)
-    terms["history"] = history
+    terms["history"], terms["rollbacks"] = history, rollbacks
     return terms

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from collections.abc import Sequence
@@ -18,6 +19,7 @@ from ..errors import DemonstrationError, ModelFileError, NotFittedError
 from ..system import TANGENTIAL_MODES, PeriodicSystem
 from ..verify import quick_check
 from . import _steps as steps
+from ._parallel import effective_jobs, first_accepted
 
 __all__ = ["PeriodicDS"]
 
@@ -101,6 +103,10 @@ class PeriodicDS(BaseEstimator):
         rollouts and by :func:`periodic_ds.verify.quick_check`.  The first
         that passes both ends the restarts; if none does, the best is kept
         (``training_``).  ``1``: no rollout check.
+    n_jobs : int, default=2
+        Candidates trained at once, in forked processes (Linux; ``-1``: one
+        per core; at most the cores).  The kept model is the one ``n_jobs=1``
+        keeps; only the wall time changes.
     band : float, default=0.05
         Offset of the points inside/outside the loop used by ``J_s``
         (normalised units: the RMS radius is 1).
@@ -150,7 +156,7 @@ class PeriodicDS(BaseEstimator):
                  learn_center=True, center_init="inner",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
-                 dtype="float32", random_state=None, verbose=False):
+                 dtype="float32", n_jobs=2, random_state=None, verbose=False):
         self.level = level
         self.rate = rate
         self.gamma = gamma
@@ -178,6 +184,7 @@ class PeriodicDS(BaseEstimator):
         self.track_band = track_band
         self.laps = laps
         self.dtype = dtype
+        self.n_jobs = n_jobs
         self.random_state = random_state
         self.verbose = verbose
 
@@ -244,23 +251,28 @@ class PeriodicDS(BaseEstimator):
 
         c0 = steps.initial_center(self.center_init, npos, to_normalised)
         data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=_DTYPES[self.dtype])
-        best, scores, kinds = None, [], []
         rng = np.random.default_rng(self.random_state)
-        for k in range(self.n_init):
-            torch.manual_seed(int(rng.integers(2**31)))
-            kinds.append(steps.energy_schedule(self.energy_type, k))
-            system, terms, report, seconds = self._candidate(data, c0, base, k, kinds[-1], recordings)
+        seeds = [int(rng.integers(2**31)) for _ in range(self.n_init)]  # drawn first: the same with any n_jobs
+        kinds = [steps.energy_schedule(self.energy_type, k) for k in range(self.n_init)]
+        parent = os.getpid()
+
+        def make(k):
+            torch.manual_seed(seeds[k])
+            return self._candidate(data, c0, base, k, kinds[k], recordings, os.getpid() == parent and self.verbose)
+
+        def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
+            terms = result[1]
+            return float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0))
+
+        # the first candidate that passes both validations is kept; if none does, the best by key
+        results = first_accepted(make, self.n_init, effective_jobs(self.n_jobs, self.n_init),
+                                 lambda r: key(r)[0] == 0 and not key(r)[1])
+        for _, _, _, seconds in results:
             timings["energy_s"].append(seconds[0])
-            if seconds[1] is not None:
-                timings["validation_s"].append(seconds[1])
-            scores.append(float(terms["score"]))
-            # rollouts first, then the grid checks (spurious critical points the starts missed), then closeness
-            key = (float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0.0)))
-            if best is None or key < best[0]:
-                best = (key, system, terms, report, k)
-            if key[0] == 0 and not key[1]:  # the first that passes both validations is kept
-                break
-        _, system, terms, report, kept = best
+            timings["validation_s"] += [] if seconds[1] is None else [seconds[1]]
+        scores, kinds = [float(r[1]["score"]) for r in results], kinds[:len(results)]
+        kept = min(range(len(results)), key=lambda k: key(results[k]))
+        system, terms, report, _ = results[kept]
         report = quick_check(system) if report is None else report
         self.system_ = system
         self.demonstrations_ = list(system.demonstrations)
@@ -284,7 +296,7 @@ class PeriodicDS(BaseEstimator):
                                      "every one, or none")
         return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
 
-    def _candidate(self, data, c0, base, k, kind, recordings):
+    def _candidate(self, data, c0, base, k, kind, recordings, verbose):
         """One training of ``V`` (eqs. 4–7) of energy ``kind``, its system with the rhythm calibrated, its checks."""
         desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
         t0 = time.perf_counter()
@@ -293,12 +305,12 @@ class PeriodicDS(BaseEstimator):
             energy = FlowEnergy(width=self.flow_width, n_layers=self.flow_layers, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
             terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=epochs,
-                               lr=self.lr, progress=self.verbose, desc=desc, level=self.level, gamma=self.gamma,
+                               lr=self.lr, progress=verbose, desc=desc, level=self.level, gamma=self.gamma,
                                mu1=self.mu1, mu3=self.mu3)
         else:
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_energy(energy, data, epochs=epochs, lr=self.lr, progress=self.verbose, desc=desc,
+            terms = train_energy(energy, data, epochs=epochs, lr=self.lr, progress=verbose, desc=desc,
                                  level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
                                  use_trend=self.use_trend)
         train_s = time.perf_counter() - t0
@@ -308,7 +320,7 @@ class PeriodicDS(BaseEstimator):
         plan = (["timing law"] if self.tangential in ("phase", "speed") else []) + (
             ["rollout check", "grid checks"] if self.n_init > 1 else [])
         report, check_s = None, None
-        with Stages(f"checking V ({k + 1}/{self.n_init})", plan, enabled=self.verbose) as stages:
+        with Stages(f"checking V ({k + 1}/{self.n_init})", plan, enabled=verbose) as stages:
             if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
                 stages.start("timing law")
                 system = PeriodicSystem(energy_model=energy, orientation=orientation,
@@ -374,6 +386,9 @@ class PeriodicDS(BaseEstimator):
             raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
         if min(self._epochs("flow"), self._epochs("neum"), int(self.flow_layers), int(self.flow_width)) < 1:
             raise ValueError("epochs, flow_layers and flow_width must be positive integers")
+        if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
+                self.n_jobs >= 1 or self.n_jobs == -1):
+            raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
         if int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
             raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
         if not (isinstance(self.laps, str) and self.laps in ("auto", "all", "medoid")):

@@ -1,0 +1,62 @@
+"""The fit's parallel restarts (``periodic_ds.fit._parallel``): order, early stop, errors, warnings, dead children."""
+
+import os
+import warnings
+
+import pytest
+
+from periodic_ds.fit._parallel import effective_jobs, first_accepted
+
+forks = pytest.mark.skipif(effective_jobs(2, 2) < 2, reason="needs two cores and the fork start method (Linux)")
+
+
+def _square(k):
+    return k * k, os.getpid()
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2, 3])
+def test_results_in_order_up_to_the_first_accepted(n_jobs):
+    out = first_accepted(_square, 6, n_jobs, lambda r: r[0] >= 9)
+    assert [r[0] for r in out] == [0, 1, 4, 9]  # whatever ran beyond the accepted one is dropped
+    out = first_accepted(_square, 4, n_jobs, lambda r: False)
+    assert [r[0] for r in out] == [0, 1, 4, 9]  # none accepted: all of them
+
+
+@forks
+def test_the_others_of_a_batch_run_in_child_processes():
+    out = first_accepted(_square, 4, 2, lambda r: False)
+    pids = [r[1] for r in out]
+    assert pids[0] == pids[2] == os.getpid() and os.getpid() not in (pids[1], pids[3])
+
+
+def _warns_then(k):
+    warnings.warn(f"candidate {k} says so", RuntimeWarning)
+    if k == 1:
+        raise ValueError("candidate 1 failed")
+    return k
+
+
+@forks
+def test_a_child_s_warnings_and_errors_reach_the_caller():
+    with pytest.warns(RuntimeWarning, match="candidate 0 says so"):
+        assert first_accepted(_warns_then, 2, 2, lambda r: True) == [0]  # child 1 stopped, never read
+    with pytest.warns(RuntimeWarning, match="candidate 0 says so"), \
+            pytest.raises(ValueError, match="candidate 1 failed"):
+        first_accepted(_warns_then, 2, 2, lambda r: False)
+
+
+def _dies_in_a_child(k, parent=os.getpid()):
+    if os.getpid() != parent:
+        os._exit(3)  # a child killed without an answer
+    return k
+
+
+@forks
+def test_a_candidate_whose_child_died_is_computed_here():
+    assert first_accepted(_dies_in_a_child, 3, 2, lambda r: False) == [0, 1, 2]
+
+
+def test_effective_jobs_is_bounded_by_the_cores_and_the_candidates():
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    assert effective_jobs(1, 5) == 1 and effective_jobs(8, 1) == 1
+    assert 1 <= effective_jobs(-1, 5) <= min(cores, 5) and effective_jobs(64, 5) <= cores
