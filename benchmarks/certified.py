@@ -10,7 +10,7 @@ the number of trainings and the settled loop's distances.  Writes
 
 Usage::
 
-    python benchmarks/certified.py -o benchmarks/results/certified [--datasets RShape SShape] [--jobs 2]
+    python benchmarks/certified.py -o benchmarks/results/certified [--datasets RShape SShape] [--jobs 1] [--unseen]
 """
 
 from __future__ import annotations
@@ -29,17 +29,54 @@ DATASETS = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star
             "Z_shape", "J_shape"]
 
 
+UNSEEN = ["unseen:rose", "unseen:bean", "unseen:banana", "unseen:crescent"]
+
+
+def bent_band(name: str, bend: float, n_per_loop: int = 200, n_loops: int = 3, dt: float = 0.02, seed: int = 0):
+    """A rounded band 4 × 0.9 bent along an arc of ``bend`` radians: star-shaped when bent a little, not when bent far.
+
+    Traced ``n_loops`` times, the speed varying by ±30 % along the lap, with Gaussian noise of 0.2 % of its size.
+    """
+    import numpy as np
+
+    from periodic_ds.datasets import Demonstration
+
+    t = np.linspace(0, 2 * np.pi, 20001)
+    c, s = np.cos(t), np.sin(t)
+    x, y = 2.0 * np.sign(c) * np.abs(c) ** 0.5, 0.45 * np.sign(s) * np.abs(s) ** 0.5  # a superellipse
+    r = 4.0 / bend
+    dense = np.c_[(r + y) * np.sin(x / r), (r + y) * np.cos(x / r)]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    tau = np.arange(n_loops * n_per_loop) / n_per_loop  # laps
+    along = arc[-1] * ((tau % 1) + 0.3 / (2 * np.pi) * np.sin(2 * np.pi * tau))  # speed ∝ 1 + 0.3 cos(2π τ)
+    pos = np.c_[np.interp(along % arc[-1], arc, dense[:, 0]), np.interp(along % arc[-1], arc, dense[:, 1])]
+    pos = pos + np.random.default_rng(seed).normal(scale=0.002 * np.ptp(pos, axis=0).max(), size=pos.shape)
+    return Demonstration(pos, dt=dt, name=name)
+
+
+def make_demo(name: str):
+    """A dataset of the shared folder, or a closed shape no default was tuned on (``unseen:<kind>``)."""
+    from periodic_ds import datasets
+    from periodic_ds.benchmark._data import load_demo
+
+    if not name.startswith("unseen:"):
+        return load_demo(name)
+    kind = name.split(":", 1)[1]
+    if kind in ("rose", "bean"):
+        return datasets.synthetic(kind, random_state=0)
+    return bent_band(kind, {"banana": 1.5, "crescent": 3.6}[kind])
+
+
 def run(task):
     import torch
 
     from periodic_ds import PeriodicDS
-    from periodic_ds.benchmark._data import load_demo
     from periodic_ds.evaluation import evaluate
     from periodic_ds.verify import verify
 
     torch.set_num_threads(1)
     name, energy = task
-    demo = load_demo(name)
+    demo = make_demo(name)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -67,7 +104,10 @@ def main(argv=None):
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--energies", nargs="+", default=["auto", "flow", "neum"], choices=["auto", "flow", "neum"])
+    ap.add_argument("--unseen", action="store_true",
+                    help="also closed shapes no default was tuned on: " + ", ".join(UNSEEN))
     args = ap.parse_args(argv)
+    args.datasets = list(args.datasets) + (UNSEEN if args.unseen else [])
     from tqdm.auto import tqdm
 
     from periodic_ds.io import atomic_write, write_json

@@ -310,6 +310,31 @@ def test_parallel_restarts_keep_what_the_sequential_loop_keeps(rose, monkeypatch
     assert len(fits[2].fit_times_["energy_s"]) == 2
 
 
+@pytest.mark.parametrize("within_core", [True, False])
+def test_rollout_warning_only_outside_the_core_limits(rose, monkeypatch, within_core):
+    """Candidates that miss the restarts' limits but keep within the core check's: kept, and no warning."""
+    def check(system, *args, **kwargs):
+        return {"check_mean": 0.01, "check_worst": 0.02, "check_coverage": 0.055, "check_min_speed": 1.0,
+                "passed": False, "score": 0.1, "quality": 0.7, "within_core": within_core}
+
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", check)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = PeriodicDS(n_init=2, epochs=5, random_state=0, gp_max_points=60, tangential="none", n_jobs=1).fit(rose)
+    rollout = [w for w in caught if "passed the rollout check" in str(w.message)]
+    assert m.training_["attempts"] == 2 and len(rollout) == (0 if within_core else 1)
+
+
+def test_rollout_check_s_core_verdict_uses_the_core_limits():
+    from periodic_ds.evaluation import CORE_LIMITS
+    from periodic_ds.fit._steps import CHECK_LIMITS
+
+    # the restarts' limits are the stricter ones: passing them implies passing the core's
+    assert CHECK_LIMITS["mean"] <= CORE_LIMITS["loop_mean_rel"] and CHECK_LIMITS["worst"] <= CORE_LIMITS[
+        "loop_worst_rel"] and CHECK_LIMITS["coverage"] <= CORE_LIMITS["loop_coverage_worst_rel"]
+
+
 def test_n_jobs_is_checked(rose):
     for bad in (0, -2, 1.5, True, "2"):
         with pytest.raises(ValueError, match="n_jobs must be a positive integer or -1"):

@@ -363,7 +363,7 @@ class PeriodicDS(BaseEstimator):
                           "along the loop at the demonstrated speed (tangential='speed') instead. Remedy: a "
                           "recording of at least one whole lap that goes round one way, or tangential='speed' to "
                           "ask for this law", RuntimeWarning, stacklevel=3)
-        if "passed" in terms and not terms["passed"]:
+        if "passed" in terms and not terms["passed"] and not terms.get("within_core", False):
             warnings.warn(
                 f"none of {n_trainings} trainings of V passed the rollout check (settled loop mean "
                 f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "

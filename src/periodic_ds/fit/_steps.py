@@ -31,7 +31,7 @@ from ..dynamics import (
     resample_loop,
     tangent_directions,
 )
-from ..evaluation import reproduce
+from ..evaluation import CORE_LIMITS, reproduce
 from ..geometry import angular_backtracking, area_centroid, winding_number
 from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
@@ -470,6 +470,10 @@ def rollout_check(system) -> dict:
     periods in the periodic plane against :data:`CHECK_LIMITS`.  ``score``
     adds the relative excesses; ``quality`` is the larger of the mean and
     worst distances relative to their limits (``≤ 1`` when they pass).
+    ``within_core``: the same figures are within the core check's limits
+    (:data:`~periodic_ds.evaluation.CORE_LIMITS`, looser than these, which
+    pick among restarts): a kept candidate that fails this check but not
+    those is not worth a warning (docs/design.md, section 2.7).
     """
     period = system.period
     t_max = rollout_horizon(period)
@@ -481,5 +485,8 @@ def rollout_check(system) -> dict:
     rel = (mean / lim["mean"], worst / lim["worst"], cover / lim["coverage"])
     speed_lim = min(lim["min_speed"], w["min_speed_limit"])  # stall_limit: as slow as the demonstration may be
     excess = sum(max(0.0, r - 1) for r in rel) + max(0.0, 1 - speed / speed_lim)
+    core = (mean <= CORE_LIMITS["loop_mean_rel"] and worst <= CORE_LIMITS["loop_worst_rel"]
+            and cover <= CORE_LIMITS["loop_coverage_worst_rel"] and speed >= speed_lim)
     return {"check_mean": mean, "check_worst": worst, "check_coverage": cover, "check_min_speed": speed,
-            "passed": bool(excess == 0), "score": float(excess), "quality": float(max(rel[:2]))}
+            "check_min_speed_limit": float(speed_lim), "passed": bool(excess == 0), "score": float(excess),
+            "quality": float(max(rel[:2])), "within_core": bool(core)}

@@ -1,0 +1,110 @@
+"""Why the flow's training steps back from a divergence (docs/design.md, section 2.17).
+
+For each dataset and seed, trains the flow energy exactly as the default
+fit's first candidate does (same normalisation, centre, training set, seed,
+1000 epochs at ``lr = 0.01``, float32), twice: as ``train_flow`` does now
+(a loss above ``JUMP`` relative to the lowest so far restores the
+lowest-loss parameters and halves the rate), and with that guard switched
+off (``JUMP = (inf, inf)``, the plain Adam loop of earlier versions).
+Prints and writes the final loss ``J``, the mean level error ``|V − c|/c``,
+the largest loss after epoch 300 and the number of rollbacks.  Writes
+``OUT/REPORT.md`` and ``OUT/results.json``.
+
+Usage::
+
+    python benchmarks/flow_divergence.py -o benchmarks/results/flow_divergence [--datasets SShape star] [--seeds 0 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
+
+import periodic_ds.energy._flow as flow_module  # noqa: E402
+from periodic_ds.benchmark._data import load_demo  # noqa: E402
+from periodic_ds.energy import EnergyTrainingSet, FlowEnergy, train_flow  # noqa: E402
+from periodic_ds.fit import _steps as steps  # noqa: E402
+from periodic_ds.io import atomic_write, write_json  # noqa: E402
+
+DATASETS = ["SShape", "star", "star2", "RShape", "IShape"]
+GUARD = flow_module.JUMP  # the library's guard
+DIVERGED = 0.5  # a final J above this is a collapsed training: J_1 alone is tanh(1.5 cos²) ≤ 0.905
+
+
+def training_set(name: str):
+    """The first candidate's training set, built by the fit's own steps (planar data: every lap)."""
+    demo = load_demo(name)
+    origin, basis = steps.frame(demo.positions, "pca")
+    ys = [(demo.positions - origin) @ basis]
+    keep, _ = steps.select_laps(ys, "all")
+    ys = [ys[j][s] for j, s in keep]
+    vel = [demo.velocities[s] @ basis for _, s in keep]
+    _, _, npos, nvel = steps.normalise(ys, vel)
+    c0 = steps.initial_center("inner", npos, None)
+    return c0, EnergyTrainingSet.build(npos, nvel, center=c0, band=0.05, dtype=torch.float32)
+
+
+def train(c0, data, seed: int, guard: bool) -> dict:
+    flow_module.JUMP = GUARD if guard else (np.inf, np.inf)
+    torch.manual_seed(int(np.random.default_rng(seed).integers(2**31)))  # the fit's first candidate's seed
+    energy = FlowEnergy(32, 8, center=c0)
+    t0 = time.perf_counter()
+    terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=1000, lr=0.01)
+    h = terms["history"]
+    return {"J": terms["J"], "level_error": terms["level_error"], "late_max": float(np.nanmax(h[300:])),
+            "rollbacks": terms["rollbacks"], "seconds": time.perf_counter() - t0}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", default="benchmarks/results/flow_divergence")
+    ap.add_argument("--datasets", nargs="+", default=DATASETS)
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    args = ap.parse_args(argv)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in args.datasets:
+        c0, data = training_set(name)
+        for seed in args.seeds:
+            row = {"dataset": name, "seed": seed}
+            for label, guard in (("plain", False), ("guarded", True)):
+                row[label] = train(c0, data, seed, guard)
+            rows.append(row)
+            p, g = row["plain"], row["guarded"]
+            print(f"{name:10s} seed {seed}: plain J {p['J']:.4f} (late max {p['late_max']:.3g}), "
+                  f"guarded J {g['J']:.4f} ({g['rollbacks']} rollbacks)", flush=True)
+    flow_module.JUMP = GUARD
+    lines = ["# The flow's training with and without its divergence guard", "",
+             "The default fit's first flow candidate (same data, centre, seed; 1000 epochs, lr 0.01, float32), "
+             "trained by `train_flow` with its guard (a loss above 3 × the lowest so far + 0.05, or not finite, "
+             "restores the lowest-loss parameters and halves the rate) and without it. `J`: the final loss "
+             "(`J_1 + 0.3 J_c + J_side + 1e-4 Σw²`); `level`: mean `|V − c|/c` on the demonstration; `late max`: "
+             f"the largest loss after epoch 300. Diverged: final `J` above {DIVERGED}. Command: "
+             "`python benchmarks/flow_divergence.py -o benchmarks/results/flow_divergence`.", "",
+             "| dataset | seed | plain J | plain level | plain late max | guarded J | guarded level | rollbacks |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p, g = r["plain"], r["guarded"]
+        lines.append(f"| {r['dataset']} | {r['seed']} | {p['J']:.4f} | {p['level_error']:.3f} | {p['late_max']:.3g} "
+                     f"| {g['J']:.4f} | {g['level_error']:.3f} | {g['rollbacks']} |")
+    n_plain = sum(r["plain"]["J"] > DIVERGED for r in rows)
+    n_guard = sum(r["guarded"]["J"] > DIVERGED for r in rows)
+    lines += ["", f"Diverged: {n_plain} of {len(rows)} plain trainings, {n_guard} of {len(rows)} guarded ones."]
+    atomic_write(out / "REPORT.md", lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
+    write_json(out / "results.json", rows)
+    print("\n".join(lines[-1:]))
+    print(f"wrote {out / 'REPORT.md'}")
+
+
+if __name__ == "__main__":
+    main()
