@@ -1,6 +1,7 @@
 """The fit's parallel restarts (``periodic_ds.fit._parallel``): order, early stop, errors, warnings, dead children."""
 
 import os
+import threading
 import warnings
 
 import pytest
@@ -30,7 +31,7 @@ def test_the_others_of_a_batch_run_in_child_processes():
 
 
 def _warns_then(k):
-    warnings.warn(f"candidate {k} says so", RuntimeWarning)
+    warnings.warn(f"candidate {k} says so", RuntimeWarning, stacklevel=2)
     if k == 1:
         raise ValueError("candidate 1 failed")
     return k
@@ -60,3 +61,19 @@ def test_effective_jobs_is_bounded_by_the_cores_and_the_candidates():
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
     assert effective_jobs(1, 5) == 1 and effective_jobs(8, 1) == 1
     assert 1 <= effective_jobs(-1, 5) <= min(cores, 5) and effective_jobs(64, 5) <= cores
+
+
+def test_no_fork_beside_other_threads():
+    seen = []
+    worker = threading.Thread(target=lambda: seen.append(effective_jobs(2, 2)))
+    worker.start()
+    worker.join()
+    assert seen == [1]  # off the main thread: one process
+    stop = threading.Event()
+    busy = threading.Thread(target=stop.wait)
+    busy.start()
+    try:
+        assert effective_jobs(2, 2) == 1  # another thread running: one process
+    finally:
+        stop.set()
+        busy.join()

@@ -12,8 +12,11 @@ Forked children inherit the parent's state, so ``make`` is neither pickled
 nor re-imported, and a script without an ``if __name__ == "__main__"``
 guard is safe.  The start method ``fork`` exists on Linux only; elsewhere,
 and where a child dies without an answer, the candidate runs in this process.
-Children use one torch thread; the warnings they raise are raised again
-here, when their result is read.
+A process with other threads running (a fit inside a thread pool, Optuna's
+``n_jobs``) is not forked either: a lock another thread holds at the fork
+stays held in the child.  tqdm's monitor thread is the one exception
+allowed; children get a fresh tqdm lock.  Children use one torch thread;
+the warnings they raise are raised again here, when their result is read.
 """
 
 from __future__ import annotations
@@ -21,10 +24,12 @@ from __future__ import annotations
 import multiprocessing
 import os
 import sys
+import threading
 import warnings
 from collections.abc import Callable
 
 import torch
+from tqdm import tqdm
 
 __all__ = ["first_accepted", "effective_jobs"]
 
@@ -32,9 +37,14 @@ __all__ = ["first_accepted", "effective_jobs"]
 def effective_jobs(n_jobs: int | None, n_candidates: int) -> int:
     """How many candidates run at once: ``n_jobs`` (``-1``: every core), at most the cores and the candidates.
 
-    1 where the ``fork`` start method is missing (not Linux).
+    1 where the ``fork`` start method is missing (not Linux), and off the
+    main thread or beside other running threads (the module docstring says why).
     """
     if not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    others = [t for t in threading.enumerate()
+              if t is not threading.current_thread() and type(t).__name__ != "TMonitor"]
+    if threading.current_thread() is not threading.main_thread() or others:
         return 1
     cores = len(os.sched_getaffinity(0))
     wanted = cores if n_jobs is None or int(n_jobs) == -1 else int(n_jobs)
@@ -43,6 +53,7 @@ def effective_jobs(n_jobs: int | None, n_candidates: int) -> int:
 
 def _child(make: Callable, k: int, conn) -> None:
     torch.set_num_threads(1)
+    tqdm.set_lock(threading.RLock())  # the parent's may have been held by its monitor thread at the fork
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
