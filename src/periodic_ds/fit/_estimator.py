@@ -281,7 +281,7 @@ class PeriodicDS(BaseEstimator):
                               attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept])
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
-        self._warn(report, terms, len(scores))
+        _warn(report, terms, len(scores))
         return self
 
     @staticmethod
@@ -345,31 +345,6 @@ class PeriodicDS(BaseEstimator):
 
     def _epochs(self, kind: str) -> int:
         return int(self.epochs) if self.epochs is not None else (1000 if kind == "flow" else 2000)
-
-    @staticmethod
-    def _warn(report, terms, n_trainings):
-        """One warning per real problem, each naming its remedy."""
-        if not report.passed:
-            failed = [c for c in report.checks if not c.passed]
-            remedy = ("energy_type='flow' has no spurious critical point by construction"
-                      if terms.get("energy_kind") == "neum" and any(c.name == "critical_points" for c in failed)
-                      else "a larger n_init or more epochs gives the restarts more candidates")
-            warnings.warn("the learned model fails the quick verify checks: "
-                          + "; ".join(f"{c.name}: {c.message}" for c in failed)
-                          + f". Remedy: {remedy}; periodic_ds.verify.verify(model) gives the full report.",
-                          RuntimeWarning, stacklevel=3)
-        if terms.get("phase_law") is False:
-            warnings.warn(f"the timing law could not be learned ({terms.get('phase_reason')}); the system moves "
-                          "along the loop at the demonstrated speed (tangential='speed') instead. Remedy: a "
-                          "recording of at least one whole lap that goes round one way, or tangential='speed' to "
-                          "ask for this law", RuntimeWarning, stacklevel=3)
-        if "passed" in terms and not terms["passed"] and not terms.get("within_core", False):
-            warnings.warn(
-                f"none of {n_trainings} trainings of V passed the rollout check (settled loop mean "
-                f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "
-                f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
-                "kept the closest. Remedy: a larger n_init or more epochs; for the paper's energy, "
-                "energy_type='flow'.", RuntimeWarning, stacklevel=3)
 
     def _check_params(self):
         if self.dtype not in _DTYPES:
@@ -487,3 +462,28 @@ class PeriodicDS(BaseEstimator):
         model.demonstrations_ = list(system.demonstrations)
         model.training_ = dict(header.get("training") or {})
         return model
+
+
+def _warn(report, terms, n_trainings):
+    """One warning per real problem, each naming its remedy."""
+    if not report.passed:
+        failed = [c for c in report.checks if not c.passed]
+        remedy = ("energy_type='flow' has no spurious critical point by construction"
+                  if terms.get("energy_kind") == "neum" and any(c.name == "critical_points" for c in failed)
+                  else "a larger n_init or more epochs gives the restarts more candidates")
+        warnings.warn("the learned model fails the quick verify checks: "
+                      + "; ".join(f"{c.name}: {c.message}" for c in failed)
+                      + f". Remedy: {remedy}; periodic_ds.verify.verify(model) gives the full report.",
+                      RuntimeWarning, stacklevel=3)
+    if terms.get("phase_law") is False:
+        warnings.warn(f"the timing law could not be learned ({terms.get('phase_reason')}); the system moves "
+                      "along the loop at the demonstrated speed (tangential='speed') instead. Remedy: a "
+                      "recording of at least one whole lap that goes round one way, or tangential='speed' to "
+                      "ask for this law", RuntimeWarning, stacklevel=3)
+    if "passed" in terms and not terms["passed"] and not terms.get("within_core", False):
+        warnings.warn(
+            f"none of {n_trainings} trainings of V passed the rollout check (settled loop mean "
+            f"{100 * terms['check_mean']:.1f}% / worst {100 * terms['check_worst']:.1f}% of the diagonal, "
+            f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
+            "kept the closest. Remedy: a larger n_init or more epochs; for the paper's energy, "
+            "energy_type='flow'.", RuntimeWarning, stacklevel=3)
