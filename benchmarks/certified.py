@@ -124,7 +124,12 @@ def main(argv=None):
              "each training run, `*` the kept one. `fit / training` = the fit's wall time over one training of "
              "the kept energy, in the same fit. Loop distances: settled loop to the demonstration, % of its "
              "diagonal. Command: "
-             f"`python benchmarks/certified.py -o {out}`.", "",
+             f"`python benchmarks/certified.py -o {out}`."
+             + (" `unseen:*`: closed shapes no default was tuned on, made by the script (`--unseen`): "
+                "`datasets.synthetic` rose and bean, and a rounded 4 × 0.9 band bent along an arc of 1.5 rad "
+                "(banana) or 3.6 rad (crescent, bent past a half ring), traced three "
+                "times with the speed varying ±30 % along the lap." if any(n in UNSEEN for n in args.datasets)
+                else ""), "",
              "| dataset | energy | verify | failed checks | critical points | trainings | fit (s) | fit / training "
              "| loop mean | loop worst | cover worst | RMSE | warnings |", "|" + "---|" * 13]
     for name in args.datasets:
