@@ -217,11 +217,11 @@ compiled Python kernel; this is the slowest case of a call.
 
 The agreement is measured on {results[0]['agreement_states']} states: those far
 states plus as many next to the loop.  The feasibility flags agree on all of
-them: {all(r['feasible_agree'] for r in results)}.  Both defaults here are flow
-energies.  The flow's hidden units use the kernel's vectorisable `tanh` instead
-of libm's, and in 3-D NumPy's BLAS (which may fuse multiply-adds) computes the
-frame's products.  So the velocities agree to rounding but are not bitwise
-equal.
+them: {all(r['feasible_agree'] for r in results)}.  The energies kept by the default
+fits: {", ".join(f"{r['dataset']} {r['energy']}" for r in results)}.  A flow's hidden
+units use the kernel's vectorisable `tanh` instead of libm's, and in 3-D NumPy's
+BLAS (which may fuse multiply-adds) computes the frame's products.  So the
+velocities agree to rounding but are not bitwise equal.
 
 The machine was shared with other benchmarks while this ran, so absolute
 times vary between runs.  The ratios come from one process, in alternating rounds.

@@ -2,6 +2,7 @@
 
 import os
 import threading
+import time
 import warnings
 
 import pytest
@@ -24,10 +25,30 @@ def test_results_in_order_up_to_the_first_accepted(n_jobs):
 
 
 @forks
-def test_the_others_of_a_batch_run_in_child_processes():
+def test_candidates_run_in_child_processes():
     out = first_accepted(_square, 4, 2, lambda r: False)
     pids = [r[1] for r in out]
-    assert pids[0] == pids[2] == os.getpid() and os.getpid() not in (pids[1], pids[3])
+    assert os.getpid() not in pids and len(set(pids)) == 4  # one forked child each
+
+
+def _waits_for_candidate_2(k, marker):
+    if k == 2:
+        marker.touch()
+        return k, True
+    if k == 0:  # still running: candidate 2 can only start if candidate 1's core is handed on
+        deadline = time.monotonic() + 60.0
+        while not marker.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return k, marker.exists()
+    return k, True
+
+
+@forks
+def test_a_free_core_takes_the_next_candidate_at_once(tmp_path):
+    """Candidate 2 starts when candidate 1 finishes, while candidate 0 is still running."""
+    marker = tmp_path / "candidate 2 started"
+    out = first_accepted(lambda k: _waits_for_candidate_2(k, marker), 3, 2, lambda r: False)
+    assert [k for k, _ in out] == [0, 1, 2] and out[0][1]
 
 
 def _warns_then(k):
@@ -41,9 +62,10 @@ def _warns_then(k):
 def test_a_child_s_warnings_and_errors_reach_the_caller():
     with pytest.warns(RuntimeWarning, match="candidate 0 says so"):
         assert first_accepted(_warns_then, 2, 2, lambda r: True) == [0]  # child 1 stopped, never read
-    with pytest.warns(RuntimeWarning, match="candidate 0 says so"), \
+    with pytest.warns(RuntimeWarning, match=r"candidate \d says so") as caught, \
             pytest.raises(ValueError, match="candidate 1 failed"):
         first_accepted(_warns_then, 2, 2, lambda r: False)
+    assert [str(w.message) for w in caught] == ["candidate 0 says so", "candidate 1 says so"]  # in order
 
 
 def _dies_in_a_child(k, parent=os.getpid()):

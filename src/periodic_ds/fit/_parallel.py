@@ -1,10 +1,10 @@
 """The fit's restarts on several cores: candidates in order, ``n_jobs`` at a time, until one is accepted.
 
-:func:`first_accepted` runs ``make(k)`` for ``k = 0, 1, …`` in batches of
-``n_jobs``: the first of a batch in this process, the others in forked child
-processes, and reads the results in order.  The first result that
-``accept`` takes ends the search, and the children still running are
-stopped.  Each candidate draws its own seed beforehand, so the results, and
+:func:`first_accepted` runs ``make(k)`` for ``k = 0, 1, …`` in forked child
+processes, ``n_jobs`` at a time: the next candidate starts as soon as a
+child finishes, whichever it was, and the results are read in candidate
+order.  The first result that ``accept`` takes ends the search, and the
+children still running are stopped.  Each candidate draws its own seed beforehand, so the results, and
 which one is kept, are those of the sequential loop (``n_jobs=1``); only the
 wall time changes (docs/design.md, section 2.7).
 
@@ -22,6 +22,7 @@ the warnings they raise are raised again here, when their result is read.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
 import sys
 import threading
@@ -51,16 +52,22 @@ def effective_jobs(n_jobs: int | None, n_candidates: int) -> int:
     return max(1, min(wanted, cores, int(n_candidates)))
 
 
+def _outcome(make: Callable, k: int) -> tuple:
+    """``("ok", make(k), warnings)`` or ``("error", exception, warnings)``: what a candidate hands back."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            out = ("ok", make(k))
+        except Exception as exc:  # noqa: BLE001  (raised again by the caller, in candidate order)
+            out = ("error", exc)
+    return (*out, [(w.message, w.category) for w in caught])
+
+
 def _child(make: Callable, k: int, conn) -> None:
     torch.set_num_threads(1)
     tqdm.set_lock(threading.RLock())  # the parent's may have been held by its monitor thread at the fork
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            out = make(k)
-        conn.send(("ok", out, [(w.message, w.category) for w in caught]))
-    except BaseException as exc:  # noqa: BLE001  (handed to the parent, which raises it)
-        conn.send(("error", exc, []))
+        conn.send(_outcome(make, k))
     finally:
         conn.close()
 
@@ -75,19 +82,16 @@ class _Running:
         self.process.start()
         send.close()
 
-    def result(self):
+    def collect(self) -> tuple:
+        """The child's outcome; a child that died without one has its candidate computed here."""
         try:
-            status, payload, caught = self.recv.recv()
-        except (EOFError, OSError):  # the child died without an answer: compute it here
-            status, payload, caught = "ok", self.make(self.k), []
+            outcome = self.recv.recv()
+        except (EOFError, OSError):
+            outcome = None
         finally:
             self.recv.close()
             self.process.join()
-        if status == "error":
-            raise payload
-        for message, category in caught:
-            warnings.warn(message, category, stacklevel=3)
-        return payload
+        return _outcome(self.make, self.k) if outcome is None else outcome
 
     def stop(self) -> None:
         self.process.terminate()
@@ -95,8 +99,22 @@ class _Running:
         self.recv.close()
 
 
+def _deliver(outcome: tuple):
+    status, payload, caught = outcome
+    for message, category in caught:
+        warnings.warn(message, category, stacklevel=4)
+    if status == "error":
+        raise payload
+    return payload
+
+
 def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: Callable[[object], bool]) -> list:
     """``[make(0), make(1), …]`` up to and including the first result ``accept`` takes (all ``n`` if none).
+
+    With ``n_jobs > 1`` the candidates run in forked children, ``n_jobs`` at
+    a time: a new one starts, in order, as soon as one finishes, and the
+    results are read in candidate order (warnings and exceptions too), so
+    that the outcome is the sequential loop's.
 
     Parameters
     ----------
@@ -106,7 +124,7 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
         Number of candidates.
     n_jobs : int
         Candidates computed at once (see :func:`effective_jobs`); 1 is the
-        plain sequential loop.
+        plain sequential loop in this process.
     accept : callable ``result -> bool``
 
     Returns
@@ -114,32 +132,30 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
     list
         The results in candidate order.
     """
+    out = []
     if n_jobs <= 1:
-        out = []
         for k in range(n):
             out.append(make(k))
             if accept(out[-1]):
                 break
         return out
     ctx = multiprocessing.get_context("fork")
-    out, threads = [], torch.get_num_threads()
-    torch.set_num_threads(1)  # one thread per candidate: the cores are shared out between them
+    running, finished, started = {}, {}, 0
     try:
-        for start in range(0, n, n_jobs):
-            batch = range(start, min(start + n_jobs, n))
-            running = [_Running(ctx, make, k) for k in batch[1:]]
-            try:
-                out.append(make(batch[0]))
-                if accept(out[-1]):
-                    return out
-                for job in list(running):
-                    running.remove(job)
-                    out.append(job.result())
-                    if accept(out[-1]):
-                        return out
-            finally:
-                for job in running:
-                    job.stop()
+        while len(out) < n:
+            while len(running) < n_jobs and started < n:
+                running[started] = _Running(ctx, make, started)
+                started += 1
+            if len(out) not in finished:  # wait for any child, keep its outcome until its turn
+                ready = multiprocessing.connection.wait([job.recv for job in running.values()])
+                for job in [job for job in running.values() if job.recv in ready]:
+                    finished[job.k] = job.collect()
+                    del running[job.k]
+                continue
+            out.append(_deliver(finished.pop(len(out))))
+            if accept(out[-1]):
+                break
         return out
     finally:
-        torch.set_num_threads(threads)
+        for job in running.values():
+            job.stop()
