@@ -90,7 +90,9 @@ def main(argv=None) -> None:
              "restores the lowest-loss parameters and halves the rate) and without it. `J`: the final loss "
              "(`J_1 + 0.3 J_c + J_side + 1e-4 Σw²`); `level`: mean `|V − c|/c` on the demonstration; `late max`: "
              f"the largest loss after epoch 300. Diverged: final `J` above {DIVERGED}. Command: "
-             "`python benchmarks/flow_divergence.py -o benchmarks/results/flow_divergence`.", "",
+             f"`python benchmarks/flow_divergence.py -o {out}"
+             + ("" if args.datasets == DATASETS else " --datasets " + " ".join(args.datasets))
+             + ("" if args.seeds == [0, 1, 2] else " --seeds " + " ".join(map(str, args.seeds))) + "`.", "",
              "| dataset | seed | plain J | plain level | plain late max | guarded J | guarded level | rollbacks |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
