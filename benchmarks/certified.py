@@ -102,7 +102,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="benchmarks/results/certified")
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="fits at once (each default fit already runs its restarts on two cores)")
     ap.add_argument("--energies", nargs="+", default=["auto", "flow", "neum"], choices=["auto", "flow", "neum"])
     ap.add_argument("--unseen", action="store_true",
                     help="also closed shapes no default was tuned on: " + ", ".join(UNSEEN))

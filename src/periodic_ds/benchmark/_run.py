@@ -34,7 +34,8 @@ def _make(method, params, seed):
         return RhythmicDMP()
     if method == "gp":
         return GPPeriodic()
-    kw = dict(random_state=seed)
+    # the pool runs one task per core already: each fit's restarts stay in its worker (same model for any n_jobs)
+    kw = dict(random_state=seed, n_jobs=1)
     if method == "paper":
         kw.update(PAPER_PARAMS)
     kw.update(params)
