@@ -335,6 +335,17 @@ def test_rollout_check_s_core_verdict_uses_the_core_limits():
         "loop_worst_rel"] and CHECK_LIMITS["coverage"] <= CORE_LIMITS["loop_coverage_worst_rel"]
 
 
+@pytest.mark.skipif(effective_jobs(2, 2) < 2, reason="needs two cores and the fork start method (Linux)")
+def test_parallel_restarts_show_progress(rose, monkeypatch, capsys):
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", _fails_on_flow)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
+    PeriodicDS(n_init=3, epochs=5, random_state=3, gp_max_points=60, tangential="none", n_jobs=2,
+               verbose=True).fit(rose)
+    err = capsys.readouterr().err
+    assert "candidate 1/3 (flow energy) missed the fit's checks; the next is training" in err
+    assert "candidate 2/3" not in err  # the second passed: nothing more to say
+
+
 def test_n_jobs_is_checked(rose):
     for bad in (0, -2, 1.5, True, "2"):
         with pytest.raises(ValueError, match="n_jobs must be a positive integer or -1"):

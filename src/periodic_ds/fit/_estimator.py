@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import sys
 import time
 import warnings
 from collections.abc import Sequence
@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 from sklearn.base import BaseEstimator
+from tqdm.auto import tqdm
 
 from .._backend import DEFAULT_BACKEND
 from .._progress import Stages
@@ -254,19 +255,24 @@ class PeriodicDS(BaseEstimator):
         rng = np.random.default_rng(self.random_state)
         seeds = [int(rng.integers(2**31)) for _ in range(self.n_init)]  # drawn first: the same with any n_jobs
         kinds = [steps.energy_schedule(self.energy_type, k) for k in range(self.n_init)]
-        parent = os.getpid()
+        jobs = effective_jobs(self.n_jobs, self.n_init)
 
-        def make(k):
+        def make(k):  # in parallel, only the first candidate draws its bars: two processes' bars would interleave
             torch.manual_seed(seeds[k])
-            return self._candidate(data, c0, base, k, kinds[k], recordings, os.getpid() == parent and self.verbose)
+            return self._candidate(data, c0, base, k, kinds[k], recordings, self.verbose and (jobs == 1 or k == 0))
+
+        def report_progress(k, result):
+            if self.verbose and jobs > 1 and not (key(result)[0] == 0 and not key(result)[1]) and k + 1 < self.n_init:
+                tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({kinds[k]} energy) missed the fit's "
+                           "checks; the next is training", file=sys.stderr)
 
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
             return float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0))
 
         # the first candidate that passes both validations is kept; if none does, the best by key
-        results = first_accepted(make, self.n_init, effective_jobs(self.n_jobs, self.n_init),
-                                 lambda r: key(r)[0] == 0 and not key(r)[1])
+        results = first_accepted(make, self.n_init, jobs, lambda r: key(r)[0] == 0 and not key(r)[1],
+                                 on_result=report_progress)
         for _, _, _, seconds in results:
             timings["energy_s"].append(seconds[0])
             timings["validation_s"] += [] if seconds[1] is None else [seconds[1]]

@@ -108,7 +108,8 @@ def _deliver(outcome: tuple):
     return payload
 
 
-def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: Callable[[object], bool]) -> list:
+def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: Callable[[object], bool],
+                   on_result: Callable[[int, object], None] | None = None) -> list:
     """``[make(0), make(1), …]`` up to and including the first result ``accept`` takes (all ``n`` if none).
 
     With ``n_jobs > 1`` the candidates run in forked children, ``n_jobs`` at
@@ -126,6 +127,8 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
         Candidates computed at once (see :func:`effective_jobs`); 1 is the
         plain sequential loop in this process.
     accept : callable ``result -> bool``
+    on_result : callable ``(k, result) -> None``, optional
+        Called in this process as each result is read, in order (progress).
 
     Returns
     -------
@@ -136,6 +139,8 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
     if n_jobs <= 1:
         for k in range(n):
             out.append(make(k))
+            if on_result is not None:
+                on_result(k, out[-1])
             if accept(out[-1]):
                 break
         return out
@@ -153,6 +158,8 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
                     del running[job.k]
                 continue
             out.append(_deliver(finished.pop(len(out))))
+            if on_result is not None:
+                on_result(len(out) - 1, out[-1])
             if accept(out[-1]):
                 break
         return out
