@@ -1,8 +1,9 @@
 """Why the flow's training steps back from a divergence (docs/design.md, section 2.17).
 
-For each dataset and seed, trains the flow energy exactly as the default
-fit's first candidate does (same normalisation, centre, training set, seed,
-1000 epochs at ``lr = 0.01``, float32), twice: as ``train_flow`` does now
+For each dataset and seed, fits ``PeriodicDS(energy_type="flow", n_init=1,
+tangential="none", random_state=seed)``: the default fit's first candidate
+(same training set, centre and seed, 1000 epochs at ``lr = 0.01``, float32),
+trained alone, twice: as ``train_flow`` does now
 (a loss above ``JUMP`` relative to the lowest so far restores the
 lowest-loss parameters and halves the rate), and with that guard switched
 off (``JUMP = (inf, inf)``, the plain Adam loop of earlier versions).
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
+import warnings
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -30,9 +31,8 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 import periodic_ds.energy._flow as flow_module  # noqa: E402
+from periodic_ds import PeriodicDS  # noqa: E402
 from periodic_ds.benchmark._data import load_demo  # noqa: E402
-from periodic_ds.energy import EnergyTrainingSet, FlowEnergy, train_flow  # noqa: E402
-from periodic_ds.fit import _steps as steps  # noqa: E402
 from periodic_ds.io import atomic_write, write_json  # noqa: E402
 
 DATASETS = ["SShape", "star", "star2", "RShape", "IShape"]
@@ -40,28 +40,15 @@ GUARD = flow_module.JUMP  # the library's guard
 DIVERGED = 0.5  # a final J above this is a collapsed training: J_1 alone is tanh(1.5 cos²) ≤ 0.905
 
 
-def training_set(name: str):
-    """The first candidate's training set, built by the fit's own steps (planar data: every lap)."""
-    demo = load_demo(name)
-    origin, basis = steps.frame(demo.positions, "pca")
-    ys = [(demo.positions - origin) @ basis]
-    keep, _ = steps.select_laps(ys, "all")
-    ys = [ys[j][s] for j, s in keep]
-    vel = [demo.velocities[s] @ basis for _, s in keep]
-    _, _, npos, nvel = steps.normalise(ys, vel)
-    c0 = steps.initial_center("inner", npos, None)
-    return c0, EnergyTrainingSet.build(npos, nvel, center=c0, band=0.05, dtype=torch.float32)
-
-
-def train(c0, data, seed: int, guard: bool) -> dict:
+def train(name: str, seed: int, guard: bool) -> dict:
+    """The default fit's first flow candidate (``n_init=1``: its training alone, no restarts, no timing law)."""
     flow_module.JUMP = GUARD if guard else (np.inf, np.inf)
-    torch.manual_seed(int(np.random.default_rng(seed).integers(2**31)))  # the fit's first candidate's seed
-    energy = FlowEnergy(32, 8, center=c0)
-    t0 = time.perf_counter()
-    terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=1000, lr=0.01)
-    h = terms["history"]
-    return {"J": terms["J"], "level_error": terms["level_error"], "late_max": float(np.nanmax(h[300:])),
-            "rollbacks": terms["rollbacks"], "seconds": time.perf_counter() - t0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a collapsed training fails the quick checks: the point of the comparison
+        model = PeriodicDS(energy_type="flow", n_init=1, tangential="none", random_state=seed).fit(load_demo(name))
+    t, h = model.training_, model.loss_history_
+    return {"J": t["J"], "level_error": t["level_error"], "late_max": float(np.nanmax(h[300:])),
+            "rollbacks": t["rollbacks"], "seconds": model.fit_times_["energy_s"][0]}
 
 
 def main(argv=None) -> None:
@@ -74,11 +61,10 @@ def main(argv=None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in args.datasets:
-        c0, data = training_set(name)
         for seed in args.seeds:
             row = {"dataset": name, "seed": seed}
             for label, guard in (("plain", False), ("guarded", True)):
-                row[label] = train(c0, data, seed, guard)
+                row[label] = train(name, seed, guard)
             rows.append(row)
             p, g = row["plain"], row["guarded"]
             print(f"{name:10s} seed {seed}: plain J {p['J']:.4f} (late max {p['late_max']:.3g}), "

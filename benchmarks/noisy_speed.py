@@ -74,11 +74,10 @@ def synthetic_report(seeds: int, windows, fit: bool = True) -> None:
           f"jitter +-{1e3 * JITTER:g} mm, {seeds} seeds; true peak speed {true_peak:.3f} m/s")
     print(f"{'velocity estimate':34s} {'peak speed (m/s)':>22s} {'peak / true':>12s} {'speed bound (m/s)':>18s}"
           f" {'RMS error (m/s)':>16s}")
+    recordings = [pos + np.random.default_rng(seed).uniform(-JITTER, JITTER, pos.shape) for seed in range(seeds)]
     for label, kw in methods(windows):
         peaks, rms = [], []
-        for seed in range(seeds):
-            rng = np.random.default_rng(seed)
-            noisy = pos + rng.uniform(-JITTER, JITTER, pos.shape)
+        for noisy in recordings:
             demo = Demonstration(noisy, dt=1 / RATE, **kw)
             peaks.append(peak(demo))
             rms.append(float(np.sqrt(np.mean(np.sum((demo.velocities - vel) ** 2, axis=1)))))
@@ -87,15 +86,12 @@ def synthetic_report(seeds: int, windows, fit: bool = True) -> None:
             label = f"{label} ({demo.meta['window']})"
         print(f"{label:34s} {p.mean():10.3f} (max {p.max():.3f}) {p.mean() / true_peak:12.2f} "
               f"{SPEED_FACTOR * p.mean():18.3f} {np.mean(rms):16.4f}")
-    p = np.array([datasets.bound_speeds(Demonstration(pos + np.random.default_rng(seed).uniform(
-        -JITTER, JITTER, pos.shape), dt=1 / RATE)).max() for seed in range(seeds)])
+    p = np.array([datasets.bound_speeds(Demonstration(noisy, dt=1 / RATE)).max() for noisy in recordings])
     print(f"{'the fit default (bound_speeds)':34s} {p.mean():10.3f} (max {p.max():.3f}) {p.mean() / true_peak:12.2f} "
           f"{SPEED_FACTOR * p.mean():18.3f} {'-':>16s}")
     print(f"(speed bound = speed_factor {SPEED_FACTOR:g} x the peak; true bound {SPEED_FACTOR * true_peak:.3f} m/s)")
     if fit:
-        noisy = Demonstration(pos + np.random.default_rng(0).uniform(-JITTER, JITTER, pos.shape), dt=1 / RATE,
-                              name="noisy loop")
-        model = PeriodicDS(random_state=0).fit(noisy)
+        model = PeriodicDS(random_state=0).fit(Demonstration(recordings[0], dt=1 / RATE, name="noisy loop"))
         ratio = model.max_speed_ / (SPEED_FACTOR * true_peak)
         verdict = "within 10 % of the true bound" if abs(ratio - 1) <= 0.1 else "more than 10 % off the true bound"
         print(f"a default PeriodicDS fit on seed 0: max_speed_ {model.max_speed_:.3f} m/s = {ratio:.2f} x the true "

@@ -261,18 +261,20 @@ class PeriodicDS(BaseEstimator):
             torch.manual_seed(seeds[k])
             return self._candidate(data, c0, base, k, kinds[k], recordings, self.verbose and (jobs == 1 or k == 0))
 
-        def report_progress(k, result):
-            if self.verbose and jobs > 1 and not (key(result)[0] == 0 and not key(result)[1]) and k + 1 < self.n_init:
-                tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({kinds[k]} energy) missed the fit's "
-                           "checks; the next is training", file=sys.stderr)
-
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
             return float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0))
 
+        def passes(result):  # both validations
+            return key(result)[:2] == (0.0, False)
+
+        def report_progress(k, result):
+            if self.verbose and jobs > 1 and not passes(result) and k + 1 < self.n_init:
+                tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({kinds[k]} energy) missed the fit's "
+                           "checks; the next is training", file=sys.stderr)
+
         # the first candidate that passes both validations is kept; if none does, the best by key
-        results = first_accepted(make, self.n_init, jobs, lambda r: key(r)[0] == 0 and not key(r)[1],
-                                 on_result=report_progress)
+        results = first_accepted(make, self.n_init, jobs, passes, on_result=report_progress)
         for _, _, _, seconds in results:
             timings["energy_s"].append(seconds[0])
             timings["validation_s"] += [] if seconds[1] is None else [seconds[1]]

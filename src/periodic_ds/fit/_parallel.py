@@ -35,7 +35,7 @@ from tqdm import tqdm
 __all__ = ["first_accepted", "effective_jobs"]
 
 
-def effective_jobs(n_jobs: int | None, n_candidates: int) -> int:
+def effective_jobs(n_jobs: int, n_candidates: int) -> int:
     """How many candidates run at once: ``n_jobs`` (``-1``: every core), at most the cores and the candidates.
 
     1 where the ``fork`` start method is missing (not Linux), and off the
@@ -48,7 +48,7 @@ def effective_jobs(n_jobs: int | None, n_candidates: int) -> int:
     if threading.current_thread() is not threading.main_thread() or others:
         return 1
     cores = len(os.sched_getaffinity(0))
-    wanted = cores if n_jobs is None or int(n_jobs) == -1 else int(n_jobs)
+    wanted = cores if int(n_jobs) == -1 else int(n_jobs)
     return max(1, min(wanted, cores, int(n_candidates)))
 
 
