@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from periodic_ds import PeriodicDS, PeriodicSystem, runtime
+from periodic_ds import Demonstration, PeriodicDS, PeriodicSystem, runtime
 from periodic_ds import _runtime_numba as nb
+from periodic_ds.dynamics import resample_loop
 from periodic_ds.energy import FlowEnergy, train_flow
 from periodic_ds.energy._shared import value_and_gradient
+from periodic_ds.fit import geodesic_center, initial_center, inner_point
 from periodic_ds.verify import verify
 from tolerances import assert_same_formula
 
@@ -173,3 +175,50 @@ def test_flow_model_survives_save_and_load(flow_model, tmp_path):
 def test_energy_option_is_validated(rose):
     with pytest.raises(ValueError, match="energy_type"):
         PeriodicDS(energy_type="spline").fit(rose)
+
+
+def _band(r0, r1, a0, a1, n=200):
+    """The boundary (2n, 2) of the annular sector r0 ≤ r ≤ r1, a0 ≤ angle ≤ a1: a band bent along an arc."""
+    a = np.linspace(a0, a1, n)
+    outer = np.stack([np.cos(a), np.sin(a)], 1) * r1
+    return np.concatenate([outer, outer[::-1] * (r0 / r1)])
+
+
+def test_geodesic_center_is_the_middle_of_a_bent_band():
+    # a horseshoe (half annulus): its middle is at angle π/2, radius 0.85, and the set is mirror-symmetric in x
+    band = _band(0.7, 1.0, 0.0, np.pi)
+    c = geodesic_center([band])
+    h = 2.0 / 47  # the 48-point grid's spacing in x; the argmin is a grid point
+    assert abs(c[0]) <= h and 0.7 < np.hypot(*c) < 1.0
+    # a crescent bent past a half ring: the straight-line middle is outside it, the geodesic one is not
+    crescent = _band(0.8, 1.0, -0.3, np.pi + 0.3)
+    c = geodesic_center([crescent])
+    assert 0.8 < np.hypot(*c) < 1.0 and abs(np.arctan2(c[1], c[0]) - np.pi / 2) < 2 * h / 0.8
+
+
+def test_geodesic_center_of_an_ellipse_and_its_translation():
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    ellipse = np.stack([np.cos(t), 0.5 * np.sin(t)], 1) + [0.3, -0.2]
+    c = geodesic_center([ellipse])
+    assert np.all(np.abs(c - [0.3, -0.2]) <= [2.0 / 47, 1.0 / 47])  # one grid spacing per axis
+    shift = np.array([2.5, -1.75])  # the grid follows the samples' box, so the result moves with them
+    np.testing.assert_allclose(geodesic_center([ellipse + shift]), c + shift, rtol=0, atol=1e-12)
+
+
+def test_auto_center_starts_the_flow_at_the_geodesic_middle():
+    crescent = resample_loop(_band(0.8, 1.0, -0.3, np.pi + 0.3), 150)
+    assert np.array_equal(initial_center("auto", [crescent], None, "flow"), geodesic_center([crescent]))
+    assert np.array_equal(initial_center("auto", [crescent], None, "neum"), inner_point([crescent]))
+    with pytest.raises(ValueError, match="'auto', 'inner', 'geodesic'"):
+        initial_center("middle", [crescent], None)
+    demo = Demonstration(np.tile(crescent, (2, 1)), dt=0.02)
+    fixed = dict(n_init=1, epochs=5, learn_center=False, tangential="none", random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # five epochs: a model that fails its checks, which is not the point
+        flow = PeriodicDS(energy_type="flow", **fixed).fit(demo)
+        flow_geodesic = PeriodicDS(energy_type="flow", center_init="geodesic", **fixed).fit(demo)
+        flow_inner = PeriodicDS(energy_type="flow", center_init="inner", **fixed).fit(demo)
+        neum = PeriodicDS(energy_type="neum", **fixed).fit(demo)
+    np.testing.assert_array_equal(flow.center_, flow_geodesic.center_)
+    np.testing.assert_array_equal(flow_inner.center_, neum.center_)
+    assert np.linalg.norm(flow.center_ - neum.center_) > 0.05  # on this band the two starts differ

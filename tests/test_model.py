@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from periodic_ds import Demonstration, ModelFileError, PeriodicDS
+from periodic_ds.fit import _parallel as parallel
 from periodic_ds.fit._parallel import effective_jobs
 from periodic_ds.metrics import bounding_box_diagonal, loop_errors, min_speed, tail
 from tolerances import assert_same_formula, rollout_atol
@@ -227,7 +228,7 @@ def test_restarts_are_validated_by_rollouts(rose):
 class _FakeReport(types.SimpleNamespace):
     """Stands in for a quick_check report."""
 
-    def __init__(self, passed):
+    def __init__(self, passed=True):  # a default, so that a forked candidate's report unpickles in the parent
         super().__init__(passed=passed, checks=[])
 
     def summary(self):
@@ -295,10 +296,12 @@ def _fails_on_flow(system, *args, **kwargs):
 def test_parallel_restarts_keep_what_the_sequential_loop_keeps(rose, monkeypatch):
     monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", _fails_on_flow)
     monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
-    fits = {}
-    for n_jobs in (1, 2):
-        fits[n_jobs] = PeriodicDS(n_init=4, epochs=5, random_state=3, gp_max_points=60, tangential="none",
-                                  n_jobs=n_jobs).fit(rose)
+    kw = dict(n_init=4, epochs=5, random_state=3, gp_max_points=60, tangential="none")
+    fits = {1: PeriodicDS(n_jobs=1, **kw).fit(rose)}
+    here, run = [], parallel._outcome  # from now on, a candidate computed in this process (not in a child) is counted
+    monkeypatch.setattr(parallel, "_outcome", lambda make, k: here.append(k) or run(make, k))
+    fits[2] = PeriodicDS(n_jobs=2, **kw).fit(rose)
+    assert here == []  # every child handed its candidate back: none was computed again here
     one, two = fits[1].training_, fits[2].training_
     assert one["attempt_energies"] == two["attempt_energies"] == ["flow", "neum"]
     assert one["kept_attempt"] == two["kept_attempt"] == 1 and one["attempt_scores"] == two["attempt_scores"]
@@ -324,6 +327,24 @@ def test_rollout_warning_only_outside_the_core_limits(rose, monkeypatch, within_
         m = PeriodicDS(n_init=2, epochs=5, random_state=0, gp_max_points=60, tangential="none", n_jobs=1).fit(rose)
     rollout = [w for w in caught if "passed the rollout check" in str(w.message)]
     assert m.training_["attempts"] == 2 and len(rollout) == (0 if within_core else 1)
+
+
+@pytest.mark.parametrize("energy_type, remedy", [
+    ("neum", "energy_type='flow' has no spurious critical point by construction"),
+    ("auto", "the 1 flow candidate(s) tried here"),  # the flow was tried and missed: say so, not "use the flow"
+])
+def test_critical_point_warning_names_a_remedy_that_was_not_tried(rose, monkeypatch, energy_type, remedy):
+    failing = types.SimpleNamespace(name="critical_points", passed=False, message="2 spurious critical point(s)")
+    report = types.SimpleNamespace(passed=False, checks=[failing], summary=lambda: {"passed": False})
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", _fails_on_flow)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: report)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = PeriodicDS(n_init=2, epochs=5, random_state=0, gp_max_points=60, tangential="none", n_jobs=1,
+                       energy_type=energy_type).fit(rose)
+    assert m.training_["energy"] == "neum"
+    messages = [str(w.message) for w in caught if "critical_points" in str(w.message)]
+    assert len(messages) == 1 and remedy in messages[0]
 
 
 def test_rollout_check_s_core_verdict_uses_the_core_limits():

@@ -6,6 +6,7 @@ import time
 import warnings
 
 import pytest
+import torch
 
 from periodic_ds.fit._parallel import effective_jobs, first_accepted
 
@@ -29,6 +30,19 @@ def test_candidates_run_in_child_processes():
     out = first_accepted(_square, 4, 2, lambda r: False)
     pids = [r[1] for r in out]
     assert os.getpid() not in pids and len(set(pids)) == 4  # one forked child each
+
+
+def _tensor_result(k):
+    return torch.full((50, 50), float(k)), os.getpid()
+
+
+@forks
+def test_a_child_s_tensors_reach_the_parent():
+    """Tensors come back by value: the pipe's default pickler sends them as file descriptors that die with the
+    child, and the parent would then recompute every candidate itself (the same results, twice the time)."""
+    out = first_accepted(_tensor_result, 3, 2, lambda r: False)
+    assert [float(t[7, 7]) for t, _ in out] == [0.0, 1.0, 2.0]
+    assert os.getpid() not in [pid for _, pid in out]  # computed in the children, not again here
 
 
 def _waits_for_candidate_2(k, marker):

@@ -8,6 +8,7 @@ from ._steps import (
     fit_attitude,
     fit_fields,
     frame,
+    geodesic_center,
     initial_center,
     inner_point,
     normalise,
@@ -17,4 +18,5 @@ from ._steps import (
 )
 
 __all__ = ["PeriodicDS", "CHECK_LIMITS", "band_samples", "calibrate_rhythm", "fit_attitude", "fit_fields", "frame",
-           "initial_center", "inner_point", "normalise", "rollout_check", "select_laps", "validation_score"]
+           "geodesic_center", "initial_center", "inner_point", "normalise", "rollout_check", "select_laps",
+           "validation_score"]

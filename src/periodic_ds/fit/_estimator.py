@@ -84,8 +84,10 @@ class PeriodicDS(BaseEstimator):
         Include ``J_t``.
     learn_center : bool, default=True
         Learn ``x_c`` (``False`` keeps the initial centre).
-    center_init : {"inner", "centroid", "mean"} or array-like of shape (D,)
-        Initial centre (see :func:`periodic_ds.fit.initial_center`).
+    center_init : {"auto", "inner", "geodesic", "centroid", "mean"} or array-like of shape (D,)
+        Initial centre (see :func:`periodic_ds.fit.initial_center`); "auto"
+        starts the flow energy at the interior's geodesic middle and the
+        paper's energy where the loop is most star-shaped.
     tangential : {"phase", "speed", "floor", "none"}, default="phase"
         What moves the state along the level set: the demonstrated phase
         rate ``ω(φ)`` along the settled loop (docs/design.md, section 2.9;
@@ -154,7 +156,7 @@ class PeriodicDS(BaseEstimator):
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=0.01,
                  width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_width=32, use_trend=True,
-                 learn_center=True, center_init="inner",
+                 learn_center=True, center_init="auto",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
                  dtype="float32", n_jobs=2, random_state=None, verbose=False):
@@ -250,16 +252,17 @@ class PeriodicDS(BaseEstimator):
                 raise ValueError(f"center_init must be a finite point of shape ({dim},), got {self.center_init!r}")
             return (((c - origin) @ basis)[:2] - offset) / scale
 
-        c0 = steps.initial_center(self.center_init, npos, to_normalised)
-        data = EnergyTrainingSet.build(npos, nvel, center=c0, band=self.band, dtype=_DTYPES[self.dtype])
+        kinds = [steps.energy_schedule(self.energy_type, k) for k in range(self.n_init)]
+        c0 = {kind: steps.initial_center(self.center_init, npos, to_normalised, kind) for kind in {"neum", *kinds}}
+        data = EnergyTrainingSet.build(npos, nvel, center=c0["neum"], band=self.band, dtype=_DTYPES[self.dtype])
         rng = np.random.default_rng(self.random_state)
         seeds = [int(rng.integers(2**31)) for _ in range(self.n_init)]  # drawn first: the same with any n_jobs
-        kinds = [steps.energy_schedule(self.energy_type, k) for k in range(self.n_init)]
         jobs = effective_jobs(self.n_jobs, self.n_init)
 
         def make(k):  # in parallel, only the first candidate draws its bars: two processes' bars would interleave
             torch.manual_seed(seeds[k])
-            return self._candidate(data, c0, base, k, kinds[k], recordings, self.verbose and (jobs == 1 or k == 0))
+            verbose = self.verbose and (jobs == 1 or k == 0)
+            return self._candidate(data, c0[kinds[k]], base, k, kinds[k], recordings, verbose)
 
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
@@ -289,7 +292,7 @@ class PeriodicDS(BaseEstimator):
                               attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept])
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
-        _warn(report, terms, len(scores))
+        _warn(report, terms, kinds)
         return self
 
     @staticmethod
@@ -472,13 +475,18 @@ class PeriodicDS(BaseEstimator):
         return model
 
 
-def _warn(report, terms, n_trainings):
-    """One warning per real problem, each naming its remedy."""
+def _warn(report, terms, kinds):
+    """One warning per real problem, each naming its remedy (``kinds``: the energy of each training, in order)."""
+    n_trainings = len(kinds)
     if not report.passed:
         failed = [c for c in report.checks if not c.passed]
-        remedy = ("energy_type='flow' has no spurious critical point by construction"
-                  if terms.get("energy_kind") == "neum" and any(c.name == "critical_points" for c in failed)
-                  else "a larger n_init or more epochs gives the restarts more candidates")
+        remedy = "a larger n_init or more epochs gives the restarts more candidates"
+        if terms.get("energy_kind") == "neum" and any(c.name == "critical_points" for c in failed):
+            tried = kinds.count("flow")
+            remedy = ("energy_type='flow' has no spurious critical point by construction" if not tried else
+                      f"the {tried} flow candidate(s) tried here (no spurious critical point by construction) "
+                      "missed the fit's rollout or grid checks, so the paper's energy was kept; a larger n_init "
+                      "gives the flow more tries, or verify shows whether these points trap a start")
         warnings.warn("the learned model fails the quick verify checks: "
                       + "; ".join(f"{c.name}: {c.message}" for c in failed)
                       + f". Remedy: {remedy}; periodic_ds.verify.verify(model) gives the full report.",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.connection
 import os
+import pickle
 import sys
 import threading
 import warnings
@@ -66,8 +67,8 @@ def _outcome(make: Callable, k: int) -> tuple:
 def _child(make: Callable, k: int, conn) -> None:
     torch.set_num_threads(1)
     tqdm.set_lock(threading.RLock())  # the parent's may have been held by its monitor thread at the fork
-    try:
-        conn.send(_outcome(make, k))
+    try:  # plain pickle, by value: the pipe's default pickler would hand torch tensors over as file
+        conn.send_bytes(pickle.dumps(_outcome(make, k)))  # descriptors that die with this child
     finally:
         conn.close()
 
@@ -85,8 +86,8 @@ class _Running:
     def collect(self) -> tuple:
         """The child's outcome; a child that died without one has its candidate computed here."""
         try:
-            outcome = self.recv.recv()
-        except (EOFError, OSError):
+            outcome = pickle.loads(self.recv.recv_bytes())  # our own forked child's bytes, over a private pipe
+        except Exception:  # noqa: BLE001  (no answer, or one that does not unpickle: computed here instead)
             outcome = None
         finally:
             self.recv.close()

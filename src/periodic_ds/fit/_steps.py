@@ -12,6 +12,8 @@ import warnings
 import numpy as np
 import torch
 from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -36,8 +38,8 @@ from ..geometry import angular_backtracking, area_centroid, winding_number
 from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
 __all__ = ["energy_schedule", "frame", "select_laps", "normalise", "fit_fields", "fit_attitude", "band_samples",
-           "inner_point", "initial_center", "validation_score", "travel_orientation", "calibrate_rhythm",
-           "settled_loop", "learn_phase", "calibrate_phase", "bounded_rate", "rollout_check",
+           "inner_point", "geodesic_center", "initial_center", "validation_score", "travel_orientation",
+           "calibrate_rhythm", "settled_loop", "learn_phase", "calibrate_phase", "bounded_rate", "rollout_check",
            "CHECK_LIMITS", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
@@ -228,21 +230,68 @@ def inner_point(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
     return cand[np.argmin(score)]
 
 
-def initial_center(center_init, npos: list, to_normalised) -> np.ndarray:
-    """The initial centre ``(2,)`` (normalised units) of ``center_init``.
+def geodesic_center(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
+    """The interior point ``(2,)`` from which the first loop's interior is least far to walk (normalised units).
 
-    "inner" (:func:`inner_point`), "centroid" (of the enclosed area), "mean"
-    (the origin of the normalised coordinates) or a point in user units,
-    mapped by ``to_normalised``.
+    The interior points of an ``n × n`` grid (by winding number) are joined
+    to their 8 neighbours inside; SciPy's Dijkstra gives the shortest paths
+    within the interior.  Returns the point of the largest connected part
+    that minimises its eccentricity (the longest shortest path to another
+    interior point) minus its clearance (distance to the samples): the middle
+    of a thin bent band, where :func:`inner_point` may sit at one end of it.
+    docs/design.md, section 2.6, says why the flow energy starts there.
+    """
+    x = np.concatenate(npos)
+    lo, hi = x.min(0), x.max(0)
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing="ij")
+    grid = np.stack([gx, gy], axis=-1)
+    curve = npos[0][:: max(1, len(npos[0]) // max_curve)]
+    inside = np.abs(winding_number(grid.reshape(-1, 2), curve)).reshape(n, n) >= 0.5
+    if not inside.any():
+        warnings.warn("no interior point found: the centre starts at the mean of the samples", stacklevel=3)
+        return np.zeros(2)
+    index = np.full((n, n), -1)
+    index[inside] = np.arange(int(inside.sum()))
+    pts = grid[inside]
+    pairs = []
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):  # each neighbour pair once
+        i0, i1, j0, j1 = max(0, -di), n - max(0, di), max(0, -dj), n - max(0, dj)
+        a, b = index[i0:i1, j0:j1], index[i0 + di:i1 + di, j0 + dj:j1 + dj]
+        ok = (a >= 0) & (b >= 0)
+        pairs.append(np.stack([a[ok], b[ok]], axis=1))
+    ij = np.concatenate(pairs)
+    weight = np.linalg.norm(pts[ij[:, 0]] - pts[ij[:, 1]], axis=1)
+    graph = coo_matrix((weight, (ij[:, 0], ij[:, 1])), shape=(len(pts), len(pts))).tocsr()
+    _, label = connected_components(graph, directed=False)
+    part = np.flatnonzero(label == np.bincount(label).argmax())
+    eccentricity = dijkstra(graph, directed=False, indices=part)[:, part].max(axis=1)
+    clearance = cKDTree(x).query(pts[part])[0]
+    # ties (a symmetric loop has several middles) go to the first in grid order, whatever the rounding
+    score = np.round((eccentricity - clearance) / (1e-9 * np.linalg.norm(hi - lo)))
+    return pts[part][np.argmin(score)]
+
+
+def initial_center(center_init, npos: list, to_normalised, kind: str = "neum") -> np.ndarray:
+    """The initial centre ``(2,)`` (normalised units) of ``center_init`` for an energy of ``kind``.
+
+    "auto" (:func:`geodesic_center` for the flow energy, :func:`inner_point`
+    for the paper's: docs/design.md, section 2.6), "inner", "geodesic",
+    "centroid" (of the enclosed area), "mean" (the origin of the normalised
+    coordinates) or a point in user units, mapped by ``to_normalised``.
     """
     if isinstance(center_init, str):
+        if center_init == "auto":
+            center_init = "geodesic" if kind == "flow" else "inner"
         if center_init == "mean":
             return np.zeros(2)
         if center_init == "centroid":
             return area_centroid(npos[0])
         if center_init == "inner":
             return inner_point(npos)
-        raise ValueError(f"center_init must be 'inner', 'centroid', 'mean' or a point, got {center_init!r}")
+        if center_init == "geodesic":
+            return geodesic_center(npos)
+        raise ValueError("center_init must be 'auto', 'inner', 'geodesic', 'centroid', 'mean' or a point, "
+                         f"got {center_init!r}")
     return to_normalised(center_init)
 
 
