@@ -315,7 +315,9 @@ def test_parallel_restarts_keep_what_the_sequential_loop_keeps(rose, monkeypatch
 
 @pytest.mark.parametrize("within_core", [True, False])
 def test_rollout_warning_only_outside_the_core_limits(rose, monkeypatch, within_core):
-    """Candidates that miss the restarts' limits but keep within the core check's: kept, and no warning."""
+    """A candidate that misses the restarts' limits but keeps within the core check's ends the restarts, unwarned.
+
+    Outside the core limits, every candidate is trained and the fit warns."""
     def check(system, *args, **kwargs):
         return {"check_mean": 0.01, "check_worst": 0.02, "check_coverage": 0.055, "check_min_speed": 1.0,
                 "passed": False, "score": 0.1, "quality": 0.7, "within_core": within_core}
@@ -326,7 +328,7 @@ def test_rollout_warning_only_outside_the_core_limits(rose, monkeypatch, within_
         warnings.simplefilter("always")
         m = PeriodicDS(n_init=2, epochs=5, random_state=0, gp_max_points=60, tangential="none", n_jobs=1).fit(rose)
     rollout = [w for w in caught if "passed the rollout check" in str(w.message)]
-    assert m.training_["attempts"] == 2 and len(rollout) == (0 if within_core else 1)
+    assert m.training_["attempts"] == (1 if within_core else 2) and len(rollout) == (0 if within_core else 1)
 
 
 @pytest.mark.parametrize("energy_type, remedy", [

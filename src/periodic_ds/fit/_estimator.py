@@ -268,8 +268,10 @@ class PeriodicDS(BaseEstimator):
             terms = result[1]
             return float(terms["score"]), not terms.get("quick_check_passed", True), float(terms.get("quality", 0))
 
-        def passes(result):  # both validations
-            return key(result)[:2] == (0.0, False)
+        def passes(result):  # rollouts within the restarts' limits or the core check's, and the grid checks
+            terms = result[1]
+            rollouts = float(terms["score"]) == 0.0 or bool(terms.get("within_core", False))
+            return rollouts and bool(terms.get("quick_check_passed", True))
 
         def report_progress(k, result):
             if self.verbose and jobs > 1 and not passes(result) and k + 1 < self.n_init:
