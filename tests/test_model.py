@@ -349,6 +349,22 @@ def test_critical_point_warning_names_a_remedy_that_was_not_tried(rose, monkeypa
     assert len(messages) == 1 and remedy in messages[0]
 
 
+def test_the_candidate_that_ends_the_restarts_is_kept(rose, monkeypatch):
+    """An earlier candidate with a smaller rollout excess but failing grid checks does not displace the accepted one."""
+    def check(system, *args, **kwargs):
+        flow = getattr(system.energy_model, "kind", "neum") == "flow"
+        return {"check_mean": 0.01, "check_worst": 0.02, "check_coverage": 0.055, "check_min_speed": 1.0,
+                "passed": False, "score": 0.05 if flow else 0.1, "quality": 0.7, "within_core": not flow}
+
+    def grid_checks(model):
+        return _FakeReport(getattr(model.energy_model, "kind", "neum") != "flow")
+
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", check)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", grid_checks)
+    m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none", n_jobs=1).fit(rose)
+    assert m.training_["attempt_energies"] == ["flow", "neum"] and m.training_["kept_attempt"] == 1
+
+
 def test_rollout_check_s_core_verdict_uses_the_core_limits():
     from periodic_ds.evaluation import CORE_LIMITS
     from periodic_ds.fit._steps import CHECK_LIMITS

@@ -278,13 +278,13 @@ class PeriodicDS(BaseEstimator):
                 tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({kinds[k]} energy) missed the fit's "
                            "checks; the next is training", file=sys.stderr)
 
-        # the first candidate that passes both validations is kept; if none does, the best by key
+        # the candidate that ends the restarts is kept; if none does, the best by key
         results = first_accepted(make, self.n_init, jobs, passes, on_result=report_progress)
         for _, _, _, seconds in results:
             timings["energy_s"].append(seconds[0])
             timings["validation_s"] += [] if seconds[1] is None else [seconds[1]]
         scores, kinds = [float(r[1]["score"]) for r in results], kinds[:len(results)]
-        kept = min(range(len(results)), key=lambda k: key(results[k]))
+        kept = len(results) - 1 if passes(results[-1]) else min(range(len(results)), key=lambda k: key(results[k]))
         system, terms, report, _ = results[kept]
         report = quick_check(system) if report is None else report
         self.system_ = system
