@@ -10,7 +10,7 @@ parameter           meaning                                     range
 ``rate``            ``d`` of eq. 11; with ``level = 1`` this    0.5 – 10, log
                     is the convergence rate ``d/c`` (1/s)
 ``width``           hidden width of the four networks           6 … 20
-``center_init``     "inner", "centroid" or "mean"
+``center_init``     "auto", "centroid" or "mean"
 ==================  ==========================================  ============
 
 and scores each trial on a *held-out* part of the demonstration
@@ -100,7 +100,7 @@ SEARCH_SPACE = {
     "mu1": ("log", (0.03, 3.0)),
     "rate": ("log", (0.5, 10.0)),
     "width": ("categorical", (6, 8, 10, 14, 20)),
-    "center_init": ("categorical", ("inner", "centroid", "mean")),
+    "center_init": ("categorical", ("auto", "centroid", "mean")),  # "auto": "inner" for the paper's energy
 }
 #: Fixed settings of every trial (overridden by ``base_params``): ``level`` is fixed at 1 so
 #: that ``rate`` is the convergence rate; one training per trial (``n_init=1``); the search
