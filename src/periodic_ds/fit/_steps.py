@@ -208,6 +208,22 @@ def band_samples(npos: list, zs: list, band: float) -> tuple[np.ndarray, np.ndar
     return np.concatenate(ps), np.concatenate(out)
 
 
+def _interior_grid(npos: list, n: int, max_curve: int, indexing: str):
+    """The samples ``x``, the first loop ``curve`` (at most about ``max_curve`` points), an ``n × n`` grid
+    ``(n, n, 2)`` over the samples' box (``np.meshgrid`` ``indexing``) and its interior ``(n, n)`` by winding number.
+
+    Warns when nothing is inside; the centre then starts at the mean of the samples (the callers return zeros).
+    """
+    x = np.concatenate(npos)
+    lo, hi = x.min(0), x.max(0)
+    grid = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing=indexing), -1)
+    curve = npos[0][:: max(1, len(npos[0]) // max_curve)]
+    inside = np.abs(winding_number(grid.reshape(-1, 2), curve)).reshape(n, n) >= 0.5
+    if not inside.any():  # stacklevel: this helper, its caller, initial_center, then the fit
+        warnings.warn("no interior point found: the centre starts at the mean of the samples", stacklevel=4)
+    return x, curve, grid, inside
+
+
 def inner_point(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
     """The interior point ``(2,)`` about which the first loop is most star-shaped (normalised units).
 
@@ -215,14 +231,8 @@ def inner_point(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
     :func:`~periodic_ds.geometry.angular_backtracking` (0 where every ray
     crosses the loop once) plus ``0.3 × (1 − clearance / max clearance)``.
     """
-    x = np.concatenate(npos)
-    lo, hi = x.min(0), x.max(0)
-    axes = [np.linspace(lo[k], hi[k], n) for k in range(2)]
-    grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
-    curve = npos[0][:: max(1, len(npos[0]) // max_curve)]
-    inside = np.abs(winding_number(grid, curve)) >= 0.5
+    x, curve, grid, inside = _interior_grid(npos, n, max_curve, "xy")
     if not inside.any():
-        warnings.warn("no interior point found: the centre starts at the mean of the samples", stacklevel=3)
         return np.zeros(2)
     cand = grid[inside]
     dist = cKDTree(x).query(cand)[0]
@@ -241,15 +251,10 @@ def geodesic_center(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray
     of a thin bent band, where :func:`inner_point` may sit at one end of it.
     docs/design.md, section 2.6, says why the flow energy starts there.
     """
-    x = np.concatenate(npos)
-    lo, hi = x.min(0), x.max(0)
-    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing="ij")
-    grid = np.stack([gx, gy], axis=-1)
-    curve = npos[0][:: max(1, len(npos[0]) // max_curve)]
-    inside = np.abs(winding_number(grid.reshape(-1, 2), curve)).reshape(n, n) >= 0.5
+    x, _, grid, inside = _interior_grid(npos, n, max_curve, "ij")
     if not inside.any():
-        warnings.warn("no interior point found: the centre starts at the mean of the samples", stacklevel=3)
         return np.zeros(2)
+    lo, hi = x.min(0), x.max(0)
     index = np.full((n, n), -1)
     index[inside] = np.arange(int(inside.sum()))
     pts = grid[inside]
