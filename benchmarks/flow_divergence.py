@@ -2,7 +2,8 @@
 
 For each dataset and seed, fits ``PeriodicDS(energy_type="flow", n_init=1,
 tangential="none", random_state=seed)``: the default fit's first candidate
-(same training set, centre and seed, 1000 epochs at ``lr = 0.01``, float32),
+(same training set, phases, centre and seed, 1500 steps of the curve loss at
+``lr = 0.003``, float32),
 trained alone, twice: as ``train_flow`` does now
 (a loss above ``JUMP`` relative to the lowest so far restores the
 lowest-loss parameters and halves the rate), and with that guard switched
@@ -37,7 +38,7 @@ from periodic_ds.io import atomic_write, write_json  # noqa: E402
 
 DATASETS = ["SShape", "star", "star2", "RShape", "IShape"]
 GUARD = flow_module.JUMP  # the library's guard
-DIVERGED = 0.5  # a final J above this is a collapsed training: J_1 alone is tanh(1.5 cos²) ≤ 0.905
+DIVERGED = 0.1  # a final J above this is a collapsed training: the curve 0.32 (a third of the RMS radius) off
 
 
 def train(name: str, seed: int, guard: bool) -> dict:
@@ -71,10 +72,11 @@ def main(argv=None) -> None:
                   f"guarded J {g['J']:.4f} ({g['rollbacks']} rollbacks)", flush=True)
     flow_module.JUMP = GUARD
     lines = ["# The flow's training with and without its divergence guard", "",
-             "The default fit's first flow candidate (same data, centre, seed; 1000 epochs, lr 0.01, float32), "
+             "The default fit's first flow candidate (same data, phases, centre, seed; 1500 steps, lr 0.003, "
+             "float32), "
              "trained by `train_flow` with its guard (a loss above 3 × the lowest so far + 0.05, or not finite, "
-             "restores the lowest-loss parameters and halves the rate) and without it. `J`: the final loss "
-             "(`J_1 + 0.3 J_c + J_side + 1e-4 Σw²`); `level`: mean `|V − c|/c` on the demonstration; `late max`: "
+             "restores the lowest-loss parameters and halves the rate) and without it. `J`: the final curve loss "
+             "(`energy.curve_loss`, normalised units²); `level`: mean `|V − c|/c` on the demonstration; `late max`: "
              f"the largest loss after epoch 300. Diverged: final `J` above {DIVERGED}. Command: "
              f"`python benchmarks/flow_divergence.py -o {out}"
              + ("" if args.datasets == DATASETS else " --datasets " + " ".join(args.datasets))

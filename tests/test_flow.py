@@ -5,13 +5,16 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
 from periodic_ds import Demonstration, PeriodicDS, PeriodicSystem, runtime
 from periodic_ds import _runtime_numba as nb
 from periodic_ds.dynamics import resample_loop
-from periodic_ds.energy import FlowEnergy, train_flow
+from periodic_ds.energy import FlowEnergy, curve_loss, train_flow
+from periodic_ds.energy._flow import MAX_LOG_SCALE
 from periodic_ds.energy._shared import value_and_gradient
-from periodic_ds.fit import geodesic_center, initial_center, inner_point
+from periodic_ds.fit import flow_phases, geodesic_center, initial_center, inner_point, reference_lap
+from periodic_ds.geometry import loop_phases, signed_area, turns
 from periodic_ds.verify import verify
 from tolerances import assert_same_formula
 
@@ -116,25 +119,86 @@ def test_positive_zero_at_the_centre_and_radially_unbounded(warped, rng):
     assert np.all(box >= 0) and np.all(np.isfinite(far)) and far.min() > box.max()
 
 
+def test_inverse_undoes_the_flow(warped, rng):
+    """``Φ(Φ⁻¹(z)) = z`` and ``Φ⁻¹(Φ(x)) = x``: each layer undone exactly, so only rounding remains.
+
+    Each of the 2L steps (rotation, coupling) rounds ``|y|`` by a few ``u``
+    and the inverse coupling's ``e^{−s}`` amplifies earlier errors by at most
+    ``e^S``; ``(2L · 4u) e^{S L}`` relative to the batch's scale bounds it.
+    """
+    z = torch.tensor(rng.uniform(-3, 3, size=(400, 2)))
+    bound = 2 * warped.n_layers * 4 * U * np.exp(MAX_LOG_SCALE * warped.n_layers)
+    for a, b in ((warped.transform(warped.inverse(z)), z), (warped.inverse(warped.transform(z)), z)):
+        assert float((a - b).abs().max()) <= bound * float(b.abs().max() + warped.transform(z).abs().max())
+
+
+def _image_of_circle(flow, theta, level=1.0):
+    z0 = flow.transform(flow.center[None])[0]
+    return flow.inverse(z0 + np.sqrt(level) * torch.stack([torch.cos(theta), torch.sin(theta)], -1))
+
+
+def test_curve_loss_vanishes_on_the_image_of_the_circle(warped):
+    """Samples placed on ``V = c`` at their phases cost nothing; moved off it, they cost their squared distance."""
+    theta = torch.linspace(0, 2 * np.pi, 90, dtype=torch.float64)[:-1]
+    x = _image_of_circle(warped, theta, level=2.0).detach()
+    np.testing.assert_allclose(warped(x).numpy(), 2.0, rtol=1e-9)  # on the level set
+    zero = torch.zeros((), dtype=torch.float64)
+    loss, terms = curve_loss(warped, x, theta, zero, level=2.0, spread=0.0)
+    assert float(loss) <= 1e-20 and set(terms) == {"J", "curve_rmse"}
+    shift = torch.tensor([0.03, -0.04], dtype=torch.float64)  # every sample moved by 0.05
+    loss, _ = curve_loss(warped, x + shift, theta, zero, level=2.0, spread=0.0)
+    np.testing.assert_allclose(float(loss), 0.05**2, rtol=1e-9)
+    loss, _ = curve_loss(warped, x, theta + 0.7, zero - 0.7, level=2.0, spread=0.0)
+    assert float(loss) <= 1e-20  # the offset δ undoes a shift of every phase
+
+
+def test_spread_term_is_the_curve_s_distance_to_the_nearest_sample(warped, rng):
+    """The second term against a brute-force nearest-sample search (SciPy's k-d tree) on the same curve."""
+    x = torch.tensor(rng.uniform(-1, 1, size=(60, 2)))
+    theta, zero = torch.zeros(60, dtype=torch.float64), torch.zeros((), dtype=torch.float64)
+    _, terms = curve_loss(warped, x, theta, zero, spread=1.0, n_curve=100)
+    phi = torch.arange(100, dtype=torch.float64) * (2 * np.pi / 100)
+    d, _ = cKDTree(x.numpy()).query(_image_of_circle(warped, phi).detach().numpy())
+    np.testing.assert_allclose(terms["spread_rmse"], np.sqrt((d**2).mean()), rtol=1e-9)
+
+
+def _ellipse(n=200):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([1.5 * np.cos(t), 0.6 * np.sin(t)], 1)
+
+
 def test_training_fits_the_level_set():
-    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
-    x = np.stack([1.5 * np.cos(t), 0.6 * np.sin(t)], 1)
-    xdot = np.stack([-1.5 * np.sin(t), 0.6 * np.cos(t)], 1)
+    """An ellipse is a flow's image of a circle (one coupling's constant scale); 300 steps bring ``V = c`` onto it."""
+    x = _ellipse()
     torch.manual_seed(0)
     e = FlowEnergy(width=16, n_layers=4).double()
     with torch.no_grad():
         before = float(((e(torch.tensor(x)) - 1) ** 2).mean())
-    terms = train_flow(e, torch.tensor(x), torch.tensor(xdot), epochs=300)
-    assert terms["level_error"] < 0.05 < before and terms["J1"] < 0.05
+    terms = train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=300)
+    assert terms["level_error"] < 0.05 < before and terms["curve_rmse"] < 0.02  # 1.3 % of the ellipse's width
+    assert terms["rollbacks"] == 0 and len(terms["history"]) == 300
+
+
+def test_a_clockwise_loop_is_fitted_as_well():
+    """``Φ`` keeps orientation; a clockwise demonstration gets decreasing phases (loop_phases) and fits the same."""
+    x = _ellipse()[::-1].copy()
+    torch.manual_seed(0)
+    e = FlowEnergy(width=16, n_layers=4).double()
+    terms = train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=300)
+    assert terms["curve_rmse"] < 0.02
+
+
+def test_train_flow_checks_its_phases():
+    x = torch.tensor(_ellipse())
+    with pytest.raises(ValueError, match="one phase per position"):
+        train_flow(FlowEnergy(width=4, n_layers=2).double(), x, np.zeros(5), epochs=2)
 
 
 def _diverging_training(lr=1.0):
-    t = np.linspace(0, 2 * np.pi, 100, endpoint=False)
-    x = torch.tensor(np.c_[1.3 * np.cos(t), 0.7 * np.sin(t) + 0.2 * np.sin(3 * t)], dtype=torch.float32)
-    xdot = torch.tensor(np.gradient(x.numpy(), axis=0), dtype=torch.float32)
+    x = _ellipse(100) + np.c_[np.zeros(100), 0.2 * np.sin(3 * np.linspace(0, 2 * np.pi, 100, endpoint=False))]
     torch.manual_seed(0)
     e = FlowEnergy(width=8, n_layers=4)
-    return e, train_flow(e, x, xdot, epochs=300, lr=lr)
+    return e, train_flow(e, torch.tensor(x, dtype=torch.float32), loop_phases(x, x), epochs=300, lr=lr)
 
 
 def test_a_diverging_training_steps_back(monkeypatch):
@@ -222,3 +286,27 @@ def test_auto_center_starts_the_flow_at_the_geodesic_middle():
     np.testing.assert_array_equal(flow.center_, flow_geodesic.center_)
     np.testing.assert_array_equal(flow_inner.center_, neum.center_)
     assert np.linalg.norm(flow.center_ - neum.center_) > 0.05  # on this band the two starts differ
+
+
+def test_flow_phases_are_measured_on_one_lap():
+    """Three laps of a circle drawn from angle 0.3: the reference is one whole lap, and a sample's phase is its angle
+    from the reference's first sample (up to the polygon's chord: 200 samples a lap, error below 1e-3 rad)."""
+    t = 0.3 + np.linspace(0, 6 * np.pi, 600, endpoint=False)
+    demo = np.c_[np.cos(t), np.sin(t)]
+    lap = reference_lap([demo])
+    assert 190 <= len(lap) <= 210  # one lap, cut at a sample of it (split_laps)
+    start = np.arctan2(lap[0, 1], lap[0, 0])
+    q = np.random.default_rng(0).uniform(0, 2 * np.pi, 50)
+    pts = 1.05 * np.c_[np.cos(q), np.sin(q)]
+    expected = np.mod(q - start, 2 * np.pi)
+    err = np.angle(np.exp(1j * (flow_phases([demo], pts) - expected)))
+    assert np.abs(err).max() < 1e-3
+
+
+def test_reference_lap_is_one_whole_lap_when_the_laps_differ_in_duration():
+    """Laps of 40, 90 and 60 samples (no common period): the reference still turns once about the loop's interior."""
+    t = np.concatenate([2 * np.pi * (k + np.arange(n) / n) for k, n in enumerate((40, 90, 60))])
+    demo = np.c_[1.4 * np.cos(t), 0.5 * np.sin(t)]
+    lap = reference_lap([demo])
+    assert turns(lap) == 1 and 35 <= len(lap) <= 95
+    np.testing.assert_allclose(np.abs(signed_area(lap)), np.pi * 1.4 * 0.5, rtol=0.02)  # the ellipse's area

@@ -1,14 +1,17 @@
 """Planar geometry helpers on shapes with known answers."""
 
 import numpy as np
+import pytest
 
 from periodic_ds.geometry import (
     angular_backtracking,
     area_centroid,
+    loop_phases,
     outward_normals,
     point_to_curve_distance,
     ray_crossings,
     signed_area,
+    tangent_turns,
     turns,
     winding_number,
 )
@@ -73,3 +76,37 @@ def test_turns_counts_the_loops_about_the_area_centroid():
     assert abs(turns(_circle(c=(3.0, 1.0))) - 1.0) < 1e-9
     assert abs(turns(_circle(loops=3)) - 3.0) < 1e-9
     assert abs(turns(_circle(loops=2)[::-1]) - 2.0) < 1e-9  # clockwise counts the same
+
+
+def test_loop_phases_on_a_regular_polygon():
+    """Vertex k of a regular n-gon is at arc length k/n of the perimeter: phase 2πk/n, for any scale and offset."""
+    n = 40
+    poly = _circle(n, r=3.0, c=(1.0, -2.0))
+    k = np.arange(n)
+    np.testing.assert_allclose(loop_phases(poly, poly), 2 * np.pi * k / n, rtol=0, atol=1e-12)
+    # a point pushed radially out from a side's midpoint projects onto that midpoint: phase 2π(k + ½)/n
+    mid = 0.5 * (poly + np.roll(poly, -1, axis=0))
+    out = (mid - [1.0, -2.0]) * 1.2 + [1.0, -2.0]
+    np.testing.assert_allclose(loop_phases(out, poly), 2 * np.pi * (k + 0.5) / n, rtol=0, atol=1e-12)
+
+
+def test_loop_phases_decrease_along_a_clockwise_loop():
+    n = 40
+    cw = _circle(n)[::-1].copy()  # clockwise, starting at angle 2π(n−1)/n
+    np.testing.assert_allclose(loop_phases(cw, cw), -2 * np.pi * np.arange(n) / n, rtol=0, atol=1e-12)
+
+
+def test_loop_phases_rejects_a_loop_that_is_not_one():
+    with pytest.raises(ValueError, match="at least 3 points"):
+        loop_phases(np.zeros((4, 2)), np.zeros((2, 2)))
+
+
+def test_tangent_turns_counts_laps_of_any_shape():
+    assert tangent_turns(_circle()) == 1 and tangent_turns(_circle()[::-1]) == -1
+    assert tangent_turns(_circle(loops=3)) == 3
+    # a crescent (a band bent past a half ring): its area centroid is outside it, so turns() sees no loop
+    a = np.linspace(-0.3, np.pi + 0.3, 200)
+    outer = np.c_[np.cos(a), np.sin(a)]
+    crescent = np.vstack([outer, 0.8 * outer[::-1]])
+    assert turns(crescent) < 0.5 and tangent_turns(crescent) == 1
+    assert tangent_turns(np.vstack([crescent, crescent])) == 2

@@ -171,7 +171,10 @@ def uneven():
     demo, ts, ph = _uneven_circle()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        model = PeriodicDS(epochs=400, n_init=1, random_state=0, gp_max_points=150).fit(demo)
+        # the default 1500 steps: the tests below need the loop within 1e-3 of the circle, which the flow's curve
+        # loss reaches at 400 steps and at 1500 but not in between (1.7e-3 at 1000), and after 400 the calibration's
+        # third round overshoots (RMS 0.54 → 0.21 → 0.092 → 0.12) and stops
+        model = PeriodicDS(n_init=1, random_state=0, gp_max_points=150).fit(demo)
     return model.system_, demo, ts, ph
 
 

@@ -60,7 +60,9 @@ def test_transformed_keeps_the_phase_and_survives_save_and_load(small_model, rng
     new = system.transformed(scale=2.0, rotation=rot, offset=o, tempo=1.5)
     x = system.demonstrations[0][::40]
     if system.phase_loop is not None:
-        np.testing.assert_array_equal(new.phase(2.0 * x @ rot.T + o), system.phase(x))
+        # the same phase, up to the rounding of the moved coordinates (compared on the circle: 2π ≡ 0)
+        gap = np.angle(np.exp(1j * (new.phase(2.0 * x @ rot.T + o) - system.phase(x))))
+        assert np.abs(gap).max() <= KERNEL_RTOL * 2 * np.pi
         assert new.lap_time == pytest.approx(system.lap_time / 1.5, rel=1e-12)
     back = type(system).load(new.save(tmp_path / "moved.pds"))
     np.testing.assert_array_equal(back.velocity(x), new.velocity(x))

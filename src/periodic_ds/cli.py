@@ -110,7 +110,8 @@ def fit(
     data: str = typer.Argument(..., help="Dataset name (see `datasets`), 'synthetic[:KIND]', or a txt/csv/npy "
                                          "file."),
     output: Path = typer.Option(..., "-o", "--output", help="Model file to write (.safetensors)."),
-    epochs: int = typer.Option(2000, help="Adam epochs for V."),
+    epochs: int | None = typer.Option(None, help="Adam epochs for V (default: 2000 for the paper's energy, 1500 "
+                                                 "for the flow)."),
     seed: int = typer.Option(0, help="random_state."),
     paper: bool = typer.Option(False, help="The paper's choices: no shape term, no tangential floor."),
     data_dir: Path | None = typer.Option(None, help="Data folder."),

@@ -18,8 +18,10 @@ __all__ = [
     "area_centroid",
     "winding_number",
     "turns",
+    "tangent_turns",
     "outward_normals",
     "point_to_curve_distance",
+    "loop_phases",
     "angular_backtracking",
     "ray_crossings",
 ]
@@ -104,6 +106,32 @@ def turns(curve: np.ndarray) -> float:
     return abs(float(winding_number(area_centroid(curve)[None], curve)[0]))
 
 
+def tangent_turns(curve: np.ndarray) -> int:
+    """Turning number of a closed polyline: the turns of its tangent, ``±1`` for any simple loop (any shape).
+
+    The sum of the turning angles between consecutive segments, closing
+    segment included, over ``2π``, rounded (it is an integer for a closed
+    polyline).  Unlike :func:`turns` it needs no centre, so it counts the laps
+    of a shape that is not star-shaped; a curve drawn ``k`` times gives
+    ``±k``, positive counter-clockwise.  Repeated points are skipped.
+
+    Parameters
+    ----------
+    curve : ndarray of shape (n, 2)
+
+    Returns
+    -------
+    int
+    """
+    closed = np.vstack([curve, curve[:1]]).astype(float)
+    seg = np.diff(closed, axis=0)
+    seg = seg[np.linalg.norm(seg, axis=1) > 0]
+    if len(seg) < 2:
+        return 0
+    a = np.arctan2(seg[:, 1], seg[:, 0])
+    return int(np.round(np.sum(np.angle(np.exp(1j * (np.roll(a, -1) - a)))) / (2 * np.pi)))
+
+
 def outward_normals(velocities: np.ndarray, orientation: float) -> np.ndarray:
     """Unit outward normals of a curve from its velocities.
 
@@ -123,6 +151,32 @@ def outward_normals(velocities: np.ndarray, orientation: float) -> np.ndarray:
     n = np.stack([v[:, 1], -v[:, 0]], axis=-1) * np.sign(orientation)
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def _nearest_on_polyline(flat: np.ndarray, curve: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance ``(m,)`` to an open polyline's nearest segment, that segment's index ``(m,)`` and fraction ``(m,)``.
+
+    Candidate segments are those touching one of the 8 nearest vertices (a
+    k-d tree), so the cost is ``O(m log n)`` rather than ``O(m n)``.
+    """
+    tree = cKDTree(curve)
+    k = min(8, len(curve))
+    _, idx = tree.query(flat, k=k)
+    idx = np.atleast_2d(idx.T).T if k == 1 else idx
+    rows = np.arange(len(flat))
+    best = np.full(len(flat), np.inf)
+    seg, frac = np.zeros(len(flat), dtype=int), np.zeros(len(flat))
+    for shift in (0, -1):  # segment starting at the vertex, and the one ending there
+        i0 = np.clip(idx + shift, 0, len(curve) - 2)
+        a, b = curve[i0], curve[i0 + 1]
+        ab = b - a
+        t = np.clip(((flat[:, None, :] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0, 1)
+        d = np.linalg.norm(flat[:, None, :] - (a + t[..., None] * ab), axis=-1)
+        j = d.argmin(axis=1)
+        better = d[rows, j] < best
+        best = np.where(better, d[rows, j], best)
+        seg, frac = np.where(better, i0[rows, j], seg), np.where(better, t[rows, j], frac)
+    return best, seg, frac
 
 
 def point_to_curve_distance(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
@@ -145,20 +199,34 @@ def point_to_curve_distance(points: np.ndarray, curve: np.ndarray) -> np.ndarray
     evenly enough), so the cost is ``O(m log n)`` rather than ``O(m n)``.
     """
     p = np.asarray(points, dtype=float)
-    flat = p.reshape(-1, p.shape[-1])
-    tree = cKDTree(curve)
-    k = min(8, len(curve))
-    _, idx = tree.query(flat, k=k)
-    idx = np.atleast_2d(idx.T).T if k == 1 else idx
-    best = np.full(len(flat), np.inf)
-    for shift in (0, -1):  # segment starting at the vertex, and the one ending there
-        i0 = np.clip(idx + shift, 0, len(curve) - 2)
-        a, b = curve[i0], curve[i0 + 1]
-        ab = b - a
-        t = np.clip(((flat[:, None, :] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0, 1)
-        d = np.linalg.norm(flat[:, None, :] - (a + t[..., None] * ab), axis=-1)
-        best = np.minimum(best, d.min(axis=1))
-    return best.reshape(p.shape[:-1])
+    return _nearest_on_polyline(p.reshape(-1, p.shape[-1]), np.asarray(curve, float))[0].reshape(p.shape[:-1])
+
+
+def loop_phases(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """Phase of each point on a closed loop: ``2π`` × the arc length of its nearest point, over the loop's length.
+
+    Parameters
+    ----------
+    points : ndarray of shape (m, 2)
+    loop : ndarray of shape (n, 2), n ≥ 3
+        One lap, closed by its last-to-first segment.
+
+    Returns
+    -------
+    ndarray of shape (m,)
+        Radians in ``[0, 2π)`` from ``loop[0]``, increasing counter-clockwise:
+        along a clockwise loop they run from ``0`` down to ``−2π``.  The
+        phases :func:`periodic_ds.energy.train_flow` starts from.
+    """
+    loop = np.asarray(loop, float)
+    if loop.ndim != 2 or loop.shape[1] != 2 or len(loop) < 3:
+        raise ValueError(f"loop_phases needs a loop of at least 3 points of shape (n, 2), got {loop.shape}")
+    closed = np.vstack([loop, loop[:1]])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    _, seg, frac = _nearest_on_polyline(np.asarray(points, float).reshape(-1, 2), closed)
+    s = arc[seg] + frac * (arc[seg + 1] - arc[seg])
+    theta = 2 * np.pi * np.mod(s / arc[-1], 1.0)
+    return theta if signed_area(loop) >= 0 else -theta
 
 
 def angular_backtracking(centers: np.ndarray, curve: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Learned Lyapunov energies (paper section III.A, eqs. 1-7)."""
 
-from ._flow import FlowEnergy, flow_loss, train_flow
+from ._flow import FlowEnergy, curve_loss, train_flow
 from ._neum import NeumEnergy
 from ._train import EnergyTrainingSet, energy_loss, train_energy
 
-__all__ = ["FlowEnergy", "flow_loss", "train_flow", "NeumEnergy", "EnergyTrainingSet", "energy_loss", "train_energy"]
+__all__ = ["FlowEnergy", "curve_loss", "train_flow", "NeumEnergy", "EnergyTrainingSet", "energy_loss", "train_energy"]

@@ -24,6 +24,7 @@ parameters, in one flat vector for the compiled kernel
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import torch
@@ -32,7 +33,7 @@ from tqdm.auto import tqdm
 
 from ._shared import weight_penalty
 
-__all__ = ["FlowEnergy", "flow_layout", "flow_loss", "train_flow", "MAX_LOG_SCALE", "JUMP"]
+__all__ = ["FlowEnergy", "flow_layout", "curve_loss", "train_flow", "MAX_LOG_SCALE", "JUMP"]
 
 #: bound on each coupling's log-scale ``|s|`` (a layer stretches by at most ``e^S``)
 MAX_LOG_SCALE = 2.0
@@ -114,6 +115,24 @@ class FlowEnergy(nn.Module):
             y = torch.cat([u, v], dim=-1) if d == 0 else torch.cat([v, u], dim=-1)
         return y
 
+    def inverse(self, z: torch.Tensor) -> torch.Tensor:
+        """``Φ⁻¹(z)``, ``(..., 2) -> (..., 2)``, in closed form: the layers undone in reverse order.
+
+        A coupling keeps ``u``, so ``v = (v' − t(u)) e^{−s(u)}``; a rotation
+        is undone by its transpose.  ``Φ(Φ⁻¹(z)) = z`` to rounding.
+        """
+        a, b = z[..., 0:1], z[..., 1:2]
+        for k in reversed(range(self.n_layers)):
+            if k % 2 == 0:
+                log_s, t = self.couplings[k](a)
+                b = (b - t) * torch.exp(-log_s)
+            else:
+                log_s, t = self.couplings[k](b)
+                a = (a - t) * torch.exp(-log_s)
+            c, s = torch.cos(self.angles[k]), torch.sin(self.angles[k])
+            a, b = c * a + s * b, -s * a + c * b
+        return torch.cat([a, b], -1)
+
     def transform_and_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``Φ(x) (..., 2)`` and its Jacobian ``J_Φ(x) (..., 2, 2)`` (rows: components), by forward-mode tangents.
 
@@ -174,34 +193,39 @@ class FlowEnergy(nn.Module):
         return out
 
 
-def flow_loss(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=None, level=1.0, gamma=1.5,
-              mu1=0.3, mu2=1e-4, mu3=1.0, margin=0.05) -> tuple[torch.Tensor, dict]:
-    """The flow energy's loss: eq. 5 (``J_1``), eq. 6's level term (``J_c``), a sides term and a weight penalty.
+def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset, *, level=1.0, spread=1.0,
+               n_curve=256):
+    """The flow's training objective: the demonstration as the image of a circle (eq. 6's ``V = c``).
 
-    ``J = mean tanh(γ cos²(∇V, ẋ)) + μ1 mean ((V − c)/c)² + μ3 J_side + μ2 Σ w²`` on
-    the demonstrated positions ``x (N, 2)`` and velocities ``xdot (N, 2)``.
-    ``J_side = mean relu(σ (c − V)/c + m)²`` over ``sides = (points (G, 2),
-    σ (G,))`` with ``σ = −1`` inside the demonstration and ``+1`` outside (the
-    grid of :class:`~periodic_ds.energy.EnergyTrainingSet`): without it the
-    flow can squash the plane into a strip that the demonstration crosses
-    twice, which ``J_1`` and ``J_c`` cannot see.  ``J_t`` and the other shape
-    terms of :func:`periodic_ds.energy.energy_loss` are not needed: this level
-    set cannot fold, gain a component or have a critical point beside it.
+    With ``C(φ) = Φ⁻¹(Φ(x_c) + √c (cos φ, sin φ))``, the curve ``V = c``:
+
+        J = mean_i ‖C(θ_i + δ) − x_i‖²  +  spread · mean_k min_i ‖C(φ_k) − x_i‖²
+
+    over the demonstrated positions ``x (N, 2)`` at their phases ``θ (N,)``
+    (rad, increasing counter-clockwise), with ``δ`` a learned phase offset
+    (a 0-d tensor) and ``φ_k`` ``n_curve`` even angles.  The first term
+    puts every sample on the curve at its phase; the second keeps every part
+    of the curve near a sample, so that the curve cannot leave the
+    demonstration between samples.  Both are in the demonstration's
+    (normalised) units, so a sample off the level set costs its distance
+    however steep ``V`` is there, and since ``Φ⁻¹`` maps the disc onto the
+    inside of the curve no grid of inside and outside points is needed.
+    Returns ``(J, terms)`` with ``terms`` ``J``, ``curve_rmse`` and
+    ``spread_rmse`` (the square roots of the two means).
     """
-    v, g = energy.energy_and_gradient(x, create_graph=True)
-    speed = xdot.norm(dim=-1)
-    cos = (g * xdot).sum(-1) / (g.norm(dim=-1) * speed + 1e-300)
-    j1 = torch.tanh(gamma * cos**2)[speed > 0].mean()
-    jc = (((v - level) / level) ** 2).mean()
-    jw = energy.weight_penalty()
-    js = v.new_zeros(())
-    if sides is not None and len(sides[0]):
-        pts, sign = sides
-        js = torch.relu(sign * (level - energy(pts)) / level + margin).pow(2).mean()
-    loss = j1 + mu1 * jc + mu3 * js + mu2 * jw
-    terms = {"J": float(loss.detach()), "J1": float(j1.detach()), "Jc": float(jc.detach()),
-             "Jside": float(js.detach()), "Jw": float(jw.detach()),
-             "level_error": float(((v - level).abs() / level).mean().detach())}
+    z0 = energy.transform(energy.center[None])[0]
+    r = math.sqrt(level)
+    angle = phases + offset
+    on = ((energy.inverse(z0 + r * torch.stack([torch.cos(angle), torch.sin(angle)], -1)) - x) ** 2).sum(-1).mean()
+    loss = on
+    terms = {"curve_rmse": math.sqrt(max(float(on.detach()), 0.0))}
+    if spread > 0:
+        phi = torch.arange(int(n_curve), dtype=x.dtype) * (2 * math.pi / int(n_curve))
+        curve = energy.inverse(z0 + r * torch.stack([torch.cos(phi), torch.sin(phi)], -1))
+        near = torch.cdist(curve, x).min(-1).values.pow(2).mean()
+        loss = loss + spread * near
+        terms["spread_rmse"] = math.sqrt(max(float(near.detach()), 0.0))
+    terms["J"] = float(loss.detach())
     return loss, terms
 
 
@@ -209,42 +233,63 @@ def flow_loss(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=
 JUMP = (3.0, 0.05)
 
 
-def train_flow(energy: FlowEnergy, x: torch.Tensor, xdot: torch.Tensor, *, sides=None, epochs=1000, lr=0.01,
-               side_batch=512, progress=False, desc="learning V (flow)", **loss_kw) -> dict:
-    """Full-batch Adam on :func:`flow_loss` (torch autograd); returns the final terms (``history``: ``J`` per epoch).
+def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=1500, lr=0.003, free_phases=1 / 3,
+               level=1.0, spread=1.0, progress=False, desc="learning V (flow)") -> dict:
+    """Fit ``V = c`` to the demonstration: Adam on :func:`curve_loss` (docs/design.md, section 2.17).
 
-    ``side_batch`` of the ``sides`` points are drawn afresh each epoch (torch's
-    global generator); the final terms use all of them.  A divergence (a loss
-    that is not finite, or above :data:`JUMP` relative to the lowest so far:
-    the composed couplings' scales can run away, and the loss then jumps by
-    orders of magnitude and does not come back) restores the parameters of
-    the lowest loss and halves the learning rate (docs/design.md, section
-    2.17); ``terms["rollbacks"]`` counts them.
+    ``x (N, 2)`` are the demonstrated positions and ``phases (N,)`` their
+    initial phases in radians (:func:`periodic_ds.geometry.loop_phases`:
+    the arc length of the nearest sample of a reference lap).  For the
+    first ``1 − free_phases`` of the ``epochs`` the phases are fixed and
+    only the flow, the centre (if it requires grad) and the offset ``δ``
+    learn: a regression onto the demonstrated order along the loop.  For
+    the rest, each phase is learned too, so that a sample is matched to
+    the nearest point of the curve rather than to the reference lap's
+    point of the same arc length (laps drawn apart would otherwise pull the
+    curve between them).  A divergence (a loss that is not finite, or above
+    :data:`JUMP` relative to the lowest so far) restores the parameters of
+    the lowest loss and halves the learning rate; ``terms["rollbacks"]``
+    counts them.  ``terms``: the final ``J`` and ``curve_rmse`` (normalised
+    units), ``level_error`` (mean ``|V − c|/c`` on ``x``), ``rollbacks``
+    and ``history`` (``J`` per epoch).
     """
+    theta = torch.nn.Parameter(torch.as_tensor(np.asarray(phases, float), dtype=x.dtype).reshape(-1).clone())
+    if theta.shape[0] != x.shape[0]:
+        raise ValueError(f"train_flow needs one phase per position: {theta.shape[0]} phases, {x.shape[0]} positions")
+    offset = torch.nn.Parameter(torch.zeros((), dtype=x.dtype))
+    opt = torch.optim.Adam([*energy.parameters(), offset, theta], lr=lr)
     history = np.empty(int(epochs))
-    opt = torch.optim.Adam(energy.parameters(), lr=lr)
-    best, best_state, rollbacks = np.inf, copy.deepcopy(energy.state_dict()), 0
+    free_from = int(round(int(epochs) * (1 - float(free_phases))))
+
+    def snapshot():
+        return copy.deepcopy(energy.state_dict()), offset.detach().clone(), theta.detach().clone()
+
+    best, best_state, rollbacks = np.inf, snapshot(), 0
     bar = tqdm(range(int(epochs)), desc=desc, disable=not progress, leave=False)
     for i in bar:
         opt.zero_grad(set_to_none=True)
-        batch = sides
-        if sides is not None and len(sides[0]) > side_batch:
-            idx = torch.randperm(len(sides[0]))[:side_batch]
-            batch = (sides[0][idx], sides[1][idx])
-        loss, _ = flow_loss(energy, x, xdot, sides=batch, **loss_kw)
+        loss, _ = curve_loss(energy, x, theta, offset, level=level, spread=spread)
         history[i] = float(loss.detach())
         if not history[i] <= JUMP[0] * best + JUMP[1]:  # NaN included
-            energy.load_state_dict(best_state)
+            state, off, th = best_state
+            energy.load_state_dict(state)
+            with torch.no_grad():
+                offset.copy_(off)
+                theta.copy_(th)
             for group in opt.param_groups:
                 group["lr"] *= 0.5
             rollbacks += 1
             continue
         if history[i] < best:
-            best, best_state = history[i], copy.deepcopy(energy.state_dict())
+            best, best_state = history[i], snapshot()
         loss.backward()
+        if i < free_from:
+            theta.grad = None  # Adam skips a parameter without a gradient
         opt.step()
         if progress and i % 50 == 0:
             bar.set_postfix(loss=f"{history[i]:.4f}")
-    _, terms = flow_loss(energy, x, xdot, sides=sides, **loss_kw)
+    with torch.no_grad():
+        loss, terms = curve_loss(energy, x, theta, offset, level=level, spread=spread)
+        terms["level_error"] = float(((energy(x) - level).abs() / level).mean())
     terms["history"], terms["rollbacks"] = history, rollbacks
     return terms

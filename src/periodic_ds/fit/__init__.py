@@ -7,16 +7,18 @@ from ._steps import (
     calibrate_rhythm,
     fit_attitude,
     fit_fields,
+    flow_phases,
     frame,
     geodesic_center,
     initial_center,
     inner_point,
     normalise,
+    reference_lap,
     rollout_check,
     select_laps,
     validation_score,
 )
 
-__all__ = ["PeriodicDS", "CHECK_LIMITS", "band_samples", "calibrate_rhythm", "fit_attitude", "fit_fields", "frame",
-           "geodesic_center", "initial_center", "inner_point", "normalise", "rollout_check", "select_laps",
-           "validation_score"]
+__all__ = ["PeriodicDS", "CHECK_LIMITS", "band_samples", "calibrate_rhythm", "fit_attitude", "fit_fields",
+           "flow_phases", "frame", "geodesic_center", "initial_center", "inner_point", "normalise", "reference_lap",
+           "rollout_check", "select_laps", "validation_score"]

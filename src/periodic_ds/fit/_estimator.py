@@ -54,16 +54,18 @@ class PeriodicDS(BaseEstimator):
     rate : float, default=3.0
         ``d`` of eq. 11 (``d/c`` is the convergence rate, 1/s).
     gamma : float, default=1.5
-        ``γ`` of eq. 5.
+        ``γ`` of eq. 5.  It and ``mu1``–``mu3`` weigh the paper's energy's loss;
+        the flow has its own (:func:`~periodic_ds.energy.curve_loss`).
     mu1, mu2 : float, default=0.3, 0.001
         Weights of ``J_c + J_t`` and of the weight penalty (eq. 7).
     mu3 : float, default=1.0
         Weight of the shape term ``J_s``; ``0`` is the paper's loss.
     epochs : int or None, default=None
-        Adam steps of each training; None: 2000 for the paper's energy, 1000
+        Adam steps of each training; None: 2000 for the paper's energy, 1500
         for the flow.
-    lr : float, default=0.01
-        Adam's learning rate.
+    lr : float or None, default=None
+        Adam's learning rate; None: 0.01 for the paper's energy, 0.003 for
+        the flow.
     width : int, default=10
         Hidden width of the four networks.
     eta : float, default=0.1
@@ -154,7 +156,7 @@ class PeriodicDS(BaseEstimator):
     loss_history_ : ndarray
     """
 
-    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=0.01,
+    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=None,
                  width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_width=32, use_trend=True,
                  learn_center=True, center_init="auto",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
@@ -255,6 +257,7 @@ class PeriodicDS(BaseEstimator):
         kinds = [steps.energy_schedule(self.energy_type, k) for k in range(self.n_init)]
         c0 = {kind: steps.initial_center(self.center_init, npos, to_normalised, kind) for kind in {"neum", *kinds}}
         data = EnergyTrainingSet.build(npos, nvel, center=c0["neum"], band=self.band, dtype=_DTYPES[self.dtype])
+        phases = steps.flow_phases(npos, data.x.double().numpy()) if "flow" in kinds else None
         rng = np.random.default_rng(self.random_state)
         seeds = [int(rng.integers(2**31)) for _ in range(self.n_init)]  # drawn first: the same with any n_jobs
         jobs = effective_jobs(self.n_jobs, self.n_init)
@@ -262,7 +265,7 @@ class PeriodicDS(BaseEstimator):
         def make(k):  # in parallel, only the first candidate draws its bars: two processes' bars would interleave
             torch.manual_seed(seeds[k])
             verbose = self.verbose and (jobs == 1 or k == 0)
-            return self._candidate(data, c0[kinds[k]], base, k, kinds[k], recordings, verbose)
+            return self._candidate(data, phases, c0[kinds[k]], base, k, kinds[k], recordings, verbose)
 
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
@@ -309,21 +312,20 @@ class PeriodicDS(BaseEstimator):
                                      "every one, or none")
         return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
 
-    def _candidate(self, data, c0, base, k, kind, recordings, verbose):
+    def _candidate(self, data, phases, c0, base, k, kind, recordings, verbose):
         """One training of ``V`` (eqs. 4–7) of energy ``kind``, its system with the rhythm calibrated, its checks."""
         desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
         t0 = time.perf_counter()
-        epochs = self._epochs(kind)
+        epochs, lr = self._schedule(kind)
         if kind == "flow":
             energy = FlowEnergy(width=self.flow_width, n_layers=self.flow_layers, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_flow(energy, data.x, data.xdot, sides=(data.grid, data.grid_sign), epochs=epochs,
-                               lr=self.lr, progress=verbose, desc=desc, level=self.level, gamma=self.gamma,
-                               mu1=self.mu1, mu3=self.mu3)
+            terms = train_flow(energy, data.x, phases, epochs=epochs, lr=lr, level=self.level,
+                               progress=verbose, desc=desc)
         else:
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_energy(energy, data, epochs=epochs, lr=self.lr, progress=verbose, desc=desc,
+            terms = train_energy(energy, data, epochs=epochs, lr=lr, progress=verbose, desc=desc,
                                  level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
                                  use_trend=self.use_trend)
         train_s = time.perf_counter() - t0
@@ -356,23 +358,26 @@ class PeriodicDS(BaseEstimator):
                 check_s = time.perf_counter() - t0
         return system, terms, report, (train_s, check_s)
 
-    def _epochs(self, kind: str) -> int:
-        return int(self.epochs) if self.epochs is not None else (1000 if kind == "flow" else 2000)
+    def _schedule(self, kind: str) -> tuple[int, float]:  # epochs and learning rate, or the energy's defaults
+        return (int(self.epochs) if self.epochs is not None else (1500 if kind == "flow" else 2000),
+                float(self.lr) if self.lr is not None else (0.003 if kind == "flow" else 0.01))
 
     def _check_params(self):
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
         if self.tangential not in TANGENTIAL_MODES:
             raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
-        for name in ("level", "rate", "gamma", "lr", "eta", "speed_factor", "track_gain"):
+        for name in ("level", "rate", "gamma", "eta", "speed_factor", "track_gain"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.lr is not None and not float(self.lr) > 0:
+            raise ValueError(f"lr must be positive or None (the energy's default), got {self.lr!r}")
         for name in ("mu1", "mu2", "mu3", "band", "track_band"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
         if self.energy_type not in ("auto", "neum", "flow"):
             raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
-        if min(self._epochs("flow"), self._epochs("neum"), int(self.flow_layers), int(self.flow_width)) < 1:
+        if min(self._schedule("flow")[0], self._schedule("neum")[0], int(self.flow_layers), int(self.flow_width)) < 1:
             raise ValueError("epochs, flow_layers and flow_width must be positive integers")
         if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
                 self.n_jobs >= 1 or self.n_jobs == -1):

@@ -34,13 +34,13 @@ from ..dynamics import (
     tangent_directions,
 )
 from ..evaluation import CORE_LIMITS, reproduce
-from ..geometry import angular_backtracking, area_centroid, winding_number
+from ..geometry import angular_backtracking, area_centroid, loop_phases, tangent_turns, winding_number
 from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
 
 __all__ = ["energy_schedule", "frame", "select_laps", "normalise", "fit_fields", "fit_attitude", "band_samples",
-           "inner_point", "geodesic_center", "initial_center", "validation_score", "travel_orientation",
-           "calibrate_rhythm", "settled_loop", "learn_phase", "calibrate_phase", "bounded_rate", "rollout_check",
-           "CHECK_LIMITS", "PHASE_DEFAULTS"]
+           "inner_point", "geodesic_center", "initial_center", "reference_lap", "flow_phases", "validation_score",
+           "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase", "calibrate_phase", "bounded_rate",
+           "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
@@ -298,6 +298,47 @@ def initial_center(center_init, npos: list, to_normalised, kind: str = "neum") -
         raise ValueError("center_init must be 'auto', 'inner', 'geodesic', 'centroid', 'mean' or a point, "
                          f"got {center_init!r}")
     return to_normalised(center_init)
+
+
+def _winding_laps(y: np.ndarray) -> list:
+    """Whole laps of ``y (n, 2)`` cut where its angle about its area centroid first completes each turn."""
+    angle = np.unwrap(np.arctan2(*(y - area_centroid(y)).T[::-1]))
+    turn = np.floor((angle - angle[0]) * np.sign(angle[-1] - angle[0]) / (2 * np.pi)).astype(int)
+    cuts = np.flatnonzero(np.diff(np.maximum.accumulate(turn)) > 0) + 1  # the first sample of each new turn
+    return [y[i:j] for i, j in zip(np.r_[0, cuts], cuts) if j - i >= 3]
+
+
+def reference_lap(npos: list) -> np.ndarray:
+    """The lap ``(n, 2)`` that the flow's phases are measured on: the medoid of the demonstrations' whole laps.
+
+    Each demonstration ``npos[k] (n_k, 2)`` is cut into whole laps as in
+    :func:`select_laps`, and a cut is kept only if its tangent turns once
+    (:func:`~periodic_ds.geometry.tangent_turns`: a period estimated from
+    laps of very different durations can span two laps).  With none, the
+    laps are cut where the angle about the area centroid completes each
+    turn.  With still none, the first demonstration, cut into as many
+    pieces of equal arc length as its tangent turns, gives its first piece.
+    """
+    laps = []
+    for y in npos:
+        y = np.asarray(y, float)
+        period = _estimate_period(y)
+        cut = [y[s] for s in split_laps(y, period=period, anchor="consistent")] if period is not None else []
+        laps += [lap for lap in (cut or _winding_laps(y)) if abs(tangent_turns(lap)) == 1]
+    if laps:
+        return laps[medoid_lap(laps)[0]]
+    y = np.asarray(npos[0], float)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(y, axis=0), axis=1))])
+    return y[arc <= arc[-1] / max(1, abs(tangent_turns(y)))]
+
+
+def flow_phases(npos: list, x) -> np.ndarray:
+    """Initial phases ``(N,)`` of the training positions ``x (N, 2)`` for :func:`periodic_ds.energy.train_flow`.
+
+    The arc-length phase of each position's nearest point on
+    :func:`reference_lap` (:func:`periodic_ds.geometry.loop_phases`).
+    """
+    return loop_phases(np.asarray(x, float), reference_lap(npos))
 
 
 def validation_score(energy, data, level: float) -> dict:
