@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
+from matplotlib.transforms import offset_copy
 
 from .evaluation import reproduce
 from .grids import default_starts, energy_grid, grid_bounds, grid_starts, in_plane, velocity_grid
@@ -94,10 +95,15 @@ def figure_text(model, demo=None, *, units=None, name=None) -> dict:
 
 
 def _legend(ax, **kw):
-    """A legend of every labelled artist, below the axes (it hides no data)."""
+    """A legend of every labelled artist, below the axes and their x label (it hides no data and no label).
+
+    Anchored a fixed 34 points below the axes (tick labels and x label), not
+    a fraction of their height, which a short equal-aspect panel makes too small.
+    """
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.13),
+        below = offset_copy(ax.transAxes, fig=ax.figure, y=-34, units="points")
+        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), bbox_transform=below,
                   ncol=kw.pop("ncol", min(3, len(handles))), **{**_LEGEND, **kw})
 
 
