@@ -215,6 +215,8 @@ def test_bad_hyperparameters(rose):
         PeriodicDS(tangential="sideways").fit(rose)
     with pytest.raises(ValueError, match="rate"):
         PeriodicDS(rate=-1).fit(rose)
+    with pytest.raises(ValueError, match="lr must be positive or None"):
+        PeriodicDS(lr=0.0).fit(rose)
 
 
 def test_restarts_are_validated_by_rollouts(rose):

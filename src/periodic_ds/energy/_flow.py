@@ -289,7 +289,7 @@ def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=1500, lr=0
         if progress and i % 50 == 0:
             bar.set_postfix(loss=f"{history[i]:.4f}")
     with torch.no_grad():
-        loss, terms = curve_loss(energy, x, theta, offset, level=level, spread=spread)
+        _, terms = curve_loss(energy, x, theta, offset, level=level, spread=spread)
         terms["level_error"] = float(((energy(x) - level).abs() / level).mean())
     terms["history"], terms["rollbacks"] = history, rollbacks
     return terms

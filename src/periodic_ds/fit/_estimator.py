@@ -313,7 +313,7 @@ class PeriodicDS(BaseEstimator):
         return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
 
     def _candidate(self, data, phases, c0, base, k, kind, recordings, verbose):
-        """One training of ``V`` (eqs. 4–7) of energy ``kind``, its system with the rhythm calibrated, its checks."""
+        """One training of ``V`` of energy ``kind`` (eqs. 4–7, or the flow's curve loss), its system, its checks."""
         desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
         t0 = time.perf_counter()
         epochs, lr = self._schedule(kind)
