@@ -90,6 +90,14 @@ def frame(positions: np.ndarray, plane) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(dim), np.eye(dim)[:, order]
 
 
+def _whole_laps(y: np.ndarray) -> list:
+    """Slices of the whole laps of ``y (n, D)``: period on the periodic pair ``y[:, :2]``, cut where the laps agree
+    best in all coordinates (:func:`~periodic_ds.datasets.split_laps`, ``anchor="consistent"``); none without a
+    period."""
+    period = _estimate_period(y[:, :2])
+    return split_laps(y, period=period, anchor="consistent") if period is not None else []
+
+
 def select_laps(ys: list, mode: str) -> tuple[list, dict]:
     """The samples to learn from, as ``(demonstration index, slice)`` pairs, and what was done.
 
@@ -103,8 +111,7 @@ def select_laps(ys: list, mode: str) -> tuple[list, dict]:
     """
     cands = []
     for j, y in enumerate(ys):
-        period = _estimate_period(y[:, :2])
-        sl = split_laps(y, period=period, anchor="consistent") if period is not None else []
+        sl = _whole_laps(y)
         cands += [(j, s) for s in sl] if sl else [(j, slice(0, len(y)))]
     info = {"mode": "all", "n_laps": len(cands)}
     if mode == "all" or len(cands) < 2:
@@ -322,8 +329,7 @@ def reference_lap(npos: list) -> np.ndarray:
     laps = []
     for y in npos:
         y = np.asarray(y, float)
-        period = _estimate_period(y)
-        cut = [y[s] for s in split_laps(y, period=period, anchor="consistent")] if period is not None else []
+        cut = [y[s] for s in _whole_laps(y)]
         laps += [lap for lap in (cut or _winding_laps(y)) if abs(tangent_turns(lap)) == 1]
     if laps:
         return laps[medoid_lap(laps)[0]]
