@@ -16,7 +16,7 @@ from periodic_ds.energy._shared import value_and_gradient
 from periodic_ds.fit import flow_phases, geodesic_center, initial_center, inner_point, reference_lap
 from periodic_ds.geometry import loop_phases, signed_area, turns
 from periodic_ds.verify import verify
-from tolerances import assert_same_formula
+from tolerances import KERNEL_RTOL, assert_same_formula
 
 U = np.finfo(float).eps
 
@@ -31,9 +31,9 @@ class _ZeroGP:
 
 @pytest.fixture(scope="module")
 def warped():
-    """A flow with large random weights: a strongly warping map (every coupling far from the identity)."""
+    """A flow with large random coefficients: a strongly warping map (every coupling far from the identity)."""
     torch.manual_seed(3)
-    e = FlowEnergy(width=12, n_layers=6, center=[0.2, -0.1]).double()
+    e = FlowEnergy(knots=12, n_layers=6, center=[0.2, -0.1]).double()
     with torch.no_grad():
         for name, p in e.named_parameters():
             if name != "center":
@@ -53,7 +53,7 @@ def test_gradient_matches_finite_differences(warped, rng):
     h = 1e-6
     fd, fd2 = central(h), central(2 * h)
     # truncation c·h² is 4 times larger at 2h, so it is |fd2 − fd| / 3 up to rounding; rounding of V (condition
-    # below 1e3 for six layers of width 12) over h, twice (once from each step)
+    # below 1e3 for six layers with |s| ≤ 2) over h, twice (once from each step)
     tol = np.abs(fd2 - fd) / 3 + 2 * 1e3 * U * np.abs(v.detach().numpy())[:, None] / h
     assert np.all(np.abs(g.numpy() - fd) <= tol)
 
@@ -67,7 +67,7 @@ def test_forward_mode_gradient_matches_autograd(warped, rng):
     autograd's double backward).
     """
     x = torch.tensor(rng.uniform(-2, 2, size=(64, 2)))
-    flow = FlowEnergy(width=12, n_layers=6, center=[0.2, -0.1]).double()
+    flow = FlowEnergy(knots=12, n_layers=6, center=[0.2, -0.1]).double()
     flow.load_state_dict(warped.state_dict())
     v, g = flow.energy_and_gradient(x, create_graph=True)
     va, ga = value_and_gradient(flow, x, create_graph=True)
@@ -94,13 +94,13 @@ def test_kernel_matches_the_torch_reference(warped, rng):
 
 def test_no_critical_point_but_the_centre(warped, rng):
     """det J_Φ = Π e^{s} > 0 everywhere, so ∇V = 2 J_Φᵀ (Φ(x) − Φ(x_c)) vanishes only where Φ(x) = Φ(x_c)."""
-    flat = warped.flat()
+    form = warped.kernel_arrays()
     x = np.vstack([rng.uniform(-4, 4, size=(20000, 2)), warped.center.numpy()[None] + rng.normal(size=(50, 2)) * 1e-3])
-    y, jac = nb.flow_transform(flat, warped.width, warped.n_layers, x)
+    y, jac = nb.flow_transform(form, warped.knots, warped.n_layers, warped.bound, x)
     det = np.linalg.det(jac)
     assert np.all(det > 0)
     _, g = warped.energy_and_gradient(torch.tensor(x))
-    z = y - nb.flow_transform(flat, warped.width, warped.n_layers, warped.center.numpy()[None])[0][0]
+    z = y - nb.flow_transform(form, warped.knots, warped.n_layers, warped.bound, warped.center.numpy()[None])[0][0]
     # |∇V| ≥ 2 σ_min(J) |z| > 0: the bound holds to rounding
     smin = np.linalg.svd(jac, compute_uv=False)[:, -1]
     assert np.all(np.linalg.norm(g.numpy(), axis=1) >= 2 * smin * np.linalg.norm(z, axis=1) * (1 - 1e-9))
@@ -171,19 +171,19 @@ def test_training_fits_the_level_set():
     """An ellipse is a flow's image of a circle (one coupling's constant scale); 300 steps bring ``V = c`` onto it."""
     x = _ellipse()
     torch.manual_seed(0)
-    e = FlowEnergy(width=16, n_layers=4).double()
+    e = FlowEnergy(knots=16, n_layers=4).double()
     with torch.no_grad():
         before = float(((e(torch.tensor(x)) - 1) ** 2).mean())
-    terms = train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=300)
+    terms = train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=300, stopping={"rtol": None})
     assert terms["level_error"] < 0.05 < before and terms["curve_rmse"] < 0.02  # 1.3 % of the ellipse's width
-    assert terms["rollbacks"] == 0 and len(terms["history"]) == 300
+    assert terms["rollbacks"] == 0 and len(terms["history"]) == 300 and not terms["converged"]
 
 
 def test_a_clockwise_loop_is_fitted_as_well():
     """``Φ`` keeps orientation; a clockwise demonstration gets decreasing phases (loop_phases) and fits the same."""
     x = _ellipse()[::-1].copy()
     torch.manual_seed(0)
-    e = FlowEnergy(width=16, n_layers=4).double()
+    e = FlowEnergy(knots=16, n_layers=4).double()
     terms = train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=300)
     assert terms["curve_rmse"] < 0.02
 
@@ -191,14 +191,14 @@ def test_a_clockwise_loop_is_fitted_as_well():
 def test_train_flow_checks_its_phases():
     x = torch.tensor(_ellipse())
     with pytest.raises(ValueError, match="one phase per position"):
-        train_flow(FlowEnergy(width=4, n_layers=2).double(), x, np.zeros(5), epochs=2)
+        train_flow(FlowEnergy(knots=4, n_layers=2).double(), x, np.zeros(5), epochs=2)
 
 
 def _diverging_training(lr=1.0):
     x = _ellipse(100) + np.c_[np.zeros(100), 0.2 * np.sin(3 * np.linspace(0, 2 * np.pi, 100, endpoint=False))]
     torch.manual_seed(0)
-    e = FlowEnergy(width=8, n_layers=4)
-    return e, train_flow(e, torch.tensor(x, dtype=torch.float32), loop_phases(x, x), epochs=300, lr=lr)
+    e = FlowEnergy(knots=8, n_layers=4).double()
+    return e, train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=300, lr=lr, stopping={"rtol": None})
 
 
 def test_a_diverging_training_steps_back(monkeypatch):
@@ -207,7 +207,7 @@ def test_a_diverging_training_steps_back(monkeypatch):
     h = terms["history"]
     assert terms["rollbacks"] >= 1 and np.isfinite(terms["J"]) and terms["J"] < h[0]
     assert all(torch.isfinite(p).all() for p in e.parameters())
-    monkeypatch.setattr("periodic_ds.energy._flow.JUMP", (np.inf, np.inf))  # the same training, never stepping back
+    monkeypatch.setattr("periodic_ds.energy._flow_train.JUMP", (np.inf, np.inf))  # the same, never stepping back
     _, plain = _diverging_training()
     assert plain["rollbacks"] == 0 and not plain["J"] < 10 * terms["J"]
 
@@ -310,3 +310,137 @@ def test_reference_lap_is_one_whole_lap_when_the_laps_differ_in_duration():
     lap = reference_lap([demo])
     assert turns(lap) == 1 and 35 <= len(lap) <= 95
     np.testing.assert_allclose(np.abs(signed_area(lap)), np.pi * 1.4 * 0.5, rtol=0.02)  # the ellipse's area
+
+
+# ---------------------------------------------------------------- the compiled training tier
+
+
+def _curve_problem(flow, rng, n=70, n_curve=40):
+    x = torch.tensor(rng.uniform(-1.5, 1.5, size=(n, 2)))
+    theta = torch.tensor(rng.uniform(0, 2 * np.pi, n), requires_grad=True)
+    offset = torch.tensor(0.3, dtype=torch.float64, requires_grad=True)
+    return x, theta, offset, n_curve
+
+
+def _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread, smoothing):
+    """The compiled kernel's curve loss, its gradient (flat layout), and the phases' gradient."""
+    from periodic_ds.energy import _flow_numba as K
+    from periodic_ds.energy._flow import MAX_LOG_SCALE, kernel_arrays
+
+    flat = flow.flat()
+    E = kernel_arrays(flat, flow.knots, flow.n_layers)
+    angle = np.concatenate([theta.detach().numpy() + float(offset.detach()), np.arange(n_curve) * (2 * np.pi / n_curve)])
+    m = len(angle)
+    gE, g_angle = np.empty_like(E), np.empty(m)
+    out = K.curve_loss_grad(E, flow.knots, flow.bound, flow.n_layers, x.numpy(), angle, len(x), np.sqrt(level),
+                            spread, smoothing, True, gE, g_angle, np.empty((flow.n_layers, m, 2)),
+                            np.empty((flow.n_layers, m)))
+    grad = np.empty_like(flat)
+    K.gradient_to_flat(flat, gE, flow.knots, flow.n_layers, MAX_LOG_SCALE, grad)
+    return out, grad, g_angle[:len(x)]
+
+
+def test_compiled_curve_loss_and_gradient_match_autograd(warped, rng):
+    """The kernel's loss, its hand-written reverse pass and autograd's agree to rounding on a warping flow.
+
+    Both evaluate one float64 formula (the same spline cells, the same nearest samples) in different orders: a
+    chain of ``~10 L`` operations per point, summed over ``~100`` points, each step amplifying by at most ``e^S``;
+    KERNEL_RTOL (1e7 u) against the batch's scale covers it by orders of magnitude.
+    """
+    flow = FlowEnergy(knots=12, n_layers=6, center=[0.2, -0.1]).double()
+    flow.load_state_dict(warped.state_dict())
+    x, theta, offset, n_curve = _curve_problem(flow, rng)
+    for level, spread, smoothing in ((1.0, 1.0, 0.0), (1.7, 0.4, 1e-3)):
+        flow.zero_grad()
+        theta.grad = offset.grad = None
+        loss, terms = curve_loss(flow, x, theta, offset, level=level, spread=spread, smoothing=smoothing,
+                                 n_curve=n_curve)
+        loss.backward()
+        ref = np.concatenate([p.grad.numpy().ravel() for p in (flow.center, flow.angles, flow.scale, flow.shift)])
+        (J, on, near, rough), grad, g_theta = _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread,
+                                                                   smoothing)
+        assert_same_formula(J, float(loss.detach()))
+        assert_same_formula([np.sqrt(on), np.sqrt(near)], [terms["curve_rmse"], terms["spread_rmse"]])
+        assert_same_formula(grad, ref)
+        assert_same_formula(g_theta, theta.grad.numpy())
+        assert_same_formula(g_theta.sum(), float(offset.grad))
+
+
+def test_roughness_is_the_integral_of_the_squared_second_derivative():
+    """A B-spline with quadratic coefficients ``c_j = a j²`` is the quadratic itself, ``f'' = 2a/h²``: each of the
+    ``K − 1`` interior second differences is its exact ``∫ f''² du`` over one cell; the two end terms see the
+    padded end copy (``c₁ − c₀`` and ``c_{K−1} − c_K``)."""
+    flow = FlowEnergy(knots=10, n_layers=2).double()
+    a = 0.01
+    q = a * np.arange(11.0) ** 2
+    with torch.no_grad():
+        flow.shift[0] = torch.tensor(q)
+        flow.scale.zero_()
+    h = 2 * flow.bound / flow.knots
+    ends = (q[1] - q[0]) ** 2 + (q[-2] - q[-1]) ** 2
+    np.testing.assert_allclose(float(flow.roughness()), (9 * (2 * a) ** 2 + ends) / h**3, rtol=1e-12)
+    with torch.no_grad():
+        flow.shift[0] = 0.7  # a constant: no curvature anywhere, the ends included
+    assert float(flow.roughness()) == 0.0
+
+
+def test_compiled_adam_is_torch_adam(rng):
+    """The flat Adam of the compiled training takes torch.optim.Adam's steps (same formulas, float64)."""
+    from periodic_ds.energy import _flow_numba as K
+
+    w0 = rng.normal(size=30)
+    grads = rng.normal(size=(12, 30))
+    ref = torch.nn.Parameter(torch.tensor(w0))
+    opt = torch.optim.Adam([ref], lr=0.02)
+    flat, m, v = w0.copy(), np.zeros(30), np.zeros(30)
+    mask = np.ones(30, np.bool_)
+    mask[:4] = False  # frozen entries keep their value and their moments
+    for step, g in enumerate(grads, start=1):
+        opt.zero_grad()
+        ref.grad = torch.tensor(np.where(mask, g, 0.0))
+        opt.step()
+        K.adam_step(flat, g, m, v, step, 0.02, mask, 0.9, 0.999, 1e-8)
+    np.testing.assert_array_equal(flat[:4], w0[:4])
+    assert_same_formula(flat[4:], ref.detach().numpy()[4:])
+
+
+def test_both_backends_train_alike():
+    """train_flow on each backend from the same start fits the same ellipse equally well.
+
+    The two backends take the same first step to rounding (their loss and gradient agree, and so does Adam), but a
+    training is not a smooth function of its gradients: Adam divides by ``√v`` (a gradient of rounding size
+    still takes a step of ``~lr``) and the spread term's nearest sample can switch between two at equal distance,
+    so trajectories part after a few steps.  What must agree is the outcome: both fit the ellipse to 2 % of its
+    width, their final losses within 20 % of each other, and both stop by the same rule.
+    """
+    x = _ellipse(120) + np.c_[np.zeros(120), 0.1 * np.sin(3 * np.linspace(0, 2 * np.pi, 120, endpoint=False))]
+    terms = []
+    for backend in ("compiled", "torch"):
+        e = FlowEnergy(knots=12, n_layers=4, center=[0.05, 0.0]).double()
+        terms.append(train_flow(e, torch.tensor(x), loop_phases(x, x), epochs=400, backend=backend))
+    assert all(t["curve_rmse"] < 0.02 * 3.0 for t in terms)
+    assert abs(terms[0]["J"] - terms[1]["J"]) <= 0.2 * max(terms[0]["J"], terms[1]["J"])
+    assert all(t["epochs_run"] == len(t["history"]) and t["free_from"] is not None for t in terms)
+
+
+def test_stopping_rule_ends_each_stage_when_it_has_converged():
+    """A stage ends once its lowest loss fell by less than rtol over the last window steps (then the phases free)."""
+    from periodic_ds.energy._flow_train import _Stages
+
+    stages = _Stages(1000, 1 / 3, {"window": 100, "rtol": 0.01, "every": 25})
+    events = []
+    for i in range(1000):
+        best = 1.0 + 100.0 / (i + 1) if i < 400 else 1.0 + 100.0 / 401  # falls fast, then stays flat
+        state = stages.step(i, best)
+        if state != "go":
+            events.append((i, state))
+        if state == "stop":
+            break
+    (free_at, first), (stop_at, second) = events
+    assert first == "free" and second == "stop"
+    # flat from step 400: the first test at a multiple of 25 steps with a window of flat values ends stage 1
+    assert 400 <= free_at < 400 + 100 + 25
+    assert stop_at == free_at + 100  # the second stage is flat from its start: it ends after one window
+    budget = _Stages(300, 1 / 3, {"rtol": None})
+    states = [budget.step(i, 1.0) for i in range(300)]
+    assert states.index("free") == 199 and states[-1] == "stop" and states.count("free") == 1

@@ -16,7 +16,7 @@ The energy's parameters arrive as the flat vector ``E`` of
 offsets of the blocks :data:`LAYOUT_BLOCKS` in it
 (:func:`periodic_ds.energy._fast.layout_offsets`); no offset is written here.
 
-This module imports nothing of the package, so that both
+This module imports nothing of the package but :mod:`._spline_numba`, so that both
 :mod:`periodic_ds.runtime` and :mod:`periodic_ds.dynamics` can use it.
 """
 
@@ -29,6 +29,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from ._spline_numba import PAD, spline_basis, spline_cell
+
 # GNU OpenMP, numba's default threading layer here, kills any child that a process forks after
 # a parallel kernel ran ("fork() called from a process already using GNU OpenMP"), which breaks
 # multiprocessing's default start method on Linux.  Numba's own work queue is fork-safe; a user
@@ -39,10 +41,9 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 # indices into the packed scalars (see runtime.export_runtime)
 ETA, LN_EPS, GP_AMP2, GP_LS2, ORIENT, GAIN, RATE, LEVEL, VMAX_N, MODE = range(10)
 OFF0, OFF1, SCALE, VMAX, TR_AMP2, TR_LS2, K_TRACK = range(10, 17)
-# the energy: 0 = NEUM (energy_block, layout L), 1 = flow (flow_energy_block: N_LAYERS couplings, Φ(x_c))
-ENERGY, N_LAYERS, PHIC0, PHIC1 = range(17, 21)
-#: bound on a coupling's log-scale (periodic_ds.energy._flow.MAX_LOG_SCALE)
-FLOW_MAX_LOG_SCALE = 2.0
+# the energy: 0 = NEUM (energy_block, layout L), 1 = flow (flow_energy_block: N_LAYERS couplings, Φ(x_c), the
+# splines' half-range FLOW_BOUND; H is then the splines' number of intervals)
+ENERGY, N_LAYERS, PHIC0, PHIC1, FLOW_BOUND = range(17, 22)
 
 #: the parameter blocks the energy kernel reads, in the order of the offsets ``L`` it receives
 LAYOUT_BLOCKS = ("center", "W1", "b1", "gamma", "beta_ln", "W2", "b2", "W3", "b3", "Wa", "ba", "Wb", "bb", "Wc", "bc")
@@ -111,6 +112,12 @@ def _tanh_rows(src, dst, ib, H, n):
             e = d[p] * f[p]
             t = (1.0 - e) / (1.0 + e)
             d[p] = t if s[p] >= 0.0 else -t
+
+
+@njit(cache=True, inline="always")
+def _feature_rows(H, S):
+    """Rows of the feature workspace: the NEUM networks' width, none for the flow (its kernel needs no scratch)."""
+    return H if S[ENERGY] < 0.5 else 1
 
 
 @njit(cache=True)
@@ -411,95 +418,59 @@ def energy_block(E, L, H, eta, ln_eps, x0, x1, n, F, R, O, IB, V, g0, g1):
         g1[p] = sn[p] * G0 + cs[p] * G1 - Gp * th1[p]
 
 
-@njit(cache=True)
-def _flow_point(E, H, nl, x0, x1, h1, a0, a1, h2, b0, b1):
-    """``Φ(x)`` and its Jacobian ``J`` at one point (forward-mode tangents through every layer)."""
+@njit(cache=True, inline="always")
+def _flow_point(E, knots, nl, bound, x0, x1):
+    """``Φ(x)`` and its Jacobian ``J`` at one point (forward-mode tangents through every layer).
+
+    ``E``: the flow in the kernels' form (``FlowEnergy.kernel_arrays``): centre, ``cos a``, ``sin a``, then per
+    layer the padded coefficient rows of ``s`` and ``t`` (``knots + 1 + 2 PAD`` each).
+    """
     y0 = x0
     y1 = x1
     j00 = 1.0
     j01 = 0.0
     j10 = 0.0
     j11 = 1.0
-    o = 2
+    W = knots + 1 + 2 * PAD
+    r0 = 2 + 2 * nl
     for k in range(nl):
-        c = math.cos(E[o])
-        sn = math.sin(E[o])
-        o += 1
+        c = E[2 + k]
+        sn = E[2 + nl + k]
         y0, y1 = c * y0 - sn * y1, sn * y0 + c * y1
         j00, j01, j10, j11 = c * j00 - sn * j10, c * j01 - sn * j11, sn * j00 + c * j10, sn * j01 + c * j11
         if k % 2 == 0:
             u, du0, du1, v, dv0, dv1 = y0, j00, j01, y1, j10, j11
         else:
             u, du0, du1, v, dv0, dv1 = y1, j10, j11, y0, j00, j01
-        oW1 = o
-        ob1 = o + H
-        oW2 = o + 2 * H
-        ob2 = oW2 + H * H
-        oW3 = ob2 + H
-        ob3 = oW3 + 2 * H
-        for j in range(H):
-            w = E[oW1 + j]
-            t = math.tanh(w * u + E[ob1 + j])
-            h1[j] = t
-            d = (1.0 - t * t) * w
-            a0[j] = d * du0
-            a1[j] = d * du1
-        for i in range(H):
-            acc = E[ob2 + i]
-            t0 = 0.0
-            t1 = 0.0
-            row = oW2 + H * i
-            for j in range(H):
-                w = E[row + j]
-                acc += w * h1[j]
-                t0 += w * a0[j]
-                t1 += w * a1[j]
-            t = math.tanh(acc)
-            h2[i] = t
-            d = 1.0 - t * t
-            b0[i] = d * t0
-            b1[i] = d * t1
-        s_raw = E[ob3]
-        shift = E[ob3 + 1]
-        ds0 = 0.0
-        ds1 = 0.0
-        dt0 = 0.0
-        dt1 = 0.0
-        for i in range(H):
-            ws = E[oW3 + i]
-            wt = E[oW3 + H + i]
-            s_raw += ws * h2[i]
-            shift += wt * h2[i]
-            ds0 += ws * b0[i]
-            ds1 += ws * b1[i]
-            dt0 += wt * b0[i]
-            dt1 += wt * b1[i]
-        th = math.tanh(s_raw)
-        log_s = FLOW_MAX_LOG_SCALE * th
-        dl = FLOW_MAX_LOG_SCALE * (1.0 - th * th)
+        base, f, slope = spline_cell(u, knots, bound)
+        w0, w1, w2, w3, d0, d1, d2, d3 = spline_basis(f)
+        d0 *= slope
+        d1 *= slope
+        d2 *= slope
+        d3 *= slope
+        rs = r0 + 2 * k * W + base
+        rt = rs + W
+        log_s = w0 * E[rs] + w1 * E[rs + 1] + w2 * E[rs + 2] + w3 * E[rs + 3]
+        shift = w0 * E[rt] + w1 * E[rt + 1] + w2 * E[rt + 2] + w3 * E[rt + 3]
+        dl = d0 * E[rs] + d1 * E[rs + 1] + d2 * E[rs + 2] + d3 * E[rs + 3]
+        dt = d0 * E[rt] + d1 * E[rt + 1] + d2 * E[rt + 2] + d3 * E[rt + 3]
         es = math.exp(log_s)
         nv = v * es + shift
-        n0 = dv0 * es + v * es * dl * ds0 + dt0
-        n1 = dv1 * es + v * es * dl * ds1 + dt1
+        q = v * es * dl + dt
+        n0 = dv0 * es + q * du0
+        n1 = dv1 * es + q * du1
         if k % 2 == 0:
             y1, j10, j11 = nv, n0, n1
         else:
             y0, j00, j01 = nv, n0, n1
-        o = ob3 + 2
     return y0, y1, j00, j01, j10, j11
 
 
 @njit(cache=True)
-def flow_energy_block(E, H, nl, phic0, phic1, x0, x1, n, V, g0, g1):
+def flow_energy_block(E, knots, nl, bound, phic0, phic1, x0, x1, n, V, g0, g1):
     """``V = ‖Φ(x) − Φ(x_c)‖²`` and ``∇V = 2 Jᵀ (Φ(x) − Φ(x_c))`` at ``n`` points (periodic_ds.energy._flow)."""
-    h1 = np.empty(H)
-    a0 = np.empty(H)
-    a1 = np.empty(H)
-    h2 = np.empty(H)
-    b0 = np.empty(H)
-    b1 = np.empty(H)
     for p in range(n):
-        y0, y1, j00, j01, j10, j11 = _flow_point(E, H, nl, x0[p], x1[p], h1, a0, a1, h2, b0, b1)
+        y0, y1, j00, j01, j10, j11 = _flow_point(E, knots, nl, bound, x0[p], x1[p])
         z0 = y0 - phic0
         z1 = y1 - phic1
         V[p] = z0 * z0 + z1 * z1
@@ -508,19 +479,13 @@ def flow_energy_block(E, H, nl, phic0, phic1, x0, x1, n, V, g0, g1):
 
 
 @njit(cache=True)
-def flow_transform(E, H, nl, x):
+def flow_transform(E, knots, nl, bound, x):
     """``Φ(x)`` and ``J_Φ(x)`` at the rows of ``x (m, 2)``: ``(m, 2)``, ``(m, 2, 2)``."""
     m = x.shape[0]
     y = np.empty((m, 2))
     jac = np.empty((m, 2, 2))
-    h1 = np.empty(H)
-    a0 = np.empty(H)
-    a1 = np.empty(H)
-    h2 = np.empty(H)
-    b0 = np.empty(H)
-    b1 = np.empty(H)
     for p in range(m):
-        y0, y1, j00, j01, j10, j11 = _flow_point(E, H, nl, x[p, 0], x[p, 1], h1, a0, a1, h2, b0, b1)
+        y0, y1, j00, j01, j10, j11 = _flow_point(E, knots, nl, bound, x[p, 0], x[p, 1])
         y[p, 0] = y0
         y[p, 1] = y1
         jac[p, 0, 0] = j00
@@ -534,7 +499,7 @@ def flow_transform(E, H, nl, x):
 def energy_of(E, L, H, S, x0, x1, n, F, R, O, IB, V, g0, g1):
     """``V`` and ``∇V`` of the system's energy at ``n`` points: the flow if ``S[ENERGY]`` says so, else NEUM."""
     if S[ENERGY] > 0.5:
-        flow_energy_block(E, H, int(S[N_LAYERS]), S[PHIC0], S[PHIC1], x0, x1, n, V, g0, g1)
+        flow_energy_block(E, H, int(S[N_LAYERS]), S[FLOW_BOUND], S[PHIC0], S[PHIC1], x0, x1, n, V, g0, g1)
     else:
         energy_block(E, L, H, S[ETA], S[LN_EPS], x0, x1, n, F, R, O, IB, V, g0, g1)
 
@@ -626,9 +591,23 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
     g0 = R[R_A1]
     g1 = R[R_A2]
     energy_of(E, L, H, S, x0, x1, n, F, R, O, IB, V, g0, g1)
-    gp_block(gpX, gpA, gpM, S[GP_AMP2], S[GP_LS2], x0, x1, n, ACC, IB, False)
-    vmax = S[VMAX_N]
     mode = S[MODE]
+    # Under the phase law the velocity is s t̂ + (b/‖∇V‖²) ∇V wherever ∇V ≠ 0: o's tangential part is replaced by
+    # the loop speed and its normal part by the correction, so o(x) drops out exactly (t̂, ∇V/‖∇V‖ span the
+    # plane).  The GP is evaluated only for a block with a state where ∇V vanishes (o is then the velocity).
+    need_o = mode < 2.5
+    if not need_o:
+        for p in range(n):
+            if not math.sqrt(g0[p] * g0[p] + g1[p] * g1[p]) > 1e-12:  # has_grad below, the same test
+                need_o = True
+    if need_o:
+        gp_block(gpX, gpA, gpM, S[GP_AMP2], S[GP_LS2], x0, x1, n, ACC, IB, False)
+    else:
+        for p in range(n):
+            ACC[0, p] = 0.0
+            ACC[1, p] = 0.0
+            ACC[2, p] = 0.0
+    vmax = S[VMAX_N]
     orient = S[ORIENT]
     gain = S[GAIN]
     kb = S[RATE] / S[LEVEL]
@@ -758,7 +737,7 @@ def _gather_block(x, s, n, x0, x1):
 
 @njit(cache=True)
 def field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas):
-    F, R, O, IB, ACC = workspace(H)
+    F, R, O, IB, ACC = workspace(_feature_rows(H, S))
     m = xn.shape[0]
     x0 = np.empty(BLOCK)
     x1 = np.empty(BLOCK)
@@ -788,7 +767,7 @@ def field_batch_parallel(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas, chunk):
 @njit(cache=True)
 def full_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, v, feas):
     nq = trA.shape[1]
-    F, R, O, IB, ACC = workspace(H, nq)
+    F, R, O, IB, ACC = workspace(_feature_rows(H, S), nq)
     m = y.shape[0]
     dim = 2 + nq
     yb = np.empty((BLOCK, dim))
@@ -814,7 +793,7 @@ def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps,
     """
     nq = trA.shape[1]
     dim = 2 + nq
-    F, R, O, IB, ACC = workspace(H, nq)
+    F, R, O, IB, ACC = workspace(_feature_rows(H, S), nq)
     x = np.empty((BLOCK, dim))
     xt = np.empty((BLOCK, dim))
     k1 = np.empty((BLOCK, dim))
@@ -859,7 +838,7 @@ def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps,
 @njit(cache=True)
 def energy_batch(E, L, H, S, x, V, g):
     """``V (m,)`` and ``∇V (m, 2)`` at the rows of ``x (m, 2)`` (:func:`energy_of`)."""
-    F, R, O, IB, ACC = workspace(H)
+    F, R, O, IB, ACC = workspace(_feature_rows(H, S))
     m = x.shape[0]
     x0 = np.empty(BLOCK)
     x1 = np.empty(BLOCK)

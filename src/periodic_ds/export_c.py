@@ -18,9 +18,9 @@ Clang on x86-64, a second copy of the law for AVX2 chosen at run time by
 ``__builtin_cpu_supports``) do the scalar code's operations lane by lane, so
 every path gives the same doubles; none uses FMA.  The results equal the
 compiled kernel's bit for bit for the paper's energy, as far as both call
-the same libm; the flow energy's hidden units use the kernel's vectorisable
-``tanh`` (the one the paper's energy uses) instead of libm's, a difference
-of rounding size (``tests/test_export_c.py`` bounds it by ``1e-9`` relative).
+the same libm; the flow energy's spline couplings are the same operations as
+the kernel's (one ``exp`` per coupling), so they agree to rounding
+(``tests/test_export_c.py`` bounds the difference by ``1e-9`` relative).
 
 The file's interface (``prefix`` is ``"periodic_ds"`` unless given)::
 
@@ -46,7 +46,6 @@ as the same double, so the file holds the state exactly.
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
@@ -55,7 +54,6 @@ import numpy as np
 from . import _runtime_numba as nb
 from . import io
 from ._version import __version__
-from .energy._flow import flow_layout
 from .runtime import RuntimeState
 
 __all__ = ["export_c", "c_source"]
@@ -380,24 +378,20 @@ static void pds_energy(double x0, double x1, double *V, double *g0, double *g1)
 
 _C_FLOW = r"""
 /* V = |Phi(x) - Phi(x_c)|^2 and its gradient 2 J^T (Phi(x) - Phi(x_c)) at a normalised point:
-   _runtime_numba._flow_point and flow_energy_block for one point.  The hidden matrix-vector product
-   runs over the columns of the transposed matrices in pds_WT (each row's sum in the kernel's order).
-   Two departures from the kernel, for speed: the hidden units' tanh is pds_tanh (the kernel's own
-   vectorisable tanh of the paper energy, within about an ulp of libm's, which the flow kernel calls),
-   and the rotations' cosines and sines are read from pds_flow_cs (libm's values, computed once). */
+   _runtime_numba._flow_point and flow_energy_block for one point (_spline_numba's cell and basis).
+   pds_E is the flow's kernel form: the centre, cos a_k, sin a_k, then per coupling the padded
+   coefficient rows of s and t (PDS_FLOW_ROW doubles each). */
 static void pds_energy(double x0, double x1, double *V, double *g0, double *g1)
 {
     const double *E = pds_E;
-    double h1[PDS_H], a0[PDS_H], a1[PDS_H], h2[PDS_H], b0[PDS_H], b1[PDS_H];
+    const double inv_h = PDS_H / (2.0 * PDS_FLOW_BOUND);
     double y0 = x0, y1 = x1, j00 = 1.0, j01 = 0.0, j10 = 0.0, j11 = 1.0, z0, z1;
-    int o = 2, k, i, j;
+    int k;
     for (k = 0; k < PDS_N_LAYERS; ++k) {
-        const double *WT = pds_WT + PDS_H * PDS_H * k;
-        double c = pds_flow_cs[2 * k], sn = pds_flow_cs[2 * k + 1];
-        double u, du0, du1, v, dv0, dv1, n0, n1, ny0, ny1, nj00, nj01, nj10, nj11;
-        double s_raw, shift, ds0 = 0.0, ds1 = 0.0, dt0 = 0.0, dt1 = 0.0, th, log_s, dl, es, nv;
-        int oW1, ob1, ob2, oW3, ob3;
-        o += 1;
+        double c = E[2 + k], sn = E[2 + PDS_N_LAYERS + k];
+        double u, du0, du1, v, dv0, dv1, ny0, ny1, nj00, nj01, nj10, nj11;
+        double tau, slope, cell, f, g, f2, w0, w1, w2, w3, d0, d1, d2, d3, log_s, shift, dl, dt, es, nv, q;
+        const double *rs, *rt;
         ny0 = c * y0 - sn * y1;
         ny1 = sn * y0 + c * y1;
         y0 = ny0;
@@ -415,64 +409,44 @@ static void pds_energy(double x0, double x1, double *V, double *g0, double *g1)
         } else {
             u = y1; du0 = j10; du1 = j11; v = y0; dv0 = j00; dv1 = j01;
         }
-        oW1 = o;
-        ob1 = o + PDS_H;
-        ob2 = o + 2 * PDS_H + PDS_H * PDS_H;
-        oW3 = ob2 + PDS_H;
-        ob3 = oW3 + 2 * PDS_H;
-        for (j = 0; j < PDS_H; ++j) {
-            a0[j] = E[oW1 + j] * u + E[ob1 + j];
+        tau = (u + PDS_FLOW_BOUND) * inv_h;
+        slope = inv_h;
+        if (!(tau > -1.0)) {
+            tau = -1.0;
+            slope = 0.0;
+        } else if (!(tau < PDS_H + 1.0)) {
+            tau = PDS_H + 1.0;
+            slope = 0.0;
         }
-        pds_tanh(a0, h1, PDS_H);
-        for (j = 0; j < PDS_H; ++j) {
-            double d = (1.0 - h1[j] * h1[j]) * E[oW1 + j];
-            a0[j] = d * du0;
-            a1[j] = d * du1;
+        cell = floor(tau);
+        if (cell > PDS_H) {
+            cell = PDS_H;
         }
-        for (i = 0; i < PDS_H; ++i) {
-            h2[i] = E[ob2 + i];
-            b0[i] = 0.0;
-            b1[i] = 0.0;
-        }
-        for (j = 0; j < PDS_H; ++j) {
-            const double *w = WT + PDS_H * j;
-            double hj = h1[j], aj0 = a0[j], aj1 = a1[j];
-            for (i = 0; i < PDS_H; ++i) {
-                h2[i] += w[i] * hj;
-                b0[i] += w[i] * aj0;
-                b1[i] += w[i] * aj1;
-            }
-        }
-        pds_tanh(h2, h2, PDS_H);
-        for (i = 0; i < PDS_H; ++i) {
-            double d = 1.0 - h2[i] * h2[i];
-            b0[i] = d * b0[i];
-            b1[i] = d * b1[i];
-        }
-        s_raw = E[ob3];
-        shift = E[ob3 + 1];
-        for (i = 0; i < PDS_H; ++i) {
-            double ws = E[oW3 + i], wt = E[oW3 + PDS_H + i];
-            s_raw += ws * h2[i];
-            shift += wt * h2[i];
-            ds0 += ws * b0[i];
-            ds1 += ws * b1[i];
-            dt0 += wt * b0[i];
-            dt1 += wt * b1[i];
-        }
-        th = tanh(s_raw);
-        log_s = PDS_FLOW_MAX_LOG_SCALE * th;
-        dl = PDS_FLOW_MAX_LOG_SCALE * (1.0 - th * th);
+        f = tau - cell;
+        g = 1.0 - f;
+        f2 = f * f;
+        w0 = g * g * g / 6.0;
+        w1 = (3.0 * f2 * f - 6.0 * f2 + 4.0) / 6.0;
+        w2 = (-3.0 * f2 * f + 3.0 * f2 + 3.0 * f + 1.0) / 6.0;
+        w3 = f2 * f / 6.0;
+        d0 = -0.5 * g * g * slope;
+        d1 = (1.5 * f2 - 2.0 * f) * slope;
+        d2 = (-1.5 * f2 + f + 0.5) * slope;
+        d3 = 0.5 * f2 * slope;
+        rs = E + 2 + 2 * PDS_N_LAYERS + 2 * k * PDS_FLOW_ROW + ((int)cell + PDS_FLOW_PAD - 1);
+        rt = rs + PDS_FLOW_ROW;
+        log_s = w0 * rs[0] + w1 * rs[1] + w2 * rs[2] + w3 * rs[3];
+        shift = w0 * rt[0] + w1 * rt[1] + w2 * rt[2] + w3 * rt[3];
+        dl = d0 * rs[0] + d1 * rs[1] + d2 * rs[2] + d3 * rs[3];
+        dt = d0 * rt[0] + d1 * rt[1] + d2 * rt[2] + d3 * rt[3];
         es = exp(log_s);
         nv = v * es + shift;
-        n0 = dv0 * es + v * es * dl * ds0 + dt0;
-        n1 = dv1 * es + v * es * dl * ds1 + dt1;
+        q = v * es * dl + dt;
         if (k % 2 == 0) {
-            y1 = nv; j10 = n0; j11 = n1;
+            y1 = nv; j10 = dv0 * es + q * du0; j11 = dv1 * es + q * du1;
         } else {
-            y0 = nv; j00 = n0; j01 = n1;
+            y0 = nv; j00 = dv0 * es + q * du0; j01 = dv1 * es + q * du1;
         }
-        o = ob3 + 2;
     }
     z0 = y0 - PDS_PHIC0;
     z1 = y1 - PDS_PHIC1;
@@ -579,11 +553,20 @@ static int pds_field(double x0, double x1, double *w0, double *w1)
     int ok, has_grad;
     const double vmax = PDS_VMAX_N, kb = PDS_RATE / PDS_LEVEL;
     pds_energy(x0, x1, &V, &a0, &a1);
+    g2 = a0 * a0 + a1 * a1;
+    gn = sqrt(g2);
+#if PDS_MODE == 3
+    /* the phase law replaces o's tangential part and the correction its normal part: o drops out
+       wherever the gradient does not vanish (_runtime_numba.field_block) */
+    if (gn > 1e-12) {
+        gp[0] = 0.0;
+        gp[1] = 0.0;
+        gp[2] = 0.0;
+    } else
+#endif
     pds_gp_any(pds_gp_X, pds_gp_A, pds_gp_M, PDS_N_GP, 3, PDS_GP_AMP2, PDS_GP_LS2, x0, x1, gp, NULL);
     o0 = gp[0];
     o1 = gp[1];
-    g2 = a0 * a0 + a1 * a1;
-    gn = sqrt(g2);
 #if PDS_MODE > 0
     { /* tangential_floor: "floor" (1), "speed" (2) or "phase" (3) */
         double t0, t1, sp, gap;
@@ -795,20 +778,6 @@ static double pds_loop_speed_any(double x0, double x1)
 }
 """
 
-_C_DISPATCH_FIELD = r"""
-static int pds_field_any(double x0, double x1, double *w0, double *w1)
-{
-    return __builtin_cpu_supports("avx2") ? pds_avx2_field(x0, x1, w0, w1) : pds_field(x0, x1, w0, w1);
-}
-"""
-
-_C_DISPATCH_FULL = r"""
-static int pds_full_any(const double *y, double *v)
-{
-    return __builtin_cpu_supports("avx2") ? pds_avx2_full(y, v) : pds_full(y, v);
-}
-"""
-
 
 def _avx2_copy(law: str) -> str:
     """The functions of ``law`` again, named ``pds_avx2_*``, compiled for AVX2 and using its four lanes."""
@@ -819,25 +788,10 @@ def _avx2_copy(law: str) -> str:
 
 
 def _square_blocks_transposed(k) -> np.ndarray:
-    """The ``(H, H)`` weight matrices of the energy, each transposed, one after the other.
-
-    NEUM: ``W2`` and the three ``Wb``; flow: every coupling's ``W2``.
-    """
+    """The paper energy's ``(H, H)`` weight matrices ``W2`` and the three ``Wb``, each transposed, in turn."""
     H, E = int(k.width), k.energy
-    if k.energy_kind == "flow":
-        per_layer = flow_layout(H, 1) - 2
-        starts = [2 + i * per_layer + 1 + 2 * H for i in range(int(k.n_layers))]
-    else:
-        starts = [int(k.layout[nb.L_W2])] + [int(k.layout[nb.L_WB]) + n * H * H for n in range(3)]
+    starts = [int(k.layout[nb.L_W2])] + [int(k.layout[nb.L_WB]) + n * H * H for n in range(3)]
     return np.concatenate([E[s:s + H * H].reshape(H, H).T.reshape(-1) for s in starts])
-
-
-def _flow_rotations(k) -> np.ndarray:
-    """``(cos a_k, sin a_k)`` of each coupling's angle ``a_k`` (libm's, through :mod:`math`), ``(n_layers, 2)``."""
-    H = int(k.width)
-    per_layer = flow_layout(H, 1) - 2
-    angles = [float(k.energy[2 + i * per_layer]) for i in range(int(k.n_layers))]
-    return np.array([[math.cos(a), math.sin(a)] for a in angles]).reshape(-1, 2)
 
 
 def _system_of(obj):
@@ -933,7 +887,7 @@ def c_source(system, *, prefix: str = "periodic_ds") -> str:
     out.append(_define("PDS_NQ", f"{up}_N_TRACKED"))
     out.append("\n/* ---- the law's constants (normalised units unless said otherwise) */\n")
     consts = [
-        ("PDS_H", int(k.width), "hidden width of the energy's networks"),
+        ("PDS_H", int(k.width), "hidden width of the energy's networks (the flow: its splines' intervals)"),
         ("PDS_MODE", _MODES[k.tangential], f'tangential="{k.tangential}": 0 none, 1 floor, 2 speed, 3 phase'),
         ("PDS_ORIENT", _macro(S[nb.ORIENT]), "direction of travel"),
         ("PDS_GAIN", _macro(S[nb.GAIN]), "speed gain"),
@@ -957,7 +911,9 @@ def c_source(system, *, prefix: str = "periodic_ds") -> str:
         consts += [("PDS_N_LAYERS", int(k.n_layers), "couplings of the flow"),
                    ("PDS_PHIC0", _macro(S[nb.PHIC0]), "Phi(x_c)"),
                    ("PDS_PHIC1", _macro(S[nb.PHIC1]), ""),
-                   ("PDS_FLOW_MAX_LOG_SCALE", _macro(nb.FLOW_MAX_LOG_SCALE), "bound on a coupling's log-scale"),
+                   ("PDS_FLOW_BOUND", _macro(S[nb.FLOW_BOUND]), "the splines vary on [-bound, bound]"),
+                   ("PDS_FLOW_PAD", nb.PAD, "copies of each end coefficient on both sides of a row"),
+                   ("PDS_FLOW_ROW", int(k.width) + 1 + 2 * nb.PAD, "doubles per padded coefficient row"),
                    ("PDS_L_CENTER", 0, "the centre leads the flow's parameters")]
     else:
         consts += [("PDS_ETA", _macro(S[nb.ETA]), "eta of eq. 1"),
@@ -975,10 +931,9 @@ def c_source(system, *, prefix: str = "periodic_ds") -> str:
     out += [_define(name, value, note) for name, value, note in consts]
     out.append("\n/* ---- the law's arrays */\n")
     out.append(_array("pds_E", k.energy, f"energy parameters ({len(k.energy)})"))
-    out.append(_array("pds_WT", _square_blocks_transposed(k),
-                      "the energy's square weight matrices, each transposed (column-major)"))
-    if flow:
-        out.append(_array("pds_flow_cs", _flow_rotations(k), f"cos, sin of each coupling's angle ({k.n_layers}, 2)"))
+    if not flow:
+        out.append(_array("pds_WT", _square_blocks_transposed(k),
+                          "the energy's square weight matrices, each transposed (column-major)"))
     out.append(_array("pds_gp_X", k.gp_X.T, f"GP inputs as columns (2, {len(k.gp_X)})"))
     out.append(_array("pds_gp_A", k.gp_alpha, f"GP weights ({len(k.gp_X)}, 3)"))
     out.append(_array("pds_gp_M", k.gp_y_mean, "GP output means (3)"))
@@ -994,26 +949,17 @@ def c_source(system, *, prefix: str = "periodic_ds") -> str:
     out.append(_C_EXP)
     phase = k.tangential == "phase"
     parts = _C_EXPN + _C_GP + (_C_PHASE if phase else "")  # no libm call
-    rest = _C_TANH + (_C_FLOW if flow else _C_NEUM) + _C_FIELD + (_C_FULL if q else "")
+    rest = (_C_FLOW if flow else _C_TANH + _C_NEUM) + _C_FIELD + (_C_FULL if q else "")
     out.append(parts)
-    # An AVX2 copy, chosen at run time: of the whole law for the flow (its matrix products gain), of the
-    # GP sums and the phase law's segments only for the paper's energy, whose libm calls (exp, log1p,
-    # tanh, sin, cos per state) cost more from AVX2 code than its small products gain.
-    if not flow:
-        out.append("\n#if PDS_DISPATCH\n/* ---- the GP and the phase law compiled for AVX2 */\n")
-        out.append(_avx2_copy(parts) + _C_DISPATCH_GP + (_C_DISPATCH_PHASE if phase else ""))
-        out.append("#else\n")
+    # An AVX2 copy, chosen at run time, of the GP sums and the phase law's segments: the energy's own work per
+    # state (libm calls, short products) costs more from AVX2 code than it gains.
+    out.append("\n#if PDS_DISPATCH\n/* ---- the GP and the phase law compiled for AVX2 */\n")
+    out.append(_avx2_copy(parts) + _C_DISPATCH_GP + (_C_DISPATCH_PHASE if phase else ""))
+    out.append("#else\n")
     out.append("#define pds_gp_any pds_gp\n" + ("#define pds_loop_speed_any pds_loop_speed\n" if phase else ""))
-    if not flow:
-        out.append("#endif\n")
+    out.append("#endif\n")
     out.append(rest)
-    if flow:
-        out.append("\n#if PDS_DISPATCH\n/* ---- the same law compiled for AVX2 */\n")
-        out.append(_avx2_copy(parts + rest) + (_C_DISPATCH_FULL if q else _C_DISPATCH_FIELD))
-        out.append("#else\n")
     out.append("#define pds_full_any pds_full\n" if q else "#define pds_field_any pds_field\n")
-    if flow:
-        out.append("#endif\n")
     out.append("\n/* ---- the interface */\n")
     out.append(f"int {prefix}_velocity_feasible(const double *x, double *v, int *feasible);\n")
     out.append(f"int {prefix}_velocity(const double *x, double *v);\n")

@@ -60,7 +60,7 @@ from tqdm.auto import tqdm
 from . import _runtime_numba as nb
 from ._backend import COMPILED, DEFAULT_BACKEND, check_backend
 from .energy._fast import FlatEnergy, layout_offsets
-from .energy._flow import flow_layout
+from .energy._flow import flow_layout, kernel_arrays
 
 __all__ = ["RuntimeState", "export_runtime", "field", "field_full", "rollout", "energy_and_gradient", "warmup",
            "PARALLEL_MIN"]
@@ -79,9 +79,10 @@ class RuntimeState(NamedTuple):
     ``[o_x, o_y, speed]`` on normalised positions; ``track_*`` the tracking GP
     (``q = track_alpha.shape[1]`` outputs, zero columns without tracking);
     ``energy_kind`` is "neum" (eqs. 1-3) or "flow"
-    (:class:`periodic_ds.energy.FlowEnergy`: ``n_layers`` couplings of width
-    ``width``, ``phi_center = Φ(x_c)``, ``layout`` all zeros: the centre
-    leads the flat vector); ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
+    (:class:`periodic_ds.energy.FlowEnergy` in its kernel form
+    ``FlowEnergy.kernel_arrays()``: ``n_layers`` couplings whose splines have
+    ``width`` intervals, ``phi_center = Φ(x_c)``, ``layout`` all zeros: the
+    centre leads the vector); ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
     speeds; ``(0, 6)`` unless ``tangential="phase"``); ``tempo`` the factor
     already applied to every rate; ``scalars`` packs the scalars for the
     compiled kernels.
@@ -231,11 +232,13 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     if tangential not in _MODES:
         raise ValueError(f"tangential must be one of {sorted(_MODES)}, got {tangential!r}")
     kind = getattr(energy, "kind", "neum")
+    bound = 0.0
     if kind == "flow":
-        flat = np.ascontiguousarray(energy.flat(), np.float64)
-        width, n_layers, eta, ln_eps = int(energy.width), int(energy.n_layers), 0.0, 0.0
+        flat = np.ascontiguousarray(energy.kernel_arrays(), np.float64)
+        width, n_layers, eta, ln_eps = int(energy.knots), int(energy.n_layers), 0.0, 0.0
+        bound = float(energy.bound)
         layout = np.zeros(len(nb.LAYOUT_BLOCKS), np.int64)  # only L_CENTER is read: the centre leads the vector
-        phi_c = nb.flow_transform(flat, width, n_layers, np.ascontiguousarray(flat[None, :2]))[0][0]
+        phi_c = nb.flow_transform(flat, width, n_layers, bound, np.ascontiguousarray(flat[None, :2]))[0][0]
     else:
         fe = energy if isinstance(energy, FlatEnergy) else FlatEnergy.from_module(energy, dtype=np.float64)
         flat = np.ascontiguousarray(fe.flat, np.float64).copy()
@@ -289,9 +292,9 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         state["eta"], state["ln_eps"], gamp**2, gls**2, state["orientation"], state["speed_gain"],
         state["rate"], state["level"], vmax_n, float(_MODES[tangential]),
         offset[0], offset[1], scale, vmax, tamp**2, tls**2, state["k_track"],
-        1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]),
-    ])  # order: _runtime_numba.ETA ... PHIC1
-    if len(sc) != nb.PHIC1 + 1:
+        1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]), bound,
+    ])  # order: _runtime_numba.ETA ... FLOW_BOUND
+    if len(sc) != nb.FLOW_BOUND + 1:
         raise AssertionError("the packed scalars do not match _runtime_numba's indices")
     return RuntimeState(**state, scalars=sc)
 
@@ -319,13 +322,14 @@ def warmup(state: RuntimeState | None = None) -> float:
 
 
 class _ZeroFlow:
-    """A flow energy of one coupling of width 1, all weights zero (the identity): compiles the flow kernels."""
+    """A flow energy of one coupling with one spline interval, all coefficients zero (the identity): compiles
+    the flow kernels."""
 
-    kind, width, n_layers = "flow", 1, 1
+    kind, knots, n_layers, bound = "flow", 1, 1, 1.0
 
     @staticmethod
-    def flat():
-        return np.zeros(flow_layout(1, 1))
+    def kernel_arrays():
+        return kernel_arrays(np.zeros(flow_layout(1, 1)), 1, 1)
 
 
 def _dummy_state(flow: bool = False):

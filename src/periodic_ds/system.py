@@ -543,6 +543,12 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
     for key in ("rate", "tangential", "track_gain", "width", "eta"):
         if key not in fitted:  # files written before the system kept its own constants
             fitted[key] = params[key]
+    if fitted.get("energy") == "flow" and "flow_bound" not in fitted:
+        raise ModelFileError(
+            f"this model file was written by periodic-ds {header.get('library_version', '?')} with the flow energy "
+            f"of neural-network couplings, which periodic-ds {__version__} replaced by spline couplings "
+            "(docs/design.md, section 2.17); refit the model from its demonstration (periodic-ds fit DATA -o MODEL, or "
+            "PeriodicDS().fit(demo))")
     fitted.setdefault("n_features", 2)
     fitted.setdefault("speed_gain", 1.0)
     if "frame.origin" not in arrays:  # planar files before 3-D support
@@ -643,6 +649,7 @@ def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
               "period": system.period, "period_measured": system.period_measured,
               "width": int(system.energy_model.width), "eta": float(getattr(system.energy_model, "eta", 0.0)),
               "energy": getattr(system.energy_model, "kind", "neum"),
+              "flow_bound": float(getattr(system.energy_model, "bound", 0.0)),
               "n_layers": int(getattr(system.energy_model, "n_layers", 0)),
               "n_demonstrations": len(system.demonstrations), "n_features": system.n_features,
               "laps": dict(system.laps), "tempo": system.tempo}
@@ -653,7 +660,8 @@ def _from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
     """:meth:`PeriodicSystem.from_arrays`."""
     dim = int(fitted["n_features"])
     if fitted.get("energy", "neum") == "flow":
-        energy = FlowEnergy(width=int(fitted["width"]), n_layers=int(fitted["n_layers"])).double()
+        energy = FlowEnergy(knots=int(fitted["width"]), n_layers=int(fitted["n_layers"]),
+                            bound=float(fitted["flow_bound"])).double()
     else:
         energy = NeumEnergy(2, width=int(fitted["width"]), eta=float(fitted["eta"])).double()
     state = {k[len("energy."):]: torch.as_tensor(np.asarray(v), dtype=torch.float64)

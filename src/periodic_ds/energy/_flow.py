@@ -4,70 +4,82 @@
 
 Each ``R_k`` is a rotation by a learned angle ``a_k`` and each ``C_k`` an
 affine coupling of the plane: with ``d = k mod 2`` the coordinate ``u = y_d``
-passes through and the other becomes ``v e^{s(u)} + t(u)``, where
-``[s̃, t] = NN_k(u)`` (two hidden tanh layers) and ``s = S tanh(s̃)`` with
-``S`` = :data:`MAX_LOG_SCALE`.  Every layer is a smooth bijection of the
-plane whose Jacobian has determinant ``e^{s} > 0``, so ``Φ`` is a
+passes through and the other becomes ``v e^{s_k(u)} + t_k(u)``.  The two
+functions of one variable ``s_k`` and ``t_k`` are uniform cubic B-splines
+(P-splines: many knots and a penalty on the coefficients' second
+differences, :meth:`FlowEnergy.roughness`) on ``K`` intervals of
+``[−B, B]`` (:data:`BOUND`, normalised units), constant outside it; the
+coefficients of ``s`` are ``S tanh(·)`` of free parameters, so
+``|s| ≤ S`` = :data:`MAX_LOG_SCALE` everywhere (a B-spline is a convex
+combination of its coefficients).  Every layer is a smooth (C²) bijection of
+the plane whose Jacobian has determinant ``e^{s} > 0``, so ``Φ`` is a
 diffeomorphism and ``∇V(x) = 2 J_Φ(x)ᵀ (Φ(x) − Φ(x_c))`` vanishes only at
 ``x_c``: no spurious critical point anywhere, by construction.  The level
-set ``V = c`` is the image under ``Φ⁻¹`` of a circle, one simple closed curve
-around ``x_c``.  ``V`` is radially unbounded: far from the data the networks
-saturate and each layer is affine with a bounded log-scale.
+set ``V = c`` is the image under ``Φ⁻¹`` (closed form) of a circle, one
+simple closed curve around ``x_c``.  Beyond the spline range each layer is
+affine with ``|s| ≤ S``, so ``V`` is radially unbounded.
 
-docs/design.md, section 2.17, says why and compares it with the paper's
-energy (:class:`~periodic_ds.energy.NeumEnergy`, still selectable).  The
-parameters, in one flat vector for the compiled kernel
-(:func:`flow_layout`): ``center (2)``, then per layer ``angle (1)``,
-``W1 (H)``, ``b1 (H)``, ``W2 (H, H)``, ``b2 (H)``, ``W3 (2, H)``, ``b3 (2)``.
+A spline evaluation costs the same few operations whatever ``K`` (one cell
+and its four coefficients), which makes the flow as cheap to train and to
+evaluate as the paper's energy (docs/design.md, section 2.17).
+
+Parameters, in one flat vector (:func:`flow_layout`): ``center (2)``,
+``angles (L)``, ``scale (L, K + 1)`` (before ``S tanh``), ``shift (L, K + 1)``.
+The kernels receive the evaluated form (:meth:`FlowEnergy.kernel_arrays`):
+``center``, ``cos a (L)``, ``sin a (L)``, then per layer the coefficients of
+``s`` and of ``t``, each padded by three copies of its end value on both
+sides (``K + 7``).
 """
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
-from ._shared import weight_penalty
-
-__all__ = ["FlowEnergy", "flow_layout", "curve_loss", "train_flow", "MAX_LOG_SCALE", "JUMP"]
+__all__ = ["FlowEnergy", "flow_layout", "kernel_arrays", "spline_cells", "curve_loss", "MAX_LOG_SCALE", "BOUND", "PAD"]
 
 #: bound on each coupling's log-scale ``|s|`` (a layer stretches by at most ``e^S``)
 MAX_LOG_SCALE = 2.0
+#: the splines vary on ``[−BOUND, BOUND]`` (normalised units: the data's RMS radius is 1) and are constant outside
+BOUND = 3.0
+#: copies of the end coefficient on each side of a padded coefficient row
+PAD = 3
 
 
-def flow_layout(width: int, n_layers: int) -> int:
-    """Length of the flat parameter vector of a flow of ``n_layers`` couplings of hidden width ``width``."""
-    h = int(width)
-    return 2 + int(n_layers) * (1 + h + h + h * h + h + 2 * h + 2)
+def flow_layout(knots: int, n_layers: int) -> int:
+    """Length of the flat parameter vector of a flow of ``n_layers`` couplings with ``knots`` spline intervals."""
+    return 2 + int(n_layers) * (1 + 2 * (int(knots) + 1))
 
 
-class _Coupling(nn.Module):
-    def __init__(self, width: int):
-        super().__init__()
-        self.l1 = nn.Linear(1, width)
-        self.l2 = nn.Linear(width, width)
-        self.l3 = nn.Linear(width, 2)
-        nn.init.zeros_(self.l3.weight)  # every coupling starts as the identity
-        nn.init.zeros_(self.l3.bias)
+def spline_cells(u: torch.Tensor, knots: int, bound: float = BOUND):
+    """Where ``u (...)`` falls on the uniform cubic B-spline grid of ``knots`` intervals over ``[−bound, bound]``.
 
-    def forward(self, u):
-        out = self.l3(torch.tanh(self.l2(torch.tanh(self.l1(u)))))
-        return MAX_LOG_SCALE * torch.tanh(out[..., :1]), out[..., 1:]
-
-    def with_derivative(self, u):
-        """``s, t`` and their derivatives ``ds/du, dt/du`` at ``u (..., 1)``, by forward-mode tangents."""
-        h1 = torch.tanh(self.l1(u))
-        d1 = (1 - h1 * h1) * self.l1.weight[:, 0]
-        h2 = torch.tanh(self.l2(h1))
-        d2 = (1 - h2 * h2) * (d1 @ self.l2.weight.T)
-        out = self.l3(h2)
-        dout = d2 @ self.l3.weight.T
-        ts = torch.tanh(out[..., :1])
-        return MAX_LOG_SCALE * ts, out[..., 1:], MAX_LOG_SCALE * (1 - ts * ts) * dout[..., :1], dout[..., 1:]
+    Returns ``index (..., 4)`` into a padded coefficient row (:data:`PAD`
+    copies of each end value), the basis weights ``w (..., 4)`` (a partition
+    of unity) and their derivatives in ``u`` ``dw (..., 4)``: a spline with
+    coefficients ``c`` is ``(w · c[index]).sum(-1)`` and its derivative
+    ``(dw · c[index]).sum(-1)``.  Outside ``[−bound − h, bound + h]``
+    (``h = 2 bound / knots``) every weight sits on the end coefficient and
+    ``dw = 0``: the spline is constant there, and C² everywhere.
+    """
+    k = int(knots)
+    inv_h = k / (2.0 * bound)
+    tau = (u + bound) * inv_h
+    inside = (tau > -1.0) & (tau < k + 1.0)
+    tau = tau.clamp(-1.0, k + 1.0)
+    cell = torch.floor(tau).clamp(max=k)
+    f = tau - cell
+    g = 1.0 - f
+    f2 = f * f
+    w = torch.stack([g * g * g / 6, (3 * f2 * f - 6 * f2 + 4) / 6, (-3 * f2 * f + 3 * f2 + 3 * f + 1) / 6,
+                     f2 * f / 6], -1)
+    dw = torch.stack([-0.5 * g * g, 1.5 * f2 - 2 * f, -1.5 * f2 + f + 0.5, 0.5 * f2], -1)
+    dw = dw * (inv_h * inside.to(u.dtype))[..., None]
+    index = (cell.long() + (PAD - 1))[..., None] + torch.arange(4, device=u.device)
+    return index, w, dw
 
 
 class FlowEnergy(nn.Module):
@@ -75,45 +87,71 @@ class FlowEnergy(nn.Module):
 
     Parameters
     ----------
-    width : int
-        Hidden width ``H`` of each coupling's network.
+    knots : int
+        Intervals ``K`` of each coupling's splines over ``[−bound, bound]``.
     n_layers : int
         Number ``L`` of rotation + coupling layers.
     center : array-like (2,), optional
         Initial centre ``x_c``.
+    bound : float
+        Half-width ``B`` of the splines' range (normalised units).
 
     Notes
     -----
     Batched over leading axes, ``x (..., 2)``; follows the dtype of its
     parameters.  Same interface as :class:`~periodic_ds.energy.NeumEnergy`:
-    ``forward``, ``energy_and_gradient``, ``weight_penalty``, ``center``.
+    ``forward``, ``energy_and_gradient``, ``center``.  Every coupling starts
+    as the identity (all coefficients zero).
     """
 
     kind = "flow"
 
-    def __init__(self, width: int = 32, n_layers: int = 8, center=None):
+    def __init__(self, knots: int = 48, n_layers: int = 8, center=None, bound: float = BOUND):
         super().__init__()
-        if int(width) < 1 or int(n_layers) < 1:
-            raise ValueError(f"width and n_layers must be positive, got {width} and {n_layers}")
-        self.width = int(width)
+        if int(knots) < 1 or int(n_layers) < 1 or not float(bound) > 0:
+            raise ValueError(f"knots and n_layers must be positive integers and bound positive, got {knots}, "
+                             f"{n_layers} and {bound}")
+        self.knots = int(knots)
         self.n_layers = int(n_layers)
+        self.bound = float(bound)
         c0 = torch.zeros(2) if center is None else torch.as_tensor(center, dtype=torch.float32)
         self.center = nn.Parameter(c0.clone().reshape(2))
         self.angles = nn.Parameter(torch.zeros(self.n_layers))
-        self.couplings = nn.ModuleList([_Coupling(self.width) for _ in range(self.n_layers)])
+        self.scale = nn.Parameter(torch.zeros(self.n_layers, self.knots + 1))
+        self.shift = nn.Parameter(torch.zeros(self.n_layers, self.knots + 1))
+
+    @property
+    def width(self) -> int:
+        """The spline intervals ``K`` (the model file's ``width``)."""
+        return self.knots
+
+    def coefficients(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The padded spline coefficients of ``s`` (``S tanh`` applied) and of ``t``, each ``(L, K + 1 + 2 PAD)``."""
+        s = MAX_LOG_SCALE * torch.tanh(self.scale)
+        pad = lambda c: torch.cat([c[:, :1].expand(-1, PAD), c, c[:, -1:].expand(-1, PAD)], 1)  # noqa: E731
+        return pad(s), pad(self.shift)
+
+    def _layer(self, k, u, coefs, derivative=False):
+        s_pad, t_pad = coefs
+        index, w, dw = spline_cells(u, self.knots, self.bound)
+        cs, ct = s_pad[k][index], t_pad[k][index]
+        out = ((w * cs).sum(-1), (w * ct).sum(-1))
+        return out + ((dw * cs).sum(-1), (dw * ct).sum(-1)) if derivative else out
 
     def transform(self, x: torch.Tensor) -> torch.Tensor:
         """``Φ(x)``, ``(..., 2) -> (..., 2)``."""
-        y = x
-        for k, coupling in enumerate(self.couplings):
+        coefs = self.coefficients()
+        a, b = x[..., 0], x[..., 1]
+        for k in range(self.n_layers):
             c, s = torch.cos(self.angles[k]), torch.sin(self.angles[k])
-            y = torch.stack([c * y[..., 0] - s * y[..., 1], s * y[..., 0] + c * y[..., 1]], dim=-1)
-            d = k % 2
-            u, v = y[..., d:d + 1], y[..., 1 - d:2 - d]
-            log_s, t = coupling(u)
-            v = v * torch.exp(log_s) + t
-            y = torch.cat([u, v], dim=-1) if d == 0 else torch.cat([v, u], dim=-1)
-        return y
+            a, b = c * a - s * b, s * a + c * b
+            if k % 2 == 0:
+                ls, t = self._layer(k, a, coefs)
+                b = b * torch.exp(ls) + t
+            else:
+                ls, t = self._layer(k, b, coefs)
+                a = a * torch.exp(ls) + t
+        return torch.stack([a, b], -1)
 
     def inverse(self, z: torch.Tensor) -> torch.Tensor:
         """``Φ⁻¹(z)``, ``(..., 2) -> (..., 2)``, in closed form: the layers undone in reverse order.
@@ -121,40 +159,40 @@ class FlowEnergy(nn.Module):
         A coupling keeps ``u``, so ``v = (v' − t(u)) e^{−s(u)}``; a rotation
         is undone by its transpose.  ``Φ(Φ⁻¹(z)) = z`` to rounding.
         """
-        a, b = z[..., 0:1], z[..., 1:2]
+        coefs = self.coefficients()
+        a, b = z[..., 0], z[..., 1]
         for k in reversed(range(self.n_layers)):
             if k % 2 == 0:
-                log_s, t = self.couplings[k](a)
-                b = (b - t) * torch.exp(-log_s)
+                ls, t = self._layer(k, a, coefs)
+                b = (b - t) * torch.exp(-ls)
             else:
-                log_s, t = self.couplings[k](b)
-                a = (a - t) * torch.exp(-log_s)
+                ls, t = self._layer(k, b, coefs)
+                a = (a - t) * torch.exp(-ls)
             c, s = torch.cos(self.angles[k]), torch.sin(self.angles[k])
             a, b = c * a + s * b, -s * a + c * b
-        return torch.cat([a, b], -1)
+        return torch.stack([a, b], -1)
 
     def transform_and_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``Φ(x) (..., 2)`` and its Jacobian ``J_Φ(x) (..., 2, 2)`` (rows: components), by forward-mode tangents.
 
         Per layer: a rotation maps the rows by ``R``; a coupling keeps the
         row of ``u`` and maps that of ``v`` to ``e^{s} J_v + (v e^{s} s'(u) + t'(u)) J_u``.
-        The two coordinates and the two rows are kept as separate tensors
-        (no slicing of a stacked one), which keeps autograd's backward cheap.
         """
-        a, b = x[..., 0:1], x[..., 1:2]  # the coordinates, (..., 1) each
+        coefs = self.coefficients()
+        a, b = x[..., 0], x[..., 1]
         one, zero = torch.ones_like(a), torch.zeros_like(a)
-        ja, jb = torch.cat([one, zero], -1), torch.cat([zero, one], -1)  # their gradient rows, (..., 2)
-        for k, coupling in enumerate(self.couplings):
+        ja, jb = torch.stack([one, zero], -1), torch.stack([zero, one], -1)  # gradient rows of a and b, (..., 2)
+        for k in range(self.n_layers):
             c, s = torch.cos(self.angles[k]), torch.sin(self.angles[k])
             a, b = c * a - s * b, s * a + c * b
             ja, jb = c * ja - s * jb, s * ja + c * jb
             u, v, ju, jv = (a, b, ja, jb) if k % 2 == 0 else (b, a, jb, ja)
-            log_s, t, dlog_s, dt = coupling.with_derivative(u)
-            scale = torch.exp(log_s)
-            jv = scale * jv + (v * scale * dlog_s + dt) * ju
-            v = v * scale + t
+            ls, t, dls, dt = self._layer(k, u, coefs, derivative=True)
+            e = torch.exp(ls)
+            jv = e[..., None] * jv + (v * e * dls + dt)[..., None] * ju
+            v = v * e + t
             a, b, ja, jb = (u, v, ju, jv) if k % 2 == 0 else (v, u, jv, ju)
-        return torch.cat([a, b], -1), torch.stack([ja, jb], -2)
+        return torch.stack([a, b], -1), torch.stack([ja, jb], -2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Energy ``V(x)``, ``(..., 2) -> (...)``."""
@@ -164,9 +202,8 @@ class FlowEnergy(nn.Module):
     def energy_and_gradient(self, x: torch.Tensor, create_graph: bool = False):
         """``V (...)`` and ``∇V = 2 J_Φᵀ (Φ(x) − Φ(x_c))`` ``(..., 2)`` at ``x (..., 2)``.
 
-        In closed form through :meth:`transform_and_jacobian`, so that a loss
-        on ``∇V`` needs one backward pass, not autograd's double backward
-        (the tests compare it with autograd's gradient of :meth:`forward`).
+        In closed form through :meth:`transform_and_jacobian` (the tests
+        compare it with autograd's gradient of :meth:`forward`).
         ``create_graph=False`` detaches the result.
         """
         with torch.set_grad_enabled(create_graph or torch.is_grad_enabled()):
@@ -176,120 +213,98 @@ class FlowEnergy(nn.Module):
             g = 2.0 * (jac * z[..., :, None]).sum(-2)
         return (v, g) if create_graph else (v.detach(), g.detach())
 
-    def weight_penalty(self) -> torch.Tensor:
-        """Sum of squared weights of the couplings' networks (biases and angles excluded)."""
-        return weight_penalty(self, self.center)
+    def roughness(self) -> torch.Tensor:
+        """``Σ_k ∫ s_k''² + t_k''² du`` of the splines, as the P-spline sum ``Σ (Δ² c)² / h³``.
+
+        The second differences run over each coefficient row padded by one
+        copy of its end value on each side (so a slope at the ends of the
+        range costs too); ``h = 2B/K`` is the knot spacing.
+        """
+        h = 2.0 * self.bound / self.knots
+        s_pad, t_pad = self.coefficients()
+        total = self.center.new_zeros(())
+        for c in (s_pad[:, PAD - 1:-(PAD - 1)], t_pad[:, PAD - 1:-(PAD - 1)]):
+            d2 = c[:, 2:] - 2.0 * c[:, 1:-1] + c[:, :-2]
+            total = total + (d2 * d2).sum()
+        return total / h**3
 
     def flat(self) -> np.ndarray:
-        """The parameters as one float64 vector in the order of the module docstring (for the compiled kernel)."""
-        parts = [self.center.detach().double().reshape(-1)]
-        for k, c in enumerate(self.couplings):
-            parts += [self.angles[k].detach().double().reshape(1), c.l1.weight.detach().double().reshape(-1),
-                      c.l1.bias.detach().double(), c.l2.weight.detach().double().reshape(-1),
-                      c.l2.bias.detach().double(), c.l3.weight.detach().double().reshape(-1),
-                      c.l3.bias.detach().double()]
-        out = torch.cat(parts).numpy().copy()
-        assert len(out) == flow_layout(self.width, self.n_layers)
+        """The parameters as one float64 vector (:func:`flow_layout`: centre, angles, scale, shift)."""
+        parts = [self.center, self.angles, self.scale, self.shift]
+        out = torch.cat([p.detach().double().reshape(-1) for p in parts]).numpy().copy()
+        assert len(out) == flow_layout(self.knots, self.n_layers)
         return out
+
+    def load_flat(self, flat) -> FlowEnergy:
+        """Set the parameters from a vector of :meth:`flat`'s layout (in place, keeping the dtype); returns self."""
+        flat = np.asarray(flat, float).reshape(-1)
+        if len(flat) != flow_layout(self.knots, self.n_layers):
+            raise ValueError(f"expected {flow_layout(self.knots, self.n_layers)} parameters, got {len(flat)}")
+        o = 0
+        with torch.no_grad():
+            for p in (self.center, self.angles, self.scale, self.shift):
+                n = p.numel()
+                p.copy_(torch.as_tensor(flat[o:o + n].reshape(p.shape), dtype=p.dtype))
+                o += n
+        return self
+
+    def kernel_arrays(self) -> np.ndarray:
+        """The flow in the compiled kernels' form, float64 (module docstring): centre, cos, sin, padded s and t."""
+        return kernel_arrays(self.flat(), self.knots, self.n_layers)
+
+
+def kernel_arrays(flat, knots: int, n_layers: int) -> np.ndarray:
+    """The kernels' form (module docstring) of a flat parameter vector of :func:`flow_layout`, float64."""
+    flat = np.asarray(flat, np.float64)
+    k1, nl = int(knots) + 1, int(n_layers)
+    angles = flat[2:2 + nl]
+    s = MAX_LOG_SCALE * np.tanh(flat[2 + nl:2 + nl + nl * k1].reshape(nl, k1))
+    t = flat[2 + nl + nl * k1:].reshape(nl, k1)
+    rows = np.stack([np.pad(s, ((0, 0), (PAD, PAD)), mode="edge"), np.pad(t, ((0, 0), (PAD, PAD)), mode="edge")], 1)
+    return np.concatenate([flat[:2], np.cos(angles), np.sin(angles), rows.reshape(-1)])
 
 
 def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset, *, level=1.0, spread=1.0,
-               n_curve=256):
+               n_curve=256, smoothing=0.0):
     """The flow's training objective: the demonstration as the image of a circle (eq. 6's ``V = c``).
 
     With ``C(φ) = Φ⁻¹(Φ(x_c) + √c (cos φ, sin φ))``, the curve ``V = c``:
 
-        J = mean_i ‖C(θ_i + δ) − x_i‖²  +  spread · mean_k min_i ‖C(φ_k) − x_i‖²
+        J = mean_i ‖C(θ_i + δ) − x_i‖²  +  spread · mean_k min_i ‖C(φ_k) − x_i‖²  +  smoothing · roughness
 
     over the demonstrated positions ``x (N, 2)`` at their phases ``θ (N,)``
     (rad, increasing counter-clockwise), with ``δ`` a learned phase offset
     (a 0-d tensor) and ``φ_k`` ``n_curve`` even angles.  The first term
     puts every sample on the curve at its phase; the second keeps every part
     of the curve near a sample, so that the curve cannot leave the
-    demonstration between samples.  Both are in the demonstration's
+    demonstration between samples; the third is
+    :meth:`FlowEnergy.roughness`, which keeps the splines smooth where no
+    sample constrains them.  The first two are in the demonstration's
     (normalised) units, so a sample off the level set costs its distance
     however steep ``V`` is there, and since ``Φ⁻¹`` maps the disc onto the
     inside of the curve no grid of inside and outside points is needed.
-    Returns ``(J, terms)`` with ``terms`` ``J``, ``curve_rmse`` and
-    ``spread_rmse`` (the square roots of the two means).
+    Both sets of angles go through ``Φ⁻¹`` in one pass.  Returns
+    ``(J, terms)`` with ``terms`` ``J``, ``curve_rmse``, ``spread_rmse``
+    (the square roots of the two means) and ``roughness``.
     """
     z0 = energy.transform(energy.center[None])[0]
     r = math.sqrt(level)
+    n = x.shape[0]
     angle = phases + offset
-    on = ((energy.inverse(z0 + r * torch.stack([torch.cos(angle), torch.sin(angle)], -1)) - x) ** 2).sum(-1).mean()
+    if spread > 0:
+        phi = torch.arange(int(n_curve), dtype=x.dtype) * (2 * math.pi / int(n_curve))
+        angle = torch.cat([angle, phi])
+    pts = energy.inverse(z0 + r * torch.stack([torch.cos(angle), torch.sin(angle)], -1))
+    on = ((pts[:n] - x) ** 2).sum(-1).mean()
     loss = on
     terms = {"curve_rmse": math.sqrt(max(float(on.detach()), 0.0))}
     if spread > 0:
-        phi = torch.arange(int(n_curve), dtype=x.dtype) * (2 * math.pi / int(n_curve))
-        curve = energy.inverse(z0 + r * torch.stack([torch.cos(phi), torch.sin(phi)], -1))
-        near = torch.cdist(curve, x).min(-1).values.pow(2).mean()
+        near = torch.cdist(pts[n:], x).min(-1).values.pow(2).mean()
         loss = loss + spread * near
         terms["spread_rmse"] = math.sqrt(max(float(near.detach()), 0.0))
+    if smoothing > 0:
+        rough = energy.roughness()
+        loss = loss + smoothing * rough
+        terms["roughness"] = float(rough.detach())
     terms["J"] = float(loss.detach())
     return loss, terms
-
-
-#: a loss above ``JUMP[0] × (lowest so far) + JUMP[1]`` (or not finite) is a divergence: train_flow steps back
-JUMP = (3.0, 0.05)
-
-
-def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=1500, lr=0.003, free_phases=1 / 3,
-               level=1.0, spread=1.0, progress=False, desc="learning V (flow)") -> dict:
-    """Fit ``V = c`` to the demonstration: Adam on :func:`curve_loss` (docs/design.md, section 2.17).
-
-    ``x (N, 2)`` are the demonstrated positions and ``phases (N,)`` their
-    initial phases in radians (:func:`periodic_ds.geometry.loop_phases`:
-    the arc length of the nearest sample of a reference lap).  For the
-    first ``1 − free_phases`` of the ``epochs`` the phases are fixed and
-    only the flow, the centre (if it requires grad) and the offset ``δ``
-    learn: a regression onto the demonstrated order along the loop.  For
-    the rest, each phase is learned too, so that a sample is matched to
-    the nearest point of the curve rather than to the reference lap's
-    point of the same arc length (laps drawn apart would otherwise pull the
-    curve between them).  A divergence (a loss that is not finite, or above
-    :data:`JUMP` relative to the lowest so far) restores the parameters of
-    the lowest loss and halves the learning rate; ``terms["rollbacks"]``
-    counts them.  ``terms``: the final ``J`` and ``curve_rmse`` (normalised
-    units), ``level_error`` (mean ``|V − c|/c`` on ``x``), ``rollbacks``
-    and ``history`` (``J`` per epoch).
-    """
-    theta = torch.nn.Parameter(torch.as_tensor(np.asarray(phases, float), dtype=x.dtype).reshape(-1).clone())
-    if theta.shape[0] != x.shape[0]:
-        raise ValueError(f"train_flow needs one phase per position: {theta.shape[0]} phases, {x.shape[0]} positions")
-    offset = torch.nn.Parameter(torch.zeros((), dtype=x.dtype))
-    opt = torch.optim.Adam([*energy.parameters(), offset, theta], lr=lr)
-    history = np.empty(int(epochs))
-    free_from = int(round(int(epochs) * (1 - float(free_phases))))
-
-    def snapshot():
-        return copy.deepcopy(energy.state_dict()), offset.detach().clone(), theta.detach().clone()
-
-    best, best_state, rollbacks = np.inf, snapshot(), 0
-    bar = tqdm(range(int(epochs)), desc=desc, disable=not progress, leave=False)
-    for i in bar:
-        opt.zero_grad(set_to_none=True)
-        loss, _ = curve_loss(energy, x, theta, offset, level=level, spread=spread)
-        history[i] = float(loss.detach())
-        if not history[i] <= JUMP[0] * best + JUMP[1]:  # NaN included
-            state, off, th = best_state
-            energy.load_state_dict(state)
-            with torch.no_grad():
-                offset.copy_(off)
-                theta.copy_(th)
-            for group in opt.param_groups:
-                group["lr"] *= 0.5
-            rollbacks += 1
-            continue
-        if history[i] < best:
-            best, best_state = history[i], snapshot()
-        loss.backward()
-        if i < free_from:
-            theta.grad = None  # Adam skips a parameter without a gradient
-        opt.step()
-        if progress and i % 50 == 0:
-            bar.set_postfix(loss=f"{history[i]:.4f}")
-    with torch.no_grad():
-        _, terms = curve_loss(energy, x, theta, offset, level=level, spread=spread)
-        terms["level_error"] = float(((energy(x) - level).abs() / level).mean())
-    terms["history"], terms["rollbacks"] = history, rollbacks
-    return terms

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 from sklearn.base import BaseEstimator
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from .._backend import DEFAULT_BACKEND
@@ -61,10 +62,11 @@ class PeriodicDS(BaseEstimator):
     mu3 : float, default=1.0
         Weight of the shape term ``J_s``; ``0`` is the paper's loss.
     epochs : int or None, default=None
-        Adam steps of each training; None: 2000 for the paper's energy, 1500
-        for the flow.
+        Adam steps of each training; None: 2000 for the paper's energy, and
+        for the flow a budget of 3000 that its stopping rule usually ends
+        well before (:func:`~periodic_ds.energy.train_flow`).
     lr : float or None, default=None
-        Adam's learning rate; None: 0.01 for the paper's energy, 0.003 for
+        Adam's learning rate; None: 0.01 for the paper's energy, 0.02 for
         the flow.
     width : int, default=10
         Hidden width of the four networks.
@@ -74,14 +76,17 @@ class PeriodicDS(BaseEstimator):
         The energy: the paper's (eqs. 1–3, :class:`~periodic_ds.energy.NeumEnergy`,
         with ``width``, ``eta``, ``mu3``, ``use_trend``), or a radial energy
         behind a learned diffeomorphism (:class:`~periodic_ds.energy.FlowEnergy`,
-        ``flow_layers`` couplings of width ``flow_width``), which has no critical
+        ``flow_layers`` spline couplings of ``flow_knots`` intervals), which has no critical
         point but its centre by construction (docs/design.md, section 2.17).
         ``"auto"`` (the default) alternates them over the restarts, the flow
         first: a shape the flow fits is certified by construction, and one it
         does not fit (a thin, deeply concave loop) gets the paper's energy as
         the next candidate.  In every case the first candidate that passes
         both validations ends the restarts.
-    flow_layers, flow_width : int, default=8, 32
+    flow_layers, flow_knots : int, default=8, 48
+    flow_smoothing : float, default=1e-4
+        Weight of the flow's spline roughness in its loss (P-spline penalty,
+        :meth:`~periodic_ds.energy.FlowEnergy.roughness`).
     use_trend : bool, default=True
         Include ``J_t``.
     learn_center : bool, default=True
@@ -157,8 +162,8 @@ class PeriodicDS(BaseEstimator):
     """
 
     def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=None,
-                 width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_width=32, use_trend=True,
-                 learn_center=True, center_init="auto",
+                 width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
+                 use_trend=True, learn_center=True, center_init="auto",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
                  dtype="float32", n_jobs=2, random_state=None, verbose=False):
@@ -174,7 +179,8 @@ class PeriodicDS(BaseEstimator):
         self.eta = eta
         self.energy_type = energy_type
         self.flow_layers = flow_layers
-        self.flow_width = flow_width
+        self.flow_knots = flow_knots
+        self.flow_smoothing = flow_smoothing
         self.use_trend = use_trend
         self.learn_center = learn_center
         self.center_init = center_init
@@ -208,6 +214,10 @@ class PeriodicDS(BaseEstimator):
         -------
         self
         """
+        with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS threads only contend (and fork badly)
+            return self._fit(demonstrations, y)
+
+    def _fit(self, demonstrations, y) -> PeriodicDS:
         if y is not None:
             raise ValueError("fit(X, y): y must be None (it is not used); the velocities come from the positions and "
                              "their time stamps (or pass Demonstration(positions, velocities, dt=...))")
@@ -318,10 +328,10 @@ class PeriodicDS(BaseEstimator):
         t0 = time.perf_counter()
         epochs, lr = self._schedule(kind)
         if kind == "flow":
-            energy = FlowEnergy(width=self.flow_width, n_layers=self.flow_layers, center=c0).to(_DTYPES[self.dtype])
+            energy = FlowEnergy(knots=self.flow_knots, n_layers=self.flow_layers, center=c0).double()
             energy.center.requires_grad_(bool(self.learn_center))
             terms = train_flow(energy, data.x, phases, epochs=epochs, lr=lr, level=self.level,
-                               progress=verbose, desc=desc)
+                               smoothing=float(self.flow_smoothing), progress=verbose, desc=desc)
         else:
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
@@ -359,8 +369,8 @@ class PeriodicDS(BaseEstimator):
         return system, terms, report, (train_s, check_s)
 
     def _schedule(self, kind: str) -> tuple[int, float]:  # epochs and learning rate, or the energy's defaults
-        return (int(self.epochs) if self.epochs is not None else (1500 if kind == "flow" else 2000),
-                float(self.lr) if self.lr is not None else (0.003 if kind == "flow" else 0.01))
+        return (int(self.epochs) if self.epochs is not None else (3000 if kind == "flow" else 2000),
+                float(self.lr) if self.lr is not None else (0.02 if kind == "flow" else 0.01))
 
     def _check_params(self):
         if self.dtype not in _DTYPES:
@@ -377,8 +387,10 @@ class PeriodicDS(BaseEstimator):
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
         if self.energy_type not in ("auto", "neum", "flow"):
             raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
-        if min(self._schedule("flow")[0], self._schedule("neum")[0], int(self.flow_layers), int(self.flow_width)) < 1:
-            raise ValueError("epochs, flow_layers and flow_width must be positive integers")
+        if min(self._schedule("flow")[0], self._schedule("neum")[0], int(self.flow_layers), int(self.flow_knots)) < 1:
+            raise ValueError("epochs, flow_layers and flow_knots must be positive integers")
+        if not float(self.flow_smoothing) >= 0:
+            raise ValueError(f"flow_smoothing must be non-negative, got {self.flow_smoothing!r}")
         if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
                 self.n_jobs >= 1 or self.n_jobs == -1):
             raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")

@@ -1,0 +1,313 @@
+"""Numba kernels of the flow energy's training (:func:`periodic_ds.energy.train_flow`, the compiled tier).
+
+The formulas are the torch reference's (:class:`periodic_ds.energy.FlowEnergy`,
+:func:`periodic_ds.energy.curve_loss`); here they run without autograd, in
+float64:
+
+* :func:`to_kernel` turns the flat parameters (:func:`~periodic_ds.energy._flow.flow_layout`)
+  into the kernels' form (``center``, ``cos a``, ``sin a``, padded spline
+  rows: :meth:`FlowEnergy.kernel_arrays`), and :func:`gradient_to_flat`
+  carries a gradient in that form back to the flat parameters;
+* :func:`curve_loss_grad` is the curve loss and its exact gradient: the
+  forward map of the centre and the closed-form inverse of every curve point
+  (storing, per layer and point, the state after the coupling and
+  ``e^{−s}``), the nearest sample of each evenly spaced curve point, the
+  P-spline roughness, then the hand-written reverse pass of all of it;
+* :func:`adam_step` is torch's Adam (single-tensor form, same formulas) on
+  a flat vector with a mask of the entries that learn.
+
+The spline cell and basis are :mod:`periodic_ds._spline_numba`'s, shared with
+the run-time kernel (:mod:`periodic_ds._runtime_numba`), which evaluates ``V``
+and ``∇V`` from the same kernel form.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .._spline_numba import PAD, spline_basis, spline_cell
+
+
+@njit(cache=True)
+def to_kernel(flat, knots, n_layers, max_log_scale, E):
+    """The kernels' form of the flat parameters into ``E`` (length ``2 + 2L + 2L(K + 1 + 2 PAD)``)."""
+    L = n_layers
+    k1 = knots + 1
+    W = k1 + 2 * PAD
+    E[0] = flat[0]
+    E[1] = flat[1]
+    for k in range(L):
+        E[2 + k] = math.cos(flat[2 + k])
+        E[2 + L + k] = math.sin(flat[2 + k])
+    r0 = 2 + 2 * L
+    o_s = 2 + L
+    o_t = 2 + L + L * k1
+    for k in range(L):
+        rs = r0 + 2 * k * W
+        rt = rs + W
+        for j in range(k1):
+            E[rs + PAD + j] = max_log_scale * math.tanh(flat[o_s + k * k1 + j])
+            E[rt + PAD + j] = flat[o_t + k * k1 + j]
+        for j in range(PAD):
+            E[rs + j] = E[rs + PAD]
+            E[rt + j] = E[rt + PAD]
+            E[rs + PAD + k1 + j] = E[rs + PAD + k1 - 1]
+            E[rt + PAD + k1 + j] = E[rt + PAD + k1 - 1]
+
+
+@njit(cache=True)
+def gradient_to_flat(flat, gE, knots, n_layers, max_log_scale, out):
+    """A gradient with respect to the kernels' form ``gE`` as one with respect to the flat parameters (``out``)."""
+    L = n_layers
+    k1 = knots + 1
+    W = k1 + 2 * PAD
+    out[0] = gE[0]
+    out[1] = gE[1]
+    for k in range(L):
+        a = flat[2 + k]
+        out[2 + k] = -math.sin(a) * gE[2 + k] + math.cos(a) * gE[2 + L + k]
+    r0 = 2 + 2 * L
+    o_s = 2 + L
+    o_t = 2 + L + L * k1
+    for k in range(L):
+        rs = r0 + 2 * k * W
+        rt = rs + W
+        for j in range(k1):
+            gs = gE[rs + PAD + j]
+            gt = gE[rt + PAD + j]
+            if j == 0:
+                for m in range(PAD):
+                    gs += gE[rs + m]
+                    gt += gE[rt + m]
+            if j == k1 - 1:
+                for m in range(PAD):
+                    gs += gE[rs + PAD + k1 + m]
+                    gt += gE[rt + PAD + k1 + m]
+            th = math.tanh(flat[o_s + k * k1 + j])
+            out[o_s + k * k1 + j] = gs * max_log_scale * (1.0 - th * th)
+            out[o_t + k * k1 + j] = gt
+
+
+@njit(cache=True)
+def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, smoothing, want, gE, g_angle,
+                    P, EI):
+    """The curve loss (:func:`periodic_ds.energy.curve_loss`) and, with ``want``, its gradient.
+
+    ``E``: the kernels' form; ``x (N, 2)`` the samples; ``angle (M,)`` the
+    angles of the curve points on the circle of ``radius = √c`` about
+    ``Φ(x_c)``: the first ``n_on`` are the samples' ``θ_i + δ``, the rest the
+    spread term's even angles.  ``gE`` (zeroed here) receives the gradient
+    with respect to ``E`` and ``g_angle (M,)`` the one with respect to each
+    angle.  ``P (L, M, 2)`` and ``EI (L, M)`` are scratch.  Returns
+    ``(J, mean on-curve squared distance, mean spread squared distance,
+    roughness)``.
+    """
+    L = n_layers
+    M = angle.shape[0]
+    N = x.shape[0]
+    W = knots + 1 + 2 * PAD
+    r0 = 2 + 2 * L
+    for i in range(gE.shape[0]):
+        gE[i] = 0.0
+    # the centre's image, keeping each layer's rotated state and e^s
+    RA = np.empty(L)
+    RB = np.empty(L)
+    ES = np.empty(L)
+    a = E[0]
+    b = E[1]
+    for k in range(L):
+        c = E[2 + k]
+        s = E[2 + L + k]
+        a, b = c * a - s * b, s * a + c * b
+        RA[k] = a
+        RB[k] = b
+        u = a if k % 2 == 0 else b
+        v = b if k % 2 == 0 else a
+        base, f, _ = spline_cell(u, knots, bound)
+        w0, w1, w2, w3, _, _, _, _ = spline_basis(f)
+        rs = r0 + 2 * k * W + base
+        rt = rs + W
+        ls = w0 * E[rs] + w1 * E[rs + 1] + w2 * E[rs + 2] + w3 * E[rs + 3]
+        t = w0 * E[rt] + w1 * E[rt + 1] + w2 * E[rt + 2] + w3 * E[rt + 3]
+        e = math.exp(ls)
+        ES[k] = e
+        if k % 2 == 0:
+            b = v * e + t
+        else:
+            a = v * e + t
+    z0a = a
+    z0b = b
+    # every curve point through the inverse (layers L-1 ... 0)
+    C = np.empty((M, 2))
+    for p in range(M):
+        a = z0a + radius * math.cos(angle[p])
+        b = z0b + radius * math.sin(angle[p])
+        for k in range(L - 1, -1, -1):
+            u = a if k % 2 == 0 else b
+            base, f, _ = spline_cell(u, knots, bound)
+            w0, w1, w2, w3, _, _, _, _ = spline_basis(f)
+            rs = r0 + 2 * k * W + base
+            rt = rs + W
+            ls = w0 * E[rs] + w1 * E[rs + 1] + w2 * E[rs + 2] + w3 * E[rs + 3]
+            t = w0 * E[rt] + w1 * E[rt + 1] + w2 * E[rt + 2] + w3 * E[rt + 3]
+            ei = math.exp(-ls)
+            if k % 2 == 0:
+                b = (b - t) * ei
+            else:
+                a = (a - t) * ei
+            P[k, p, 0] = a
+            P[k, p, 1] = b
+            EI[k, p] = ei
+            c = E[2 + k]
+            s = E[2 + L + k]
+            a, b = c * a + s * b, -s * a + c * b
+        C[p, 0] = a
+        C[p, 1] = b
+    # the two distance terms and the adjoints of the curve points
+    A = np.empty((M, 2))
+    on = 0.0
+    for p in range(n_on):
+        d0 = C[p, 0] - x[p, 0]
+        d1 = C[p, 1] - x[p, 1]
+        on += d0 * d0 + d1 * d1
+        A[p, 0] = 2.0 * d0 / n_on
+        A[p, 1] = 2.0 * d1 / n_on
+    on = on / n_on if n_on > 0 else 0.0
+    n_curve = M - n_on
+    near = 0.0
+    for p in range(n_on, M):
+        best = np.inf
+        jb = 0
+        for j in range(N):
+            d0 = C[p, 0] - x[j, 0]
+            d1 = C[p, 1] - x[j, 1]
+            d2 = d0 * d0 + d1 * d1
+            if d2 < best:
+                best = d2
+                jb = j
+        near += best
+        A[p, 0] = spread * 2.0 * (C[p, 0] - x[jb, 0]) / n_curve
+        A[p, 1] = spread * 2.0 * (C[p, 1] - x[jb, 1]) / n_curve
+    near = near / n_curve if n_curve > 0 else 0.0
+    # roughness: second differences of every row padded by one end copy
+    h = 2.0 * bound / knots
+    h3 = h * h * h
+    rough = 0.0
+    for k in range(2 * L):
+        row = r0 + k * W + PAD - 1
+        for j in range(knots + 1):
+            d2 = E[row + j] - 2.0 * E[row + j + 1] + E[row + j + 2]
+            rough += d2 * d2
+            if want:
+                gd = 2.0 * smoothing * d2 / h3
+                gE[row + j] += gd
+                gE[row + j + 1] -= 2.0 * gd
+                gE[row + j + 2] += gd
+    rough /= h3
+    J = on + spread * near + smoothing * rough
+    if not want:
+        return J, on, near, rough
+    # reverse pass through the inverse (layers 0 ... L-1), point by point
+    gz0a = 0.0
+    gz0b = 0.0
+    for p in range(M):
+        ga = A[p, 0]
+        gb = A[p, 1]
+        for k in range(L):
+            c = E[2 + k]
+            s = E[2 + L + k]
+            pa = P[k, p, 0]
+            pb = P[k, p, 1]
+            gE[2 + k] += ga * pa + gb * pb
+            gE[2 + L + k] += ga * pb - gb * pa
+            gpa = c * ga - s * gb
+            gpb = s * ga + c * gb
+            if k % 2 == 0:
+                u, vp, gu, gv = pa, pb, gpa, gpb
+            else:
+                u, vp, gu, gv = pb, pa, gpb, gpa
+            ei = EI[k, p]
+            base, f, slope = spline_cell(u, knots, bound)
+            w0, w1, w2, w3, d0, d1, d2, d3 = spline_basis(f)
+            rs = r0 + 2 * k * W + base
+            rt = rs + W
+            dls = slope * (d0 * E[rs] + d1 * E[rs + 1] + d2 * E[rs + 2] + d3 * E[rs + 3])
+            dt = slope * (d0 * E[rt] + d1 * E[rt + 1] + d2 * E[rt + 2] + d3 * E[rt + 3])
+            gvy = gv * ei
+            gt = -gv * ei
+            gls = -gv * vp
+            gu = gu + gt * dt + gls * dls
+            gE[rs] += gls * w0
+            gE[rs + 1] += gls * w1
+            gE[rs + 2] += gls * w2
+            gE[rs + 3] += gls * w3
+            gE[rt] += gt * w0
+            gE[rt + 1] += gt * w1
+            gE[rt + 2] += gt * w2
+            gE[rt + 3] += gt * w3
+            if k % 2 == 0:
+                ga, gb = gu, gvy
+            else:
+                ga, gb = gvy, gu
+        gz0a += ga
+        gz0b += gb
+        g_angle[p] = radius * (-math.sin(angle[p]) * ga + math.cos(angle[p]) * gb)
+    # reverse pass through the centre's forward map (layers L-1 ... 0)
+    ga = gz0a
+    gb = gz0b
+    for k in range(L - 1, -1, -1):
+        if k % 2 == 0:
+            u, v, gu, gv = RA[k], RB[k], ga, gb
+        else:
+            u, v, gu, gv = RB[k], RA[k], gb, ga
+        e = ES[k]
+        base, f, slope = spline_cell(u, knots, bound)
+        w0, w1, w2, w3, d0, d1, d2, d3 = spline_basis(f)
+        rs = r0 + 2 * k * W + base
+        rt = rs + W
+        dls = slope * (d0 * E[rs] + d1 * E[rs + 1] + d2 * E[rs + 2] + d3 * E[rs + 3])
+        dt = slope * (d0 * E[rt] + d1 * E[rt + 1] + d2 * E[rt + 2] + d3 * E[rt + 3])
+        gls = gv * v * e
+        gt = gv
+        gvr = gv * e
+        gu = gu + gls * dls + gt * dt
+        gE[rs] += gls * w0
+        gE[rs + 1] += gls * w1
+        gE[rs + 2] += gls * w2
+        gE[rs + 3] += gls * w3
+        gE[rt] += gt * w0
+        gE[rt + 1] += gt * w1
+        gE[rt + 2] += gt * w2
+        gE[rt + 3] += gt * w3
+        if k % 2 == 0:
+            gra, grb = gu, gvr
+        else:
+            gra, grb = gvr, gu
+        c = E[2 + k]
+        s = E[2 + L + k]
+        a0 = c * RA[k] + s * RB[k]  # the state before this layer's rotation
+        b0 = -s * RA[k] + c * RB[k]
+        gE[2 + k] += gra * a0 + grb * b0
+        gE[2 + L + k] += -gra * b0 + grb * a0
+        ga = c * gra + s * grb
+        gb = -s * gra + c * grb
+    gE[0] += ga
+    gE[1] += gb
+    return J, on, near, rough
+
+
+@njit(cache=True)
+def adam_step(flat, grad, m, v, step, lr, mask, beta1, beta2, eps):
+    """One step of torch's Adam (single-tensor form) on the entries of ``flat`` where ``mask`` is true."""
+    bc1 = 1.0 - beta1**step
+    bc2 = math.sqrt(1.0 - beta2**step)
+    for i in range(flat.shape[0]):
+        if not mask[i]:
+            continue
+        g = grad[i]
+        m[i] += (1.0 - beta1) * (g - m[i])
+        v[i] = beta2 * v[i] + (1.0 - beta2) * g * g
+        flat[i] -= lr / bc1 * m[i] / (math.sqrt(v[i]) / bc2 + eps)
