@@ -101,7 +101,7 @@ def write_report(rows, out, args):
         d, t = r["default"], r["tuned"]
         p = r["tuned"]["params"]
         params = ("the defaults" if r.get("tuned_is_default") else
-                  f"γ={p['gamma']:.3g}, μ1={p['mu1']:.3g}, d/c={p['rate']:.3g}, width={p['width']}, "
+                  f"γ={p['gamma']:.3g}, μ1={p['mu1']:.3g}, convergence={p['convergence']:.3g}, width={p['width']}, "
                   f"centre={p['center_init']}")
         lines.append(
             f"| {r['name']} | {100 * d['mean_rel']:.2f} | {100 * d['hausdorff_rel']:.2f} | {d['score']:.4f} | "

@@ -16,7 +16,7 @@ from periodic_ds.energy._shared import value_and_gradient
 from periodic_ds.fit import flow_phases, geodesic_center, initial_center, inner_point, reference_lap
 from periodic_ds.geometry import loop_phases, signed_area, turns
 from periodic_ds.verify import verify
-from tolerances import KERNEL_RTOL, assert_same_formula
+from tolerances import assert_same_formula
 
 U = np.finfo(float).eps
 
@@ -329,12 +329,13 @@ def _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread, smoothi
 
     flat = flow.flat()
     E = kernel_arrays(flat, flow.knots, flow.n_layers)
-    angle = np.concatenate([theta.detach().numpy() + float(offset.detach()), np.arange(n_curve) * (2 * np.pi / n_curve)])
+    phi = np.arange(n_curve) * (2 * np.pi / n_curve)
+    angle = np.concatenate([theta.detach().numpy() + float(offset.detach()), phi])
     m = len(angle)
     gE, g_angle = np.empty_like(E), np.empty(m)
     out = K.curve_loss_grad(E, flow.knots, flow.bound, flow.n_layers, x.numpy(), angle, len(x), np.sqrt(level),
                             spread, smoothing, True, gE, g_angle, np.empty((flow.n_layers, m, 2)),
-                            np.empty((flow.n_layers, m)))
+                            np.empty((flow.n_layers, m)), *K.sample_grid(x.numpy()))
     grad = np.empty_like(flat)
     K.gradient_to_flat(flat, gE, flow.knots, flow.n_layers, MAX_LOG_SCALE, grad)
     return out, grad, g_angle[:len(x)]
@@ -364,6 +365,23 @@ def test_compiled_curve_loss_and_gradient_match_autograd(warped, rng):
         assert_same_formula(grad, ref)
         assert_same_formula(g_theta, theta.grad.numpy())
         assert_same_formula(g_theta.sum(), float(offset.grad))
+
+
+def test_nearest_sample_search_is_exact(rng):
+    """The spread term's grid search returns brute force's nearest sample (lowest index among equals), for queries
+    inside the samples' box, beyond it, far away, on a sample and between duplicated samples."""
+    from periodic_ds.energy import _flow_numba as K
+
+    t = rng.uniform(0, 2 * np.pi, 300)
+    x = np.c_[np.cos(t), 0.3 * np.sin(t)] + rng.normal(scale=0.02, size=(300, 2))
+    x = np.vstack([x, x[:5]])  # exact duplicates: ties
+    grid = K.sample_grid(x)
+    queries = np.vstack([rng.uniform(-1.5, 1.5, size=(400, 2)), rng.normal(scale=50.0, size=(50, 2)), x[::17],
+                         [[1e6, -1e6], [0.0, 0.0]]])
+    for q in queries:
+        d2 = ((x - q) ** 2).sum(1)
+        j, best = K.nearest_sample(q[0], q[1], x, *grid)
+        assert j == int(np.argmin(d2)) and best == d2[j]
 
 
 def test_roughness_is_the_integral_of_the_squared_second_derivative():
@@ -427,7 +445,7 @@ def test_stopping_rule_ends_each_stage_when_it_has_converged():
     """A stage ends once its lowest loss fell by less than rtol over the last window steps (then the phases free)."""
     from periodic_ds.energy._flow_train import _Stages
 
-    stages = _Stages(1000, 1 / 3, {"window": 100, "rtol": 0.01, "every": 25})
+    stages = _Stages(1000, 1 / 3, {"window": 100, "rtol": 0.01, "every": 25, "anneal": 0})
     events = []
     for i in range(1000):
         best = 1.0 + 100.0 / (i + 1) if i < 400 else 1.0 + 100.0 / 401  # falls fast, then stays flat
@@ -444,3 +462,14 @@ def test_stopping_rule_ends_each_stage_when_it_has_converged():
     budget = _Stages(300, 1 / 3, {"rtol": None})
     states = [budget.step(i, 1.0) for i in range(300)]
     assert states.index("free") == 199 and states[-1] == "stop" and states.count("free") == 1
+    # annealing: each convergence of the last stage halves the rate and starts a new window, twice, then stops
+    annealed = _Stages(2000, 0.5, {"window": 100, "rtol": 0.01, "every": 25, "anneal": 2})
+    marks = []
+    for i in range(2000):
+        state = annealed.step(i, 1.0)
+        if state != "go":
+            marks.append((i, state))
+        if state == "stop":
+            break
+    assert [st for _, st in marks] == ["free", "anneal", "anneal", "stop"]
+    assert [i for i, _ in marks] == [99, 199, 299, 399]

@@ -86,7 +86,7 @@ def test_energy_follows_eq15_where_feasible(small_model):
     feas = m.feasible(traj)
     V = m.energy(traj)
     t = np.arange(traj.shape[1]) * dt
-    rate = m.rate / m.level_
+    rate = m.system_.rate / m.level_
     for k in range(len(x0)):
         if feas[k].all():
             pred = m.level_ + np.exp(-rate * t) * (V[k, 0] - m.level_)

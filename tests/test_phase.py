@@ -171,10 +171,9 @@ def uneven():
     demo, ts, ph = _uneven_circle()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        # the default 1500 steps: the tests below need the loop within 1e-3 of the circle, which the flow's curve
-        # loss reaches at 400 steps and at 1500 but not in between (1.7e-3 at 1000), and after 400 the calibration's
-        # third round overshoots (RMS 0.54 → 0.21 → 0.092 → 0.12) and stops
-        model = PeriodicDS(n_init=1, random_state=0, gp_max_points=150).fit(demo)
+        # the tests below need the loop within 1e-3 of the circle (asserted there); a circle needs no fine spline
+        # detail, and with 24 intervals instead of the default 48 the flow's loop is 7e-4 from it (1.3e-3 with 48)
+        model = PeriodicDS(n_init=1, random_state=0, gp_max_points=150, flow_knots=24).fit(demo)
     return model.system_, demo, ts, ph
 
 

@@ -26,9 +26,10 @@ def either_model(request):
 
 
 def _state(model, **kw):
-    args = dict(orientation=model.orientation_, speed_gain=model.speed_gain_, rate=model.rate, level=model.level_,
-                vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential, offset=model.offset_,
-                scale=model.scale_, phase_loop=model.system_.phase_loop, phase_speed=model.system_.phase_speed)
+    args = dict(orientation=model.orientation_, speed_gain=model.speed_gain_, rate=model.system_.rate,
+                level=model.level_, vmax_n=model.max_speed_ / model.scale_, tangential=model.tangential,
+                offset=model.offset_, scale=model.scale_, phase_loop=model.system_.phase_loop,
+                phase_speed=model.system_.phase_speed, tangent_band=model.system_.tangent_band_normalised)
     args.update(kw)
     return runtime.export_runtime(model.energy_, model.gp_, **args)
 
@@ -39,7 +40,7 @@ def _reference_torch(model, xn, vmax_n=None, tangential=None, speed_gain=None, r
     vmax_n = model.max_speed_ / model.scale_ if vmax_n is None else vmax_n
     tangential = model.tangential if tangential is None else tangential
     speed_gain = model.speed_gain_ if speed_gain is None else speed_gain
-    rate = model.rate if rate is None else rate
+    rate = model.system_.rate if rate is None else rate
     xn = torch.as_tensor(xn, dtype=torch.float64)
     v, g = model.energy_.energy_and_gradient(xn)
     pred = model.gp_.predict_torch(xn)
@@ -51,7 +52,8 @@ def _reference_torch(model, xn, vmax_n=None, tangential=None, speed_gain=None, r
     elif tangential == "phase":
         tan = tangent_directions(g, model.orientation_)
         nodes = torch.tensor(model.system_.phase_loop)
-        speed = loop_speed_torch(nodes, torch.tensor(model.system_.phase_speed), xn)
+        speed = loop_speed_torch(nodes, torch.tensor(model.system_.phase_speed), xn,
+                                 model.system_.tangent_band_normalised**2)
         o = tangential_floor(o, tan, torch.clamp(speed, min=0.0, max=vmax_n), exact=True)
     b = -(rate / model.level_) * v + rate
     w, feasible = project_velocity(o, g, b, vmax_n)

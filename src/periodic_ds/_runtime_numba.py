@@ -44,6 +44,8 @@ OFF0, OFF1, SCALE, VMAX, TR_AMP2, TR_LS2, K_TRACK = range(10, 17)
 # the energy: 0 = NEUM (energy_block, layout L), 1 = flow (flow_energy_block: N_LAYERS couplings, Φ(x_c), the
 # splines' half-range FLOW_BOUND; H is then the splines' number of intervals)
 ENERGY, N_LAYERS, PHIC0, PHIC1, FLOW_BOUND = range(17, 22)
+# the phase law's speed fades with the distance d to its loop: s · δ² / (δ² + d²), δ² = TAN_BAND2 (0: no fade)
+TAN_BAND2 = 22
 
 #: the parameter blocks the energy kernel reads, in the order of the offsets ``L`` it receives
 LAYOUT_BLOCKS = ("center", "W1", "b1", "gamma", "beta_ln", "W2", "b2", "W3", "b3", "Wa", "ba", "Wb", "bb", "Wc", "bc")
@@ -553,7 +555,7 @@ def gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, jac):
 @njit(cache=True)
 def loop_speed_block(PH, x0, x1, n, best, sp):
     """Speed of the phase law at ``n`` points into ``sp``: node speeds interpolated along the nearest segment
-    of the loop ``PH`` (``best``: a scratch row).  Ties go to the lowest segment index."""
+    of the loop ``PH``; ``best`` receives the squared distance to it.  Ties go to the lowest segment index."""
     m = PH.shape[0]
     for p in range(n):
         best[p] = np.inf
@@ -615,8 +617,10 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
     c0 = E[L[L_CENTER]]
     c1 = E[L[L_CENTER] + 1]
     SP = R[R_SP]
+    D2 = R[R_D2]
+    band2 = S[TAN_BAND2]
     if mode > 2.5:
-        loop_speed_block(PH, x0, x1, n, R[R_D2], SP)
+        loop_speed_block(PH, x0, x1, n, D2, SP)
     for p in range(n):
         a0 = g0[p]
         a1 = g1[p]
@@ -631,8 +635,9 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
             else:
                 t0 = 0.0
                 t1 = 0.0
-            if mode > 2.5:
-                sp = min(max(SP[p], 0.0), vmax)
+            if mode > 2.5:  # off the loop, less speed along it (tangent_band)
+                fade = band2 / (band2 + D2[p]) if band2 > 0.0 else 1.0
+                sp = min(max(SP[p] * fade, 0.0), vmax)
             else:
                 sp = gain * min(max(ACC[2, p], 0.0), vmax)
             gap = sp - (o0 * t0 + o1 * t1)

@@ -35,7 +35,8 @@ def plane_field(system, xn: torch.Tensor, create_graph: bool = False):
         tan = tangent_directions(g, system.orientation)
         nodes = torch.tensor(system.phase_loop, dtype=xn.dtype)
         speeds = torch.tensor(system.phase_speed, dtype=xn.dtype)
-        speed = torch.clamp(loop_speed_torch(nodes, speeds, xn), min=0.0, max=vmax)
+        band2 = system.tangent_band_normalised ** 2
+        speed = torch.clamp(loop_speed_torch(nodes, speeds, xn, band2), min=0.0, max=vmax)
         o = tangential_floor(o, tan, speed, exact=True)
     b = -(system.rate / system.level) * v + system.rate
     w, feasible = project_velocity(o, g, b, vmax)

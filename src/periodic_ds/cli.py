@@ -458,7 +458,7 @@ def tune_cmd(
     nan: str | None = _NAN,
     velocity: str | None = _VELOCITY,
 ):
-    """Tune gamma, mu1, rate, width and center_init with Optuna on a held-out loop.
+    """Tune gamma, mu1, convergence, width and center_init with Optuna on a held-out loop.
 
     Writes best_params.json (PeriodicDS keyword arguments) and tune_result.json
     (every trial).  Exit code 0 when the study has a completed trial, 2 otherwise.

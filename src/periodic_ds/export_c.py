@@ -539,7 +539,13 @@ static double pds_loop_speed(double x0, double x1)
         return 0.0;
     }
     pds_segment(jb, x0, x1, &f);
+#if PDS_TAN_FADE
+    /* faded with the distance to the loop: s band2 / (band2 + d^2) */
+    return ((1.0 - f) * pds_PH[6 * jb + 5] + f * pds_PH[6 * ((jb + 1) % PDS_N_PHASE) + 5])
+           * (PDS_TAN_BAND2 / (PDS_TAN_BAND2 + best));
+#else
     return (1.0 - f) * pds_PH[6 * jb + 5] + f * pds_PH[6 * ((jb + 1) % PDS_N_PHASE) + 5];
+#endif
 }
 """
 
@@ -923,6 +929,8 @@ def c_source(system, *, prefix: str = "periodic_ds") -> str:
                    for i, name in enumerate(nb.LAYOUT_BLOCKS)]
     if k.tangential == "phase":
         consts.append(("PDS_N_PHASE", len(k.phase), "nodes of the phase law's loop"))
+        consts.append(("PDS_TAN_FADE", int(S[nb.TAN_BAND2] > 0), "1: the phase law's speed fades off its loop"))
+        consts.append(("PDS_TAN_BAND2", _macro(S[nb.TAN_BAND2]), "delta^2 of the fade delta^2 / (delta^2 + d^2)"))
     if q:
         consts += [("PDS_TR_AMP2", _macro(S[nb.TR_AMP2]), "tracking GP: amplitude^2"),
                    ("PDS_TR_LS2", _macro(S[nb.TR_LS2]), "length scale^2"),

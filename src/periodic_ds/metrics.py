@@ -16,6 +16,7 @@ Timing and convergence: :func:`estimate_loop_period` (re-exported from
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .datasets import estimate_loop_period
 from .geometry import point_to_curve_distance
@@ -40,6 +41,8 @@ __all__ = [
     "time_to_converge",
     "basin_coverage",
     "basin_starts",
+    "ring_starts",
+    "detours",
     "settled_on_loop",
     "periodic_floor",
 ]
@@ -703,6 +706,42 @@ def basin_starts(demonstration, n: int = 15, margin: float = 0.25) -> np.ndarray
     pad = margin * (hi - lo)
     axes = [np.linspace(l, h, int(n)) for l, h in zip(lo - pad, hi + pad)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, demo.shape[-1])
+
+
+def ring_starts(demonstration, n: int = 16, scale: float = 1.5) -> np.ndarray:
+    """``n`` starts ``(n, 2)`` on the ellipse ``scale`` times the half-extent of the demonstration's box, about
+    its middle (the far field of the detour check, :func:`detours`)."""
+    demo = _positions(demonstration)[..., :2]
+    lo, hi = demo.min(axis=0), demo.max(axis=0)
+    a = 2 * np.pi * np.arange(int(n)) / int(n)
+    return (lo + hi) / 2 + scale * (hi - lo) / 2 * np.stack([np.cos(a), np.sin(a)], axis=-1)
+
+
+def detours(paths, demonstrations, resolution: float = 1e-3) -> dict:
+    """How much farther than where it started each rollout gets from the demonstrated path.
+
+    ``paths (m, steps, d)``; ``demonstrations``: one ``(n, d)`` array or a
+    list of them (each a polyline).  For each path, ``growth = max_t
+    d(x(t)) − d(x(0))`` with ``d`` the distance to the nearest
+    demonstration, as a fraction of the demonstrations' bounding-box
+    diagonal.  The polylines are resampled every ``resolution`` × the
+    diagonal and searched with a k-d tree, so ``d`` is within half that of
+    the exact distance.  Returns ``growth (m,)``, ``worst`` and ``worst_index``.
+    """
+    demos = [_positions(d) for d in ([demonstrations] if np.ndim(demonstrations) == 2 else demonstrations)]
+    diag = bounding_box_diagonal(np.concatenate(demos))
+    step = float(resolution) * diag
+    dense = []
+    for d in demos:
+        seg = np.linalg.norm(np.diff(d, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        s = np.linspace(0.0, arc[-1], max(2, int(np.ceil(arc[-1] / step)) + 1))
+        dense.append(np.stack([np.interp(s, arc, d[:, k]) for k in range(d.shape[1])], axis=1))
+    paths = np.asarray(paths, float)
+    dist = cKDTree(np.concatenate(dense)).query(paths.reshape(-1, paths.shape[-1]))[0].reshape(paths.shape[:2])
+    growth = np.where(np.isfinite(dist).all(axis=1), (dist - dist[:, :1]).max(axis=1), np.inf) / diag
+    k = int(np.argmax(growth)) if len(growth) else 0
+    return {"growth": growth, "worst": float(growth[k]) if len(growth) else 0.0, "worst_index": k}
 
 
 def settled_on_loop(paths, demonstration, tol: float | None = None) -> dict:

@@ -197,7 +197,7 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
 
 def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, tangential,
                    track_gp=None, k_track=1.0, offset=None, scale=1.0, vmax=None, phase_loop=None,
-                   phase_speed=None, tempo=1.0) -> RuntimeState:
+                   phase_speed=None, tempo=1.0, tangent_band=0.0) -> RuntimeState:
     """Copy a fitted model's parts into a :class:`RuntimeState`.
 
     Parameters
@@ -227,6 +227,9 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         units per second); required with ``tangential="phase"``.
     tempo : float
         Multiplies every rate of the law (see the module docstring); ``> 0``.
+    tangent_band : float
+        ``δ`` (normalised units) of the phase law's fade: its speed is
+        ``s · δ² / (δ² + d²)`` at distance ``d`` from its loop; ``0``: no fade.
     """
     announce_first_compile()
     if tangential not in _MODES:
@@ -254,6 +257,8 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         raise ValueError(f"vmax_n must be positive, got {vmax_n}")
     vmax = vmax_n * scale if vmax is None else float(vmax)
     tempo = float(tempo)
+    if not (np.isfinite(float(tangent_band)) and float(tangent_band) >= 0):
+        raise ValueError(f"tangent_band must be finite and non-negative, got {tangent_band}")
     if not (np.isfinite(tempo) and tempo > 0):
         raise ValueError(f"tempo must be positive and finite, got {tempo}")
     ph = np.zeros((0, 6))
@@ -293,8 +298,9 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         state["rate"], state["level"], vmax_n, float(_MODES[tangential]),
         offset[0], offset[1], scale, vmax, tamp**2, tls**2, state["k_track"],
         1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]), bound,
-    ])  # order: _runtime_numba.ETA ... FLOW_BOUND
-    if len(sc) != nb.FLOW_BOUND + 1:
+        float(tangent_band) ** 2,
+    ])  # order: _runtime_numba.ETA ... TAN_BAND2
+    if len(sc) != nb.TAN_BAND2 + 1:
         raise AssertionError("the packed scalars do not match _runtime_numba's indices")
     return RuntimeState(**state, scalars=sc)
 

@@ -140,6 +140,10 @@ class PeriodicSystem(_PoseSkill):
         Every rate of the law times ``tempo`` (``ẋ ← tempo · ẋ``): the same
         paths, one lap in ``period / tempo``, speed bound ``tempo · max_speed``
         (:attr:`speed_limit`).  See :meth:`with_tempo`.
+    tangent_band : float
+        The phase law's speed fades as ``δ² / (δ² + d²)`` at distance ``d``
+        from its loop, ``δ`` = ``tangent_band`` × the demonstration's
+        diagonal (docs/design.md, section 2.9; ``0``: no fade; eq. 15 holds).
     attitude : OrientationTracker or None
         A pose skill's tool orientation ``R*(p) = R̄ exp(r(p_n))`` and the
         angular velocity tracking it (:meth:`pose_velocity`; docs/design.md,
@@ -169,6 +173,7 @@ class PeriodicSystem(_PoseSkill):
     phase_speed: np.ndarray | None = None
     tempo: float = 1.0
     attitude: OrientationTracker | None = None
+    tangent_band: float = 0.0
     _kernel: runtime.RuntimeState = field(init=False)
     _identity_frame: bool = field(init=False)
     center: np.ndarray = field(init=False)
@@ -180,7 +185,7 @@ class PeriodicSystem(_PoseSkill):
         set_(self, "frame_origin", _frozen_array(self.frame_origin, (dim,)))
         set_(self, "frame_basis", _frozen_array(self.frame_basis, (dim, dim)))
         for name in ("scale", "level", "rate", "max_speed", "orientation", "speed_gain", "track_gain", "dt",
-                     "period", "tempo"):
+                     "period", "tempo", "tangent_band"):
             set_(self, name, float(getattr(self, name)))
         set_(self, "period_measured", bool(self.period_measured))
         set_(self, "demonstrations", tuple(_frozen_array(d) for d in self.demonstrations))
@@ -222,7 +227,8 @@ class PeriodicSystem(_PoseSkill):
             energy, self.gp, orientation=self.orientation, speed_gain=self.speed_gain, rate=self.rate,
             level=self.level, vmax_n=self.max_speed / self.scale, tangential=self.tangential,
             track_gp=self.tracker, k_track=self.track_gain, offset=self.offset, scale=self.scale,
-            vmax=self.max_speed, phase_loop=self.phase_loop, phase_speed=self.phase_speed, tempo=self.tempo))
+            vmax=self.max_speed, phase_loop=self.phase_loop, phase_speed=self.phase_speed, tempo=self.tempo,
+            tangent_band=self.tangent_band_normalised))
         c = energy.center.detach().numpy().astype(float) * self.scale + self.offset
         set_(self, "center", _frozen_array(self.from_plane(c)))
 
@@ -242,6 +248,11 @@ class PeriodicSystem(_PoseSkill):
     def kernel_state(self) -> runtime.RuntimeState:
         """The compiled kernel's copy of this system (:class:`periodic_ds.runtime.RuntimeState`)."""
         return self._kernel
+
+    @property
+    def tangent_band_normalised(self) -> float:
+        """``δ`` of the phase law's fade (:attr:`tangent_band`) in normalised units."""
+        return _band_normalised(self)
 
     @property
     def speed_limit(self) -> float:
@@ -425,23 +436,13 @@ class PeriodicSystem(_PoseSkill):
         return self.velocity_and_feasible(x, backend)[1]
 
     def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None) -> np.ndarray:
-        """Integrate the system from one or many start points at once (compiled kernel).
+        """Integrate the system from starts ``x0 (m, D)`` or ``(D,)`` at once (compiled kernel).
 
-        Parameters
-        ----------
-        x0 : array-like of shape (m, D) or (D,)
-        t_max : float
-            Duration (s).
-        dt : float
-            Fixed step (s).
-        method : {"rk4", "euler"}
-        progress : bool, optional
-            A progress bar (default: for long rollouts, :data:`periodic_ds.runtime.PROGRESS_MIN_WORK`).
-
-        Returns
-        -------
-        ndarray of shape (m, n_steps + 1, D), or (n_steps + 1, D) for a single
-        start of shape (D,); ``n_steps = round(t_max / dt)``.
+        ``t_max`` and the fixed step ``dt`` in seconds; ``method`` "rk4" or
+        "euler"; ``progress``: a progress bar (default: for long rollouts,
+        :data:`periodic_ds.runtime.PROGRESS_MIN_WORK`).  Returns
+        ``(m, n_steps + 1, D)``, or ``(n_steps + 1, D)`` for a single start of
+        shape ``(D,)``; ``n_steps = round(t_max / dt)``.
         """
         x0 = np.asarray(x0, float)
         single = x0.ndim == 1
@@ -565,6 +566,14 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
     return arrays, fitted
 
 
+def _band_normalised(system: PeriodicSystem) -> float:
+    """:attr:`PeriodicSystem.tangent_band` times the demonstrations' diagonal, in normalised units."""
+    if not system.tangent_band > 0:
+        return 0.0
+    plane = np.concatenate([system.normalised_plane(d) for d in system.demonstrations])
+    return float(system.tangent_band * np.linalg.norm(plane.max(0) - plane.min(0)))
+
+
 def _transformed(system: PeriodicSystem, scale, rotation, offset, tempo) -> PeriodicSystem:
     """:meth:`PeriodicSystem.transformed` (kept outside the class to keep it short)."""
     d = system.n_features
@@ -652,7 +661,7 @@ def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
               "flow_bound": float(getattr(system.energy_model, "bound", 0.0)),
               "n_layers": int(getattr(system.energy_model, "n_layers", 0)),
               "n_demonstrations": len(system.demonstrations), "n_features": system.n_features,
-              "laps": dict(system.laps), "tempo": system.tempo}
+              "laps": dict(system.laps), "tempo": system.tempo, "tangent_band": system.tangent_band}
     return arrays, fitted
 
 
@@ -685,7 +694,8 @@ def _from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
                dt=float(fitted["dt"]), period=float(fitted["period"]),
                period_measured=bool(fitted["period_measured"]), laps=laps,
                phase_loop=arrays.get("phase.loop"), phase_speed=arrays.get("phase.speed"),
-               tempo=float(fitted.get("tempo", 1.0)), attitude=OrientationTracker.from_state(pose) if pose else None)
+               tempo=float(fitted.get("tempo", 1.0)), tangent_band=float(fitted.get("tangent_band", 0.0)),
+               attitude=OrientationTracker.from_state(pose) if pose else None)
 
 
 class TorchVectorField(torch.nn.Module):

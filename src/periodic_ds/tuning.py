@@ -7,8 +7,9 @@ parameter           meaning                                     range
 ==================  ==========================================  ============
 ``gamma``           ``γ`` of eq. 5                              0.3 – 5, log
 ``mu1``             weight of ``J_c + J_t``                     0.03 – 3, log
-``rate``            ``d`` of eq. 11; with ``level = 1`` this    0.5 – 10, log
-                    is the convergence rate ``d/c`` (1/s)
+``convergence``     the convergence rate of ``V`` per radian    3 – 40, log
+                    of the loop's phase (``d/c = convergence
+                    × 2π / T``, eq. 11)
 ``width``           hidden width of the four networks           6 … 20
 ``center_init``     "auto", "centroid" or "mean"
 ==================  ==========================================  ============
@@ -98,12 +99,12 @@ __all__ = [
 SEARCH_SPACE = {
     "gamma": ("log", (0.3, 5.0)),
     "mu1": ("log", (0.03, 3.0)),
-    "rate": ("log", (0.5, 10.0)),
+    "convergence": ("log", (3.0, 40.0)),
     "width": ("categorical", (6, 8, 10, 14, 20)),
     "center_init": ("categorical", ("auto", "centroid", "mean")),  # "auto": "inner" for the paper's energy
 }
-#: Fixed settings of every trial (overridden by ``base_params``): ``level`` is fixed at 1 so
-#: that ``rate`` is the convergence rate; one training per trial (``n_init=1``); the search
+#: Fixed settings of every trial (overridden by ``base_params``): ``level`` is fixed at 1 (the rate is then
+#: ``convergence × 2π / T``); one training per trial (``n_init=1``); the search
 #: space (``width``) is the paper energy's, so the trials train it.
 DEFAULT_BASE = {"level": 1.0, "n_init": 1, "gp_max_points": 200, "energy_type": "neum"}
 #: Exceptions that mark a trial as failed (recorded) instead of stopping the study.
@@ -573,8 +574,8 @@ def fit_tuned(demonstrations, estimator: PeriodicDS | None = None, *, n_trials: 
     The search runs in memory with one training per trial and half the
     estimator's epochs (at least 100), its other hyperparameters fixed; the
     returned estimator is a clone of ``estimator`` (default
-    ``PeriodicDS()``) with the best values (and ``level = 1``, so ``rate`` is
-    ``d/c``), fitted to ``demonstrations``.  ``tuning_`` on it summarises the
+    ``PeriodicDS()``) with the best values (and ``level = 1``), fitted to
+    ``demonstrations``.  ``tuning_`` on it summarises the
     search.  The estimator itself is never modified.
     """
     base = PeriodicDS() if estimator is None else estimator

@@ -27,6 +27,10 @@ check                     passes when
 ``direction``             the settled loop runs the way the demonstration
                           does (catches e.g. a figure eight drawn as a
                           peanut: one lobe would be traversed backwards)
+``detour``                no rollout from the basin starts or from a ring
+                          1.5 times the half-extent gets farther from the
+                          demonstrated path than it started, by more than
+                          ``detour_tol`` of the diagonal
 ``level_set``             ``V = c`` is one closed curve around the centre,
                           close to the demonstration
 ========================  ==================================================
@@ -49,9 +53,11 @@ from .metrics import (
     basin_starts,
     bounding_box_diagonal,
     check_dt,
+    detours,
     hausdorff,
     mean_curve_distance,
     min_speed,
+    ring_starts,
     rollout_horizon,
     settled_on_loop,
     stall_limit,
@@ -72,7 +78,7 @@ __all__ = [
 
 #: Names of all checks, in report order.
 CHECKS = ("positive", "critical_points", "feasible", "bounded", "basin_coverage", "min_speed", "direction",
-          "level_set")
+          "detour", "level_set")
 #: The grid-only checks run by :func:`quick_check`.
 QUICK_CHECKS = ("positive", "critical_points", "feasible", "bounded", "level_set")
 
@@ -298,7 +304,7 @@ class PlanarView:
 
 _SETTINGS = ("grid", "margin", "n_rays", "ray_points", "basin", "basin_margin", "near_loop", "critical_tol",
              "feasible_band", "infeasible_tol", "coverage_threshold", "min_speed_ratio", "direction_threshold",
-             "level_tol")
+             "level_tol", "detour_tol")
 
 
 def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray_points: int = 300,
@@ -306,7 +312,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
            near_loop: float = 0.1, critical_tol: float = 0.05, feasible_band: float = 0.03,
            infeasible_tol: float = 0.01,
            coverage_threshold: float = 0.9, min_speed_ratio: float = 0.3, direction_threshold: float = 0.9,
-           level_tol: float = 0.02,
+           level_tol: float = 0.02, detour_tol: float = 0.02,
            checks=None, progress: bool = False) -> VerifyReport:
     """Check a fitted model's guarantees on a grid, along rays and by rollouts.
 
@@ -366,6 +372,13 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
     level_tol : float, default 0.02
         Largest mean distance between ``V = c`` and the demonstration
         (fraction of the diagonal); the Hausdorff distance may be 3 times it.
+    detour_tol : float, default 0.02
+        Largest growth of a rollout's distance from the demonstrated path
+        beyond its start's own distance (fraction of the diagonal), over the
+        basin starts and 16 starts on a ring 1.5 times the half-extent
+        (:func:`periodic_ds.metrics.detours`).  ``V`` decreases along every
+        rollout, so this is not about convergence: a state carried along a
+        distant level set before it comes in takes a path no robot should.
     checks : iterable of str, optional
         Subset of :data:`CHECKS` to run (default all).
     progress : bool, default False
@@ -395,9 +408,9 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
                     feasible_band=feasible_band,
                     infeasible_tol=infeasible_tol, coverage_threshold=coverage_threshold,
                     min_speed_ratio=min_speed_ratio, direction_threshold=direction_threshold, level_tol=level_tol,
-                    checks=list(names))
+                    detour_tol=detour_tol, checks=list(names))
 
-    rollouts = bool(basin) and bool({"basin_coverage", "min_speed", "direction"} & set(names))
+    rollouts = bool(basin) and bool({"basin_coverage", "min_speed", "direction", "detour"} & set(names))
     plan = [stage for stage, run in (("grid and rays", True),
                                      ("critical points", bool({"positive", "critical_points"} & set(names))),
                                      ("feasibility", "feasible" in names), ("speed bound", "bounded" in names),
@@ -409,7 +422,7 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
 def _verify(model, names, settings, stages, rollouts, t_max, dt) -> VerifyReport:
     """:func:`verify`'s body, with its arguments checked and its settings gathered."""
     (grid, margin, n_rays, ray_points, basin, basin_margin, near_loop, critical_tol, feasible_band, infeasible_tol,
-     coverage_threshold, min_speed_ratio, direction_threshold, level_tol) = (settings[k] for k in _SETTINGS)
+     coverage_threshold, min_speed_ratio, direction_threshold, level_tol, detour_tol) = (settings[k] for k in _SETTINGS)
     stages.start("grid and rays")
     demos = [np.asarray(d, float) for d in model.demonstrations]
     demo = np.concatenate(demos)
@@ -482,8 +495,10 @@ def _verify(model, names, settings, stages, rollouts, t_max, dt) -> VerifyReport
         t_max = rollout_horizon(period) if t_max is None else float(t_max)
         dt = check_dt(period) if dt is None else float(dt)
         basin_xy = basin_starts(demo, int(basin), basin_margin)
-        starts = np.vstack([demos[0][:1], basin_xy])
-        paths = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float)
+        ring = ring_starts(demo) if "detour" in names else np.zeros((0, 2))
+        starts = np.vstack([demos[0][:1], basin_xy, ring])
+        every = np.asarray(model.rollout(starts, t_max=t_max, dt=dt), float)
+        paths, ring_paths = every[:1 + len(basin_xy)], every[1 + len(basin_xy):]
         res = settled_on_loop(paths[1:], demo)
         basin_ok = res["ok"]
         first = settled_on_loop(paths[:1], demo)["ok"][0]
@@ -521,6 +536,17 @@ def _verify(model, names, settings, stages, rollouts, t_max, dt) -> VerifyReport
             else:
                 agree, msg = float("nan"), "no rollout settled on the loop, so its direction cannot be measured"
             out.append(Check("direction", bool(agree >= direction_threshold), agree, direction_threshold, msg))
+        if "detour" in names:
+            from_xy = np.vstack([basin_xy, ring])
+            det = detours(np.concatenate([paths[1:], ring_paths]), demos)
+            worst, k = det["worst"], det["worst_index"]
+            where = ", ".join(f"{v:.4g}" for v in from_xy[k])
+            out.append(Check("detour", bool(worst <= detour_tol), worst, detour_tol,
+                             f"the largest detour is {100 * worst:.1f}% of the diagonal (from ({where}); limit "
+                             f"{100 * detour_tol:g}%): how much farther from the demonstrated path a rollout gets "
+                             f"than where it started, over {len(from_xy)} starts",
+                             {"worst_start": from_xy[k].tolist(),
+                              "n_over": int((det["growth"] > detour_tol).sum())}))
 
     curves = []
     if "level_set" in names:

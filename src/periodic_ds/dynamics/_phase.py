@@ -170,11 +170,12 @@ class PhaseRate(NamedTuple):
         return self.kappa + (np.cos(kp) * (k * self.sin_coef) - np.sin(kp) * (k * self.cos_coef)).sum(-1)
 
     def derivative(self, phi) -> np.ndarray:
-        """``t'(φ)`` (s/rad), shape of ``phi``: clipped at ``min_fraction · κ``, mean over a lap ``κ``."""
+        """``t'(φ)`` (s/rad), shape of ``phi``: clipped at ``min_fraction · κ``, then scaled to a mean over a lap
+        of ``κ`` where that keeps it above the clip (the clip wins: it is the speed bound)."""
         grid = np.linspace(0.0, 2.0 * np.pi, 1024, endpoint=False)
         floor = self.min_fraction * self.kappa
         mean = np.maximum(self._raw_derivative(grid), floor).mean()
-        return np.maximum(self._raw_derivative(phi), floor) * (self.kappa / mean)
+        return np.maximum(np.maximum(self._raw_derivative(phi), floor) * (self.kappa / mean), floor)
 
     def rate(self, phi) -> np.ndarray:
         """``ω(φ) = 1/t'(φ)`` (rad/s), shape of ``phi``."""
@@ -182,7 +183,7 @@ class PhaseRate(NamedTuple):
 
 
 def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge: float = 1e-6,
-                   period: float | None = None) -> PhaseRate:
+                   period: float | None = None, monotone: float = 0.3, max_ridge: float = 1.0) -> PhaseRate:
     """Learn ``t(φ)`` from every lap of every demonstration (linear least squares).
 
     Demonstration ``d`` contributes the equations, one per sample ``i``,
@@ -195,7 +196,10 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
     demonstrated speed as the weight, a timing error counts as the distance
     it puts between the replay and the demonstration.  A roughness penalty
     ``ridge · n · Σ k⁴ (b_k² + c_k²)`` keeps ``t`` smooth where the laps
-    disagree.
+    disagree; where it does not keep ``t`` increasing (laps whose durations
+    drift, as a hand that slows down, pull the periodic part into swings
+    that a phase rate cannot follow), the ridge grows tenfold until
+    ``t' ≥ monotone · κ`` over the whole lap, or up to ``max_ridge``.
 
     Parameters
     ----------
@@ -246,22 +250,27 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
     y = np.concatenate(rhs)
     pen = np.concatenate([[0.0], k.astype(float) ** 4, k.astype(float) ** 4])
     scale = max(np.mean(a[:, 0] ** 2), 1e-300)
-    if period is not None:  # κ given: move its column to the right-hand side
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be positive, got {period}")
-        kappa = float(period) / (2.0 * np.pi)
-        y = y - kappa * a[:, 0]
-        b = a[:, 1:]
-        normal = b.T @ b + ridge * len(y) * np.diag(pen[1:]) * scale
-        coef = np.concatenate([[kappa], np.linalg.solve(normal, b.T @ y)])
-    else:
-        normal = a.T @ a + ridge * len(y) * np.diag(pen) * scale
-        coef = np.linalg.solve(normal, a.T @ y)
-    kappa = float(coef[0])
-    if not kappa > 0:
-        raise ValueError("the demonstrations do not go round the loop in its direction of travel")
+    if period is not None and not (np.isfinite(period) and period > 0):
+        raise ValueError(f"period must be positive, got {period}")
     n = len(k)
-    return PhaseRate(kappa, coef[1:1 + n].copy(), coef[1 + n:].copy())
+    grid = np.linspace(0.0, 2.0 * np.pi, 1024, endpoint=False)
+    lam = float(ridge)
+    while True:
+        if period is not None:  # κ given: move its column to the right-hand side
+            kappa = float(period) / (2.0 * np.pi)
+            b = a[:, 1:]
+            normal = b.T @ b + lam * len(y) * np.diag(pen[1:]) * scale
+            coef = np.concatenate([[kappa], np.linalg.solve(normal, b.T @ (y - kappa * a[:, 0]))])
+        else:
+            normal = a.T @ a + lam * len(y) * np.diag(pen) * scale
+            coef = np.linalg.solve(normal, a.T @ y)
+        kappa = float(coef[0])
+        if not kappa > 0:
+            raise ValueError("the demonstrations do not go round the loop in its direction of travel")
+        rate = PhaseRate(kappa, coef[1:1 + n].copy(), coef[1 + n:].copy())
+        if rate._raw_derivative(grid).min() >= monotone * kappa or lam * 10 > max_ridge * (1 + 1e-9):
+            return rate
+        lam *= 10.0
 
 
 def node_speeds(geometry: LoopGeometry, rate: PhaseRate) -> np.ndarray:
@@ -335,11 +344,13 @@ def arc_at_times(geometry: LoopGeometry, speeds, ell0: float, times) -> np.ndarr
     return (laps * g.length + g.cum[j] + f * g.lengths[j]) - (e0 - float(ell0))
 
 
-def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor, band2: float = 0.0) -> torch.Tensor:
     """The law's speed ``s(x) = (1 − f) s_j + f s_{j+1}`` at the nearest loop segment, ``(..., 2) -> (...)``.
 
     ``nodes (M, 2)`` and ``speeds (M,)``; the torch reference of the compiled
-    kernel (ties go to the lowest segment index in both).
+    kernel (ties go to the lowest segment index in both).  ``band2 = δ² > 0``
+    fades the speed with the distance ``d`` to that segment:
+    ``s · δ² / (δ² + d²)`` (:attr:`periodic_ds.PeriodicSystem.tangent_band`).
     """
     edges = torch.roll(nodes, -1, dims=0) - nodes
     inv = 1.0 / (edges * edges).sum(-1)
@@ -350,4 +361,7 @@ def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor)
     fj = torch.gather(f, -1, j)[..., 0]
     s0 = speeds[j[..., 0]]
     s1 = torch.roll(speeds, -1)[j[..., 0]]
-    return (1.0 - fj) * s0 + fj * s1
+    speed = (1.0 - fj) * s0 + fj * s1
+    if band2 > 0:
+        speed = speed * (band2 / (band2 + torch.gather(d2, -1, j)[..., 0]))
+    return speed

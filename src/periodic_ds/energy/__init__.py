@@ -1,8 +1,9 @@
 """Learned Lyapunov energies (paper section III.A, eqs. 1-7)."""
 
 from ._flow import FlowEnergy, curve_loss
-from ._flow_train import train_flow
+from ._flow_train import shape_targets, train_flow
 from ._neum import NeumEnergy
 from ._train import EnergyTrainingSet, energy_loss, train_energy
 
-__all__ = ["FlowEnergy", "curve_loss", "train_flow", "NeumEnergy", "EnergyTrainingSet", "energy_loss", "train_energy"]
+__all__ = ["FlowEnergy", "curve_loss", "train_flow", "shape_targets", "NeumEnergy", "EnergyTrainingSet", "energy_loss",
+           "train_energy"]

@@ -265,12 +265,13 @@ def kernel_arrays(flat, knots: int, n_layers: int) -> np.ndarray:
 
 
 def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset, *, level=1.0, spread=1.0,
-               n_curve=256, smoothing=0.0):
+               n_curve=256, smoothing=0.0, shape_points=None, shape_target=None, shape_weight=0.0):
     """The flow's training objective: the demonstration as the image of a circle (eq. 6's ``V = c``).
 
     With ``C(φ) = Φ⁻¹(Φ(x_c) + √c (cos φ, sin φ))``, the curve ``V = c``:
 
         J = mean_i ‖C(θ_i + δ) − x_i‖²  +  spread · mean_k min_i ‖C(φ_k) − x_i‖²  +  smoothing · roughness
+            + shape_weight · mean_j (‖Φ(p_j) − Φ(x_c)‖ − ρ_j)²
 
     over the demonstrated positions ``x (N, 2)`` at their phases ``θ (N,)``
     (rad, increasing counter-clockwise), with ``δ`` a learned phase offset
@@ -279,13 +280,17 @@ def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset
     of the curve near a sample, so that the curve cannot leave the
     demonstration between samples; the third is
     :meth:`FlowEnergy.roughness`, which keeps the splines smooth where no
-    sample constrains them.  The first two are in the demonstration's
+    sample constrains them; the fourth asks the radius ``√V`` at the points
+    ``shape_points (K, 2)`` to be ``shape_target (K,)`` (:func:`shape_targets`:
+    ``√c (1 + signed distance to the demonstration)``), so that the level sets
+    off the loop follow its offset curves and ``−∇V`` leads to the nearest
+    part of the loop (docs/design.md, section 2.17).  The first two are in the demonstration's
     (normalised) units, so a sample off the level set costs its distance
     however steep ``V`` is there, and since ``Φ⁻¹`` maps the disc onto the
     inside of the curve no grid of inside and outside points is needed.
     Both sets of angles go through ``Φ⁻¹`` in one pass.  Returns
     ``(J, terms)`` with ``terms`` ``J``, ``curve_rmse``, ``spread_rmse``
-    (the square roots of the two means) and ``roughness``.
+    (the square roots of the two means), ``roughness`` and ``shape_rmse``.
     """
     z0 = energy.transform(energy.center[None])[0]
     r = math.sqrt(level)
@@ -306,5 +311,10 @@ def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset
         rough = energy.roughness()
         loss = loss + smoothing * rough
         terms["roughness"] = float(rough.detach())
+    if shape_weight > 0 and shape_points is not None and len(shape_points):
+        rho = (energy.transform(shape_points) - z0).norm(dim=-1)
+        shape = ((rho - shape_target) ** 2).mean()
+        loss = loss + shape_weight * shape
+        terms["shape_rmse"] = math.sqrt(max(float(shape.detach()), 0.0))
     terms["J"] = float(loss.detach())
     return loss, terms

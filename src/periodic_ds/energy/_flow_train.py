@@ -6,21 +6,60 @@ import math
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .._backend import DEFAULT_BACKEND, TORCH, check_backend
+from ..geometry import winding_number
 from . import _flow_numba as K
 from ._flow import MAX_LOG_SCALE, FlowEnergy, curve_loss, kernel_arrays
 
-__all__ = ["train_flow", "JUMP", "STOPPING", "SMOOTHING"]
+__all__ = ["train_flow", "shape_targets", "JUMP", "STOPPING", "SMOOTHING", "SHAPE"]
 
 #: a loss above ``JUMP[0] × (lowest so far) + JUMP[1]`` (or not finite) is a divergence: train_flow steps back
 JUMP = (3.0, 0.05)
 #: the stopping rule: a stage ends when its lowest loss fell by less than ``rtol`` (relative) over the last
-#: ``window`` steps, tested every ``every`` steps, after at least ``window`` steps of the stage
-STOPPING = {"window": 100, "rtol": 0.01, "every": 25}
+#: ``window`` steps, tested every ``every`` steps, after at least ``window`` steps of the stage; the last stage
+#: then halves the learning rate ``anneal`` times, each time until it converges again, before it ends
+STOPPING = {"window": 100, "rtol": 0.01, "every": 25, "anneal": 1}
 #: weight of the splines' roughness in the curve loss (normalised units)
 SMOOTHING = 1e-4
+#: the shape term (:func:`shape_targets`): its weight, grid points per axis, the box's margin (a fraction of
+#: the samples' larger extent, on each side), the depth inside the loop it reaches and the band about the samples it
+#: leaves to the curve terms (normalised units)
+SHAPE = {"weight": 0.3, "grid": 24, "margin": 0.5, "inside": 0.3, "clear": 0.02}
+
+
+def shape_targets(curves, level=1.0, *, grid=SHAPE["grid"], margin=SHAPE["margin"], inside=SHAPE["inside"],
+                  clear=SHAPE["clear"]):
+    """The points ``(K, 2)`` and target radii ``(K,)`` of the flow's shape term (:func:`curve_loss`).
+
+    ``curves``: the demonstrations, each an ``(n, 2)`` polyline in
+    normalised units (RMS radius 1).  On a ``grid × grid`` lattice over their
+    box widened on each side by ``margin`` of its larger extent, the target is
+    ``√c (1 + s)`` with ``s`` the signed distance to the nearest sample
+    (negative inside the loop, by winding number), so that
+    ``‖Φ(x) − Φ(x_c)‖`` grows like the distance to the demonstration: the
+    level sets of ``V`` off the loop then follow its offset curves, whose
+    normals lead straight to the nearest part of the loop (a unit circle
+    about the origin meets every target with ``Φ`` the identity).  Points
+    deeper inside than ``inside`` (where the inner offset curves stop being
+    loops) and within ``clear`` of a sample (where inside and outside are
+    ambiguous, and the curve terms decide) are left out.
+    """
+    curves = [np.asarray(c, float) for c in curves]
+    pts = np.concatenate(curves)
+    lo, hi = pts.min(0), pts.max(0)
+    pad = margin * float((hi - lo).max())  # the same on both axes, so that a thin loop's sides are covered too
+    axes = [np.linspace(lo[k] - pad, hi[k] + pad, int(grid)) for k in range(2)]
+    lattice = np.stack(np.meshgrid(*axes, indexing="xy"), -1).reshape(-1, 2)
+    dist = cKDTree(pts).query(lattice)[0]
+    inner = np.zeros(len(lattice), bool)
+    for c in curves:
+        inner |= np.abs(winding_number(lattice, c[:: max(1, len(c) // 400)])) >= 0.5
+    signed = np.where(inner, -dist, dist)
+    keep = (dist > clear) & (signed > -inside)
+    return lattice[keep], np.sqrt(float(level)) * (1.0 + signed[keep])
 _BETAS, _EPS = (0.9, 0.999), 1e-8
 
 
@@ -31,10 +70,13 @@ class _Stages:
         self.budget = int(budget)
         self.fixed_budget = int(round(self.budget * (1.0 - float(free_phases))))
         self.rule = dict(STOPPING, **(stopping or {}))
-        self.stage, self.start, self.stage_best = 0, 0, []
+        self.stage, self.start, self.stage_best, self.annealed = 0, 0, [], 0
 
     def step(self, i: int, best: float) -> str:
-        """Record step ``i``'s lowest-so-far loss of the stage; returns "go", "free" (start stage 2) or "stop"."""
+        """Record step ``i``'s lowest-so-far loss of the stage.
+
+        Returns "go", "free" (start stage 2), "anneal" (halve the learning rate and go on) or "stop".
+        """
         self.stage_best.append(best)
         n = i + 1 - self.start
         w, every = int(self.rule["window"]), int(self.rule["every"])
@@ -48,12 +90,16 @@ class _Stages:
         if self.stage == 0 and self.fixed_budget < self.budget:
             self.stage, self.start, self.stage_best = 1, i + 1, []
             return "free"
+        if i + 1 < limit and self.annealed < int(self.rule.get("anneal", 0)):
+            self.annealed += 1
+            self.start, self.stage_best = i + 1, []
+            return "anneal"
         return "stop"
 
 
 def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=3000, lr=0.02, free_phases=1 / 3,
-               level=1.0, spread=1.0, smoothing=SMOOTHING, n_curve=256, stopping=None, progress=False,
-               desc="learning V (flow)", backend=DEFAULT_BACKEND) -> dict:
+               level=1.0, spread=1.0, smoothing=SMOOTHING, n_curve=256, shape=None, shape_weight=None,
+               stopping=None, progress=False, desc="learning V (flow)", backend=DEFAULT_BACKEND) -> dict:
     """Fit ``V = c`` to the demonstration: Adam on :func:`curve_loss` (docs/design.md, section 2.17).
 
     ``x (N, 2)`` are the demonstrated positions and ``phases (N,)`` their
@@ -63,14 +109,18 @@ def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=3000, lr=0
     requires grad) and the offset ``δ`` learn, a regression onto the
     demonstrated order along the loop; then each phase learns too, so that a
     sample is matched to the nearest point of the curve rather than to the
-    reference lap's point of the same arc length.
+    reference lap's point of the same arc length.  ``shape``: the shape
+    term's points and target radii (:func:`shape_targets`; default none),
+    weighted by ``shape_weight`` (default ``SHAPE["weight"]``).
 
     ``epochs`` is the budget: at most ``(1 − free_phases) · epochs`` steps
     for the first stage and the rest, plus what the first left unused, for
     the second.  Each stage ends earlier when it has converged
     (:data:`STOPPING`: its lowest loss fell by less than ``rtol`` over the
     last ``window`` steps; ``stopping={"rtol": None}`` runs the whole
-    budget).  A divergence (a loss that is not finite, or above
+    budget); then the second halves its learning rate (``anneal`` times,
+    each time until it converges again), which takes Adam's steps down to a
+    finer fit.  A divergence (a loss that is not finite, or above
     :data:`JUMP` relative to the lowest so far) restores the parameters of
     the lowest loss and halves the learning rate.
 
@@ -80,8 +130,8 @@ def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=3000, lr=0
     ``torch.optim.Adam``, in the energy's dtype).  Both take the same steps
     up to rounding.  The energy is trained in place.
 
-    Returns ``terms``: the final ``J``, ``curve_rmse`` and ``spread_rmse``
-    (normalised units), ``roughness``, ``level_error`` (mean ``|V − c|/c`` on
+    Returns ``terms``: the final ``J``, ``curve_rmse``, ``spread_rmse`` and
+    ``shape_rmse`` (normalised units), ``roughness``, ``level_error`` (mean ``|V − c|/c`` on
     ``x``), ``rollbacks``, ``epochs_run``, ``free_from`` (the first step of
     the second stage), ``converged`` and ``history`` (``J`` per step run).
     """
@@ -93,7 +143,11 @@ def train_flow(energy: FlowEnergy, x: torch.Tensor, phases, *, epochs=3000, lr=0
     if int(epochs) < 1 or not float(lr) > 0:
         raise ValueError(f"epochs must be a positive integer and lr positive, got {epochs!r} and {lr!r}")
     stages = _Stages(int(epochs), free_phases, stopping)
-    kw = dict(level=float(level), spread=float(spread), smoothing=float(smoothing), n_curve=int(n_curve))
+    points, target = (np.zeros((0, 2)), np.zeros(0)) if shape is None else (np.asarray(a, float) for a in shape)
+    weight = float(SHAPE["weight"] if shape_weight is None else shape_weight) if len(points) else 0.0
+    kw = dict(level=float(level), spread=float(spread), smoothing=float(smoothing), n_curve=int(n_curve),
+              shape_points=np.ascontiguousarray(points.reshape(-1, 2)), shape_target=np.ascontiguousarray(target),
+              shape_weight=weight)
     bar = tqdm(total=int(epochs), desc=desc, disable=not progress, leave=False, unit="step")
     run = _train_torch if backend == TORCH else _train_compiled
     try:
@@ -131,6 +185,7 @@ def _train_compiled(energy, x, theta0, stages, lr, kw, bar):
     angle = np.empty(n + n_curve)
     angle[n:] = phi
     g_angle = np.empty_like(angle)
+    grid = K.sample_grid(xs)  # for the spread term's nearest samples (the samples do not move)
     P = np.empty((n_layers, n + n_curve, 2))
     EI = np.empty((n_layers, n + n_curve))
     grad = np.zeros_like(z)
@@ -140,13 +195,14 @@ def _train_compiled(energy, x, theta0, stages, lr, kw, bar):
     def loss_and_grad(zz, want):
         K.to_kernel(zz[:n_par], knots, n_layers, MAX_LOG_SCALE, E)
         angle[:n] = zz[n_par + 1:] + zz[n_par]
-        J, on, near, rough = K.curve_loss_grad(E, knots, bound, n_layers, xs, angle, n, r, kw["spread"],
-                                               kw["smoothing"], want, gE, g_angle, P, EI)
+        out = K.curve_loss_grad(E, knots, bound, n_layers, xs, angle, n, r, kw["spread"], kw["smoothing"],
+                                kw["shape_points"], kw["shape_target"], kw["shape_weight"], want, gE, g_angle, P, EI,
+                                *grid)
         if want:
             K.gradient_to_flat(zz[:n_par], gE, knots, n_layers, MAX_LOG_SCALE, grad[:n_par])
             grad[n_par] = g_angle[:n].sum()
             grad[n_par + 1:] = g_angle[:n]
-        return J, on, near, rough
+        return out
 
     history, best, best_z, rollbacks, free_from, step = [], np.inf, z.copy(), 0, None, 0
     converged = False
@@ -167,22 +223,26 @@ def _train_compiled(energy, x, theta0, stages, lr, kw, bar):
         if state == "free":
             mask[n_par + 1:] = True
             free_from = i + 1
+        elif state == "anneal":
+            lr *= 0.5
         elif state == "stop":
             converged = i + 1 < stages.budget
             break
     # the result is the last parameters unless a later step made them worse than the best
-    J, on, near, rough = loss_and_grad(z, False)
+    J, on, near, rough, shape = loss_and_grad(z, False)
     if not J <= best:
         z[:] = best_z
-        J, on, near, rough = loss_and_grad(z, False)
+        J, on, near, rough, shape = loss_and_grad(z, False)
     energy.load_flat(z[:n_par])
     terms = {"J": J, "curve_rmse": math.sqrt(max(on, 0.0)), "spread_rmse": math.sqrt(max(near, 0.0)),
-             "roughness": rough}
+             "roughness": rough, "shape_rmse": math.sqrt(max(shape, 0.0))}
     return history, rollbacks, free_from, converged, terms
 
 
 def _train_torch(energy, x, theta0, stages, lr, kw, bar):
     x = x.to(energy.center.dtype)
+    kw = dict(kw, shape_points=torch.as_tensor(kw["shape_points"], dtype=x.dtype),
+              shape_target=torch.as_tensor(kw["shape_target"], dtype=x.dtype))
     theta = torch.nn.Parameter(torch.as_tensor(theta0, dtype=x.dtype).clone())
     offset = torch.nn.Parameter(torch.zeros((), dtype=x.dtype))
     opt = torch.optim.Adam([*energy.parameters(), offset, theta], lr=lr)
@@ -220,6 +280,9 @@ def _train_torch(energy, x, theta0, stages, lr, kw, bar):
         state = stages.step(i, best)
         if state == "free":
             free, free_from = True, i + 1
+        elif state == "anneal":
+            for group in opt.param_groups:
+                group["lr"] *= 0.5
         elif state == "stop":
             converged = i + 1 < stages.budget
             break
@@ -228,5 +291,5 @@ def _train_torch(energy, x, theta0, stages, lr, kw, bar):
         if not float(loss) <= best:
             restore(best_state)
             loss, terms = curve_loss(energy, x, theta, offset, **kw)
-    terms = {k: terms.get(k, 0.0) for k in ("J", "curve_rmse", "spread_rmse", "roughness")}
+    terms = {k: terms.get(k, 0.0) for k in ("J", "curve_rmse", "spread_rmse", "roughness", "shape_rmse")}
     return history, rollbacks, free_from, converged, terms

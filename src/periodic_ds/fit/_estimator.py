@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 from .._backend import DEFAULT_BACKEND
 from .._progress import Stages
 from ..datasets import Demonstration, as_demonstrations, bound_speeds, check_loop, demonstration_period
-from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, train_energy, train_flow
+from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, shape_targets, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
 from ..system import TANGENTIAL_MODES, PeriodicSystem
 from ..verify import quick_check
@@ -52,8 +52,15 @@ class PeriodicDS(BaseEstimator):
     ----------
     level : float, default=1.0
         The level ``c`` of the loop.
-    rate : float, default=3.0
-        ``d`` of eq. 11 (``d/c`` is the convergence rate, 1/s).
+    rate : float or None, default=None
+        ``d`` of eq. 11 (``d/c`` is the convergence rate of ``V``, 1/s);
+        None: ``convergence × 2π / T`` with ``T`` the demonstrated period.
+    convergence : float, default=12.0
+        The default rate per radian of the loop's phase: ``V − c`` shrinks
+        by ``e`` while the phase advances ``1/convergence`` rad, so a push
+        comes back in the same share of a lap whatever the motion's tempo,
+        as a DMP's spring–damper scales with its ``τ`` (docs/design.md,
+        section 2.24).  Used when ``rate`` is None.
     gamma : float, default=1.5
         ``γ`` of eq. 5.  It and ``mu1``–``mu3`` weigh the paper's energy's loss;
         the flow has its own (:func:`~periodic_ds.energy.curve_loss`).
@@ -102,6 +109,12 @@ class PeriodicDS(BaseEstimator):
         loop does not settle), the demonstrated speed (calibrated to the
         demonstrated period), at least that speed, or the paper's ``o(x)``
         alone.  The normal component, hence eq. 15, is the same in all four.
+    tangent_band : float, default=0.03
+        Under the phase law, the speed along the level set fades with the
+        distance ``d`` to the loop as ``δ² / (δ² + d²)``, ``δ`` =
+        ``tangent_band`` × the demonstration's diagonal, so that a state far
+        from the loop heads for it rather than travelling along a distant
+        level set (no detours; docs/design.md, section 2.9).  ``0``: no fade.
     speed_factor : float, default=2.0
         Speed bound = ``speed_factor`` × the largest demonstrated speed, from a
         Savitzky-Golay derivative of the positions where the velocities were
@@ -136,7 +149,8 @@ class PeriodicDS(BaseEstimator):
         Learn from every sample, or from the medoid lap; "auto" is "medoid"
         with tracked coordinates, "all" for planar data.
     dtype : {"float32", "float64"}, default="float32"
-        Precision of the training of ``V``; the system evaluates in float64.
+        Precision of the training of the paper's energy (the flow trains in
+        float64); the system evaluates in float64.
     random_state : int or None
     verbose : bool
         Progress bar while learning ``V``.
@@ -161,14 +175,15 @@ class PeriodicDS(BaseEstimator):
     loss_history_ : ndarray
     """
 
-    def __init__(self, level=1.0, rate=3.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None, lr=None,
-                 width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
+    def __init__(self, level=1.0, rate=None, convergence=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None,
+                 lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
                  use_trend=True, learn_center=True, center_init="auto",
-                 tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
+                 tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
                  dtype="float32", n_jobs=2, random_state=None, verbose=False):
         self.level = level
         self.rate = rate
+        self.convergence = convergence
         self.gamma = gamma
         self.mu1 = mu1
         self.mu2 = mu2
@@ -185,6 +200,7 @@ class PeriodicDS(BaseEstimator):
         self.learn_center = learn_center
         self.center_init = center_init
         self.tangential = tangential
+        self.tangent_band = tangent_band
         self.speed_factor = speed_factor
         self.gp_max_points = gp_max_points
         self.n_init = n_init
@@ -221,7 +237,7 @@ class PeriodicDS(BaseEstimator):
         if y is not None:
             raise ValueError("fit(X, y): y must be None (it is not used); the velocities come from the positions and "
                              "their time stamps (or pass Demonstration(positions, velocities, dt=...))")
-        self._check_params()
+        _check_params(self)
         demos = as_demonstrations(demonstrations, type(self).__name__)
         dim = demos[0].dim
         if dim < 2:
@@ -240,7 +256,7 @@ class PeriodicDS(BaseEstimator):
         pos, vel, ys, speeds = ([a[j][s] for j, s in keep] for a in (pos, vel, ys, speeds))
         dt = float(np.median([demos[j].dt for j, _ in keep]))
         offset, scale, npos, nvel = steps.normalise(ys, [v @ basis for v in vel])
-        quats = self._orientations(demos, keep)
+        quats = _orientations(demos, keep)
 
         t0 = time.perf_counter()
         gp, tracker = steps.fit_fields(npos, nvel, [y[:, 2:] for y in ys], gp_max_points=self.gp_max_points,
@@ -253,10 +269,10 @@ class PeriodicDS(BaseEstimator):
         lap = (laps["start"], laps["stop"]) if laps["mode"] == "medoid" else None
         period, measured = demonstration_period(pos, dt, lap=lap, plane=ys[0][:, :2])
         base = dict(gp=gp, tracker=tracker, offset=offset, scale=scale, frame_origin=origin, frame_basis=basis,
-                    level=float(self.level), rate=float(self.rate), tangential=self.tangential,
+                    level=float(self.level), rate=self._rate(period), tangential=self.tangential,
                     max_speed=float(self.speed_factor * np.concatenate(speeds).max()),
                     speed_gain=1.0, track_gain=float(self.track_gain), demonstrations=pos, dt=dt, period=period,
-                    period_measured=measured, laps=laps, attitude=attitude)
+                    period_measured=measured, laps=laps, attitude=attitude, tangent_band=float(self.tangent_band))
 
         def to_normalised(c):
             c = np.asarray(c, float).reshape(-1)
@@ -265,9 +281,20 @@ class PeriodicDS(BaseEstimator):
             return (((c - origin) @ basis)[:2] - offset) / scale
 
         kinds = [steps.energy_schedule(self.energy_type, k) for k in range(self.n_init)]
-        c0 = {kind: steps.initial_center(self.center_init, npos, to_normalised, kind) for kind in {"neum", *kinds}}
-        data = EnergyTrainingSet.build(npos, nvel, center=c0["neum"], band=self.band, dtype=_DTYPES[self.dtype])
-        phases = steps.flow_phases(npos, data.x.double().numpy()) if "flow" in kinds else None
+        prepared = {}
+
+        def prepare(kind):  # each kind's centre and training set, when a candidate of that kind first needs them
+            if kind not in prepared:
+                c0 = steps.initial_center(self.center_init, npos, to_normalised, kind)
+                # the paper's energy's J_s rays start at its centre; the flow uses the set for checks only
+                neum = kind == "neum"
+                data = EnergyTrainingSet.build(npos, nvel, center=c0 if neum else None, band=self.band,
+                                               dtype=_DTYPES[self.dtype] if neum else torch.float64)
+                flow = None if neum else {"phases": steps.flow_phases(npos, data.x.double().numpy()),
+                                          "shape": shape_targets(npos, float(self.level))}
+                prepared[kind] = c0, data, flow
+            return prepared[kind]
+
         rng = np.random.default_rng(self.random_state)
         seeds = [int(rng.integers(2**31)) for _ in range(self.n_init)]  # drawn first: the same with any n_jobs
         jobs = effective_jobs(self.n_jobs, self.n_init)
@@ -275,7 +302,8 @@ class PeriodicDS(BaseEstimator):
         def make(k):  # in parallel, only the first candidate draws its bars: two processes' bars would interleave
             torch.manual_seed(seeds[k])
             verbose = self.verbose and (jobs == 1 or k == 0)
-            return self._candidate(data, phases, c0[kinds[k]], base, k, kinds[k], recordings, verbose)
+            c0, data, flow = prepare(kinds[k])
+            return self._candidate(data, flow, c0, base, k, kinds[k], recordings, verbose)
 
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
@@ -310,19 +338,7 @@ class PeriodicDS(BaseEstimator):
         _warn(report, terms, kinds)
         return self
 
-    @staticmethod
-    def _orientations(demos, keep) -> list | None:
-        """The kept samples' orientations ``(n, 4)`` per kept slice, or None; all demonstrations or none have them."""
-        given = [d.orientations is not None for d in demos]
-        if not any(given):
-            return None
-        if not all(given):
-            raise DemonstrationError(f"{given.count(False)} of {len(demos)} demonstrations have no "
-                                     "orientations: a pose skill needs Demonstration(..., orientations=...) for "
-                                     "every one, or none")
-        return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
-
-    def _candidate(self, data, phases, c0, base, k, kind, recordings, verbose):
+    def _candidate(self, data, flow, c0, base, k, kind, recordings, verbose):
         """One training of ``V`` of energy ``kind`` (eqs. 4–7, or the flow's curve loss), its system, its checks."""
         desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
         t0 = time.perf_counter()
@@ -330,8 +346,9 @@ class PeriodicDS(BaseEstimator):
         if kind == "flow":
             energy = FlowEnergy(knots=self.flow_knots, n_layers=self.flow_layers, center=c0).double()
             energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_flow(energy, data.x, phases, epochs=epochs, lr=lr, level=self.level,
-                               smoothing=float(self.flow_smoothing), progress=verbose, desc=desc)
+            terms = train_flow(energy, data.x, flow["phases"], epochs=epochs, lr=lr, level=self.level,
+                               smoothing=float(self.flow_smoothing), shape=flow["shape"], progress=verbose,
+                               desc=desc)
         else:
             energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
             energy.center.requires_grad_(bool(self.learn_center))
@@ -368,40 +385,13 @@ class PeriodicDS(BaseEstimator):
                 check_s = time.perf_counter() - t0
         return system, terms, report, (train_s, check_s)
 
+    def _rate(self, period: float) -> float:
+        """``d`` of eq. 11 (1/s): ``rate``, or ``convergence × 2π / period``."""
+        return float(self.rate) if self.rate is not None else float(self.convergence) * 2.0 * np.pi / float(period)
+
     def _schedule(self, kind: str) -> tuple[int, float]:  # epochs and learning rate, or the energy's defaults
         return (int(self.epochs) if self.epochs is not None else (3000 if kind == "flow" else 2000),
                 float(self.lr) if self.lr is not None else (0.02 if kind == "flow" else 0.01))
-
-    def _check_params(self):
-        if self.dtype not in _DTYPES:
-            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
-        if self.tangential not in TANGENTIAL_MODES:
-            raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
-        for name in ("level", "rate", "gamma", "eta", "speed_factor", "track_gain"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-        if self.lr is not None and not float(self.lr) > 0:
-            raise ValueError(f"lr must be positive or None (the energy's default), got {self.lr!r}")
-        for name in ("mu1", "mu2", "mu3", "band", "track_band"):
-            if not float(getattr(self, name)) >= 0:
-                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
-        if self.energy_type not in ("auto", "neum", "flow"):
-            raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
-        if min(self._schedule("flow")[0], self._schedule("neum")[0], int(self.flow_layers), int(self.flow_knots)) < 1:
-            raise ValueError("epochs, flow_layers and flow_knots must be positive integers")
-        if not float(self.flow_smoothing) >= 0:
-            raise ValueError(f"flow_smoothing must be non-negative, got {self.flow_smoothing!r}")
-        if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
-                self.n_jobs >= 1 or self.n_jobs == -1):
-            raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
-        if int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
-            raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
-        if not (isinstance(self.laps, str) and self.laps in ("auto", "all", "medoid")):
-            raise ValueError(f"laps must be 'auto', 'all' or 'medoid', got {self.laps!r}")
-        if not (isinstance(self.plane, str) and self.plane == "pca"):
-            pair = np.asarray(self.plane)
-            if isinstance(self.plane, str) or pair.shape != (2,) or pair.dtype.kind not in "iu" or pair[0] == pair[1]:
-                raise ValueError(f"plane must be 'pca' or two distinct coordinate indices, got {self.plane!r}")
 
     # ----------------------------------------------------- fitted system
     def __getattr__(self, name):
@@ -522,3 +512,50 @@ def _warn(report, terms, kinds):
             f"coverage {100 * terms['check_coverage']:.1f}%, min speed {terms['check_min_speed']:.2f}); "
             "kept the closest. Remedy: a larger n_init or more epochs; for the paper's energy, "
             "energy_type='flow'.", RuntimeWarning, stacklevel=3)
+
+
+def _check_params(self):
+    """Every hyperparameter of a :class:`PeriodicDS` checked, each with its own message."""
+    if self.dtype not in _DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+    if self.tangential not in TANGENTIAL_MODES:
+        raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
+    for name in ("level", "convergence", "gamma", "eta", "speed_factor", "track_gain"):
+        if not float(getattr(self, name)) > 0:
+            raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+    if self.rate is not None and not float(self.rate) > 0:
+        raise ValueError(f"rate must be positive or None (convergence × 2π / the period), got {self.rate!r}")
+    if self.lr is not None and not float(self.lr) > 0:
+        raise ValueError(f"lr must be positive or None (the energy's default), got {self.lr!r}")
+    for name in ("mu1", "mu2", "mu3", "band", "track_band", "tangent_band"):
+        if not float(getattr(self, name)) >= 0:
+            raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
+    if self.energy_type not in ("auto", "neum", "flow"):
+        raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
+    if min(self._schedule("flow")[0], self._schedule("neum")[0], int(self.flow_layers), int(self.flow_knots)) < 1:
+        raise ValueError("epochs, flow_layers and flow_knots must be positive integers")
+    if not float(self.flow_smoothing) >= 0:
+        raise ValueError(f"flow_smoothing must be non-negative, got {self.flow_smoothing!r}")
+    if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
+            self.n_jobs >= 1 or self.n_jobs == -1):
+        raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
+    if int(self.n_init) < 1 or int(self.width) < 1 or int(self.track_max_points) < 2:
+        raise ValueError("epochs, n_init and width must be positive integers, track_max_points at least 2")
+    if not (isinstance(self.laps, str) and self.laps in ("auto", "all", "medoid")):
+        raise ValueError(f"laps must be 'auto', 'all' or 'medoid', got {self.laps!r}")
+    if not (isinstance(self.plane, str) and self.plane == "pca"):
+        pair = np.asarray(self.plane)
+        if isinstance(self.plane, str) or pair.shape != (2,) or pair.dtype.kind not in "iu" or pair[0] == pair[1]:
+            raise ValueError(f"plane must be 'pca' or two distinct coordinate indices, got {self.plane!r}")
+
+
+def _orientations(demos, keep) -> list | None:
+    """The kept samples' orientations ``(n, 4)`` per kept slice, or None; all demonstrations or none have them."""
+    given = [d.orientations is not None for d in demos]
+    if not any(given):
+        return None
+    if not all(given):
+        raise DemonstrationError(f"{given.count(False)} of {len(demos)} demonstrations have no "
+                                 "orientations: a pose skill needs Demonstration(..., orientations=...) for "
+                                 "every one, or none")
+    return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]

@@ -276,11 +276,23 @@ def geodesic_center(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray
     graph = coo_matrix((weight, (ij[:, 0], ij[:, 1])), shape=(len(pts), len(pts))).tocsr()
     _, label = connected_components(graph, directed=False)
     part = np.flatnonzero(label == np.bincount(label).argmax())
-    eccentricity = dijkstra(graph, directed=False, indices=part)[:, part].max(axis=1)
     clearance = cKDTree(x).query(pts[part])[0]
-    # ties (a symmetric loop has several middles) go to the first in grid order, whatever the rounding
-    score = np.round((eccentricity - clearance) / (1e-9 * np.linalg.norm(hi - lo)))
-    return pts[part][np.argmin(score)]
+    unit = 1e-9 * np.linalg.norm(hi - lo)
+
+    def best(eccentricity):  # ties (a symmetric loop has several middles) go to the first in grid order
+        score = np.round((eccentricity - clearance) / unit)
+        return int(np.argmin(score)), score
+
+    # The paths to the nodes on the interior's rim (fewer than 8 neighbours inside) give each node a lower bound
+    # of its eccentricity.  If the node that minimises the bounded score has its bound as its true eccentricity
+    # (one more Dijkstra), no other node can score lower: the exact answer at a fraction of all pairs' cost.
+    degree = np.diff((graph + graph.T).indptr)
+    rim = part[degree[part] < 8]
+    k, score = best(dijkstra(graph, directed=False, indices=rim)[:, part].max(axis=0))
+    exact = dijkstra(graph, directed=False, indices=part[k])[part].max()
+    if np.round((exact - clearance[k]) / unit) != score[k]:
+        k, _ = best(dijkstra(graph, directed=False, indices=part)[:, part].max(axis=1))
+    return pts[part][k]
 
 
 def initial_center(center_init, npos: list, to_normalised, kind: str = "neum") -> np.ndarray:
