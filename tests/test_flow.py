@@ -322,7 +322,7 @@ def _curve_problem(flow, rng, n=70, n_curve=40):
     return x, theta, offset, n_curve
 
 
-def _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread, smoothing):
+def _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread, smoothing, shape=None, shape_weight=0.0):
     """The compiled kernel's curve loss, its gradient (flat layout), and the phases' gradient."""
     from periodic_ds.energy import _flow_numba as K
     from periodic_ds.energy._flow import MAX_LOG_SCALE, kernel_arrays
@@ -333,16 +333,18 @@ def _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread, smoothi
     angle = np.concatenate([theta.detach().numpy() + float(offset.detach()), phi])
     m = len(angle)
     gE, g_angle = np.empty_like(E), np.empty(m)
+    points, target = (np.zeros((0, 2)), np.zeros(0)) if shape is None else shape
     out = K.curve_loss_grad(E, flow.knots, flow.bound, flow.n_layers, x.numpy(), angle, len(x), np.sqrt(level),
-                            spread, smoothing, True, gE, g_angle, np.empty((flow.n_layers, m, 2)),
-                            np.empty((flow.n_layers, m)), *K.sample_grid(x.numpy()))
+                            spread, smoothing, points, target, shape_weight, True, gE, g_angle,
+                            np.empty((flow.n_layers, m, 2)), np.empty((flow.n_layers, m)), *K.sample_grid(x.numpy()))
     grad = np.empty_like(flat)
     K.gradient_to_flat(flat, gE, flow.knots, flow.n_layers, MAX_LOG_SCALE, grad)
     return out, grad, g_angle[:len(x)]
 
 
 def test_compiled_curve_loss_and_gradient_match_autograd(warped, rng):
-    """The kernel's loss, its hand-written reverse pass and autograd's agree to rounding on a warping flow.
+    """The kernel's loss, its hand-written reverse pass and autograd's agree to rounding on a warping flow
+    (with and without the roughness and the shape term).
 
     Both evaluate one float64 formula (the same spline cells, the same nearest samples) in different orders: a
     chain of ``~10 L`` operations per point, summed over ``~100`` points, each step amplifying by at most ``e^S``;
@@ -351,17 +353,22 @@ def test_compiled_curve_loss_and_gradient_match_autograd(warped, rng):
     flow = FlowEnergy(knots=12, n_layers=6, center=[0.2, -0.1]).double()
     flow.load_state_dict(warped.state_dict())
     x, theta, offset, n_curve = _curve_problem(flow, rng)
-    for level, spread, smoothing in ((1.0, 1.0, 0.0), (1.7, 0.4, 1e-3)):
+    points = rng.uniform(-2.5, 2.5, size=(90, 2))
+    target = rng.uniform(0.5, 3.0, size=90)
+    for level, spread, smoothing, weight in ((1.0, 1.0, 0.0, 0.0), (1.7, 0.4, 1e-3, 0.0), (1.2, 0.8, 1e-3, 0.7)):
         flow.zero_grad()
         theta.grad = offset.grad = None
         loss, terms = curve_loss(flow, x, theta, offset, level=level, spread=spread, smoothing=smoothing,
-                                 n_curve=n_curve)
+                                 n_curve=n_curve, shape_points=torch.tensor(points), shape_target=torch.tensor(target),
+                                 shape_weight=weight)
         loss.backward()
         ref = np.concatenate([p.grad.numpy().ravel() for p in (flow.center, flow.angles, flow.scale, flow.shift)])
-        (J, on, near, rough), grad, g_theta = _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread,
-                                                                   smoothing)
+        (J, on, near, rough, shape), grad, g_theta = _compiled_curve_loss(flow, x, theta, offset, n_curve, level,
+                                                                          spread, smoothing, (points, target), weight)
         assert_same_formula(J, float(loss.detach()))
         assert_same_formula([np.sqrt(on), np.sqrt(near)], [terms["curve_rmse"], terms["spread_rmse"]])
+        if weight:
+            assert_same_formula(np.sqrt(shape), terms["shape_rmse"])
         assert_same_formula(grad, ref)
         assert_same_formula(g_theta, theta.grad.numpy())
         assert_same_formula(g_theta.sum(), float(offset.grad))
@@ -382,6 +389,29 @@ def test_nearest_sample_search_is_exact(rng):
         d2 = ((x - q) ** 2).sum(1)
         j, best = K.nearest_sample(q[0], q[1], x, *grid)
         assert j == int(np.argmin(d2)) and best == d2[j]
+
+
+def test_shape_targets_are_the_signed_distance_and_a_unit_circle_meets_them():
+    """The shape term's targets are ``√c (1 + signed distance)``: met exactly by the identity flow on a unit circle
+    about the origin (its energy ``‖x‖²`` has radius ``r = 1 + (r − 1)``), so the term then costs nothing."""
+    from periodic_ds.energy import shape_targets
+
+    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    circle = np.c_[np.cos(t), np.sin(t)]
+    pts, target = shape_targets([circle], level=2.0)
+    r = np.linalg.norm(pts, axis=1)
+    # the nearest sample is at most δ = π/2000 rad round the circle from the nearest point, which adds at most
+    # r δ² / (2 |r − 1|) (to first order in δ²) to the distance |r − 1|
+    bound = np.sqrt(2.0) * (r * (np.pi / 2000) ** 2 / (2 * np.abs(r - 1)) * 1.01 + 1e-12)
+    assert np.all(np.abs(target - np.sqrt(2.0) * r) <= bound)
+    assert r.min() > 0.7 - 1e-9 and np.abs(r - 1).min() > 0.02  # not deeper than 0.3 inside, not on the loop
+    assert (r > 1).sum() > 0 and (r < 1).sum() > 0
+    flow = FlowEnergy(knots=8, n_layers=2).double()  # all coefficients zero: the identity
+    zero = torch.zeros((), dtype=torch.float64)
+    _, terms = curve_loss(flow, torch.tensor(circle), torch.tensor(t), zero, level=1.0, spread=0.0,
+                          shape_points=torch.tensor(pts), shape_target=torch.tensor(target / np.sqrt(2.0)),
+                          shape_weight=1.0)
+    assert terms["shape_rmse"] <= np.sqrt(np.mean((bound / np.sqrt(2.0)) ** 2))
 
 
 def test_roughness_is_the_integral_of_the_squared_second_derivative():
