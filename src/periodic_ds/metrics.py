@@ -717,16 +717,21 @@ def ring_starts(demonstration, n: int = 16, scale: float = 1.5) -> np.ndarray:
     return (lo + hi) / 2 + scale * (hi - lo) / 2 * np.stack([np.cos(a), np.sin(a)], axis=-1)
 
 
-def detours(paths, demonstrations, resolution: float = 1e-3) -> dict:
+def detours(paths, demonstrations, loop=None, resolution: float = 1e-3) -> dict:
     """How much farther than where it started each rollout gets from the demonstrated path.
 
     ``paths (m, steps, d)``; ``demonstrations``: one ``(n, d)`` array or a
     list of them (each a polyline).  For each path, ``growth = max_t
-    d(x(t)) − d(x(0))`` with ``d`` the distance to the nearest
-    demonstration, as a fraction of the demonstrations' bounding-box
-    diagonal.  The polylines are resampled every ``resolution`` × the
-    diagonal and searched with a k-d tree, so ``d`` is within half that of
-    the exact distance.  Returns ``growth (m,)``, ``worst`` and ``worst_index``.
+    d(x(t)) − a(t)`` with ``d`` the distance to the nearest demonstration and
+    the allowance ``a(t) = d(x(0))``, as a fraction of the demonstrations'
+    bounding-box diagonal.  With ``loop (k, d)`` (the settled loop's samples)
+    the allowance is ``max(d(x(0)), d(q(t)))``, ``q(t)`` the loop sample
+    nearest to ``x(t)``: a rollout may come as far from the demonstration as
+    the loop it settles on is there (where laps drawn apart leave the loop
+    between them), but no farther.  The polylines are resampled every
+    ``resolution`` × the diagonal and searched with a k-d tree, so ``d`` is
+    within half that of the exact distance.  Returns ``growth (m,)``,
+    ``worst`` and ``worst_index``.
     """
     demos = [_positions(d) for d in ([demonstrations] if np.ndim(demonstrations) == 2 else demonstrations)]
     diag = bounding_box_diagonal(np.concatenate(demos))
@@ -737,9 +742,21 @@ def detours(paths, demonstrations, resolution: float = 1e-3) -> dict:
         arc = np.concatenate([[0.0], np.cumsum(seg)])
         s = np.linspace(0.0, arc[-1], max(2, int(np.ceil(arc[-1] / step)) + 1))
         dense.append(np.stack([np.interp(s, arc, d[:, k]) for k in range(d.shape[1])], axis=1))
+    tree = cKDTree(np.concatenate(dense))
     paths = np.asarray(paths, float)
-    dist = cKDTree(np.concatenate(dense)).query(paths.reshape(-1, paths.shape[-1]))[0].reshape(paths.shape[:2])
-    growth = np.where(np.isfinite(dist).all(axis=1), (dist - dist[:, :1]).max(axis=1), np.inf) / diag
+    flat = paths.reshape(-1, paths.shape[-1])
+    finite = np.isfinite(flat).all(axis=1)
+    dist = np.full(len(flat), np.inf)
+    dist[finite] = tree.query(flat[finite])[0]
+    dist = dist.reshape(paths.shape[:2])
+    allowance = np.repeat(dist[:, :1], dist.shape[1], axis=1)
+    if loop is not None and len(loop):
+        loop = np.asarray(loop, float)
+        loop_dist = tree.query(loop)[0]
+        near = np.zeros(len(flat), int)
+        near[finite] = cKDTree(loop).query(flat[finite])[1]
+        allowance = np.maximum(allowance, loop_dist[near].reshape(dist.shape))
+    growth = np.where(np.isfinite(dist).all(axis=1), (dist - allowance).max(axis=1), np.inf) / diag
     k = int(np.argmax(growth)) if len(growth) else 0
     return {"growth": growth, "worst": float(growth[k]) if len(growth) else 0.0, "worst_index": k}
 

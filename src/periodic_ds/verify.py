@@ -29,7 +29,8 @@ check                     passes when
                           peanut: one lobe would be traversed backwards)
 ``detour``                no rollout from the basin starts or from a ring
                           1.5 times the half-extent gets farther from the
-                          demonstrated path than it started, by more than
+                          demonstrated path than it started (or than the
+                          settled loop is where it heads), by more than
                           ``detour_tol`` of the diagonal
 ``level_set``             ``V = c`` is one closed curve around the centre,
                           close to the demonstration
@@ -374,8 +375,9 @@ def verify(model, *, grid: int = 160, margin: float = 0.5, n_rays: int = 72, ray
         (fraction of the diagonal); the Hausdorff distance may be 3 times it.
     detour_tol : float, default 0.02
         Largest growth of a rollout's distance from the demonstrated path
-        beyond its start's own distance (fraction of the diagonal), over the
-        basin starts and 16 starts on a ring 1.5 times the half-extent
+        beyond its start's own distance, or the settled loop's own distance
+        at its nearest point (fraction of the diagonal), over the basin
+        starts and 16 starts on a ring 1.5 times the half-extent
         (:func:`periodic_ds.metrics.detours`).  ``V`` decreases along every
         rollout, so this is not about convergence: a state carried along a
         distant level set before it comes in takes a path no robot should.
@@ -538,7 +540,7 @@ def _verify(model, names, settings, stages, rollouts, t_max, dt) -> VerifyReport
             out.append(Check("direction", bool(agree >= direction_threshold), agree, direction_threshold, msg))
         if "detour" in names:
             from_xy = np.vstack([basin_xy, ring])
-            det = detours(np.concatenate([paths[1:], ring_paths]), demos)
+            det = detours(np.concatenate([paths[1:], ring_paths]), demos, loop=settled if first else None)
             worst, k = det["worst"], det["worst_index"]
             where = ", ".join(f"{v:.4g}" for v in from_xy[k])
             out.append(Check("detour", bool(worst <= detour_tol), worst, detour_tol,
