@@ -27,12 +27,12 @@ def test_quick_benchmark_writes_every_section(tmp_path):
 
 
 def test_speed_benchmark_runtime_section_runs(small_model):
-    """The speed benchmark's run-time section on a small model (one repeat): every figure is a positive time."""
+    """The speed benchmark's run-time section on a small model (one repeat): positive times, and each figure in
+    yardsticks is the yardstick over the time (a yardstick of 1 ms here)."""
     from periodic_ds.benchmark import _speed
 
-    state = small_model.system_.kernel_state
-    y = small_model.demonstrations_[0][:16]
-    out = _speed.bench_runtime(small_model, state, state, y, repeats=1, echo=lambda line: None)
-    for key in ("control_step_2d", "grid_velocity", "grid_velocity_public", "grid_velocity_reference",
-                "rollout_16x3000", "velocity_single_reference"):
-        assert out[key]["median_s"] > 0, key
+    out = _speed.bench_runtime(small_model.system_, 1e-3, repeats=1, echo=lambda line: None)
+    for key in ("velocity_1", "velocity_1_torch", "grid_200", "rollout_16x3000"):
+        assert out[key]["min_s"] > 0, key
+    assert out["velocity_1_S_over"] == pytest.approx(1e-3 / out["velocity_1"]["min_s"])
+    assert out["grid_200_S_multiple"] == pytest.approx(40000 * 1e-3 / out["grid_200"]["min_s"])

@@ -126,10 +126,12 @@ class PeriodicDS(BaseEstimator):
         rollouts and by :func:`periodic_ds.verify.quick_check`.  The first
         that passes both ends the restarts; if none does, the best is kept
         (``training_``).  ``1``: no rollout check.
-    n_jobs : int, default=2
+    n_jobs : int, default=1
         Candidates trained at once, in forked processes (Linux; ``-1``: one
         per core; at most the cores).  The kept model is the one ``n_jobs=1``
-        keeps; only the wall time changes.
+        keeps; only the wall time changes.  One by default: the first
+        candidate nearly always passes, and a second one trained beside it
+        would only take a core from the rest of the machine.
     band : float, default=0.05
         Offset of the points inside/outside the loop used by ``J_s``
         (normalised units: the RMS radius is 1).
@@ -180,7 +182,7 @@ class PeriodicDS(BaseEstimator):
                  use_trend=True, learn_center=True, center_init="auto",
                  tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
-                 dtype="float32", n_jobs=2, random_state=None, verbose=False):
+                 dtype="float32", n_jobs=1, random_state=None, verbose=False):
         self.level = level
         self.rate = rate
         self.convergence = convergence
