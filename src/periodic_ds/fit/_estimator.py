@@ -94,6 +94,16 @@ class PeriodicDS(BaseEstimator):
     flow_smoothing : float, default=1e-4
         Weight of the flow's spline roughness in its loss (P-spline penalty,
         :meth:`~periodic_ds.energy.FlowEnergy.roughness`).
+    flow_shape : float, default=0.3
+        Weight of the flow's shape term: the radius of ``V`` asked to grow
+        with the signed distance to the demonstration, so that ``−∇V``
+        leads to the nearest part of the loop
+        (:func:`~periodic_ds.energy.shape_targets`); ``0``: none.
+    flow_tol : float or None, default=0.01
+        The flow training's stopping rule: a stage ends when its loss fell by
+        less than this fraction over the last 100 steps
+        (:data:`periodic_ds.energy._flow_train.STOPPING`); None runs the
+        whole ``epochs`` budget.
     use_trend : bool, default=True
         Include ``J_t``.
     learn_center : bool, default=True
@@ -179,7 +189,7 @@ class PeriodicDS(BaseEstimator):
 
     def __init__(self, level=1.0, rate=None, convergence=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None,
                  lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
-                 use_trend=True, learn_center=True, center_init="auto",
+                 flow_shape=0.3, flow_tol=0.01, use_trend=True, learn_center=True, center_init="auto",
                  tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
                  plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
                  dtype="float32", n_jobs=1, random_state=None, verbose=False):
@@ -198,6 +208,8 @@ class PeriodicDS(BaseEstimator):
         self.flow_layers = flow_layers
         self.flow_knots = flow_knots
         self.flow_smoothing = flow_smoothing
+        self.flow_shape = flow_shape
+        self.flow_tol = flow_tol
         self.use_trend = use_trend
         self.learn_center = learn_center
         self.center_init = center_init
@@ -305,7 +317,7 @@ class PeriodicDS(BaseEstimator):
             torch.manual_seed(seeds[k])
             verbose = self.verbose and (jobs == 1 or k == 0)
             c0, data, flow = prepare(kinds[k])
-            return self._candidate(data, flow, c0, base, k, kinds[k], recordings, verbose)
+            return _candidate(self, data, flow, c0, base, k, kinds[k], recordings, verbose)
 
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
@@ -339,53 +351,6 @@ class PeriodicDS(BaseEstimator):
         self.loss_history_ = terms["history"]
         _warn(report, terms, kinds)
         return self
-
-    def _candidate(self, data, flow, c0, base, k, kind, recordings, verbose):
-        """One training of ``V`` of energy ``kind`` (eqs. 4–7, or the flow's curve loss), its system, its checks."""
-        desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
-        t0 = time.perf_counter()
-        epochs, lr = self._schedule(kind)
-        if kind == "flow":
-            energy = FlowEnergy(knots=self.flow_knots, n_layers=self.flow_layers, center=c0).double()
-            energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_flow(energy, data.x, flow["phases"], epochs=epochs, lr=lr, level=self.level,
-                               smoothing=float(self.flow_smoothing), shape=flow["shape"], progress=verbose,
-                               desc=desc)
-        else:
-            energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
-            energy.center.requires_grad_(bool(self.learn_center))
-            terms = train_energy(energy, data, epochs=epochs, lr=lr, progress=verbose, desc=desc,
-                                 level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
-                                 use_trend=self.use_trend)
-        train_s = time.perf_counter() - t0
-        terms.update(steps.validation_score(energy, data, self.level), energy_kind=kind)
-        energy = energy.double()
-        orientation = steps.travel_orientation(energy, data)
-        plan = (["timing law"] if self.tangential in ("phase", "speed") else []) + (
-            ["rollout check", "grid checks"] if self.n_init > 1 else [])
-        report, check_s = None, None
-        with Stages(f"checking V ({k + 1}/{self.n_init})", plan, enabled=verbose) as stages:
-            if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
-                stages.start("timing law")
-                system = PeriodicSystem(energy_model=energy, orientation=orientation,
-                                        **dict(base, tangential="speed"))
-                law, record = steps.learn_phase(system, demonstrations=recordings)
-                terms.update(record)
-                system = system if law is None else law
-            else:
-                system = PeriodicSystem(energy_model=energy, orientation=orientation, **base)
-            if self.tangential == "speed":  # per candidate, so that the rollout check sees the final system
-                stages.start("timing law")
-                system = system.replace(speed_gain=steps.calibrate_rhythm(system))
-            if self.n_init > 1:
-                t0 = time.perf_counter()
-                stages.start("rollout check")
-                terms.update(steps.rollout_check(system))
-                stages.start("grid checks")
-                report = quick_check(system)
-                terms["quick_check_passed"] = bool(report.passed)
-                check_s = time.perf_counter() - t0
-        return system, terms, report, (train_s, check_s)
 
     def _rate(self, period: float) -> float:
         """``d`` of eq. 11 (1/s): ``rate``, or ``convergence × 2π / period``."""
@@ -536,8 +501,11 @@ def _check_params(self):
         raise ValueError(f"energy_type must be 'auto', 'neum' or 'flow', got {self.energy_type!r}")
     if min(self._schedule("flow")[0], self._schedule("neum")[0], int(self.flow_layers), int(self.flow_knots)) < 1:
         raise ValueError("epochs, flow_layers and flow_knots must be positive integers")
-    if not float(self.flow_smoothing) >= 0:
-        raise ValueError(f"flow_smoothing must be non-negative, got {self.flow_smoothing!r}")
+    if self.flow_tol is not None and not float(self.flow_tol) > 0:
+        raise ValueError(f"flow_tol must be positive or None (the whole epochs budget), got {self.flow_tol!r}")
+    for name in ("flow_smoothing", "flow_shape"):
+        if not float(getattr(self, name)) >= 0:
+            raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
     if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
             self.n_jobs >= 1 or self.n_jobs == -1):
         raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
@@ -561,3 +529,52 @@ def _orientations(demos, keep) -> list | None:
                                  "orientations: a pose skill needs Demonstration(..., orientations=...) for "
                                  "every one, or none")
     return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
+
+
+def _candidate(self, data, flow, c0, base, k, kind, recordings, verbose):
+    """One training of ``V`` of energy ``kind`` (eqs. 4–7, or the flow's curve loss), its system, its checks."""
+    desc = f"learning V ({k + 1}/{self.n_init}, {'flow' if kind == 'flow' else 'paper'} energy)"
+    t0 = time.perf_counter()
+    epochs, lr = self._schedule(kind)
+    if kind == "flow":
+        energy = FlowEnergy(knots=self.flow_knots, n_layers=self.flow_layers, center=c0).double()
+        energy.center.requires_grad_(bool(self.learn_center))
+        terms = train_flow(energy, data.x, flow["phases"], epochs=epochs, lr=lr, level=self.level,
+                           smoothing=float(self.flow_smoothing), shape=flow["shape"],
+                           shape_weight=float(self.flow_shape), progress=verbose,
+                           desc=desc, stopping={"rtol": None if self.flow_tol is None else float(self.flow_tol)})
+    else:
+        energy = NeumEnergy(2, width=self.width, eta=self.eta, center=c0).to(_DTYPES[self.dtype])
+        energy.center.requires_grad_(bool(self.learn_center))
+        terms = train_energy(energy, data, epochs=epochs, lr=lr, progress=verbose, desc=desc,
+                             level=self.level, gamma=self.gamma, mu1=self.mu1, mu2=self.mu2, mu3=self.mu3,
+                             use_trend=self.use_trend)
+    train_s = time.perf_counter() - t0
+    terms.update(steps.validation_score(energy, data, self.level), energy_kind=kind)
+    energy = energy.double()
+    orientation = steps.travel_orientation(energy, data)
+    plan = (["timing law"] if self.tangential in ("phase", "speed") else []) + (
+        ["rollout check", "grid checks"] if self.n_init > 1 else [])
+    report, check_s = None, None
+    with Stages(f"checking V ({k + 1}/{self.n_init})", plan, enabled=verbose) as stages:
+        if self.tangential == "phase":  # the speed law first: its settled loop carries the phase
+            stages.start("timing law")
+            system = PeriodicSystem(energy_model=energy, orientation=orientation,
+                                    **dict(base, tangential="speed"))
+            law, record = steps.learn_phase(system, demonstrations=recordings)
+            terms.update(record)
+            system = system if law is None else law
+        else:
+            system = PeriodicSystem(energy_model=energy, orientation=orientation, **base)
+        if self.tangential == "speed":  # per candidate, so that the rollout check sees the final system
+            stages.start("timing law")
+            system = system.replace(speed_gain=steps.calibrate_rhythm(system))
+        if self.n_init > 1:
+            t0 = time.perf_counter()
+            stages.start("rollout check")
+            terms.update(steps.rollout_check(system))
+            stages.start("grid checks")
+            report = quick_check(system)
+            terms["quick_check_passed"] = bool(report.passed)
+            check_s = time.perf_counter() - t0
+    return system, terms, report, (train_s, check_s)
