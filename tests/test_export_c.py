@@ -154,7 +154,7 @@ def _assert_agrees(compiled, system, n=10_000):
                            f"{np.max(err / np.maximum(norm, 1e-300)):.2e} in {sorted(set(labels[bad]))}")
     np.testing.assert_array_equal(ok, ref_ok)
     # the draw reaches every branch: feasible and infeasible corrections (not only the far guard's), the guard
-    assert (~ok & (labels != "guard")).sum() >= 50 and ok.sum() >= 1000 and np.mean(ok[labels == "loop"]) > 0.9
+    assert (~ok & (labels != "guard")).sum() >= 50 and ok.sum() >= n // 10 and np.mean(ok[labels == "loop"]) > 0.9
     assert not ok[labels == "guard"].any()
     assert np.all(np.linalg.norm(v, axis=1) <= system.speed_limit * (1 + 1e-12))
     return X

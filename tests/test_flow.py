@@ -391,27 +391,28 @@ def test_nearest_sample_search_is_exact(rng):
         assert j == int(np.argmin(d2)) and best == d2[j]
 
 
-def test_shape_targets_are_the_signed_distance_and_a_unit_circle_meets_them():
-    """The shape term's targets are ``√c (1 + signed distance)``: met exactly by the identity flow on a unit circle
-    about the origin (its energy ``‖x‖²`` has radius ``r = 1 + (r − 1)``), so the term then costs nothing."""
+def test_shape_targets_are_the_signed_distance_and_a_circle_meets_them():
+    """The shape term's points carry their signed distance to the demonstration's polyline, which a circle's
+    identity flow meets at slope 1 whatever the level (``‖x‖ = √c (1 + s/√c)`` on a circle of radius ``√c``), so
+    the term then costs nothing but the polyline's sagitta."""
     from periodic_ds.energy import shape_targets
 
     t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
     circle = np.c_[np.cos(t), np.sin(t)]
-    pts, target = shape_targets([circle], level=2.0)
+    pts, signed = shape_targets([np.vstack([circle, circle[:1]])])
     r = np.linalg.norm(pts, axis=1)
-    # the nearest sample is at most δ = π/2000 rad round the circle from the nearest point, which adds at most
-    # r δ² / (2 |r − 1|) (to first order in δ²) to the distance |r − 1|
-    bound = np.sqrt(2.0) * (r * (np.pi / 2000) ** 2 / (2 * np.abs(r - 1)) * 1.01 + 1e-12)
-    assert np.all(np.abs(target - np.sqrt(2.0) * r) <= bound)
+    sagitta = (2 * np.pi / 2000) ** 2 / 8  # the polygon lies inside the circle by at most this
+    assert np.all(np.abs(signed - (r - 1)) <= sagitta * (1 + 1e-6))
     assert r.min() > 0.7 - 1e-9 and np.abs(r - 1).min() > 0.02  # not deeper than 0.3 inside, not on the loop
-    assert (r > 1).sum() > 0 and (r < 1).sum() > 0
+    assert (signed > 0).sum() > 0 and (signed < 0).sum() > 0
     flow = FlowEnergy(knots=8, n_layers=2).double()  # all coefficients zero: the identity
     zero = torch.zeros((), dtype=torch.float64)
-    _, terms = curve_loss(flow, torch.tensor(circle), torch.tensor(t), zero, level=1.0, spread=0.0,
-                          shape_points=torch.tensor(pts), shape_target=torch.tensor(target / np.sqrt(2.0)),
-                          shape_weight=1.0)
-    assert terms["shape_rmse"] <= np.sqrt(np.mean((bound / np.sqrt(2.0)) ** 2))
+    for level in (1.0, 2.0):
+        # a circle of radius √c about the origin: its signed distances scale with √c
+        _, terms = curve_loss(flow, torch.tensor(np.sqrt(level) * circle), torch.tensor(t), zero, level=level,
+                              spread=0.0, shape_points=torch.tensor(np.sqrt(level) * pts),
+                              shape_target=torch.tensor(np.sqrt(level) * signed), shape_weight=1.0)
+        assert terms["shape_rmse"] <= 2 * np.sqrt(level) * sagitta
 
 
 def test_roughness_is_the_integral_of_the_squared_second_derivative():

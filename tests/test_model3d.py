@@ -75,10 +75,15 @@ def test_converges_onto_the_3d_loop(model3d, tilted):
 
 
 def test_tracking_error_decays_at_rate_k(model3d, tilted):
-    """``e = z − f(p)`` obeys ``ė = −k e`` (eq. 16) while the speed bound is not active."""
+    """``e = z − f(p)`` obeys ``ė = −k e`` (eq. 16) while the speed bound is not active.
+
+    RK4 integrates ``p`` and ``z`` apart, so ``e`` follows the exponential up to the integrator's error, which
+    grows with how fast ``f(p(t))`` changes (the convergence rate of ``p``, ~14 /s here); at 2 ms steps it is
+    below ``1e-5`` of ``e``.
+    """
     m = model3d
     start = tilted.positions[5] + 0.02 * m.frame_basis_[:, 2]  # 2 % of the size off the surface
-    dt, n = 0.01, 150
+    dt, n = 0.002, 750
     path = m.rollout(start, t_max=n * dt, dt=dt)
     assert np.linalg.norm(m.velocity(path), axis=-1).max() < 0.99 * m.max_speed_
     y = (path - m.frame_origin_) @ m.frame_basis_

@@ -124,10 +124,15 @@ def test_phase_rate_is_positive_and_keeps_the_period():
     d = wild.derivative(phi)
     raw = wild._raw_derivative(phi)
     assert raw.min() < 0  # the profile needs the clip
-    # clipped at min_fraction·κ, then scaled by κ / (mean of the clipped profile) to keep the period
-    floor = wild.min_fraction * wild.kappa * wild.kappa / np.maximum(raw, wild.min_fraction * wild.kappa).mean()
-    assert d.min() == pytest.approx(floor, rel=1e-3) and np.all(wild.rate(phi) > 0)
-    assert d.mean() == pytest.approx(wild.kappa, rel=1e-3)  # mean on another grid than the normaliser's
+    # clipped at min_fraction·κ, scaled by κ / (mean of the clipped profile) to keep the period, and clipped
+    # again where the scaling took it below the floor (the floor is the speed bound: it wins over the period)
+    floor = wild.min_fraction * wild.kappa
+    clipped = np.maximum(raw, floor)
+    scaled = clipped * wild.kappa / clipped.mean()
+    assert scaled.min() < floor  # this profile needs the second clip
+    np.testing.assert_allclose(d, np.maximum(scaled, floor), rtol=1e-3)  # mean on another grid than the normaliser's
+    assert d.min() == pytest.approx(floor, rel=1e-9) and np.all(wild.rate(phi) > 0)
+    assert wild.kappa <= d.mean() <= wild.kappa + floor  # a lap a little longer than 2πκ, never shorter
 
 
 def test_fit_phase_rate_rejects_too_little_or_backward_data():

@@ -271,7 +271,7 @@ def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset
     With ``C(φ) = Φ⁻¹(Φ(x_c) + √c (cos φ, sin φ))``, the curve ``V = c``:
 
         J = mean_i ‖C(θ_i + δ) − x_i‖²  +  spread · mean_k min_i ‖C(φ_k) − x_i‖²  +  smoothing · roughness
-            + shape_weight · mean_j (‖Φ(p_j) − Φ(x_c)‖ − ρ_j)²
+            + shape_weight · mean_j (‖Φ(p_j) − Φ(x_c)‖ − √c (1 + α s_j))²
 
     over the demonstrated positions ``x (N, 2)`` at their phases ``θ (N,)``
     (rad, increasing counter-clockwise), with ``δ`` a learned phase offset
@@ -281,10 +281,11 @@ def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset
     demonstration between samples; the third is
     :meth:`FlowEnergy.roughness`, which keeps the splines smooth where no
     sample constrains them; the fourth asks the radius ``√V`` at the points
-    ``shape_points (K, 2)`` to be ``shape_target (K,)`` (:func:`shape_targets`:
-    ``√c (1 + signed distance to the demonstration)``), so that the level sets
-    off the loop follow its offset curves and ``−∇V`` leads to the nearest
-    part of the loop (docs/design.md, section 2.17).  The first two are in the demonstration's
+    ``shape_points (K, 2)`` to grow linearly with their signed distances
+    ``shape_target (K,)`` to the demonstration (:func:`shape_targets`), at
+    the slope ``α`` that fits best, so that the level sets off the loop
+    follow its offset curves and ``−∇V`` leads to the nearest part of the
+    loop (docs/design.md, section 2.17).  The first two are in the demonstration's
     (normalised) units, so a sample off the level set costs its distance
     however steep ``V`` is there, and since ``Φ⁻¹`` maps the disc onto the
     inside of the curve no grid of inside and outside points is needed.
@@ -313,7 +314,9 @@ def curve_loss(energy: FlowEnergy, x: torch.Tensor, phases: torch.Tensor, offset
         terms["roughness"] = float(rough.detach())
     if shape_weight > 0 and shape_points is not None and len(shape_points):
         rho = (energy.transform(shape_points) - z0).norm(dim=-1)
-        shape = ((rho - shape_target) ** 2).mean()
+        s = shape_target
+        slope = ((s * (rho / r - 1.0)).sum() / (s * s).sum()).detach()  # the best slope (envelope theorem)
+        shape = ((rho - r * (1.0 + slope * s)) ** 2).mean()
         loss = loss + shape_weight * shape
         terms["shape_rmse"] = math.sqrt(max(float(shape.detach()), 0.0))
     terms["J"] = float(loss.detach())

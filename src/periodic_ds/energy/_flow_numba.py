@@ -211,8 +211,9 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
     ``Φ(x_c)``: the first ``n_on`` are the samples' ``θ_i + δ``, the rest the
     spread term's even angles, whose nearest samples are found with the grid
     ``G, start, items`` of :func:`sample_grid`.  ``F (K, 2)`` are the shape
-    term's points and ``target (K,)`` the radius ``‖Φ(x) − Φ(x_c)‖`` asked of
-    each (``shape_weight`` its weight).  ``gE`` (zeroed here) receives the
+    term's points and ``target (K,)`` their signed distances ``s`` to the
+    demonstration: the radius ``‖Φ(x) − Φ(x_c)‖`` asked of each is
+    ``√c (1 + α s)`` with the best slope ``α`` (``shape_weight`` the term's weight).  ``gE`` (zeroed here) receives the
     gradient with respect to ``E`` and ``g_angle (M,)`` the one with respect
     to each angle.  ``P (L, M, 2)`` and ``EI (L, M)`` are scratch.  Returns
     ``(J, mean on-curve squared distance, mean spread squared distance,
@@ -291,15 +292,26 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
         A[p, 0] = spread * 2.0 * (C[p, 0] - x[jb, 0]) / n_curve
         A[p, 1] = spread * 2.0 * (C[p, 1] - x[jb, 1]) / n_curve
     near = near / n_curve if n_curve > 0 else 0.0
-    # the shape term: each point's radius about Φ(x_c) against its target, and the adjoints of the images
+    # the shape term: each point's radius about Φ(x_c) against √c (1 + α s), with the slope α that fits best
+    # (by the envelope theorem the gradient is the one at that α held fixed), and the adjoints of the images
     AZ = np.zeros((nf, 2))
     shape = 0.0
     n_shape = nf - 1
+    RHO = np.empty(nf)
+    num = 0.0
+    den = 0.0
     for p in range(1, nf):
         da = Z[p, 0] - z0a
         db = Z[p, 1] - z0b
-        rho = math.sqrt(da * da + db * db)
-        err = rho - target[p - 1]
+        RHO[p] = math.sqrt(da * da + db * db)
+        num += target[p - 1] * (RHO[p] / radius - 1.0)
+        den += target[p - 1] * target[p - 1]
+    slope = num / den if den > 0.0 else 0.0
+    for p in range(1, nf):
+        da = Z[p, 0] - z0a
+        db = Z[p, 1] - z0b
+        rho = RHO[p]
+        err = rho - radius * (1.0 + slope * target[p - 1])
         shape += err * err
         if rho > 0.0:
             gr = shape_weight * 2.0 * err / (n_shape * rho)

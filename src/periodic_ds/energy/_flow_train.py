@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .._backend import DEFAULT_BACKEND, TORCH, check_backend
-from ..geometry import winding_number
+from ..geometry import point_to_curve_distance, winding_number
 from . import _flow_numba as K
 from ._flow import MAX_LOG_SCALE, FlowEnergy, curve_loss, kernel_arrays
 
@@ -30,21 +29,21 @@ SMOOTHING = 1e-4
 SHAPE = {"weight": 0.3, "grid": 24, "margin": 0.5, "inside": 0.3, "clear": 0.02}
 
 
-def shape_targets(curves, level=1.0, *, grid=SHAPE["grid"], margin=SHAPE["margin"], inside=SHAPE["inside"],
+def shape_targets(curves, *, grid=SHAPE["grid"], margin=SHAPE["margin"], inside=SHAPE["inside"],
                   clear=SHAPE["clear"]):
-    """The points ``(K, 2)`` and target radii ``(K,)`` of the flow's shape term (:func:`curve_loss`).
+    """The points ``(K, 2)`` and signed distances ``(K,)`` of the flow's shape term (:func:`curve_loss`).
 
     ``curves``: the demonstrations, each an ``(n, 2)`` polyline in
     normalised units (RMS radius 1).  On a ``grid × grid`` lattice over their
-    box widened on each side by ``margin`` of its larger extent, the target is
-    ``√c (1 + s)`` with ``s`` the signed distance to the nearest sample
-    (negative inside the loop, by winding number), so that
-    ``‖Φ(x) − Φ(x_c)‖`` grows like the distance to the demonstration: the
-    level sets of ``V`` off the loop then follow its offset curves, whose
-    normals lead straight to the nearest part of the loop (a unit circle
-    about the origin meets every target with ``Φ`` the identity).  Points
+    box widened on each side by ``margin`` of its larger extent, ``s`` is the
+    signed distance to the demonstrations' polylines (negative inside the
+    loop, by winding number), and the term asks ``‖Φ(x) − Φ(x_c)‖ = √c (1 + α s)``
+    at the best slope ``α``: the radius grows like the distance to the
+    demonstration, so the level sets of ``V`` off the loop follow its offset
+    curves, whose normals lead straight to the nearest part of the loop (a
+    circle meets every target with ``Φ`` a similarity).  Points
     deeper inside than ``inside`` (where the inner offset curves stop being
-    loops) and within ``clear`` of a sample (where inside and outside are
+    loops) and within ``clear`` of a polyline (where inside and outside are
     ambiguous, and the curve terms decide) are left out.
     """
     curves = [np.asarray(c, float) for c in curves]
@@ -53,13 +52,13 @@ def shape_targets(curves, level=1.0, *, grid=SHAPE["grid"], margin=SHAPE["margin
     pad = margin * float((hi - lo).max())  # the same on both axes, so that a thin loop's sides are covered too
     axes = [np.linspace(lo[k] - pad, hi[k] + pad, int(grid)) for k in range(2)]
     lattice = np.stack(np.meshgrid(*axes, indexing="xy"), -1).reshape(-1, 2)
-    dist = cKDTree(pts).query(lattice)[0]
+    dist = np.min([point_to_curve_distance(lattice, c) for c in curves], axis=0)  # to the polylines, not the samples
     inner = np.zeros(len(lattice), bool)
     for c in curves:
         inner |= np.abs(winding_number(lattice, c[:: max(1, len(c) // 400)])) >= 0.5
     signed = np.where(inner, -dist, dist)
     keep = (dist > clear) & (signed > -inside)
-    return lattice[keep], np.sqrt(float(level)) * (1.0 + signed[keep])
+    return lattice[keep], signed[keep]
 _BETAS, _EPS = (0.9, 0.999), 1e-8
 
 

@@ -305,7 +305,7 @@ class PeriodicDS(BaseEstimator):
                 data = EnergyTrainingSet.build(npos, nvel, center=c0 if neum else None, band=self.band,
                                                dtype=_DTYPES[self.dtype] if neum else torch.float64)
                 flow = None if neum else {"phases": steps.flow_phases(npos, data.x.double().numpy()),
-                                          "shape": shape_targets(npos, float(self.level))}
+                                          "shape": shape_targets(npos)}
                 prepared[kind] = c0, data, flow
             return prepared[kind]
 
