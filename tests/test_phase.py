@@ -323,3 +323,25 @@ def test_timing_oracle_is_the_loop_at_the_floor_timing(uneven):
     assert oracle["rmse"] < 1.1e-3
     with pytest.raises(ValueError, match="phase law"):
         timing_oracle(system.replace(tangential="speed", phase_loop=None, phase_speed=None), demo.positions, demo.dt)
+
+
+def test_drifting_laps_get_a_monotone_phase_rate():
+    """Laps that slow down from 1 s to 2 s (a tiring hand) pull the ten harmonics into a ``t'`` that runs
+    backwards; the ridge grows until ``t' ≥ 0.3 κ`` over the whole lap.  Laps of one duration keep the first
+    ridge's fit, bit for bit."""
+    durations = np.linspace(1.0, 2.0, 9)
+    t_lap = [np.linspace(0, d, int(100 * d), endpoint=False) for d in durations]
+    t = np.concatenate([tl + np.sum(durations[:k]) for k, tl in enumerate(t_lap)])
+    profile = lambda u: u + 0.5 * np.sin(u)  # noqa: E731 - uneven within each lap
+    phi = np.concatenate([2 * np.pi * k + profile(2 * np.pi * tl / d)
+                          for k, (tl, d) in enumerate(zip(t_lap, durations))])
+    grid = np.linspace(0, 2 * np.pi, 1024, endpoint=False)
+    weights = [np.ones_like(phi)]
+    first = fit_phase_rate([phi], [t], weights, max_ridge=1e-6)  # the first ridge only
+    rate = fit_phase_rate([phi], [t], weights)
+    assert first._raw_derivative(grid).min() < 0.3 * first.kappa  # the plain fit is not usable
+    assert rate._raw_derivative(grid).min() >= 0.3 * rate.kappa
+    steady = np.concatenate([2 * np.pi * k + profile(2 * np.pi * t_lap[0] / 1.0) for k in range(9)])
+    ts = np.concatenate([t_lap[0] + k for k in range(9)])
+    a, b = fit_phase_rate([steady], [ts]), fit_phase_rate([steady], [ts], max_ridge=1e-6)
+    np.testing.assert_array_equal(np.r_[a.kappa, a.cos_coef, a.sin_coef], np.r_[b.kappa, b.cos_coef, b.sin_coef])
