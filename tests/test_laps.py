@@ -187,3 +187,21 @@ def test_demonstration_laps_cut_where_the_fit_cuts(uneven):
 def test_bad_anchor(uneven, anchor):
     with pytest.raises(DemonstrationError, match="anchor"):
         split_laps(uneven.positions, period=N, anchor=anchor)
+
+
+def test_medoid_of_many_laps_compares_each_with_an_even_subset():
+    """Past ``max_others`` laps each lap's cost is its mean distance to that many laps spread evenly through the
+    recording (all pairs of 5000 laps take hours); below it, all the others as before."""
+    from periodic_ds.geometry import point_to_curve_distance
+
+    t = np.linspace(0, 2 * np.pi, 30, endpoint=False)
+    rng = np.random.default_rng(0)
+    laps = [np.c_[np.cos(t), np.sin(t)] * (1 + 0.05 * rng.normal()) for _ in range(60)]
+    k, cost = medoid_lap(laps, max_others=10)
+    others = np.unique(np.linspace(0, 59, 10).round().astype(int))
+    i = int(np.setdiff1d(np.arange(60), others)[3])  # not one of the others
+    expected = np.mean([point_to_curve_distance(laps[i], laps[j]).mean() for j in others])
+    assert cost[i] == pytest.approx(expected, rel=1e-12) and k == int(np.argmin(cost))
+    full_k, full = medoid_lap(laps[:12])  # 12 laps: every pair
+    brute = [np.mean([point_to_curve_distance(a, b).mean() for b in laps[:12] if b is not a]) for a in laps[:12]]
+    np.testing.assert_allclose(full, brute, rtol=1e-12)

@@ -108,7 +108,7 @@ def _consistent_anchor(x: np.ndarray, period: int) -> int:
     return int(np.argmin(gap)) if np.isfinite(gap).any() else 0
 
 
-def medoid_lap(laps: Sequence[Any]) -> tuple[int, np.ndarray]:
+def medoid_lap(laps: Sequence[Any], max_others: int = 40) -> tuple[int, np.ndarray]:
     """The lap closest, on average, to all the other laps.
 
     The distance of lap ``i`` to lap ``j`` is the mean distance of ``i``'s
@@ -116,12 +116,18 @@ def medoid_lap(laps: Sequence[Any]) -> tuple[int, np.ndarray]:
     (:func:`~periodic_ds.geometry.point_to_curve_distance`), in all
     coordinates; lap ``i``'s cost is its mean over ``j ≠ i``.  Unlike a
     pointwise average of laps, the medoid is a demonstrated motion, and unlike
-    a median it needs no alignment of the laps' phases.
+    a median it needs no alignment of the laps' phases.  With more than
+    ``max_others`` laps, each lap's cost is its mean distance to
+    ``max_others`` laps evenly spaced through the recording (the cost of all
+    pairs grows as the square of the laps: hours for the 5000 laps of a
+    10⁶-sample recording).
 
     Parameters
     ----------
     laps : sequence of array_like, each of shape (n_k, d)
         At least one lap; all with the same ``d``.
+    max_others : int
+        Most laps each lap is compared with.
 
     Returns
     -------
@@ -138,7 +144,8 @@ def medoid_lap(laps: Sequence[Any]) -> tuple[int, np.ndarray]:
     k = len(arrs)
     cost = np.zeros(k)
     if k > 1:
-        dist = np.array([[point_to_curve_distance(a, b).mean() if a is not b else 0.0 for b in arrs]
-                         for a in arrs])
-        cost = dist.sum(1) / (k - 1)
+        others = np.unique(np.linspace(0, k - 1, min(k, max(2, int(max_others)))).round().astype(int))
+        dist = np.array([[point_to_curve_distance(a, arrs[j]).mean() if i != j else 0.0 for j in others]
+                         for i, a in enumerate(arrs)])
+        cost = dist.sum(1) / (len(others) - np.isin(np.arange(k), others))
     return int(np.argmin(cost)), cost
