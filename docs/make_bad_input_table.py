@@ -118,8 +118,7 @@ def main(quick: bool = False):
 
         arrays, meta = load_arrays(good_path)
         meta = {k: v for k, v in meta.items() if k not in ("format", "format_version", "sha256")}
-        PeriodicDS.load(save_arrays(tmp / "newer_lib.safetensors", arrays, dict(meta, library_version="99.0.0")))
-        return "loads (by design)", "same file format version: the format version decides, not the library's"
+        return PeriodicDS.load(save_arrays(tmp / "newer_lib.safetensors", arrays, dict(meta, library_version="99.0.0")))
 
     def edit_header_byte():
         k = good.find(b'max_speed\\": ') + len(b'max_speed\\": ')
@@ -134,6 +133,34 @@ def main(quick: bool = False):
         bad = bytearray(good)
         bad[k] ^= 0x01
         return PeriodicDS.load(write("edit_data.safetensors", data=bytes(bad)))
+
+    def disk_full():
+        import errno
+
+        import periodic_ds.io as pio
+
+        target = tmp / "keep_full.safetensors"
+        target.write_bytes(good)
+        real = pio.os.fsync
+
+        def full(fd):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        pio.os.fsync = full
+        try:
+            model.save(target)
+        except OSError as exc:
+            raised = str(exc)
+        else:
+            raised = "nothing"
+        finally:
+            pio.os.fsync = real
+        intact = target.read_bytes() == good
+        PeriodicDS.load(target)
+        left = sorted(p.name for p in tmp.glob(f".{target.name}.*"))
+        return ("safe" if intact and not left else "**unsafe**",
+                f"save raised OSError: {raised}; old file intact: {intact} (and loads); temporary files left: "
+                f"{left or 'none'}")
 
     def save_fails(exc_type):
         def run():
@@ -296,6 +323,7 @@ def main(quick: bool = False):
         ("save fails with an error mid-write", save_fails(OSError)),
         ("save interrupted (Ctrl-C) mid-write", save_fails(KeyboardInterrupt)),
         ("process killed mid-save", save_killed),
+        ("disk full during save (ENOSPC)", disk_full),
     ]
     rows = []
     for name, fn in cases:

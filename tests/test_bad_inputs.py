@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from periodic_ds import Demonstration, DemonstrationError, ModelFileError, PeriodicDS, datasets
+from periodic_ds import Demonstration, DemonstrationError, ModelFileError, PeriodicDS, PeriodicSystem, datasets
 from periodic_ds.datasets._checks import check_loop, loop_problems, self_intersections
 
 T = np.arange(60) * 0.02
@@ -199,18 +199,45 @@ def _rewrite_header(src, dst, **changes):
 
 def test_newer_format_version(model_file, tmp_path):
     _, path, _ = model_file
+    from periodic_ds import __version__
     from periodic_ds.io import FORMAT_VERSION
 
     p = _rewrite_header(path, tmp_path / "newer.safetensors", format_version=FORMAT_VERSION + 1,
                         library_version="99.0.0")
-    with pytest.raises(ModelFileError, match="newer than this library reads"):
+    with pytest.raises(ModelFileError, match="newer than this library") as info:
         PeriodicDS.load(p)
-    # a newer library writing the same format version is fine (by design)
+    assert "periodic-ds 99.0.0" in str(info.value) and f"periodic-ds {__version__}" in str(info.value)
+    assert "pip install -U periodic-ds" in str(info.value)
+
+
+@pytest.mark.parametrize("written, refused", [("99.0.0", True), ("0.1.1", True), ("0.10", True),
+                                              ("0.1.0", False), ("0.0.9", False), ("0.1.0rc1", False)])
+def test_a_newer_library_version_is_refused_naming_both(model_file, tmp_path, written, refused):
+    """Same format version, newer library: refused (it may record constants this release would ignore)."""
+    from periodic_ds import __version__
     from periodic_ds.io import load_arrays, save_arrays
 
+    assert __version__ == "0.1.0"  # the cases above are written against it
+    _, path, _ = model_file
     arrays, header = load_arrays(path)
     header = {k: v for k, v in header.items() if k not in ("format", "format_version", "sha256")}
-    PeriodicDS.load(save_arrays(tmp_path / "newer_lib.safetensors", arrays, dict(header, library_version="99.0.0")))
+    p = save_arrays(tmp_path / "other_lib.safetensors", arrays, dict(header, library_version=written))
+    if not refused:
+        PeriodicDS.load(p)
+        return
+    for load in (PeriodicDS.load, PeriodicSystem.load):
+        with pytest.raises(ModelFileError) as info:
+            load(p)
+        assert f"written by periodic-ds {written} " in str(info.value)
+        assert f"this library: periodic-ds {__version__}" in str(info.value)
+
+
+@pytest.mark.parametrize("value", [0, -1, "2", 2.0, None, True])
+def test_a_format_version_of_the_wrong_kind_is_refused(model_file, tmp_path, value):
+    _, path, _ = model_file
+    p = _rewrite_header(path, tmp_path / "odd.safetensors", format_version=value)
+    with pytest.raises(ModelFileError, match="unknown model format version"):
+        PeriodicDS.load(p)
 
 
 def test_not_a_model_and_missing(tmp_path):
@@ -311,6 +338,67 @@ def test_killed_save_keeps_the_old_file(model_file, tmp_path):
     assert subprocess.run([sys.executable, "-c", code], env=env, timeout=120).returncode == 9
     assert target.read_bytes() == good
     PeriodicDS.load(target)
+
+
+def _only(folder, name):
+    assert sorted(p.name for p in folder.iterdir()) == [name], "a temporary file was left behind"
+
+
+@pytest.mark.parametrize("stage", ["os.fsync", "os.replace"])
+def test_a_full_disk_keeps_the_old_file_and_names_the_path(model_file, tmp_path, monkeypatch, stage):
+    """ENOSPC where a full disk shows (the flush, delayed allocation) or at the move: old file intact, no temp."""
+    import errno
+
+    import periodic_ds.io as pio
+
+    model, _, good = model_file
+    target = tmp_path / "model.safetensors"
+    target.write_bytes(good)
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(pio.os, stage.split(".")[1], full)
+    with pytest.raises(OSError) as info:
+        model.save(target)
+    assert info.value.errno == errno.ENOSPC
+    msg = str(info.value)
+    assert str(target) in msg and "No space left on device" in msg and "unchanged" in msg and "free some" in msg
+    monkeypatch.undo()
+    assert target.read_bytes() == good
+    _only(tmp_path, "model.safetensors")
+    PeriodicDS.load(target)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE and SIGXFSZ as on Linux")
+def test_a_write_the_kernel_refuses_keeps_the_old_file(model_file, tmp_path):
+    """A real failed write, not a patch: the process may write at most half a model (RLIMIT_FSIZE → EFBIG)."""
+    _, path, good = model_file
+    target = tmp_path / "model.safetensors"
+    target.write_bytes(good)
+    code = ("import resource, signal, errno\nfrom periodic_ds import PeriodicDS\n"
+            f"m = PeriodicDS.load({str(path)!r})\nsignal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({len(good) // 2}, {len(good) // 2}))\n"
+            f"try:\n    m.save({str(target)!r})\nexcept OSError as exc:\n"
+            "    print(exc.errno == errno.EFBIG, exc)\n    raise SystemExit(3)\n")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, timeout=120, capture_output=True, text=True)
+    assert out.returncode == 3, out.stderr
+    assert out.stdout.startswith("True ") and "could not write" in out.stdout and "unchanged" in out.stdout, out.stdout
+    assert target.read_bytes() == good
+    _only(tmp_path, "model.safetensors")
+
+
+def test_a_failed_first_save_leaves_nothing(model_file, tmp_path, monkeypatch):
+    import errno
+
+    import periodic_ds.io as pio
+
+    model, _, _ = model_file
+    monkeypatch.setattr(pio.os, "fsync", lambda fd: (_ for _ in ()).throw(OSError(errno.ENOSPC, "full")))
+    with pytest.raises(OSError, match="nothing was written"):
+        model.save(tmp_path / "new.safetensors")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_saved_files_get_the_umask_permissions(model_file, tmp_path):

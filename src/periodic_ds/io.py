@@ -6,22 +6,29 @@ weights, the normalisation) plus a JSON header in its metadata with the file
 format, the library version, every hyperparameter and a SHA-256 digest of the
 arrays and of the rest of the header (format version 2; version-1 files, whose
 digest covers the arrays only, still load).  Loading never unpickles anything; a truncated, edited or foreign file
-raises :class:`ModelFileError` naming the problem.  Files are written to a
-temporary file in the target folder and moved into place atomically, so a
-crash never leaves a half-written model.
+raises :class:`ModelFileError` naming the problem, and so does a file written
+by a newer library (a newer format version or a newer ``library_version``:
+the message names both versions).  Files are written to a temporary file in
+the target folder and moved into place atomically, so a crash or a full disk
+never leaves a half-written model: a write that fails raises ``OSError``
+naming the path, removes the temporary file and leaves the previous file as
+it was.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import re
 import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from ._version import __version__
 from .errors import ModelFileError
 
 __all__ = ["ModelFileError", "atomic_write", "save_arrays", "load_arrays", "write_json", "FORMAT", "FORMAT_VERSION"]
@@ -37,21 +44,41 @@ def atomic_write(path, write) -> Path:
     atomic) and is removed if ``write`` fails.  The result gets the permissions
     a plain ``open(path, "w")`` would give (``0o666`` less the umask), not the
     owner-only ``0o600`` of :func:`tempfile.mkstemp`.
+
+    Raises
+    ------
+    OSError
+        The folder or the temporary file could not be created, or writing,
+        flushing (``fsync``: a full disk may first show there) or the final
+        move failed.  Its message names ``path`` and says that the file there,
+        if any, is unchanged; ``errno`` is the underlying one (``ENOSPC`` for
+        a full disk).  Any other exception of ``write`` (and ``KeyboardInterrupt``)
+        propagates as it is, after the temporary file is removed.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as exc:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            code = exc.errno if exc.errno is not None else errno.EIO
+            raise OSError(code, f"could not write {path} ({exc.strerror or exc}); "
+                                + ("the file already there is unchanged" if path.exists() else "nothing was written")
+                                + (": free some disk space or write elsewhere" if code in _FULL else "")) from exc
         raise
     return path
+
+
+_FULL = (errno.ENOSPC, errno.EDQUOT)  # a full disk or quota: say what frees it
 
 
 def _umask() -> int:
@@ -75,13 +102,25 @@ def _digest(arrays: dict, header: dict | None = None) -> str:
 
 def save_arrays(path, arrays: dict, header: dict) -> Path:
     """Write named arrays and a JSON-serialisable header atomically."""
+    from safetensors import SafetensorError
     from safetensors.numpy import save_file
 
     arrays = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
     meta = json.loads(json.dumps(dict(header, format=FORMAT, format_version=FORMAT_VERSION)))  # as it reads back
     meta["sha256"] = _digest(arrays, meta)
     text = json.dumps(meta, sort_keys=True)
-    return atomic_write(path, lambda tmp: save_file(arrays, tmp, metadata={"header": text}))
+
+    def write(tmp):
+        try:
+            save_file(arrays, tmp, metadata={"header": text})
+        except SafetensorError as exc:  # how safetensors reports a failed write ("I/O error: ... (os error 28)")
+            if "I/O error" not in str(exc):
+                raise
+            found = re.search(r"os error (\d+)", str(exc))
+            code = int(found.group(1)) if found else errno.EIO
+            raise OSError(code, os.strerror(code)) from exc
+
+    return atomic_write(path, write)
 
 
 _NOT_A_MODEL = "periodic-ds models are .safetensors files written by model.save()"
@@ -176,20 +215,50 @@ def load_arrays(path) -> tuple[dict, dict]:
         raise ModelFileError(f"{path} is not a readable periodic-ds model file (truncated or corrupt?): {exc}") from exc
     try:
         header = json.loads(meta["header"])
-    except (KeyError, json.JSONDecodeError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:  # JSONDecodeError and RecursionError-free bad text
         raise ModelFileError(f"{path} is not a periodic-ds model file (it is a safetensors file without the "
                              f"periodic-ds header, e.g. weights saved by another program); {_NOT_A_MODEL}") from exc
-    if header.get("format") != FORMAT:
-        raise ModelFileError(f"{path} is not a periodic-ds model (format {header.get('format')!r}); {_NOT_A_MODEL}")
-    version = header.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise ModelFileError(
-            f"{path} uses model format version {version!r}, newer than this library reads "
-            f"({FORMAT_VERSION}); upgrade periodic-ds")
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        found = header.get("format") if isinstance(header, dict) else type(header).__name__
+        raise ModelFileError(f"{path} is not a periodic-ds model (format {found!r}); {_NOT_A_MODEL}")
+    version = _check_version(path, header)
     expected = _digest(arrays, header) if version >= 2 else _digest(arrays)
     if header.get("sha256") != expected:
         raise ModelFileError(f"{path}: the file does not match its recorded checksum (file edited or damaged)")
     return arrays, header
+
+
+def _release(version) -> tuple[int, ...] | None:
+    """The leading release numbers of a version string (``"0.10.2rc1"`` -> ``(0, 10, 2)``), or None."""
+    found = re.match(r"\s*v?(\d+(?:\.\d+)*)", version) if isinstance(version, str) else None
+    return tuple(int(n) for n in found.group(1).split(".")[:4]) if found else None
+
+
+def _check_version(path: Path, header: dict) -> int:
+    """The file's format version; ``ModelFileError`` naming both versions for a file of a newer library.
+
+    A file is refused when its format version is newer than :data:`FORMAT_VERSION`,
+    or when its ``library_version`` is newer than this library's: a newer
+    release may record constants that this one would silently ignore, and a
+    controller that quietly differs from the one fitted is worse than an error.
+    """
+    version = header.get("format_version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ModelFileError(f"{path}: unknown model format version {version!r} (this library reads versions 1 "
+                             f"to {FORMAT_VERSION}); the file is not one that model.save() wrote")
+    written = header.get("library_version")
+    theirs, ours = _release(written), _release(__version__)
+    if version > FORMAT_VERSION or (theirs is not None and ours is not None and _pad(theirs) > _pad(ours)):
+        raise ModelFileError(
+            f"{path} was written by periodic-ds {written} (model format version {version}), newer than this "
+            f"library: periodic-ds {__version__} reads model format versions up to {FORMAT_VERSION} written by "
+            f"periodic-ds {__version__} or older. Upgrade periodic-ds (pip install -U periodic-ds) to read it, "
+            "or save the model again with this version")
+    return version
+
+
+def _pad(release: tuple[int, ...]) -> tuple[int, ...]:
+    return release + (0,) * (4 - len(release))
 
 
 def write_json(path, obj, *, allow_nan=True):

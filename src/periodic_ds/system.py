@@ -520,12 +520,18 @@ class PeriodicSystem(_PoseSkill):
             Missing, truncated, edited, foreign or newer-version file.
         """
         arrays, header = io.load_arrays(path)
+        bad = [k for k, a in arrays.items() if a.dtype.kind not in "fiu" or not np.all(np.isfinite(a))]
+        if bad:
+            raise ModelFileError(f"{path}: the model file holds non-finite or non-numeric values in "
+                                 f"{', '.join(sorted(bad)[:5])}; a saved model is finite (file damaged or written by "
+                                 "another program): fit and save it again")
         try:
             arrays, fitted = _upgrade(arrays, header)
+            _check_record(arrays, fitted)
             system = cls.from_arrays(arrays, fitted)
         except ModelFileError:
             raise
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        except (KeyError, TypeError, ValueError, RuntimeError, ArithmeticError, IndexError) as exc:
             raise ModelFileError(f"{path}: inconsistent model file ({type(exc).__name__}: {exc})") from exc
         return system, header
 
@@ -557,6 +563,38 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
         fitted["period"], fitted["period_measured"] = demonstration_period(demos, float(fitted["dt"]), lap=lap,
                                                                            plane=plane)
     return arrays, fitted
+
+
+_MAX_SPEED_RECORD = 1e150  # a speed is squared (its norm): 1e150² = 1e300 stays below the largest double
+_RECORD_NUMBERS = ("scale", "orientation", "max_speed", "speed_gain", "level", "rate", "track_gain", "dt", "period",
+                   "eta", "tempo")
+
+
+def _check_record(arrays: Mapping, fitted: Mapping) -> None:
+    """``ValueError`` unless a file's constants have the types and sizes its arrays allow.
+
+    Sizes are checked before anything is built from them: a record that
+    claims a width of 10⁹ would otherwise allocate that network first.
+    """
+    if not isinstance(fitted, Mapping):
+        raise TypeError(f"the 'fitted' record is a {type(fitted).__name__}, not a mapping")
+    energy = [np.shape(a) for k, a in arrays.items() if k.startswith("energy.")]
+    limits = {"width": max((max(s, default=1) for s in energy), default=1), "n_layers": len(energy),
+              "n_demonstrations": sum(k.startswith("demo.") for k in arrays), "n_features": 64}
+    for key, most in limits.items():
+        value = fitted.get(key, 0 if key == "n_layers" else None)
+        least = 0 if key in ("n_layers", "n_demonstrations") else (2 if key == "n_features" else 1)
+        if isinstance(value, bool) or not isinstance(value, int) or not least <= value <= most:
+            raise ValueError(f"{key} = {value!r} in the record, but the file's arrays allow an integer from "
+                             f"{least} to {most}")
+    for key in _RECORD_NUMBERS:
+        value = fitted.get(key, 0.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise ValueError(f"{key} = {value!r} in the record: a finite number was expected")
+    top = abs(fitted.get("max_speed", 1.0)) * abs(fitted.get("tempo", 1.0))
+    if not top <= _MAX_SPEED_RECORD:
+        raise ValueError(f"max_speed · tempo = {top:.3g} in the record: above {_MAX_SPEED_RECORD:g}, where the "
+                         "square of a speed overflows")
 
 
 def _transformed(system: PeriodicSystem, scale, rotation, offset, tempo) -> PeriodicSystem:

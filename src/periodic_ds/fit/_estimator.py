@@ -469,6 +469,10 @@ class PeriodicDS(BaseEstimator):
             Missing, truncated, edited, foreign or newer-version file.
         """
         system, header = PeriodicSystem.read(path)
+        for part in ("params", "training"):
+            if not isinstance(header.get(part) or {}, dict):
+                raise ModelFileError(f"{path}: the file's {part!r} record is a {type(header[part]).__name__}, not a "
+                                     "mapping (file damaged or written by another program)")
         params = dict(header.get("params") or {})
         params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
         known = set(cls().get_params())
