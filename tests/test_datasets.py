@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import re
 import warnings
+import zipfile
 
 import numpy as np
 import pytest
@@ -483,6 +485,53 @@ def test_load_file_npy(tmp_path):
     np.save(tmp_path / "flat.npy", pos[:, 0])
     with pytest.raises(DemonstrationError, match=r"shape \(n, d\)"):
         D.load_file(tmp_path / "flat.npy")
+
+
+def _npy_with_header(shape, payload=b"\0" * 160, descr="<f8"):
+    """The bytes of a version-1.0 ``.npy`` whose header claims ``shape`` (whatever follows it)."""
+    h = f"{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}"
+    h += " " * ((64 - (10 + len(h) + 1) % 64) % 64) + "\n"
+    return b"\x93NUMPY\x01\x00" + len(h).to_bytes(2, "little") + h.encode() + payload
+
+
+@pytest.mark.parametrize("shape, words", [((10 ** 10, 2), "160000000000 bytes) but only 160 bytes"),
+                                          ((10 ** 17, 2), "truncated or damaged"), ((-5, 2), "negative shape"),
+                                          ("(2**70, 2)", "not a valid .npy")])
+def test_an_npy_header_is_checked_before_anything_is_allocated(tmp_path, shape, words):
+    """np.load would try to allocate 149 GiB for the first (MemoryError); the claim is checked against the file."""
+    p = tmp_path / "huge.npy"
+    p.write_bytes(_npy_with_header(shape))
+    with pytest.raises(DemonstrationError, match=re.escape(words)):
+        D.load_file(p, dt=0.01)
+
+
+def test_load_file_npz(tmp_path, monkeypatch):
+    pos, _, t = _loop_demo()
+    np.savez(tmp_path / "one.npz", positions=pos)
+    assert D.load_file(tmp_path / "one.npz", dt=0.01).positions.shape == (300, 2)
+    np.savez_compressed(tmp_path / "three.npz", demos=np.stack([pos, 2 * pos, 3 * pos]))
+    demos = D.load_file(tmp_path / "three.npz", dt=0.01)
+    assert len(demos) == 3 and np.allclose(demos[2].positions, 3 * pos)
+    np.savez(tmp_path / "cols.npz", t=t, x=pos[:, 0], y=pos[:, 1])  # columns named like a CSV header
+    demo = D.load_file(tmp_path / "cols.npz")
+    np.testing.assert_allclose(demo.positions, pos)
+    np.testing.assert_allclose(demo.times, t)
+    np.savez(tmp_path / "ragged.npz", x=pos[:, 0], y=pos[:-1, 1])
+    with pytest.raises(DemonstrationError, match=r"1-D columns of one length.*x \(300,\), y \(299,\)"):
+        D.load_file(tmp_path / "ragged.npz")
+    np.savez(tmp_path / "obj.npz", a=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(DemonstrationError, match="pickle"):
+        D.load_file(tmp_path / "obj.npz")
+    monkeypatch.setattr("periodic_ds.datasets._binary.MAX_NPZ_BYTES", 2 ** 22)
+    with zipfile.ZipFile(tmp_path / "bomb.npz", "w", zipfile.ZIP_DEFLATED) as zf:  # 16 MiB of zeros, 16 kB packed
+        with zf.open("x.npy", "w") as fh:
+            fh.write(_npy_with_header((2 ** 20, 2), payload=bytes(2 ** 24)))
+    assert (tmp_path / "bomb.npz").stat().st_size < 2 ** 16
+    opened = []
+    monkeypatch.setattr(zipfile.ZipFile, "open", lambda *a, **k: opened.append(a) or 1 / 0)
+    with pytest.raises(DemonstrationError, match="unpacks to 16777344 bytes"):
+        D.load_file(tmp_path / "bomb.npz")
+    assert not opened  # refused from the archive's directory, before unpacking anything
 
 
 def test_load_file_errors(tmp_path):

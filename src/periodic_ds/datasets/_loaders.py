@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import DemonstrationError
 from ._arrays import _positive_int
+from ._binary import read_npy, read_npz
 from ._cleaning import NAN_MODES, rows_text
 from ._demonstration import DEFAULT_DT, MIN_POINTS, Demonstration, approach_length, warn_default_dt
 from ._synthetic import synthetic
@@ -419,21 +420,38 @@ def _check_table(path: Path, table: np.ndarray, where: Any, nan: str) -> None:
 
 
 def _read_npy(path: Path) -> np.ndarray:
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        raise DemonstrationError(f"{path}: cannot read .npy without pickles ({exc})") from exc
-    except OSError as exc:
-        raise DemonstrationError(f"{path}: not a valid .npy file ({exc})") from exc
-    if arr.dtype.kind not in "iuf":
-        raise DemonstrationError(f"{path}: array must be real numeric, got dtype {arr.dtype}")
+    arr = read_npy(path)
+    _check_array_shape(path, arr)
+    return arr
+
+
+def _check_array_shape(path: Path, arr: np.ndarray, what: str = "array") -> None:
     if arr.ndim not in (2, 3):
         raise DemonstrationError(
-            f"{path}: array must have shape (n, d) or (k, n, d), got {arr.shape}"
+            f"{path}: {what} must have shape (n, d) or (k, n, d), got {arr.shape}"
         )
     if arr.size == 0:
-        raise DemonstrationError(f"{path}: array is empty, shape {arr.shape}")
-    return arr.astype(np.float64)
+        raise DemonstrationError(f"{path}: {what} is empty, shape {arr.shape}")
+
+
+def _read_npz_table(path: Path) -> tuple[np.ndarray, list[str] | None]:
+    """An ``.npz``: one (n, d) or (k, n, d) array (as a ``.npy``), or 1-D columns named like a CSV header."""
+    arrays = read_npz(path)
+    if len(arrays) == 1:
+        (name, arr), = arrays.items()
+        _check_array_shape(path, arr, f"array {name!r}")
+        return arr, None
+    lengths = {a.shape[0] if a.ndim == 1 else -1 for a in arrays.values()}
+    if len(lengths) != 1 or -1 in lengths:
+        shapes = ", ".join(f"{k} {a.shape}" for k, a in list(arrays.items())[:8])
+        raise DemonstrationError(
+            f"{path}: an .npz demonstration holds one (n, d) or (k, n, d) array, or 1-D columns of one length "
+            f"named like a CSV header (np.savez(path, t=t, x=x, y=y)); this one holds {shapes}")
+    n = lengths.pop()
+    if n < 2:
+        raise DemonstrationError(f"{path}: the columns hold {n} value(s); a demonstration needs at least "
+                                 f"{MIN_POINTS} rows")
+    return np.column_stack(list(arrays.values())), list(arrays)
 
 
 def _npy_rows(arr: np.ndarray):
@@ -616,7 +634,7 @@ def load_file(
     window: int | None = None,
     name: str | None = None,
 ) -> Demonstration | list[Demonstration]:
-    """Read a demonstration from a text (.txt, .csv, ...) or ``.npy`` file.
+    """Read a demonstration from a text (.txt, .csv, ...), ``.npy`` or ``.npz`` file.
 
     Text files: numbers separated by whitespace, commas, semicolons or tabs
     (detected from the first data line); blank lines and ``#`` comments are
@@ -627,7 +645,11 @@ def load_file(
     empty field between separators is a missing value (NaN). ``.npy`` files
     are read with ``allow_pickle=False``; a 2-D array ``(n, c)`` is one
     table, a 3-D array ``(k, n, c)`` is ``k`` tables (a list of
-    demonstrations; a leading axis of length 1 gives a single one).
+    demonstrations; a leading axis of length 1 gives a single one).  An
+    ``.npz`` archive holds either one such array, or 1-D arrays of one
+    length that are the columns of a table, named like a CSV header
+    (``np.savez(path, t=t, x=x, y=y)``).  A binary file's header is checked
+    against the bytes really there before anything is allocated.
 
     Column layout, when ``columns`` is not given:
 
@@ -706,11 +728,12 @@ def load_file(
         raise DatasetNotFoundError(_no_such_file(p) if not p.exists() else f"{p} is a folder, not a file")
     factor = _units_factor(units)
     label = p.stem if name is None else str(name)
-    if p.suffix.lower() == ".npy":
-        arr = _read_npy(p)
-        _check_table(p, arr, _npy_rows(arr), nan)
+    suffix = p.suffix.lower()
+    if suffix in (".npy", ".npz"):
+        arr, names = (_read_npy(p), None) if suffix == ".npy" else _read_npz_table(p)
+        _check_table(p, arr, _npy_rows(arr) if names is None else (lambda rows: rows_text(rows)), nan)
         tables = [arr] if arr.ndim == 2 else list(arr)
-        headers: list[list[str] | None] = [None] * len(tables)
+        headers: list[list[str] | None] = [names] * len(tables)
     else:
         table, header, lineno = _read_text(p)
         _check_table(p, table, lambda rows: rows_text(lineno[rows], word="line"), nan)
