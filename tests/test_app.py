@@ -3,16 +3,28 @@
 The API tests use FastAPI's TestClient (no fit) and httpx against a uvicorn
 server on a free port (one quick fit, shared); the browser test draws a loop
 with Selenium pointer actions on the page's canvas, waits for its fit, drops a
-start point, drags the skill and downloads the model.  Only the browser test
-is skipped, and only when chromium or chromedriver is missing (``.ci/run``
-installs both).
+start point, drags the skill and downloads the model.  Only the browser tests
+are skipped, and only when chromium or chromedriver is missing (``.ci/run``
+installs both).  Every server here asks for a token, as ``periodic-ds app``
+does.
+
+The hostile-world tests: the token on every route; the queue's bound (429
+with Retry-After, told on the page); the wall-time limit; a worker killed
+mid-fit; a load test of 40 fit requests from 8 clients at once against the
+real ``periodic-ds app`` command on loopback (bounded: 40 requests, a 60 s
+budget), which is then stopped with Ctrl-C in the middle of a fit and must
+leave no process and no semaphore behind.  The queue tests run stand-in fits
+(``tests/_app_tasks.py``) that burn no CPU.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -33,6 +45,8 @@ from periodic_ds.verify import CHECKS
 
 torch.set_num_threads(1)
 FIT_TIMEOUT = 240  # s: a first run in CI also compiles the numba kernels inside the worker
+TOKEN = "test-token-" + "x" * 20
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def kidney(theta, center=(0.5, 0.5), size=0.3):
@@ -133,7 +147,7 @@ def test_the_command_names_the_extra_when_fastapi_is_missing(monkeypatch):
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    with TestClient(create_app(tmp_path_factory.mktemp("jobs"), warm_up=False)) as c:
+    with TestClient(create_app(tmp_path_factory.mktemp("jobs"), warm_up=False, token=TOKEN), headers=AUTH) as c:
         yield c
 
 
@@ -182,21 +196,29 @@ def test_unknown_jobs_and_models_are_404(client):
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """The app under uvicorn on a free port, in a thread: its base URL."""
+    with _uvicorn(create_app(tmp_path_factory.mktemp("live"), token=TOKEN)) as url:
+        yield url
+
+
+@contextlib.contextmanager
+def _uvicorn(application):
+    """``application`` served by uvicorn on a free loopback port, in a thread: its base URL."""
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
     sock.close()
-    srv = uvicorn.Server(uvicorn.Config(create_app(tmp_path_factory.mktemp("live")), host="127.0.0.1", port=port,
-                                        log_level="warning"))
+    srv = uvicorn.Server(uvicorn.Config(application, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=srv.run, daemon=True)
     thread.start()
     t0 = time.monotonic()
     while not srv.started:
         assert time.monotonic() - t0 < 30 and thread.is_alive(), "uvicorn did not start"
         time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
-    srv.should_exit = True
-    thread.join(30)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        srv.should_exit = True
+        thread.join(30)
 
 
 def wait_for_job(http, job_id):
@@ -212,7 +234,7 @@ def wait_for_job(http, job_id):
 
 @pytest.fixture(scope="module")
 def fitted(server):
-    with httpx.Client(base_url=server, timeout=60) as http:
+    with httpx.Client(base_url=server, timeout=60, headers=AUTH) as http:
         r = http.post("/api/fit", json={"points": stroke(1.0).tolist(), "preset": "quick"})
         assert r.status_code == 202, r.text
         status, states = wait_for_job(http, r.json()["id"])
@@ -343,7 +365,7 @@ def _wait(predicate, timeout, what):
 
 def _download(url, tmp_path, name):
     path = tmp_path / name
-    path.write_bytes(httpx.get(url, timeout=60).raise_for_status().content)
+    path.write_bytes(httpx.get(url, timeout=60, headers=AUTH).raise_for_status().content)
     return PeriodicDS.load(path)
 
 
@@ -352,7 +374,7 @@ def test_the_page_draws_fits_animates_drags_and_downloads(server, browser, tmp_p
     from selenium.webdriver.common.by import By
 
     d = browser
-    d.get(server + "/")
+    d.get(server + f"/?token={TOKEN}")  # as the printed start-up URL; the page's own requests then carry the cookie
     canvas = d.find_element(By.ID, "plot")
     data = lambda key: canvas.get_attribute(f"data-{key}")
     w = canvas.rect["width"]
@@ -409,3 +431,243 @@ def test_the_page_draws_fits_animates_drags_and_downloads(server, browser, tmp_p
     shot = os.environ.get("PERIODIC_DS_APP_SCREENSHOT")
     if shot:
         d.save_screenshot(str(Path(shot)))
+
+
+# ----------------------------------------------------------------------------- a hostile world: token, queue, limits
+
+
+def test_every_route_but_the_static_files_needs_the_token(tmp_path):
+    with TestClient(create_app(tmp_path, warm_up=False, token=TOKEN)) as c:
+        for path in ("/", "/api/settings", "/api/jobs/nope", "/api/models/nope/download"):
+            r = c.get(path)
+            assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", path
+        assert "?token=" in c.get("/").text and "token" in c.get("/api/settings").json()["detail"]
+        assert c.post("/api/fit", json={"points": stroke(1.0).tolist()}).status_code == 401  # before any parsing
+        assert c.get("/static/app.js").status_code == 200
+        assert c.get("/api/settings", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert c.get("/api/settings", params={"token": TOKEN[:-1]}).status_code == 401
+        assert c.get("/api/settings", headers=AUTH).status_code == 200
+        r = c.get("/", params={"token": TOKEN})  # the printed URL: the page, and the token kept as a cookie
+        assert r.status_code == 200 and "<canvas" in r.text
+        cookie = r.cookies.get(f"periodic_ds_token_{r.url.port or 80}")
+        assert cookie == TOKEN and "httponly" in r.headers["set-cookie"].lower()
+        assert c.get("/api/settings").status_code == 200  # the page's own requests: the cookie alone
+    with TestClient(create_app(tmp_path / "open", warm_up=False, token=None)) as c:  # --no-token
+        assert c.get("/api/settings").status_code == 200
+
+
+@pytest.fixture
+def stand_in_model(small_model, tmp_path, monkeypatch):
+    """What the stand-in fit (``_app_tasks.copy_model``) hands back, named in the worker's environment."""
+    import _app_tasks
+
+    monkeypatch.setenv(_app_tasks.MODEL_ENV, str(small_model.save(tmp_path / "stand-in.safetensors")))
+    return _app_tasks
+
+
+def _demo():
+    return stroke_to_demonstration(stroke(1.0)).demonstration
+
+
+def _until(predicate, timeout, what):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _gone(pid: int) -> bool:
+    """Whether no process of that id runs (a zombie counts as gone: it runs nothing)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return True
+    return state in ("Z", "X")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
+def test_the_queue_is_bounded_a_killed_worker_fails_only_its_job_and_the_next_fit_runs(stand_in_model, tmp_path):
+    from periodic_ds.app._jobs import JobManager, QueueFull
+
+    tasks = stand_in_model
+    jobs = JobManager(tmp_path / "a", max_waiting=2, task=tasks.sleep)
+    try:
+        first = jobs.submit(_demo(), "quick", view=[[0, 1], [0, 1]])
+        _until(lambda: first.status()["stage"] == "sleeping", 60, "the first fit to run in the worker")
+        waiting = [jobs.submit(_demo(), "quick", view=[[0, 1], [0, 1]]) for _ in range(2)]
+        with pytest.raises(QueueFull, match="2 fit.* already waiting") as info:
+            jobs.submit(_demo(), "quick", view=[[0, 1], [0, 1]])
+        assert info.value.retry_after >= 1
+        pid = jobs.worker_pid
+        os.kill(pid, signal.SIGKILL)  # the worker dies mid-fit (out of memory, say)
+        _until(lambda: first.state == "error", 30, "the killed fit's job to fail")
+        assert "stopped unexpectedly (killed by signal 9" in first.error and "try again" in first.error
+        _until(lambda: waiting[0].status()["stage"] == "sleeping" and jobs.worker_pid not in (None, pid), 60,
+               "the next fit, in a new worker")
+        assert waiting[1].state == "queued"
+    finally:
+        jobs.shutdown()
+    assert _gone(pid) and all(_gone(p) for p in [jobs.worker_pid] if p)
+    assert waiting[0].state == waiting[1].state == "error"
+    assert "cancelled" in waiting[0].error and "stopped before this fit ran" in waiting[1].error
+
+    jobs = JobManager(tmp_path / "b", task=tasks.copy_model)  # and a fit after a crash succeeds
+    try:
+        done = jobs.submit(_demo(), "quick", view=[[0, 1], [0, 1]])
+        assert done.done.wait(60) and done.state == "done", done.error
+        os.kill(jobs.worker_pid, signal.SIGKILL)
+        again = jobs.submit(_demo(), "quick", view=[[0, 1], [0, 1]])
+        assert again.done.wait(60) and again.state == "done", again.error
+        assert again.result["pid"] != done.result["pid"]  # a new worker
+        np.testing.assert_allclose(again.model.velocity([[0.2, 0.1]]), done.model.velocity([[0.2, 0.1]]))
+    finally:
+        jobs.shutdown()
+
+
+def test_a_fit_over_the_wall_time_limit_is_stopped_with_a_message(stand_in_model, tmp_path):
+    from periodic_ds.app._jobs import JobManager
+
+    jobs = JobManager(tmp_path, max_seconds=3.0, task=stand_in_model.sleep)
+    try:
+        jobs.warm_up()
+        _until(lambda: jobs.worker_pid, 30, "the worker")
+        _until(lambda: jobs._worker.ready or jobs._worker.conn.poll(0), 60, "the worker's imports")
+        slow = jobs.submit(_demo(), "quick", view=[[0, 1], [0, 1]])
+        assert slow.done.wait(30)
+        assert slow.state == "error" and "more than 3 s, the page's limit per fit" in slow.error
+        assert slow.finished - slow.started < 3.0 + 5.0 + 2.0  # the limit, the stop's grace, a poll
+        status = slow.status()
+        assert status["state"] == "error" and status["error"] == slow.error
+    finally:
+        jobs.shutdown()
+
+
+def _children(pid: int) -> set:
+    """Every descendant of ``pid`` (from /proc), and the members of their process groups."""
+    parents, groups = {}, {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)], groups[int(stat.parent.name)] = int(fields[1]), int(fields[2])
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parents.items() if pp == p and c not in out]
+        out.update(kids)
+        todo.extend(kids)
+    return out | {c for c, g in groups.items() if g in out}
+
+
+@pytest.fixture(scope="module")
+def app_process(tmp_path_factory):
+    """``periodic-ds app --host 0.0.0.0 --no-open`` as a user starts it, in its own process: (process, URL)."""
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    cmd = [sys.executable, "-c", "from periodic_ds.cli import app; app()", "app", "--host", "0.0.0.0", "--port",
+           str(port), "--no-open"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=tmp_path_factory.mktemp("app-cwd"))
+    line = proc.stdout.readline()
+    yield proc, line
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(30)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
+def test_the_command_under_load_then_stopped_mid_fit(app_process):
+    """40 fit requests at once from 8 clients; then Ctrl-C in the middle of a fit: no process, no semaphore left."""
+    proc, line = app_process
+    url, _, token = line.split()[3].partition("?token=")
+    assert line.startswith("periodic-ds drawing page: http://127.0.0.1:") and len(token) >= 40, line
+    base, auth = url.rstrip("/"), {"Authorization": f"Bearer {token}"}
+    _until(lambda: _answers(base + "/api/settings", auth) == 200, 60, "the server")
+    assert _answers(base + "/api/settings", {}) == 401
+    assert _answers(base + "/api/settings?token=" + token, {}) == 200
+
+    body = {"points": stroke(1.0).tolist(), "preset": "quick"}
+    answers, latencies, stop = [], [], threading.Event()
+
+    def client(k):
+        with httpx.Client(base_url=base, headers=auth, timeout=20) as http:
+            for _ in range(5):
+                r = http.post("/api/fit", json=body)
+                answers.append((r.status_code, r.headers.get("retry-after"), r.json()))
+
+    def settings_probe():
+        with httpx.Client(base_url=base, headers=auth, timeout=20) as http:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                assert http.get("/api/settings").status_code == 200
+                latencies.append(time.perf_counter() - t0)
+                time.sleep(0.05)
+
+    probe = threading.Thread(target=settings_probe)
+    probe.start()
+    t0 = time.monotonic()
+    clients = [threading.Thread(target=client, args=(k,)) for k in range(8)]
+    for c in clients:
+        c.start()
+    for c in clients:
+        c.join(60)
+    time.sleep(1.0)  # the probe keeps asking while the first fit runs
+    stop.set()
+    probe.join(30)
+    assert time.monotonic() - t0 < 60 and len(answers) == 40
+    codes = [a[0] for a in answers]
+    assert set(codes) <= {202, 429, 503}, codes
+    assert codes.count(429) >= 1 and codes.count(202) >= 1
+    assert all(a[1] and int(a[1]) >= 1 and "busy" in a[2]["detail"] for a in answers if a[0] == 429)
+    assert codes.count(202) <= 1 + 3  # the running fit and the default queue of 3
+    assert latencies and max(latencies) < 1.0, f"/api/settings took up to {max(latencies):.2f} s"
+    assert _answers(base + "/api/settings", auth) == 200  # alive afterwards
+
+    accepted = [a[2]["id"] for a in answers if a[0] == 202]
+    with httpx.Client(base_url=base, headers=auth, timeout=20) as http:
+        _until(lambda: any(http.get(f"/api/jobs/{j}").json()["state"] == "fitting" for j in accepted), 60,
+               "a fit to be running")
+    descendants = _children(proc.pid)
+    assert descendants, "the server has no worker process"
+    proc.send_signal(signal.SIGINT)  # Ctrl-C, in the middle of the fit
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "leaked" not in err and "Traceback" not in err, err
+    _until(lambda: all(_gone(p) for p in descendants), 15, f"the processes {sorted(descendants)} to end")
+
+
+def _answers(url, headers) -> int | None:
+    try:
+        return httpx.get(url, headers=headers, timeout=5).status_code
+    except httpx.HTTPError:
+        return None
+
+
+def test_the_page_says_when_the_server_is_busy(stand_in_model, browser, tmp_path):
+    """A queue with no waiting room: the page's second fit request is refused (429), and the page says so."""
+    from selenium.webdriver.common.by import By
+
+    app = create_app(tmp_path, token=TOKEN, max_waiting=0, task=stand_in_model.sleep)
+    with _uvicorn(app) as url:
+        d = browser
+        d.get(url + f"/?token={TOKEN}")
+        canvas = d.find_element(By.ID, "plot")
+        w = canvas.rect["width"]
+        loop = kidney(np.linspace(0, 2 * np.pi, 61), center=(0, 0), size=0.32 * w) * [1, -1]
+        _draw(d, canvas, loop)
+        try:
+            _wait(lambda: canvas.get_attribute("data-state") == "fitting" and "Fitting" in
+                  d.find_element(By.ID, "status").text, 30, "the first fit to be accepted")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: {d.find_element(By.ID, 'status').text!r}, "
+                                 f"{d.find_element(By.ID, 'error').text!r}") from None
+        d.find_element(By.ID, "refit").click()  # a second fit while the first runs: no room in the queue
+        _wait(lambda: canvas.get_attribute("data-busy"), 30, "the refusal")
+        status, error = d.find_element(By.ID, "status").text, d.find_element(By.ID, "error").text
+        assert "server is busy" in status and "Try again in about" in status, status
+        assert "already waiting" in error and "try again in" in error, error

@@ -491,13 +491,18 @@ def tune_cmd(
 
 @app.command("app")
 def app_cmd(
-    host: str = typer.Option("127.0.0.1", help="Address to listen on (0.0.0.0: every interface; the page has no "
-                                               "login, so only on a network you trust)."),
+    host: str = typer.Option("127.0.0.1", help="Address to listen on (0.0.0.0: every interface; every request "
+                                               "then still needs the printed token)."),
     port: int = typer.Option(8000, help="Port to listen on."),
     open_browser: bool = typer.Option(True, "--open/--no-open", help="Open the page in the web browser."),
+    no_token: bool = typer.Option(False, "--no-token", help="Ask for no token (anyone who can reach the port "
+                                                            "can use the page)."),
+    max_waiting: int = typer.Option(3, help="Fits that may wait behind the running one (then 429)."),
+    max_fit_seconds: float = typer.Option(600.0, help="Wall-time limit of one fit (s)."),
 ):
     """Serve the drawing page: draw a loop (or upload a CSV), fit it, drop start points, drag it, download it.
 
+    The printed address carries a token (?token=...): every request needs it.
     Needs the `app` extra: pip install "periodic-ds\\[app]".  Stop with Ctrl-C.
     """
     _setup()
@@ -505,7 +510,8 @@ def app_cmd(
         from .app import serve
     except ImportError as exc:
         _fail(exc)
-    serve(host=host, port=port, open_browser=open_browser)
+    serve(host=host, port=port, open_browser=open_browser, token=None if no_token else "",
+          max_waiting=max_waiting, max_fit_seconds=max_fit_seconds)
 
 
 if __name__ == "__main__":  # pragma: no cover

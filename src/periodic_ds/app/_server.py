@@ -15,11 +15,20 @@ Routes (JSON unless said otherwise; every bad input is a 4xx whose
 ``POST /api/models/{id}/rollout``      ``{"starts": [[x, y], ...], "offset": [dx, dy]}`` → paths
 ``GET  /api/models/{id}/download``     ``?dx=&dy=``: the (moved) model as ``.safetensors``
 =====================================  =====================================================
+
+Every route but ``/static/*`` needs the server's token (as Jupyter's server
+does): the query parameter ``?token=…`` of the start-up URL (the server then
+sets it as a cookie, so the page's own requests carry it), the cookie, or an
+``Authorization: Bearer …`` header; without it the answer is 401.  A fit
+request beyond the queue's room is a 429 with ``Retry-After`` (seconds); one
+that arrives while the server stops is a 503.  docs/design.md, section 2.21.
 """
 
 from __future__ import annotations
 
+import hmac
 import importlib.util
+import secrets
 import shutil
 import tempfile
 import threading
@@ -30,14 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DemonstrationError
-from ._jobs import FIT_PRESETS, VERIFY_SETTINGS, JobManager
+from ._jobs import FIT_PRESETS, MAX_FIT_SECONDS, MAX_WAITING, VERIFY_SETTINGS, JobManager, QueueFull
 from ._scene import DRAWING_BOX, moved, rollouts, scene, view_box
 from ._stroke import file_to_demonstration, stroke_to_demonstration
 
 _INSTALL = 'pip install "periodic-ds[app]"'
 try:
-    from fastapi import Body, FastAPI, File, Form, HTTPException, Query, UploadFile
-    from fastapi.responses import FileResponse
+    from fastapi import Body, FastAPI, File, Form, HTTPException, Query, Request, UploadFile
+    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
     from fastapi.staticfiles import StaticFiles
 except ImportError as exc:  # pragma: no cover - depends on the environment
     raise ImportError(f"the drawing page needs FastAPI, uvicorn and python-multipart ({exc}); install them with: "
@@ -45,7 +54,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 if importlib.util.find_spec("python_multipart") is None and importlib.util.find_spec("multipart") is None:
     raise ImportError(f"the drawing page's CSV upload needs python-multipart; install it with: {_INSTALL}")
 
-__all__ = ["create_app", "serve", "STATIC"]
+__all__ = ["create_app", "serve", "STATIC", "new_token"]
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_POINTS = 20_000
@@ -61,7 +70,34 @@ def _preset(value: str | None) -> str:
     return preset
 
 
-def create_app(work_dir=None, *, warm_up: bool = True):
+def new_token() -> str:
+    """A fresh token for the page: 32 random bytes, URL-safe (as Jupyter's server makes one)."""
+    return secrets.token_urlsafe(32)
+
+
+def _cookie_name(request) -> str:
+    return f"periodic_ds_token_{request.url.port or 80}"  # cookies ignore the port: one per server
+
+
+def _token_of(request) -> tuple[str | None, bool]:
+    """The token a request carries, and whether it came in the query string (then it is set as a cookie)."""
+    query = request.query_params.get("token")
+    if query:
+        return query, True
+    auth = request.headers.get("authorization", "")
+    if auth[:7].lower() == "bearer ":
+        return auth[7:].strip(), False
+    return request.cookies.get(_cookie_name(request)), False
+
+
+_LOCKED = """<!DOCTYPE html><html lang="en"><meta charset="utf-8"><title>periodic-ds: token needed</title>
+<body style="font-family: system-ui, sans-serif; max-width: 40em; margin: 3em auto">
+<h1>This page needs its token</h1><p>Open the address that <code>periodic-ds app</code> printed when it started:
+it ends in <code>?token=…</code>. (Started with <code>--no-token</code>, the page needs none.)</p></body></html>"""
+
+
+def create_app(work_dir=None, *, warm_up: bool = True, token: str | None = None, max_waiting: int = MAX_WAITING,
+               max_fit_seconds: float = MAX_FIT_SECONDS, task=None):
     """The FastAPI application of the drawing page.
 
     Parameters
@@ -72,6 +108,20 @@ def create_app(work_dir=None, *, warm_up: bool = True):
     warm_up : bool, default True
         Start the fitting worker process at start-up (its imports take a few
         seconds) rather than at the first fit.
+    token : str, optional
+        The token every request but the static files must carry (query
+        ``?token=``, the cookie it sets, or ``Authorization: Bearer``);
+        ``None``: no token is asked for (``periodic-ds app --no-token``).
+        :func:`serve` makes one with :func:`new_token`.
+    max_waiting : int, default 3
+        Fits that may wait behind the running one; a fit request beyond is
+        answered 429 with ``Retry-After``.
+    max_fit_seconds : float, default 600
+        Wall-time limit of one fit; a fit that runs longer is stopped and its
+        job fails with a message.
+    task : callable, optional
+        What the worker runs per fit (:func:`periodic_ds.app._jobs.run_fit`);
+        for tests.
 
     Returns
     -------
@@ -84,7 +134,7 @@ def create_app(work_dir=None, *, warm_up: bool = True):
     @asynccontextmanager
     async def lifespan(app):
         root = Path(tempfile.mkdtemp(prefix="periodic-ds-app-")) if own else Path(work_dir)
-        app.state.jobs = JobManager(root)
+        app.state.jobs = JobManager(root, max_waiting=max_waiting, max_seconds=max_fit_seconds, task=task)
         if warm_up:
             app.state.jobs.warm_up()
         try:
@@ -96,6 +146,23 @@ def create_app(work_dir=None, *, warm_up: bool = True):
 
     app = FastAPI(title="periodic-ds: draw a loop", lifespan=lifespan)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    @app.middleware("http")
+    async def require_token(request: Request, call_next):
+        """Every route but the static files needs the token (module docstring)."""
+        if token is None or request.url.path.startswith("/static/"):
+            return await call_next(request)
+        given, in_query = _token_of(request)
+        if not (given and hmac.compare_digest(given.encode(), token.encode())):
+            if request.url.path.startswith("/api/"):
+                return JSONResponse({"detail": "this server needs its token: open the address periodic-ds app "
+                                               "printed (it ends in ?token=...), or send Authorization: Bearer "
+                                               "<token>"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+            return HTMLResponse(_LOCKED, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+        response = await call_next(request)
+        if in_query:
+            response.set_cookie(_cookie_name(request), given, httponly=True, samesite="strict")
+        return response
 
     def job_or_404(job_id: str):
         job = app.state.jobs.get(job_id)
@@ -110,6 +177,17 @@ def create_app(work_dir=None, *, warm_up: bool = True):
                                 + (f" ({job.error})" if job.error else ""))
         return job
 
+    def submit(demonstration, preset, **kwargs):
+        """Queue a fit: 429 with Retry-After when the queue is full, 503 while the server stops."""
+        try:
+            return app.state.jobs.submit(demonstration, preset, **kwargs)
+        except QueueFull as exc:
+            raise HTTPException(429, f"the server is busy: {exc}",
+                                headers={"Retry-After": str(exc.retry_after)}) from exc
+        except RuntimeError as exc:
+            raise HTTPException(503, f"the server is stopping ({exc}): start it again",
+                                headers={"Retry-After": "10"}) from exc
+
     def offset_of(dx, dy) -> np.ndarray:
         o = np.array([dx, dy], float)
         if not np.all(np.isfinite(o)):
@@ -123,7 +201,10 @@ def create_app(work_dir=None, *, warm_up: bool = True):
     @app.get("/api/settings")
     def settings():
         """The fit presets, the verify settings and the drawing box (canvas units)."""
-        return {"presets": FIT_PRESETS, "verify": VERIFY_SETTINGS, "drawing_box": DRAWING_BOX}
+        jobs = app.state.jobs
+        return {"presets": FIT_PRESETS, "verify": VERIFY_SETTINGS, "drawing_box": DRAWING_BOX,
+                "limits": {"max_waiting": jobs.max_waiting, "max_fit_seconds": jobs.max_seconds,
+                           "max_points": MAX_POINTS, "max_upload_bytes": MAX_UPLOAD}}
 
     @app.post("/api/fit", status_code=202)
     def fit_stroke(body: dict = Body(...)):
@@ -139,8 +220,7 @@ def create_app(work_dir=None, *, warm_up: bool = True):
         except DemonstrationError as exc:
             raise HTTPException(422, str(exc)) from exc
         stroke = np.asarray(points, float)[:, :2].tolist()
-        job = app.state.jobs.submit(prepared.demonstration, preset, view=DRAWING_BOX, notes=prepared.notes,
-                                    stroke=stroke)
+        job = submit(prepared.demonstration, preset, view=DRAWING_BOX, notes=prepared.notes, stroke=stroke)
         return {"id": job.id, "notes": prepared.notes}
 
     @app.post("/api/fit-file", status_code=202)
@@ -163,8 +243,7 @@ def create_app(work_dir=None, *, warm_up: bool = True):
             except ValueError as exc:  # DemonstrationError is one
                 raise HTTPException(422, f"{name}: {exc}") from exc
         pos = prepared.demonstration.positions
-        job = app.state.jobs.submit(prepared.demonstration, preset, view=view_box(pos), notes=prepared.notes,
-                                    stroke=pos.tolist())
+        job = submit(prepared.demonstration, preset, view=view_box(pos), notes=prepared.notes, stroke=pos.tolist())
         return {"id": job.id, "notes": prepared.notes}
 
     @app.get("/api/jobs/{job_id}")
@@ -222,14 +301,25 @@ def _with_system(model, system):
     return copy
 
 
-def serve(host: str = "127.0.0.1", port: int = 8000, *, open_browser: bool = True, work_dir=None) -> None:
-    """Run the page with uvicorn until interrupted (Ctrl-C); open it in the browser if asked."""
+def serve(host: str = "127.0.0.1", port: int = 8000, *, open_browser: bool = True, work_dir=None,
+          token: str | None = "", max_waiting: int = MAX_WAITING, max_fit_seconds: float = MAX_FIT_SECONDS) -> None:
+    """Run the page with uvicorn until interrupted (Ctrl-C); open it in the browser if asked.
+
+    ``token=""`` (the default) makes a fresh token (:func:`new_token`);
+    ``None`` asks for none (``--no-token``).  The printed URL carries it.
+    """
     try:
         import uvicorn
     except ImportError as exc:
         raise ImportError(f"the drawing page needs uvicorn; install it with: {_INSTALL}") from exc
+    token = new_token() if token == "" else token
     url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/"
+    if token:
+        url += f"?token={token}"
     if open_browser:
         threading.Timer(1.5, webbrowser.open, args=(url,)).start()
     print(f"periodic-ds drawing page: {url}  (Ctrl-C to stop)", flush=True)
-    uvicorn.run(create_app(work_dir), host=host, port=port, log_level="warning")
+    if token is None:
+        print("  no token (--no-token): anyone who can reach this port can use the page and queue fits", flush=True)
+    uvicorn.run(create_app(work_dir, token=token, max_waiting=max_waiting, max_fit_seconds=max_fit_seconds),
+                host=host, port=port, log_level="warning")

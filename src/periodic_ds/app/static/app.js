@@ -258,10 +258,19 @@
     }
     if (!resp.ok) {
       const message = await readError(resp);
-      setState("error", "Not fitted: see the message below.");
+      if (resp.status === 429 || resp.status === 503) {  // the queue is full, or the server is stopping
+        const wait = Number(resp.headers.get("Retry-After")) || 30;
+        canvas.dataset.busy = String(wait);
+        setState("error", `Not fitted: the server is busy. Try again in about ${wait} s (press “Fit the stroke again”).`);
+      } else if (resp.status === 401) {
+        setState("error", "Not fitted: this page needs its token.");
+      } else {
+        setState("error", "Not fitted: see the message below.");
+      }
       showError(message);
       return;
     }
+    canvas.dataset.busy = "";
     const body = await resp.json();
     S.job = body.id;
     showNotes(body.notes);
