@@ -20,6 +20,7 @@ leave no process and no semaphore behind.  The queue tests run stand-in fits
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import shutil
 import signal
@@ -639,6 +640,8 @@ def test_the_command_under_load_then_stopped_mid_fit(app_process):
     assert proc.returncode == 0, err
     assert "leaked" not in err and "Traceback" not in err, err
     _until(lambda: all(_gone(p) for p in descendants), 15, f"the processes {sorted(descendants)} to end")
+    left = [f for p in [proc.pid, *descendants] for f in glob.glob(f"/dev/shm/*-{p}-*")]
+    assert not left, f"named semaphores left behind: {left}"  # what a multiprocessing queue would leave
 
 
 def _answers(url, headers) -> int | None:
