@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from periodic_ds.control import Controller
 from tolerances import KERNEL_RTOL, assert_same_formula
@@ -97,3 +99,32 @@ def test_controller_refuses_bad_arguments(small_model):
         ctl.step([0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="finite"):
         ctl.reset([np.inf, 0.0])
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(log_tempo=st.floats(-300, 308), log_scale=st.floats(-300, 300), acc=st.sampled_from([None, 1e-3, 10.0, 1e300]),
+       xs=st.lists(st.tuples(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True,
+                                                                                      allow_infinity=True)),
+                   min_size=1, max_size=8))
+def test_any_modulation_is_refused_or_keeps_every_command_finite_and_bounded(small_model, log_tempo, log_scale, acc,
+                                                                           xs):
+    """A modulation whose speed bound would overflow is refused; any other keeps ``u`` finite, ``‖u‖ ≤ v̄``, and
+    ``‖Δu‖ ≤ a·dt``, for any measured state (found by the soak run's review: ``tempo=1e308`` gave NaN commands)."""
+    ctl = small_model.controller(dt=0.001, max_acceleration=acc)
+    tempo, scale = 10.0 ** log_tempo, 10.0 ** log_scale
+    try:
+        ctl.modulate(tempo=tempo, scale=scale)
+    except ValueError:
+        assert ctl.modulation["tempo"] == 1.0 and ctl.modulation["scale"] == 1.0  # the old one stays
+        return
+    limit = ctl.speed_limit
+    assert np.isfinite(limit) and limit > 0
+    prev = ctl.command
+    for x in [*xs, tuple(scale * np.asarray(small_model.system_.demonstrations[0][0])), (0.0, 0.0)]:
+        u = ctl.step(np.asarray(x, float))
+        assert np.all(np.isfinite(u))
+        assert np.linalg.norm(u) <= limit * (1 + KERNEL_RTOL)
+        if acc is not None:
+            assert np.linalg.norm(u - prev) <= acc * ctl.dt * (1 + KERNEL_RTOL) + 8 * np.finfo(float).eps * limit
+        prev = u

@@ -128,7 +128,12 @@ class Controller:
         for name, value in (("scale", scale), ("rotation", rotation), ("offset", offset), ("tempo", tempo)):
             if value is not None:
                 new[name] = value
-        self._system = self._base.transformed(**new)  # validates; the old modulation stays if it raises
+        system = self._base.transformed(**new)  # validates; the old modulation stays if it raises
+        limit = float(system.speed_limit)
+        if not (np.isfinite(limit) and limit * limit < np.finfo(float).max):
+            raise ValueError(f"the modulation {new} gives a speed bound of {limit:.3g}: a speed must square to a "
+                             "finite number (below about 1.3e154); use a smaller scale or tempo")
+        self._system = system
         self._modulation = new
 
     # ------------------------------------------------------------ step
@@ -144,6 +149,8 @@ class Controller:
             raise ValueError(f"x_measured must have shape ({d},), got {np.shape(x_measured)}")
         self.last_state_ok = bool(np.all(np.isfinite(x)))
         target = self._system.velocity(x[None])[0] if self.last_state_ok else np.zeros(d)
+        if not np.all(np.isfinite(target)):  # the law overflowed (it should not): a stop, never a NaN command
+            target = np.zeros(d)
         self._command = _limited(target, self._command, self.max_acceleration, self.dt, self.speed_limit)
         return self._command.copy(), target
 
