@@ -573,19 +573,21 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
 
 _MAX_SPEED_RECORD = 1e150  # a speed is squared (its norm): 1e150² = 1e300 stays below the largest double
 _RECORD_NUMBERS = ("scale", "orientation", "max_speed", "speed_gain", "level", "rate", "track_gain", "dt", "period",
-                   "eta", "tempo")
+                   "eta", "tempo", "flow_bound")
 
 
 def _check_record(arrays: Mapping, fitted: Mapping) -> None:
     """``ValueError`` unless a file's constants have the types and sizes its arrays allow.
 
     Sizes are checked before anything is built from them: a record that
-    claims a width of 10⁹ would otherwise allocate that network first.
+    claims a width of 10⁹ would otherwise allocate that network first; a
+    width or a number of layers above the number of weights the file holds
+    cannot be.
     """
     if not isinstance(fitted, Mapping):
         raise TypeError(f"the 'fitted' record is a {type(fitted).__name__}, not a mapping")
-    energy = [np.shape(a) for k, a in arrays.items() if k.startswith("energy.")]
-    limits = {"width": max((max(s, default=1) for s in energy), default=1), "n_layers": len(energy),
+    n_weights = sum(int(np.size(a)) for k, a in arrays.items() if k.startswith("energy."))
+    limits = {"width": n_weights, "n_layers": n_weights,  # each unit and each layer has weights of its own
               "n_demonstrations": sum(k.startswith("demo.") for k in arrays), "n_features": 64}
     for key, most in limits.items():
         value = fitted.get(key, 0 if key == "n_layers" else None)
