@@ -480,22 +480,27 @@ class PeriodicDS(BaseEstimator):
         periodic_ds.ModelFileError
             Missing, truncated, edited, foreign or newer-version file.
         """
-        system, header = PeriodicSystem.read(path)
-        for part in ("params", "training"):
-            if not isinstance(header.get(part) or {}, dict):
-                raise ModelFileError(f"{path}: the file's {part!r} record is a {type(header[part]).__name__}, not a "
-                                     "mapping (file damaged or written by another program)")
-        params = dict(header.get("params") or {})
-        params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
-        known = set(cls().get_params())
-        unknown = set(params) - known
-        if unknown:
-            raise ModelFileError(f"{path}: unknown hyperparameters {sorted(unknown)}")
-        model = cls(**params)
-        model.system_ = system
-        model.demonstrations_ = list(system.demonstrations)
-        model.training_ = dict(header.get("training") or {})
-        return model
+        return _load(cls, path)
+
+
+def _load(cls, path):
+    """:meth:`PeriodicDS.load` (kept outside the class to keep it short)."""
+    system, header = PeriodicSystem.read(path)
+    for part in ("params", "training"):
+        if not isinstance(header.get(part) or {}, dict):
+            raise ModelFileError(f"{path}: the file's {part!r} record is a {type(header[part]).__name__}, not a "
+                                 "mapping (file damaged or written by another program)")
+    params = dict(header.get("params") or {})
+    params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
+    known = set(cls().get_params())
+    unknown = set(params) - known
+    if unknown:
+        raise ModelFileError(f"{path}: unknown hyperparameters {sorted(unknown)}")
+    model = cls(**params)
+    model.system_ = system
+    model.demonstrations_ = list(system.demonstrations)
+    model.training_ = dict(header.get("training") or {})
+    return model
 
 
 def _warn(report, terms, kinds):
