@@ -376,11 +376,11 @@ def test_a_write_the_kernel_refuses_keeps_the_old_file(model_file, tmp_path):
     _, path, good = model_file
     target = tmp_path / "model.safetensors"
     target.write_bytes(good)
-    code = ("import resource, signal, errno\nfrom periodic_ds import PeriodicDS\n"
-            f"m = PeriodicDS.load({str(path)!r})\nsignal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+    code = ("import resource, signal, errno\nfrom periodic_ds.io import load_arrays, save_arrays\n"
+            f"arrays, header = load_arrays({str(path)!r})\nsignal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
             f"resource.setrlimit(resource.RLIMIT_FSIZE, ({len(good) // 2}, {len(good) // 2}))\n"
-            f"try:\n    m.save({str(target)!r})\nexcept OSError as exc:\n"
-            "    print(exc.errno == errno.EFBIG, exc)\n    raise SystemExit(3)\n")
+            f"try:\n    save_arrays({str(target)!r}, arrays, header)\nexcept OSError as exc:\n"
+            "    print(exc.errno == errno.EFBIG, exc)\n    raise SystemExit(3)\n")  # model.save's own writer
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
     out = subprocess.run([sys.executable, "-c", code], env=env, timeout=120, capture_output=True, text=True)
     assert out.returncode == 3, out.stderr

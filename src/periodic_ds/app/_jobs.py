@@ -38,6 +38,7 @@ from pathlib import Path
 
 import torch
 
+from .._worker import worker_main
 from ..datasets import Demonstration
 from ..errors import DemonstrationError
 from ..fit import PeriodicDS
@@ -190,49 +191,6 @@ class Job:
         return out
 
 
-def _worker_main(conn) -> None:
-    """The worker process: run ``(function, args)`` requests from ``conn`` one at a time until told to stop.
-
-    It leads its own process group (a terminal's Ctrl-C goes to the server,
-    which stops it), turns SIGTERM into ``SystemExit`` so that a fit's
-    ``finally`` blocks stop the children it forked, and on Linux asks for
-    SIGTERM when the server dies.  tqdm gets a thread lock instead of its
-    default ``multiprocessing`` lock: the worker holds no named semaphore.
-    """
-    os.setpgrp()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    from tqdm import tqdm
-
-    tqdm.set_lock(threading.RLock())
-    torch.set_num_threads(1)
-    conn.send(("ready", os.getpid()))
-    while True:
-        try:
-            request = conn.recv()
-        except (EOFError, OSError):
-            return
-        if request is None:
-            return
-        function, args = request
-        try:
-            conn.send(("started", None))
-            out = function(*args)
-        except Exception as exc:  # noqa: BLE001 - reported on the page, in words
-            out = {"error": f"the fit failed ({type(exc).__name__}: {exc})"}
-        try:
-            conn.send(("done", out))
-        except (OSError, ValueError):
-            return
-
-
 class _NotStarted(Exception):
     """The worker died before it took the request (it was dying already): the request may go to a new one."""
 
@@ -240,10 +198,10 @@ class _NotStarted(Exception):
 class _Worker:
     """One spawned worker process and the server's end of its pipe."""
 
-    def __init__(self):
+    def __init__(self, preload: tuple = ()):
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe(duplex=True)
-        self.process = ctx.Process(target=_worker_main, args=(child,), name="periodic-ds fit worker")
+        self.process = ctx.Process(target=worker_main, args=(child, preload), name="periodic-ds fit worker")
         self.process.start()
         child.close()
         self.pid = self.process.pid
@@ -345,6 +303,7 @@ class JobManager:
         self.root.mkdir(parents=True, exist_ok=True)
         self.max_waiting, self.max_seconds = int(max_waiting), float(max_seconds)
         self._task = run_fit if task is None else task
+        self._preload = (self._task.__module__,)  # what the worker imports before it says it is ready
         self._jobs: dict = {}
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue()
@@ -419,7 +378,7 @@ class JobManager:
         if self._worker is None or not self._worker.alive():
             if self._worker is not None:
                 self._worker.stop()
-            self._worker = _Worker()
+            self._worker = _Worker(self._preload)
         return self._worker
 
     def _dispatch(self) -> None:
@@ -458,7 +417,7 @@ class JobManager:
                 self._finished(job)
             if self._worker is not None and not self._worker.alive() and not self._stopping.is_set():
                 self._worker.stop()
-                self._worker = _Worker() if self._warm.is_set() else None  # a fresh one, warm for the next fit
+                self._worker = _Worker(self._preload) if self._warm.is_set() else None  # fresh, warm for the next
 
     def _fail(self, job: Job, message: str) -> None:
         job.error, job.finished, job.state = message, time.time(), "error"
