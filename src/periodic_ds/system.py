@@ -521,12 +521,8 @@ class PeriodicSystem(_PoseSkill):
             Missing, truncated, edited, foreign or newer-version file.
         """
         arrays, header = io.load_arrays(path)
-        bad = [k for k, a in arrays.items() if a.dtype.kind not in "fiu" or not np.all(np.isfinite(a))]
-        if bad:
-            raise ModelFileError(f"{path}: the model file holds non-finite or non-numeric values in "
-                                 f"{', '.join(sorted(bad)[:5])}; a saved model is finite (file damaged or written by "
-                                 "another program): fit and save it again")
         try:
+            _check_arrays(arrays)
             arrays, fitted = _upgrade(arrays, header)
             _check_record(arrays, fitted)
             system = cls.from_arrays(arrays, fitted)
@@ -575,6 +571,14 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
 _MAX_SPEED_RECORD = 1e150  # a speed is squared (its norm): 1e150² = 1e300 stays below the largest double
 _RECORD_NUMBERS = ("scale", "orientation", "max_speed", "speed_gain", "level", "rate", "track_gain", "dt", "period",
                    "eta", "tempo", "flow_bound", "tangent_band")
+
+
+def _check_arrays(arrays: Mapping) -> None:
+    """``ValueError`` for a non-numeric or non-finite array: a saved model is finite."""
+    bad = [k for k, a in arrays.items() if a.dtype.kind not in "fiu" or not np.all(np.isfinite(a))]
+    if bad:
+        raise ValueError(f"non-finite or non-numeric values in {', '.join(sorted(bad)[:5])}; a saved model is "
+                         "finite (file damaged or written by another program): fit and save it again")
 
 
 def _check_record(arrays: Mapping, fitted: Mapping) -> None:
