@@ -240,6 +240,10 @@ def summarise(run: dict, faults: np.ndarray, period: float, bound: float, window
         out[kind] = {"faults": len(mine), "reacquired": len(ok),
                      "worst_seconds": float(ok.max() * DT) if len(ok) else None,
                      "median_seconds": float(np.median(ok) * DT) if len(ok) else None}
+        if "stay_steps" in run:  # the C harness also times when the state stays within the bound
+            stay = np.array(run["stay_steps"])[faults[:, 1] == i]
+            out[kind]["stayed"] = int(np.sum(stay >= 0))
+            out[kind]["worst_stay_seconds"] = float(stay.max() * DT) if np.all(stay >= 0) else None
     return out
 
 

@@ -13,7 +13,8 @@
  *   LOOP:     text, "x y" per line: points along the learned loop (distance to the loop = to the nearest one).
  *   REACQ_BOUND: distance (user units) that counts as back on the loop; REACQ_WINDOW: steps allowed for it.
  * Prints one JSON object: counts, the largest speed and step change relative to their bounds, per-fault
- * re-acquisition steps (-1: not within the window), distance statistics, and the wall time of the loop.
+ * re-acquisition steps (the first sample within the bound; -1: not within the window) and stay steps (from
+ * which on every sample of the window is within it; -1: never), distance statistics, and the loop's wall time.
  */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
@@ -91,7 +92,7 @@ int main(int argc, char **argv)
     long steps, n_loop, n_faults, k, next = 0, i;
     double dt, amax, vmax, bound, *loop, *rows, x[2], y[2], u[2] = {0.0, 0.0}, v[2], last_y[2] = {0.0, 0.0};
     double worst_speed = 0.0, worst_step = 0.0, dist_sum = 0.0, dist_max = 0.0, rss_tenth = -1.0, rss_end;
-    long window, nonfinite = 0, sensor_bad = 0, n_dist = 0, *reacq;
+    long window, nonfinite = 0, sensor_bad = 0, n_dist = 0, *reacq, *stay, dist_max_step = -1;
     fault_t *faults, *active = NULL;
     long watch = -1, watch_from = 0; /* the fault whose re-acquisition is being timed, and its end */
     struct timespec t0, t1;
@@ -112,6 +113,7 @@ int main(int argc, char **argv)
     window = atol(argv[10]);
     faults = malloc(sizeof(fault_t) * (n_faults + 1));
     reacq = malloc(sizeof(long) * (n_faults + 1));
+    stay = malloc(sizeof(long) * (n_faults + 1));
     for (i = 0; i < n_faults; ++i) {
         faults[i].start = (long)rows[5 * i];
         faults[i].kind = (int)rows[5 * i + 1];
@@ -119,6 +121,7 @@ int main(int argc, char **argv)
         faults[i].p0 = rows[5 * i + 3];
         faults[i].p1 = rows[5 * i + 4];
         reacq[i] = -1;
+        stay[i] = 0;
     }
 
     clock_gettime(CLOCK_MONOTONIC, &t0);
@@ -190,11 +193,20 @@ int main(int argc, char **argv)
         u[1] = v[1];
         x[0] += u[0] * dt;
         x[1] += u[1] * dt;
+        /* after a fault: the first time within the bound (reacq) and the time after which it stays there (stay),
+           sampled every 10 steps over the whole window */
         if (watch >= 0 && k >= watch_from && (k - watch_from) % 10 == 0) {
             if (loop_distance(loop, n_loop, x[0], x[1]) <= bound) {
-                reacq[watch] = k + 1 - watch_from;
-                watch = -1;
-            } else if (k - watch_from > window) {
+                if (reacq[watch] < 0) {
+                    reacq[watch] = k + 1 - watch_from;
+                }
+            } else {
+                stay[watch] = k + 1 - watch_from + 10;
+            }
+            if (k - watch_from > window) {
+                if (stay[watch] > window) {
+                    stay[watch] = -1;
+                }
                 watch = -1;
             }
         }
@@ -202,7 +214,10 @@ int main(int argc, char **argv)
             double d = loop_distance(loop, n_loop, x[0], x[1]);
             dist_sum += d;
             ++n_dist;
-            if (d > dist_max) dist_max = d;
+            if (d > dist_max) {
+                dist_max = d;
+                dist_max_step = k;
+            }
         }
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
@@ -211,16 +226,22 @@ int main(int argc, char **argv)
     printf("{\"steps\": %ld, \"wall_seconds\": %.6f, \"nonfinite_commands\": %ld, \"sensor_nonfinite_steps\": %ld,"
            " \"max_speed_ratio\": %.17g, \"max_step_ratio\": %.17g, \"settled_distance_mean\": %.17g,"
            " \"settled_distance_max\": %.17g, \"settled_samples\": %ld, \"final_state\": [%.17g, %.17g],"
-           " \"rss_mb_at_tenth\": %.6f, \"rss_mb_at_end\": %.6f, \"reacquisition_steps\": [",
+           " \"rss_mb_at_tenth\": %.6f, \"rss_mb_at_end\": %.6f, \"settled_distance_max_step\": %ld,"
+           " \"reacquisition_steps\": [",
            steps, (t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec), nonfinite, sensor_bad, worst_speed,
-           worst_step, n_dist ? dist_sum / n_dist : 0.0, dist_max, n_dist, x[0], x[1], rss_tenth, rss_end);
+           worst_step, n_dist ? dist_sum / n_dist : 0.0, dist_max, n_dist, x[0], x[1], rss_tenth, rss_end, dist_max_step);
     for (i = 0; i < n_faults; ++i) {
         printf("%s%ld", i ? ", " : "", reacq[i]);
+    }
+    printf("], \"stay_steps\": [");
+    for (i = 0; i < n_faults; ++i) {
+        printf("%s%ld", i ? ", " : "", stay[i]);
     }
     printf("]}\n");
     free(rows);
     free(loop);
     free(faults);
     free(reacq);
+    free(stay);
     return 0;
 }
