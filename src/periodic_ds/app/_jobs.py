@@ -53,10 +53,11 @@ FIT_PRESETS = {"quick": {"epochs": 300, "n_init": 2, "gp_max_points": 200, "rand
                "full": {"random_state": 0}}
 #: The verify run after each fit (a few seconds): grid points per axis and basin starts per axis.
 VERIFY_SETTINGS = {"grid": 80, "basin": 4}
-#: Fits that may wait behind the running one before the page answers 429 (each is a fit of 10-90 s).
+#: Fits that may wait behind the running one before the page answers 429 (a fit takes a few seconds).
 MAX_WAITING = 3
-#: Wall-time limit of one fit (s): the full preset's slowest fit here is about 90 s, so 10 minutes leaves
-#: room for a machine several times slower and still ends a fit that runs away.
+#: Wall-time limit of one fit (s): the full preset's slowest fit here is about 10 s (five trainings of a shape
+#: the flow does not fit first), so 10 minutes leaves room for a machine many times slower and still ends a fit
+#: that runs away.
 MAX_FIT_SECONDS = 600.0
 #: After a stop request (SIGTERM), how long the worker has to end its fit cleanly before it is killed (s).
 STOP_GRACE = 5.0
