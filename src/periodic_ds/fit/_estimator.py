@@ -547,6 +547,9 @@ def _candidate(self, data, flow, c0, base, k, kind, recordings, verbose):
     epochs, lr = self._schedule(kind)
     if kind == "flow":
         energy = FlowEnergy(knots=self.flow_knots, n_layers=self.flow_layers, center=c0).double()
+        if k > 0:  # the flow starts as the identity; a restart turns its couplings' axes at random (its seed)
+            with torch.no_grad():
+                energy.angles.uniform_(0.0, np.pi)
         energy.center.requires_grad_(bool(self.learn_center))
         terms = train_flow(energy, data.x, flow["phases"], epochs=epochs, lr=lr, level=self.level,
                            smoothing=float(self.flow_smoothing), shape=flow["shape"],

@@ -35,7 +35,7 @@ from ..dynamics import (
 )
 from ..evaluation import CORE_LIMITS, reproduce
 from ..geometry import angular_backtracking, area_centroid, loop_phases, tangent_turns, winding_number
-from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon
+from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rollout_horizon, stall_limit
 
 __all__ = ["energy_schedule", "frame", "select_laps", "normalise", "fit_fields", "fit_attitude", "band_samples",
            "inner_point", "geodesic_center", "initial_center", "reference_lap", "flow_phases", "validation_score",
@@ -46,6 +46,8 @@ __all__ = ["energy_schedule", "frame", "select_laps", "normalise", "fit_fields",
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
                   "calibration_rounds": 2}
 
+#: a calibrated phase law keeps every node speed at least this many times the stall check's limit
+STALL_MARGIN = 1.2
 #: limits of the rollout check (fractions of the diagonal; speed: of the demonstrated median)
 CHECK_LIMITS = {"mean": 0.015, "worst": 0.05, "coverage": 0.05, "min_speed": 0.3}
 
@@ -480,8 +482,11 @@ def learn_phase(system, *, n_nodes: int = PHASE_DEFAULTS["n_nodes"],
     laps = float(sum(p[-1] - p[0] for p in phases) / (2 * np.pi))
     record = {"phase_law": True, "phase_reason": "", "phase_laps": laps}
     if calibration_rounds > 0:
+        first = system.normalised_plane(recordings[0])
+        median = float(np.median(np.linalg.norm(np.diff(first, axis=0), axis=-1))) / system.dt
+        stall = stall_limit(first, system.dt, max(system.dt, system.period / 10))[0]
         law, rate, calib = calibrate_phase(law, rate, recordings, rounds=calibration_rounds,
-                                           hold_period=period is not None)
+                                           hold_period=period is not None, min_speed=STALL_MARGIN * stall * median)
         record.update(calib)
     record["phase_period_s"] = rate.period
     return law, record
@@ -508,7 +513,7 @@ def _reproduction_error(system, recordings) -> tuple[float, list[np.ndarray]]:
 
 
 def calibrate_phase(law, rate: PhaseRate, recordings, *, rounds: int = PHASE_DEFAULTS["calibration_rounds"],
-                    hold_period: bool = False, max_nfev: int = 30):
+                    hold_period: bool = False, max_nfev: int = 30, min_speed: float = 0.0):
     """Refine the phase rate so that the reproductions keep the demonstrated time (docs/design.md, section 2.9).
 
     :func:`~periodic_ds.dynamics.fit_phase_rate` fits the time of each
@@ -523,8 +528,10 @@ def calibrate_phase(law, rate: PhaseRate, recordings, *, rounds: int = PHASE_DEF
     :func:`~periodic_ds.dynamics.arc_at_times` and the measured transient
     (the gap between the rolled-out and the exact arc length, and the
     offset) held fixed.  A round's law is kept only if its real
-    reproductions are closer, so calibration never makes them worse.
-    ``hold_period`` keeps ``κ``.  Returns ``(law, rate, record)``; the
+    reproductions are closer, so calibration never makes them worse, and
+    only if no node speed falls below ``min_speed`` (normalised units per
+    second: :func:`learn_phase` passes the stall check's limit with a
+    margin), so that it never makes the law stall.  ``hold_period`` keeps ``κ``.  Returns ``(law, rate, record)``; the
     record holds the reproductions' RMS plane distance to the recordings
     (user units) before and after, and the number of rounds kept.
     """
@@ -562,7 +569,10 @@ def calibrate_phase(law, rate: PhaseRate, recordings, *, rounds: int = PHASE_DEF
 
         q = least_squares(residual, p, x_scale="jac", max_nfev=max_nfev).x
         candidate_rate = rate_of(q)
-        candidate = law.replace(phase_speed=node_speeds(geometry, candidate_rate))
+        speeds = node_speeds(geometry, candidate_rate)
+        if speeds.min() < min_speed:  # closer in time, but it would stall on part of the loop
+            break
+        candidate = law.replace(phase_speed=speeds)
         err, cand_planes = _reproduction_error(candidate, recordings)
         if not err < best_err:
             break
