@@ -1,5 +1,6 @@
 """PeriodicDS end to end on a small synthetic loop: safety, convergence, I/O, errors."""
 
+import re
 import types
 import warnings
 
@@ -383,8 +384,44 @@ def test_parallel_restarts_show_progress(rose, monkeypatch, capsys):
     PeriodicDS(n_init=3, epochs=5, random_state=3, gp_max_points=60, tangential="none", n_jobs=2,
                verbose=True).fit(rose)
     err = capsys.readouterr().err
-    assert "candidate 1/3 (flow energy) missed the fit's checks; the next is training" in err
-    assert "candidate 2/3" not in err  # the second passed: nothing more to say
+    assert "candidate 1/3 (flow energy) missed the rollout check" in err and "the next is training" in err
+    assert "candidate 2/3 (paper's energy) missed" not in err  # the second passed
+    assert "kept candidate 2/3 (paper's energy): it passed the rollout check and the grid checks" in err
+
+
+def test_missed_checks_names_each_figure_over_its_limit():
+    from periodic_ds.fit import missed_checks
+
+    failing = types.SimpleNamespace(name="critical_points", passed=False, message="2 spurious critical point(s)")
+    report = types.SimpleNamespace(passed=False, checks=[types.SimpleNamespace(name="v_positive", passed=True,
+                                                                               message="fine"), failing])
+    terms = {"check_mean": 0.01, "check_worst": 0.073, "check_coverage": 0.03, "check_min_speed": 0.2,
+             "check_min_speed_limit": 0.233, "score": 0.5, "within_core": False, "quick_check_passed": False}
+    text = missed_checks(terms, report)
+    assert text == ("rollout check (settled loop worst distance 7.3% of the diagonal > 6%; min speed 0.20 < 0.23 of "
+                    "the demonstrated median) and the grid checks of quick_check (critical_points: 2 spurious "
+                    "critical point(s))")
+    assert missed_checks({**terms, "within_core": True}, report).startswith("grid checks of quick_check")
+    assert missed_checks({**terms, "within_core": True, "quick_check_passed": True}, report) == ""
+    assert missed_checks({"score": 3.0}) == ""  # n_init=1: neither check ran, none was missed
+
+
+def test_a_sequential_fit_says_which_check_a_candidate_missed_and_which_was_kept(rose, monkeypatch, capsys):
+    def check(system, *args, **kwargs):
+        flow = getattr(system.energy_model, "kind", "neum") == "flow"
+        return {"check_mean": 0.005, "check_worst": 0.09 if flow else 0.01, "check_coverage": 0.01,
+                "check_min_speed": 1.0, "check_min_speed_limit": 0.3, "passed": not flow,
+                "score": 0.8 if flow else 0.0, "quality": 0.5, "within_core": not flow}
+
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", check)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
+    m = PeriodicDS(n_init=3, epochs=5, random_state=0, gp_max_points=60, tangential="none", n_jobs=1,
+                   verbose=True).fit(rose)
+    err = capsys.readouterr().err
+    miss = "rollout check (settled loop worst distance 9.0% of the diagonal > 6%)"
+    assert f"candidate 1/3 (flow energy) missed the {miss}; the next is training" in err
+    assert "kept candidate 2/3 (paper's energy)" in err
+    assert m.training_["attempt_misses"] == [miss, ""]
 
 
 def test_n_jobs_is_checked(rose):
@@ -426,3 +463,23 @@ def test_fast_velocity_matches_the_torch_reference(small_model, rng):
     ref_paths = rk4(lambda z: m.velocity(z, backend="torch"), starts, 0.02, 200)
     np.testing.assert_allclose(m.rollout(starts, t_max=4.0, dt=0.02), ref_paths, rtol=0,
                                atol=rollout_atol(4.0, m.max_speed_))
+
+
+@pytest.mark.skipif(effective_jobs(2, 2) < 2, reason="needs two cores and the fork start method (Linux)")
+def test_a_cold_cache_is_announced_once_on_its_own_line_before_the_candidates(rose, monkeypatch, capsys):
+    """The fit compiles the run-time kernels before its first candidate: one message, on its own line, above the
+    bars, and none from the worker processes (which find the kernels compiled)."""
+    from periodic_ds import runtime
+
+    monkeypatch.setattr(runtime, "_ANNOUNCED", [])
+    monkeypatch.setattr(runtime.nb.rollout_batch._cache._cache_file, "_index_path", "/nonexistent/cache.nbi")
+    monkeypatch.setattr(runtime, "warmup", lambda state=None: 0.0)  # the kernels are loaded: a stand-in compile
+    monkeypatch.setattr("periodic_ds.fit._steps.rollout_check", _fails_on_flow)
+    monkeypatch.setattr("periodic_ds.fit._estimator.quick_check", lambda model: _FakeReport(True))
+    PeriodicDS(n_init=2, epochs=5, random_state=3, gp_max_points=60, tangential="none", n_jobs=2,
+               verbose=True).fit(rose)
+    err = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", capsys.readouterr().err)
+    assert err.count("compiling the run-time kernels") == 1
+    (line,) = [line for line in err.split("\n") if "compiling the run-time kernels" in line]
+    assert line.startswith("periodic-ds: compiling") and re.search(r" done in \d+ s$", line), line
+    assert err.index("compiling the run-time kernels") < err.index("learning V")

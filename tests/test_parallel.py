@@ -1,6 +1,7 @@
 """The fit's parallel restarts (``periodic_ds.fit._parallel``): order, early stop, errors, warnings, dead children."""
 
 import os
+import re
 import threading
 import time
 import warnings
@@ -113,3 +114,30 @@ def test_no_fork_beside_other_threads():
     finally:
         stop.set()
         busy.join()
+
+
+def _talks(k):
+    import sys
+
+    for pct in (10, 50, 90):  # a progress bar redrawing its line, as tqdm does
+        sys.stderr.write(f"\rtraining {k}: {pct}%")
+        sys.stderr.flush()
+        time.sleep(0.25)
+    sys.stderr.write("\r" + " " * 20 + "\r")  # cleared (a bar with leave=False)
+    for part in (f"candidate {k} says ", "hello\n"):  # one message written in two parts
+        sys.stderr.write(part)
+        time.sleep(0.05)
+    return k
+
+
+@forks
+def test_a_child_s_console_output_is_shown_here_line_by_line(capsys):
+    """Two children's bars and messages reach the parent's stderr: each message whole on its own line, never
+    mixed with the other child's text on one line, and each child's bar shown (as the parent's status line)."""
+    assert first_accepted(_talks, 2, 2, lambda r: False) == [0, 1]
+    err = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", capsys.readouterr().err)  # the status lines' cursor moves
+    lines = [seg.strip() for line in err.split("\n") for seg in [line.rsplit("\r", 1)[-1]] if seg.strip()]
+    assert sorted(line for line in lines if "says" in line) == ["candidate 0 says hello", "candidate 1 says hello"]
+    assert "training 0: " in err and "training 1: " in err  # both children's progress, not only the first's
+    for line in err.split("\n"):  # no line holds both children's messages
+        assert not ("candidate 0" in line and "candidate 1" in line), line

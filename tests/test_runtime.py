@@ -1,6 +1,7 @@
 """The compiled run-time kernel (periodic_ds.runtime) against the torch reference."""
 
 import io
+import os
 import time
 
 import numpy as np
@@ -287,16 +288,24 @@ def test_first_compile_is_announced_once(monkeypatch, tmp_path):
     assert runtime.announce_first_compile(io.StringIO()) is False  # a warm cache: nothing to say
 
 
-def test_first_compile_compiles_every_kernel_with_a_heartbeat(monkeypatch, tmp_path):
-    """On a cold cache the compile is one stage: a line every HEARTBEAT_SECONDS while it runs, then its time.
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+@pytest.mark.parametrize("terminal", [False, True])
+def test_first_compile_compiles_every_kernel_on_one_line(monkeypatch, tmp_path, terminal):
+    """On a cold cache the compile is one message on one line: what it does, then (same line) its time.
 
     Here the kernels are already loaded, so the warm-up is quick; a slow one is stood in by a warm-up that
-    sleeps 10 heartbeats.  Each line waits at least one heartbeat, so there are at most 10 of them; and at
-    least one, unless the thread was not woken within 9 heartbeats (0.45 s).
+    sleeps 10 heartbeats.  On a terminal the elapsed time is rewritten in place (carriage returns, no new
+    line); each update waits at least one heartbeat, so there are at most 10 of them, and at least one unless
+    the thread was not woken within 9 heartbeats (0.45 s).  Elsewhere no update is written.
     """
     monkeypatch.setattr(runtime, "_ANNOUNCED", [])
     monkeypatch.setattr(runtime.nb.rollout_batch._cache._cache_file, "_index_path", str(tmp_path / "none.nbi"))
     monkeypatch.setattr(runtime, "HEARTBEAT_SECONDS", 0.05)
+    monkeypatch.setattr(runtime.shutil, "get_terminal_size", lambda: os.terminal_size((400, 40)))
     calls = []
 
     def slow_warmup(state=None):
@@ -306,11 +315,13 @@ def test_first_compile_compiles_every_kernel_with_a_heartbeat(monkeypatch, tmp_p
         return 0.0
 
     monkeypatch.setattr(runtime, "warmup", slow_warmup)
-    out = io.StringIO()
+    out = _Terminal() if terminal else io.StringIO()
     assert runtime.announce_first_compile(out) is True
-    lines = out.getvalue().splitlines()
-    assert lines[0].startswith("periodic-ds: compiling") and lines[-1].startswith("periodic-ds: kernels compiled")
-    assert 1 <= sum("still compiling" in line for line in lines) <= 10
+    text = out.getvalue()
+    assert text.count("\n") == 1 and text.endswith("\n")
+    assert text.startswith("periodic-ds: compiling the run-time kernels") and " done in " in text
+    updates = text.count("\r")
+    assert (2 <= updates <= 11) if terminal else updates == 0  # the last "\r" rewrites the line without a time
     assert len(calls) == 2  # the paper's energy's kernels and the flow's
 
 

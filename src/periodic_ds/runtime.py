@@ -49,6 +49,7 @@ Tempo: ``export_runtime(..., tempo=k)`` multiplies every rate of the law by
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import threading
 import time
@@ -145,7 +146,7 @@ def _gp_arrays(gp, n_in=2):
 _ANNOUNCED = []  # one message per process
 
 
-#: Seconds between the "still compiling" lines of the first compile.
+#: Seconds between the updates of the compile message's elapsed time (on a terminal).
 HEARTBEAT_SECONDS = 5.0
 
 
@@ -154,13 +155,17 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
 
     numba compiles the kernels on their first call and caches them on disk
     beside the package; a cold first run is otherwise a silent minute.  So,
-    once per process and only when the cache is missing, this writes what
-    is happening and roughly how long it takes, compiles every run-time
-    kernel at once (:func:`warmup`, for both energies) while a line every
-    :data:`HEARTBEAT_SECONDS` says it is still at it, and ends with the time
-    it took.  ``compile_now=False`` only writes the first line.  Returns
-    whether anything was written (``False`` when the cache exists, after the
-    first call, or when numba's cache cannot be located).
+    once per process and only when the cache is missing, this writes one
+    line saying what is happening and roughly how long it takes, compiles
+    every run-time kernel at once (:func:`warmup`, for both energies), and
+    ends the same line with the time it took.  On a terminal the line shows
+    the elapsed time, rewritten in place every :data:`HEARTBEAT_SECONDS`;
+    elsewhere (a log, a pipe) it is written once, in two parts.  The fit
+    calls this before its first candidate, so that the message stands on
+    its own line, above any progress bar, and forked workers find the
+    kernels compiled.  ``compile_now=False`` only writes the message.
+    Returns whether anything was written (``False`` when the cache exists,
+    after the first call, or when numba's cache cannot be located).
     """
     if _ANNOUNCED:
         return False
@@ -172,25 +177,33 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
     if os.path.exists(index):
         return False
     out = sys.stderr if stream is None else stream
-    print("periodic-ds: compiling the run-time kernels (first run only, from 20 s to 2 minutes; cached in "
-          f"{os.path.dirname(index)})", file=out, flush=True)
-    if compile_now:
-        done = threading.Event()
-        t0 = time.perf_counter()
+    head = ("periodic-ds: compiling the run-time kernels (first run only, from 20 s to 2 minutes; cached in "
+            f"{os.path.dirname(index)})")
+    if not compile_now:
+        print(head, file=out, flush=True)
+        return True
+    # rewritten in place only on a terminal wide enough for the whole line (a carriage return goes back one row)
+    terminal = bool(getattr(out, "isatty", lambda: False)()) and len(head) + 24 <= shutil.get_terminal_size().columns
+    print(head + " ...", end="", file=out, flush=True)
+    done = threading.Event()
+    t0 = time.perf_counter()
 
-        def heartbeat():
-            while not done.wait(HEARTBEAT_SECONDS):
-                print(f"periodic-ds: still compiling ({time.perf_counter() - t0:.0f} s)", file=out, flush=True)
+    def heartbeat():  # the same line, with the time so far
+        while not done.wait(HEARTBEAT_SECONDS):
+            print(f"\r{head} ... {time.perf_counter() - t0:.0f} s", end="", file=out, flush=True)
 
-        beat = threading.Thread(target=heartbeat, daemon=True)
+    beat = threading.Thread(target=heartbeat, daemon=True)
+    if terminal:
         beat.start()
-        try:
-            warmup()
-            warmup(_dummy_state(flow=True))
-        finally:
-            done.set()
+    try:
+        warmup()
+        warmup(_dummy_state(flow=True))
+    finally:
+        done.set()
+        if terminal:
             beat.join()
-        print(f"periodic-ds: kernels compiled in {time.perf_counter() - t0:.0f} s", file=out, flush=True)
+            print(f"\r{head} ...", end="", file=out, flush=True)
+    print(f" done in {time.perf_counter() - t0:.0f} s", file=out, flush=True)
     return True
 
 

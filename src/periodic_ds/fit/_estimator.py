@@ -17,14 +17,17 @@ from .._progress import Stages
 from ..datasets import Demonstration, as_demonstrations, bound_speeds, check_loop, demonstration_period
 from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
+from ..evaluation import CORE_LIMITS
+from ..runtime import announce_first_compile
 from ..system import TANGENTIAL_MODES, PeriodicSystem
 from ..verify import quick_check
 from . import _steps as steps
 from ._parallel import effective_jobs, first_accepted
 
-__all__ = ["PeriodicDS"]
+__all__ = ["PeriodicDS", "missed_checks"]
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
+_KIND_NAMES = {"flow": "flow energy", "neum": "paper's energy"}  # as the console names the energies
 #: fitted quantities read through to the system: estimator attribute -> system attribute
 _FORWARDED = {"center_": "center", "level_": "level", "max_speed_": "max_speed", "energy_": "energy_model",
               "gp_": "gp", "tracker_": "tracker", "offset_": "offset", "scale_": "scale",
@@ -148,8 +151,9 @@ class PeriodicDS(BaseEstimator):
         The demonstrated positions learned from (user units).
     training_ : dict
         Loss terms of the kept training and its validation scores;
-        ``attempt_energies`` (the energy of each training), ``kept_attempt``
-        and ``energy`` (the kept one's).
+        ``attempt_energies`` (the energy of each training), ``attempt_misses``
+        (for each, the checks it missed, in words; ``""`` if it passed or was
+        not checked), ``kept_attempt`` and ``energy`` (the kept one's).
     fit_times_ : dict
         Seconds: ``original_system_s``, ``energy_s`` and ``validation_s`` (one
         entry per training).
@@ -262,10 +266,9 @@ class PeriodicDS(BaseEstimator):
         seeds = [int(rng.integers(2**31)) for _ in range(self.n_init)]  # drawn first: the same with any n_jobs
         jobs = effective_jobs(self.n_jobs, self.n_init)
 
-        def make(k):  # in parallel, only the first candidate draws its bars: two processes' bars would interleave
+        def make(k):  # in parallel, each child's bars are relayed to this process (fit._parallel)
             torch.manual_seed(seeds[k])
-            verbose = self.verbose and (jobs == 1 or k == 0)
-            return self._candidate(data, phases, c0[kinds[k]], base, k, kinds[k], recordings, verbose)
+            return self._candidate(data, phases, c0[kinds[k]], base, k, kinds[k], recordings, self.verbose)
 
         def key(result):  # rollouts first, then the grid checks (spurious critical points the starts missed)
             terms = result[1]
@@ -276,11 +279,16 @@ class PeriodicDS(BaseEstimator):
             rollouts = float(terms["score"]) == 0.0 or bool(terms.get("within_core", False))
             return rollouts and bool(terms.get("quick_check_passed", True))
 
-        def report_progress(k, result):
-            if self.verbose and jobs > 1 and not passes(result) and k + 1 < self.n_init:
-                tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({kinds[k]} energy) missed the fit's "
-                           "checks; the next is training", file=sys.stderr)
+        misses = []
 
+        def report_progress(k, result):
+            misses.append("" if passes(result) else missed_checks(result[1], result[2]))
+            if self.verbose and misses[-1]:
+                then = "the next is training" if k + 1 < self.n_init else "no candidate is left"
+                tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({_KIND_NAMES[kinds[k]]}) missed the "
+                           f"{misses[-1]}; {then}", file=sys.stderr)
+
+        announce_first_compile()  # here, once: not in each child, and not under a progress bar
         # the candidate that ends the restarts is kept; if none does, the best by key
         results = first_accepted(make, self.n_init, jobs, passes, on_result=report_progress)
         for _, _, _, seconds in results:
@@ -294,7 +302,12 @@ class PeriodicDS(BaseEstimator):
         self.demonstrations_ = list(system.demonstrations)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary(),
-                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept])
+                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept], attempt_misses=misses)
+        if self.verbose and any(misses):
+            why = ("it passed the rollout check and the grid checks" if not misses[kept] else
+                   f"none of {len(results)} passed, and it came closest (it missed the {misses[kept]})")
+            tqdm.write(f"periodic-ds: kept candidate {kept + 1}/{self.n_init} ({_KIND_NAMES[kinds[kept]]}): {why}",
+                       file=sys.stderr)
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
         _warn(report, terms, kinds)
@@ -480,6 +493,49 @@ class PeriodicDS(BaseEstimator):
         model.demonstrations_ = list(system.demonstrations)
         model.training_ = dict(header.get("training") or {})
         return model
+
+
+def missed_checks(terms, report=None) -> str:
+    """Which of the fit's checks a candidate missed, in words, with the figures over their limits; ``""`` if none.
+
+    A candidate passes when its rollouts are within the restarts' limits or
+    the core check's (:data:`~periodic_ds.evaluation.CORE_LIMITS`), and the
+    grid checks of :func:`~periodic_ds.verify.quick_check` pass; a miss is
+    named by the core check's limits, the looser of the two, which it missed
+    as well.  The console's progress and ``training_["attempt_misses"]`` say this.
+
+    Parameters
+    ----------
+    terms : dict
+        A candidate's record: the figures of
+        :func:`~periodic_ds.fit.rollout_check` (``check_mean``, ``score``,
+        ``within_core``, …) and ``quick_check_passed``; a check whose figures
+        are missing was not run and is not missed.
+    report : VerifyReport, optional
+        The candidate's :func:`~periodic_ds.verify.quick_check` report: names
+        the failed grid checks and their messages.
+
+    Returns
+    -------
+    str
+        E.g. ``"rollout check (settled loop worst distance 7.3% of the diagonal > 6%)"``.
+    """
+    parts = []  # with n_init=1 neither check runs: nothing is missed
+    if "check_mean" in terms and not (float(terms["score"]) == 0.0 or terms.get("within_core", False)):
+        over = [f"{label} {100 * terms[key]:.1f}% of the diagonal > {100 * CORE_LIMITS[limit]:g}%"
+                for key, limit, label in (("check_mean", "loop_mean_rel", "settled loop mean distance"),
+                                          ("check_worst", "loop_worst_rel", "settled loop worst distance"),
+                                          ("check_coverage", "loop_coverage_worst_rel", "coverage worst distance"))
+                if terms[key] > CORE_LIMITS[limit]]
+        if terms["check_min_speed"] < terms.get("check_min_speed_limit", 0.0):
+            over.append(f"min speed {terms['check_min_speed']:.2f} < {terms['check_min_speed_limit']:.2f} of the "
+                        "demonstrated median")
+        parts.append(f"rollout check ({'; '.join(over) or 'its rollouts did not settle'})")
+    if not terms.get("quick_check_passed", True):
+        failed = [] if report is None else [c for c in report.checks if not c.passed]
+        parts.append("grid checks of quick_check" + (" (" + "; ".join(f"{c.name}: {c.message}" for c in failed) + ")"
+                                                     if failed else ""))
+    return " and the ".join(parts)
 
 
 def _warn(report, terms, kinds):

@@ -17,6 +17,11 @@ A process with other threads running (a fit inside a thread pool, Optuna's
 stays held in the child.  tqdm's monitor thread is the one exception
 allowed; children get a fresh tqdm lock.  Children use one torch thread;
 the warnings they raise are raised again here, when their result is read.
+
+What a child writes to ``sys.stderr`` (its progress bars, its messages) is
+relayed over its pipe and shown here: each running child's latest bar on a
+line of its own, whole lines (a message) above them, so that two children's
+output never interleaves on one line.
 """
 
 from __future__ import annotations
@@ -25,13 +30,16 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import pickle
+import re
 import sys
 import threading
+import time
 import warnings
 from collections.abc import Callable
 
 import torch
 from tqdm import tqdm
+from tqdm.auto import tqdm as tqdm_auto
 
 __all__ = ["first_accepted", "effective_jobs"]
 
@@ -64,13 +72,84 @@ def _outcome(make: Callable, k: int) -> tuple:
     return (*out, [(w.message, w.category) for w in caught])
 
 
+_ESCAPES = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")  # a terminal's cursor moves (tqdm's nested bars)
+_PROGRESS = "progress"
+
+
+class _Relay:
+    """A child's ``sys.stderr``: whole lines and the latest unfinished line (a bar) go to the parent.
+
+    A progress bar redraws its line after a carriage return; the text after
+    the last one is the bar as it stands, sent at most every
+    ``min_interval`` seconds (and at once when it is cleared).  A line that
+    ends in a newline is a message, sent as it is.
+    """
+
+    def __init__(self, conn, min_interval: float = 0.2):
+        self._conn, self._min_interval = conn, min_interval
+        self._partial, self._sent, self._last = "", "", 0.0
+
+    def _send(self, kind: str, text: str) -> None:
+        try:
+            self._conn.send_bytes(pickle.dumps((_PROGRESS, kind, text)))
+        except (OSError, ValueError):  # the parent stopped listening: nothing to show it
+            pass
+
+    def write(self, text) -> int:
+        self._partial += _ESCAPES.sub("", str(text))
+        *lines, self._partial = self._partial.split("\n")
+        for line in lines:
+            shown = line.rsplit("\r", 1)[-1].rstrip()
+            if shown.strip():
+                self._send("line", shown)
+        bar = self._partial.rsplit("\r", 1)[-1].rstrip()
+        now = time.monotonic()
+        if bar != self._sent and (not bar.strip() or now - self._last >= self._min_interval):
+            self._send("status", bar)
+            self._sent, self._last = bar, now
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return False
+
+
 def _child(make: Callable, k: int, conn) -> None:
     torch.set_num_threads(1)
     tqdm.set_lock(threading.RLock())  # the parent's may have been held by its monitor thread at the fork
+    sys.stderr = _Relay(conn)
     try:  # plain pickle, by value: the pipe's default pickler would hand torch tensors over as file
         conn.send_bytes(pickle.dumps(_outcome(make, k)))  # descriptors that die with this child
     finally:
         conn.close()
+
+
+class _Display:
+    """The children's relayed output, here: one status line per running child, their messages above."""
+
+    def __init__(self):
+        self._bars = {}
+
+    def show(self, k: int, kind: str, text: str) -> None:
+        if kind == "line":
+            tqdm_auto.write(text, file=sys.stderr)
+        elif not text.strip():
+            self.clear(k)
+        else:
+            if k not in self._bars:
+                self._bars[k] = tqdm_auto(total=None, bar_format="{desc}", leave=False, file=sys.stderr)
+            self._bars[k].set_description_str(text)
+
+    def clear(self, k: int) -> None:
+        bar = self._bars.pop(k, None)
+        if bar is not None:
+            bar.close()
+
+    def close(self) -> None:
+        for k in list(self._bars):
+            self.clear(k)
 
 
 class _Running:
@@ -83,16 +162,22 @@ class _Running:
         self.process.start()
         send.close()
 
-    def collect(self) -> tuple:
-        """The child's outcome; a child that died without one has its candidate computed here."""
+    def collect(self, display: _Display) -> tuple | None:
+        """The child's next message: None for its progress (shown on ``display``), else its outcome.
+
+        A child that died without an outcome has its candidate computed here.
+        """
         try:
-            outcome = pickle.loads(self.recv.recv_bytes())  # our own forked child's bytes, over a private pipe
+            message = pickle.loads(self.recv.recv_bytes())  # our own forked child's bytes, over a private pipe
         except Exception:  # noqa: BLE001  (no answer, or one that does not unpickle: computed here instead)
-            outcome = None
-        finally:
-            self.recv.close()
-            self.process.join()
-        return _outcome(self.make, self.k) if outcome is None else outcome
+            message = None
+        if message is not None and message[0] == _PROGRESS:
+            display.show(self.k, message[1], message[2])
+            return None
+        display.clear(self.k)
+        self.recv.close()
+        self.process.join()
+        return _outcome(self.make, self.k) if message is None else message
 
     def stop(self) -> None:
         self.process.terminate()
@@ -146,7 +231,7 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
                 break
         return out
     ctx = multiprocessing.get_context("fork")
-    running, finished, started = {}, {}, 0
+    running, finished, started, display = {}, {}, 0, _Display()
     try:
         while len(out) < n:
             while len(running) < n_jobs and started < n:
@@ -155,8 +240,10 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
             if len(out) not in finished:  # wait for any child, keep its outcome until its turn
                 ready = multiprocessing.connection.wait([job.recv for job in running.values()])
                 for job in [job for job in running.values() if job.recv in ready]:
-                    finished[job.k] = job.collect()
-                    del running[job.k]
+                    outcome = job.collect(display)
+                    if outcome is not None:
+                        finished[job.k] = outcome
+                        del running[job.k]
                 continue
             out.append(_deliver(finished.pop(len(out))))
             if on_result is not None:
@@ -167,3 +254,4 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
     finally:
         for job in running.values():
             job.stop()
+        display.close()
