@@ -4,21 +4,25 @@ import warnings
 
 import numpy as np
 import pytest
+from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
 import periodic_ds
 from periodic_ds import datasets
-from periodic_ds.evaluation import reproduce
+from periodic_ds.evaluation import reproduce, settling_time, time_course
 from periodic_ds.plotting import (
     ENERGY_LABEL,
     LEVEL_LABEL,
     default_starts,
+    energy_color_limits,
     energy_grid,
+    energy_time_limit,
     figure_text,
     grid_bounds,
     plot,
     plot_energy,
     plot_energy_along,
+    plot_paths_3d,
     plot_vector_field,
     plot_verify,
     velocity_grid,
@@ -96,20 +100,28 @@ def _by_label(ax, label):
     return [a for a in ax.lines if a.get_label() == label]
 
 
-def test_the_panel_is_a_figure_of_four_labelled_parts(panel):
+def _panels(fig):
+    """The figure's axes without colour bars."""
+    return [ax for ax in fig.axes if not hasattr(ax, "_colorbar")]
+
+
+def test_the_panel_is_a_figure_of_labelled_parts(panel):
     assert isinstance(panel, Figure)
-    assert len(panel.axes) == 3  # energy, vector field, V(t); no 3-D view for a planar model
-    for ax in panel.axes:
+    axes = _panels(panel)
+    assert len(axes) == 6  # energy, vector field, V(t), then x(t), y(t), phase; no 3-D view for a planar model
+    for ax in axes:
         assert ax.get_xlabel().strip() and ax.get_ylabel().strip(), ax.get_title()
-    energy, field, along = panel.axes
+    energy, field, along, x_t, y_t, phase = axes
     assert energy.get_xlabel() == "x (data units)" and energy.get_ylabel() == "y (data units)"
     assert along.get_xlabel() == "time $t$ (s)" and "energy" in along.get_ylabel()
     assert "eq. 15" in along.get_title() and "dashed" in along.get_title()
+    assert (x_t.get_ylabel(), y_t.get_ylabel()) == ("x (data units)", "y (data units)")
+    assert "phase" in phase.get_ylabel() and "(rad)" in phase.get_ylabel() and phase.get_ylim() == (0, 2 * np.pi)
 
 
 def test_the_energy_colour_bar_is_labelled(panel):
-    (cax,) = panel.axes[0].child_axes
-    assert cax.get_ylabel() == ENERGY_LABEL
+    (cax,) = _panels(panel)[0].child_axes
+    assert cax.get_ylabel() == ENERGY_LABEL + ", log scale"
 
 
 def test_level_set_is_drawn_above_the_demonstration_and_named(panel):
@@ -122,26 +134,26 @@ def test_level_set_is_drawn_above_the_demonstration_and_named(panel):
 
 
 def test_planar_panels_have_equal_aspect(panel):
-    for ax in panel.axes[:2]:
+    for ax in _panels(panel)[:2]:
         assert ax.get_aspect() == 1.0
 
 
 def test_every_mark_is_in_its_axes_legend(panel):
-    for ax in panel.axes:
+    for ax in _panels(panel):
         legend = ax.get_legend()
         assert legend is not None, ax.get_title()
         shown = [t.get_text() for t in legend.get_texts()]
         assert _labelled(ax) == shown
-    field = panel.axes[1]
+    field = _panels(panel)[1]
     shown = [t.get_text() for t in field.get_legend().get_texts()]
-    assert {"streamlines of the field", "rollout start points", "rollouts", "demonstration",
+    assert {"streamlines of the field", "rollout start points", "rollouts", "demonstration", LEVEL_LABEL,
             "centre $x_c$"} <= set(shown)
-    assert {"demonstration", LEVEL_LABEL, "centre $x_c$"} <= set(_labelled(panel.axes[0]))
+    assert {"demonstration", LEVEL_LABEL, "centre $x_c$"} <= set(_labelled(_panels(panel)[0]))
 
 
 def test_titles_name_the_dataset(panel):
     assert "synthetic-rose" in panel.get_suptitle()
-    for ax in panel.axes:
+    for ax in _panels(panel):
         assert ax.get_title().startswith("synthetic-rose: ")
 
 
@@ -159,20 +171,22 @@ def test_units_and_name_come_from_the_demonstration_or_the_arguments(small_model
 def test_the_panel_of_a_3d_model_has_a_labelled_3d_view(saddle_model):
     demo, model = saddle_model
     fig = plot(model, demo, t_max=0.5, dt=0.05, units="m", **FAST)
-    assert len(fig.axes) == 4
-    energy, field, view, along = fig.axes
+    axes = _panels(fig)
+    assert len(axes) == 8  # energy, field, 3-D view, V(t), then x(t), y(t), z(t), phase
+    energy, field, view, along, *times = axes
     for ax in (energy, field):
         assert ax.get_xlabel() == "periodic plane $p_1$ (m)" and ax.get_ylabel() == "periodic plane $p_2$ (m)"
         assert ax.get_aspect() == 1.0 and "(periodic plane)" in ax.get_title()
     assert (view.get_xlabel(), view.get_ylabel(), view.get_zlabel()) == ("x (m)", "y (m)", "z (m)")
-    for ax in fig.axes:
+    assert [ax.get_ylabel() for ax in times[:3]] == ["x (m)", "y (m)", "z (m)"]
+    for ax in axes:
         assert ax.get_title().startswith("synthetic-saddle: ")
         assert _labelled(ax) == [t.get_text() for t in ax.get_legend().get_texts()]
 
 
 def test_write_figures_writes_each_part(small_model, rose, rollouts, tmp_path):
     files = write_figures(small_model, tmp_path, *rollouts, demo=rose, grid_n=30)
-    assert [f.name for f in files] == ["energy.png", "vector_field.png", "energy_time.png"]
+    assert [f.name for f in files] == ["energy.png", "vector_field.png", "energy_time.png", "time.png"]
     assert all(f.read_bytes()[:4] == b"\x89PNG" for f in files)
 
 
@@ -191,3 +205,88 @@ def test_verify_figure_axes_are_labelled(small_model):
 
 def test_plot_is_the_package_level_function():
     assert periodic_ds.plot is plot
+
+
+# ---------------------------------------------------------------- what the figures compute
+
+
+def test_the_colour_scale_ignores_a_far_corner_and_keeps_c_inside():
+    """An energy that is 0.01-10 over the grid and 340 in one corner (1 % of the points): the scale ends at the
+    98 % quantile, not at 340; non-positive and non-finite values are ignored; c lies a factor 2 inside."""
+    V = np.geomspace(0.01, 10.0, 9900)
+    corner = np.full(100, 340.0)
+    lo, hi = energy_color_limits(np.concatenate([V, corner, [0.0, -1.0, np.nan, np.inf]]), level=1.0)
+    assert hi <= 10.0 and lo == pytest.approx(np.quantile(np.concatenate([V, corner]), 0.02))
+    assert lo <= 0.5 and hi >= 2.0
+    assert energy_color_limits(np.full(50, 3.0), level=3.0) == (1.5, 6.0)  # flat: c/2 to 2c
+    assert energy_color_limits([np.nan, 0.0], level=2.0) == (1.0, 4.0)  # nothing positive: still a scale
+
+
+def test_plot_and_verify_share_the_colour_scale(small_model):
+    from periodic_ds.verify import verify
+
+    report = verify(small_model, grid=30, basin=0)
+    ax_energy, ax_verify = Figure().subplots(1, 2)
+    cs = plot_energy(ax_energy, report.X, report.Y, report.V, level=report.level)
+    cv = plot_verify(ax_verify, report)
+    expected = energy_color_limits(report.V, report.level)
+    for contours in (cs, cv):
+        assert (contours.norm.vmin, contours.norm.vmax) == pytest.approx(expected)
+        assert isinstance(contours.norm, LogNorm) and report.level in contours.levels
+
+
+def test_the_vector_field_panel_draws_v_equal_c_on_top(panel):
+    field = _panels(panel)[1]
+    (level,) = _by_label(field, LEVEL_LABEL)
+    others = [a for a in field.lines if a.get_label() in ("demonstration", "rollouts")]
+    assert others and level.get_zorder() > max(a.get_zorder() for a in others)
+
+
+def test_settling_time_of_eq_15_curves():
+    """Along V = c + (V0 - c) exp(-r t) the band |V - c| <= tol c is entered at ln(|V0 - c| / (tol c)) / r; the
+    settling time is the latest of the starts, to within one step."""
+    c, r, tol, dt = 1.0, 3.0, 0.02, 0.01
+    t = np.arange(0, 5, dt)
+    v0 = np.array([40.0, 0.05, 1.01, 3.0])
+    V = c + (v0[:, None] - c) * np.exp(-r * t)
+    expected = max(np.log(abs(v - c) / (tol * c)) / r for v in v0 if abs(v - c) > tol * c)
+    got = settling_time(t, V, c, tol)
+    assert expected <= got <= expected + dt
+    assert energy_time_limit(t, V, c, tol) == pytest.approx(1.5 * got)
+    assert settling_time(t, V[:, :10], c, tol) == np.inf  # not settled by its end: the whole duration is kept
+    assert energy_time_limit(t[:10], V[:, :10], c, tol) == t[9]
+    assert settling_time(t, np.full((2, len(t)), c), c, tol) == 0.0
+
+
+def test_the_energy_panel_is_cropped_to_the_settling(panel, rollouts):
+    t, _, energies = rollouts
+    along = _panels(panel)[2]
+    assert along.get_xlim()[1] == pytest.approx(energy_time_limit(t, energies, 1.0))
+
+
+def test_time_course_starts_at_the_first_sample_and_draws_what_it_computes(small_model, rose, panel):
+    course = time_course(small_model, rose)
+    n = rose.n_points
+    assert course["reproduction"].shape == course["demonstration"].shape == (n, 2)
+    np.testing.assert_array_equal(course["reproduction"][0], rose.positions[0])
+    np.testing.assert_allclose(np.diff(course["t"]), rose.dt)
+    for key in ("phase_demonstration", "phase_reproduction"):
+        assert course[key].shape == (n,) and np.all((course[key] >= 0) & (course[key] < 2 * np.pi))
+    x_t = _panels(panel)[3]
+    (drawn,) = [a for a in x_t.lines if a.get_label().startswith("reproduction")]
+    np.testing.assert_array_equal(drawn.get_ydata(), course["reproduction"][:, 0])
+
+
+def test_the_3d_view_has_one_scale_on_every_axis(saddle_model):
+    """After drawing, the three axes span lengths in the ratio of the box's sides (one data unit per inch
+    on each), whatever the spread of the data in z."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    demo, model = saddle_model
+    fig = Figure(figsize=(5, 5))
+    ax = fig.add_subplot(projection="3d")
+    plot_paths_3d(ax, [demo.positions], labels=("x (m)", "y (m)", "z (m)"))
+    FigureCanvasAgg(fig).draw()
+    spans = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
+    box = np.asarray(ax.get_box_aspect(), float)
+    np.testing.assert_allclose(spans / spans[0], box / box[0], rtol=1e-6)

@@ -12,7 +12,7 @@ from .grids import default_starts, grid_starts
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, stall_limit, tail
 from .system import as_system
 
-__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "CORE_LIMITS"]
+__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "settling_time", "time_course", "CORE_LIMITS"]
 
 #: the core check's phase-free limits (``benchmarks/core_check.py`` reads them here): fractions of the
 #: diagonal, basin coverage at least this share of the starts
@@ -276,3 +276,75 @@ def timing_oracle(model, demonstration, dt: float) -> dict:
     ell = follow_loop(geometry, system.normalised_plane(floor["replay"])) * geometry.length / (2 * np.pi)
     replay = system.from_plane(loop_point(geometry, ell) * system.scale + system.offset)
     return {"rmse": metrics.rmse(replay, x), "sea": metrics.swept_error_area(replay, x), "replay": replay}
+
+
+def settling_time(t, energies, level: float, tol: float = 0.02) -> float:
+    """The first time after which every rollout's energy stays within ``tol · c`` of the level ``c``.
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        Times (s).
+    energies : ndarray (m, n)
+        ``V`` along ``m`` rollouts (:func:`reproduce`'s ``energies``).
+    level : float
+        ``c``.
+    tol : float, default 0.02
+        Relative band ``|V − c| ≤ tol · c``.
+
+    Returns
+    -------
+    float
+        In seconds: ``t[0]`` if every rollout starts and stays in the band,
+        ``inf`` if one has not settled by ``t[-1]`` (it ends outside the band).
+        Along eq. 15's ``V(t) = c + (V_0 − c) e^{−(d/c) t}`` it is the largest
+        ``(c/d) ln(|V_0 − c| / (tol c))`` over the starts, to within one step.
+    """
+    t = np.asarray(t, float)
+    V = np.atleast_2d(np.asarray(energies, float))
+    outside = ~(np.abs(V - level) <= tol * level)  # NaN counts as outside
+    if outside[:, -1].any():
+        return float("inf")
+    if not outside.any():
+        return float(t[0])
+    last = np.flatnonzero(outside.any(axis=0))[-1]  # the last step at which a rollout was outside
+    return float(t[last + 1])
+
+
+def time_course(model, demonstration=None, dt: float | None = None) -> dict:
+    """The reproduction from the demonstration's first sample, sample by sample beside it, with both phases.
+
+    The time-aligned comparison of the paper's Table II: one rollout from
+    the first demonstrated sample, with the demonstration's step and as
+    many samples.  With the phase law (``tangential="phase"``) the phase
+    ``φ ∈ [0, 2π)`` of both (:meth:`~periodic_ds.system.PeriodicSystem.phase`):
+    a reproduction that keeps the demonstrated timing has the same phase at
+    the same time.
+
+    Parameters
+    ----------
+    model : PeriodicSystem or fitted PeriodicDS
+    demonstration : Demonstration or ndarray (n, D), optional
+        Default: the first demonstration the model learned from.
+    dt : float, optional
+        Its sampling step (s); default ``demonstration.dt``, else the model's ``dt``.
+
+    Returns
+    -------
+    dict
+        ``t (n,)`` in seconds, ``demonstration (n, D)``, ``reproduction (n, D)``,
+        and ``phase_demonstration``, ``phase_reproduction`` (``(n,)`` radians,
+        or None without the phase law).
+    """
+    system = as_system(model)
+    if demonstration is None:
+        demonstration = system.demonstrations[0]
+    if dt is None:
+        dt = getattr(demonstration, "dt", None) or system.dt
+    x = np.asarray(getattr(demonstration, "positions", demonstration), float)
+    x = system.check_states(x, "demonstration")
+    n = len(x)
+    reproduction = system.rollout(x[:1], t_max=(n - 1) * dt, dt=dt)[0][:n]
+    phases = (None, None) if system.phase_loop is None else (system.phase(x), system.phase(reproduction))
+    return {"t": np.arange(n) * dt, "demonstration": x, "reproduction": reproduction,
+            "phase_demonstration": phases[0], "phase_reproduction": phases[1]}

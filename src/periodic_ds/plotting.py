@@ -18,12 +18,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import FuncFormatter, MaxNLocator, NullFormatter
 from matplotlib.transforms import offset_copy
 
-from .evaluation import reproduce
+from .evaluation import reproduce, settling_time, time_course
 from .grids import default_starts, energy_grid, grid_bounds, grid_starts, in_plane, velocity_grid
 from .io import atomic_write, write_json
 from .system import as_system
@@ -41,6 +42,9 @@ __all__ = [
     "plot_vector_field",
     "plot_energy_along",
     "plot_paths_3d",
+    "plot_time",
+    "energy_color_limits",
+    "energy_time_limit",
     "in_plane",
     "plot_verify",
     "save_figure",
@@ -94,6 +98,67 @@ def figure_text(model, demo=None, *, units=None, name=None) -> dict:
     return {"name": str(name), "units": str(units), "planar": dim == 2, "plane": plane, "space": space}
 
 
+def energy_color_limits(V, level: float = 1.0, quantiles=(0.02, 0.98)) -> tuple[float, float]:
+    """The limits ``(vmin, vmax)`` of the logarithmic colour scale of ``V`` that :func:`plot` and :func:`plot_verify` share.
+
+    The quantiles of the positive, finite values of ``V`` (so that the few
+    points of a far corner, where ``V`` grows quadratically, do not take the
+    whole scale), widened so that the level ``c`` lies at least a factor 2
+    inside: ``vmin ≤ c/2`` and ``vmax ≥ 2c``.  Values outside are drawn in
+    the end colours.
+
+    Parameters
+    ----------
+    V : array_like
+        Energies on a grid (any shape; NaN, infinite and non-positive values are ignored).
+    level : float, default 1.0
+        ``c``.
+    quantiles : pair of float
+        Lower and upper quantile of the positive values.
+
+    Returns
+    -------
+    tuple of float
+        ``0 < vmin < c < vmax``.
+    """
+    v = np.asarray(V, float).ravel()
+    v = v[np.isfinite(v) & (v > 0)]
+    lo, hi = np.quantile(v, quantiles) if len(v) else (level, level)
+    return float(min(lo, level / 2)), float(max(hi, 2 * level))
+
+
+def energy_time_limit(t, energies, level: float = 1.0, tol: float = 0.02) -> float:
+    """The right end of a ``V(t)`` axis: 1.5 × the settling time, at least 10 steps, at most ``t[-1]``.
+
+    The settling time is :func:`periodic_ds.evaluation.settling_time` (every
+    rollout within ``tol · c`` of ``c`` from then on); a rollout that has not
+    settled keeps the whole duration.
+    """
+    t = np.asarray(t, float)
+    settle = settling_time(t, energies, level, tol)
+    if not np.isfinite(settle) or len(t) < 2:
+        return float(t[-1])
+    return float(min(t[-1], max(1.5 * (settle - t[0]), 10 * (t[1] - t[0])) + t[0]))
+
+
+def _log_contours(ax, X, Y, V, level, n_levels, **kw):
+    """Filled contours of ``V`` on the shared logarithmic scale (:func:`energy_color_limits`), ``c`` a level."""
+    vmin, vmax = energy_color_limits(V, level)
+    levels = np.unique(np.concatenate([np.geomspace(vmin, vmax, n_levels), [level]]))
+    shown = np.clip(np.nan_to_num(np.asarray(V, float), nan=vmax, posinf=vmax), vmin / 2, 2 * vmax)
+    return ax.contourf(X, Y, shown, levels=levels, norm=LogNorm(vmin, vmax), cmap="viridis", extend="both", **kw)
+
+
+def _energy_bar(fig, cs, *, level, **kw):
+    """The colour bar of :func:`_log_contours`' contours: ticks at the powers of ten inside the scale, and at ``c``."""
+    lo, hi = cs.norm.vmin, cs.norm.vmax
+    ticks = [10.0 ** k for k in range(int(np.ceil(np.log10(lo))), int(np.floor(np.log10(hi))) + 1)]
+    ticks = sorted({*ticks, float(level)} - {t for t in ticks if t != level and 0.7 < t / level < 1.4})
+    bar = fig.colorbar(cs, label=ENERGY_LABEL + ", log scale", ticks=ticks, format="%.3g", **kw)
+    bar.minorticks_off()
+    return bar
+
+
 def _legend(ax, **kw):
     """A legend of every labelled artist, below the axes and their x label (it hides no data and no label).
 
@@ -111,16 +176,14 @@ def plot_energy(ax, X, Y, V, *, demonstrations=(), center=None, level=1.0, n_lev
                 xlabel="x (data units)", ylabel="y (data units)", title="energy $V(x)$"):
     """Filled contours of ``V``, the curve ``V = c`` above the demonstration, and the centre.
 
+    The colours are logarithmic in ``V``, between the limits of
+    :func:`energy_color_limits` (the scale :func:`plot_verify` uses too).
     The ``V = c`` lines come from :func:`periodic_ds.verify.level_set_curves`
     on the same grid; they are drawn above the demonstration's dots and carry
     the legend label :data:`LEVEL_LABEL`.  Equal aspect.  Returns the filled
     contour set (for a colour bar, label :data:`ENERGY_LABEL`).
     """
-    levels = np.quantile(V, np.linspace(0.0, 0.95, n_levels))
-    levels = np.unique(np.concatenate([levels, [level]]))
-    if 0.0 <= levels[0] < 1e-3 * level:  # V's minimum at the centre: start the scale at 0
-        levels[0] = 0.0
-    cs = ax.contourf(X, Y, V, levels=levels, cmap="viridis", extend="max", zorder=0)
+    cs = _log_contours(ax, X, Y, V, level, n_levels, zorder=0)
     for i, d in enumerate(demonstrations):
         ax.plot(d[:, 0], d[:, 1], "o", ms=2, mew=0, color="tab:orange", zorder=_Z["demo"],
                 label="demonstration" if i == 0 else None)
@@ -137,12 +200,14 @@ def plot_energy(ax, X, Y, V, *, demonstrations=(), center=None, level=1.0, n_lev
     return cs
 
 
-def plot_vector_field(ax, X, Y, U, W, *, demonstrations=(), rollouts=(), center=None,
+def plot_vector_field(ax, X, Y, U, W, *, demonstrations=(), rollouts=(), center=None, level_curves=(),
                       xlabel="x (data units)", ylabel="y (data units)", title="vector field $o(x) + u(x)$"):
-    """Streamlines of the corrected field, the demonstration, and rollouts with their start points.
+    """Streamlines of the corrected field, the demonstration, rollouts with their start points, and ``V = c``.
 
-    The streamlines get a legend entry through a proxy line.  Equal aspect;
-    the limits are the grid's.
+    ``level_curves`` (arrays ``(k, 2)``: :func:`periodic_ds.verify.level_set_curves`)
+    are drawn above the demonstration and the rollouts, labelled
+    :data:`LEVEL_LABEL`.  The streamlines get a legend entry through a proxy
+    line.  Equal aspect; the limits are the grid's.
     """
     ax.streamplot(X, Y, U, W, color="0.6", density=1.2, linewidth=0.6, arrowsize=0.8, zorder=_Z["field"])
     ax.add_line(Line2D([], [], color="0.6", lw=0.8, label="streamlines of the field"))
@@ -152,6 +217,8 @@ def plot_vector_field(ax, X, Y, U, W, *, demonstrations=(), rollouts=(), center=
     for i, d in enumerate(demonstrations):
         ax.plot(d[:, 0], d[:, 1], "o", ms=2.5, mew=0, color="tab:orange", zorder=_Z["demo"],
                 label="demonstration" if i == 0 else None)
+    for i, c in enumerate(level_curves):
+        ax.plot(c[:, 0], c[:, 1], "-", color="red", lw=1.3, zorder=_Z["level"], label=LEVEL_LABEL if i == 0 else None)
     if len(rollouts):
         starts = np.asarray([r[0] for r in rollouts])
         ax.plot(starts[:, 0], starts[:, 1], "o", ls="", color="tab:red", ms=3.5, zorder=_Z["start"],
@@ -166,11 +233,13 @@ def plot_vector_field(ax, X, Y, U, W, *, demonstrations=(), rollouts=(), center=
     ax.set_title(title)
 
 
-def plot_energy_along(ax, t, V, *, level=1.0, rate=None, title="energy along rollouts"):
+def plot_energy_along(ax, t, V, *, level=1.0, rate=None, title="energy along rollouts", crop=True):
     """``V(t)`` along rollouts ``V (m, n)`` on a log axis, with eq. 15's prescription if ``rate`` (d/c, 1/s) is given.
 
     Eq. 15 prescribes ``V(t) = c + (V(0) − c) exp(−(d/c) t)``; it is drawn
-    dashed for every rollout.  ``t`` is in seconds.
+    dashed for every rollout.  ``t`` is in seconds.  With ``crop`` the time
+    axis ends at :func:`energy_time_limit` (1.5 × the time every rollout
+    takes to come within 2 % of ``c``), not at the rollouts' end.
     """
     V = np.atleast_2d(V)
     colours = [f"C{k % 10}" for k in range(len(V))]
@@ -181,7 +250,13 @@ def plot_energy_along(ax, t, V, *, level=1.0, rate=None, title="energy along rol
             ax.plot(t, level + np.exp(-rate * t) * (v[0] - level), "--", color="black", lw=0.7,
                     label=r"eq. 15: $c + (V_0 - c)\,e^{-(d/c)\,t}$" if k == 0 else None)
     ax.axhline(level, color="red", lw=1.1, label=f"$V = c$ = {level:.3g}")
+    if crop and len(t) > 1:
+        ax.set_xlim(t[0], energy_time_limit(t, V, level))
     ax.set_yscale("log")
+    plain = FuncFormatter(lambda v, _: f"{v:g}")  # 0.3, 1, 10 as on the energy's colour bar
+    lo, hi = ax.get_ylim()
+    ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_minor_formatter(plain if hi < 30 * lo else NullFormatter())  # minor ticks named on a short axis
     ax.set_xlabel("time $t$ (s)")
     ax.set_ylabel("energy $V$ (dimensionless, log scale)")
     ax.set_title(title)
@@ -202,10 +277,55 @@ def plot_paths_3d(ax, demonstrations=(), paths=(), *, labels=("x", "y", "z"), ti
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
     ax.set_zlabel(labels[2])
-    ax.set_aspect("equal")
+    ax.set_aspect("equal", adjustable="datalim")  # one scale on all three axes, in a box that fills its cell
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(nbins=4))
     ax.set_title(title)
+
+
+def _wrapped(phase):
+    """A phase in ``[0, 2π)`` with NaN inserted where it wraps, so that a line plot does not join the jumps."""
+    phase = np.asarray(phase, float)
+    jumps = np.flatnonzero(np.abs(np.diff(phase)) > np.pi) + 1
+    return np.insert(phase, jumps, np.nan), jumps
+
+
+def plot_time(axes, course, *, labels=("x", "y", "z"), name="model"):
+    """Each coordinate against time, and the phase, of the reproduction beside the demonstration.
+
+    Parameters
+    ----------
+    axes : sequence of matplotlib Axes
+        One per coordinate, then one for the phase if ``course`` has it.
+    course : dict
+        :func:`periodic_ds.evaluation.time_course`: ``t``, ``demonstration``,
+        ``reproduction`` and their phases (radians, or None).
+    labels : sequence of str
+        Axis label of each coordinate (with its units).
+    name : str
+        Dataset name, for the titles.
+    """
+    t, demo, rep = course["t"], course["demonstration"], course["reproduction"]
+    for k in range(demo.shape[1]):
+        ax = axes[k]
+        ax.plot(t, demo[:, k], "o", ms=2, mew=0, color="tab:orange", label="demonstration")
+        ax.plot(t, rep[:, k], "-", lw=1.1, color="black", label="reproduction (from its first sample)")
+        ax.set_xlabel("time $t$ (s)")
+        ax.set_ylabel(labels[k])
+        ax.set_title(f"{name}: {labels[k].split(' ')[0]}$(t)$")
+    if course.get("phase_reproduction") is not None and len(axes) > demo.shape[1]:
+        ax = axes[demo.shape[1]]
+        for key, style, colour, label in (("phase_demonstration", "o", "tab:orange", "demonstration"),
+                                          ("phase_reproduction", "-", "black", "reproduction")):
+            phase, jumps = _wrapped(course[key])
+            ax.plot(np.insert(t, jumps, np.nan), phase, style, ms=2, mew=0, lw=1.1, color=colour, label=label)
+        ax.set_ylim(0, 2 * np.pi)
+        ax.set_yticks([0, np.pi, 2 * np.pi], ["0", r"$\pi$", r"$2\pi$"])
+        ax.set_xlabel("time $t$ (s)")
+        ax.set_ylabel(r"phase $\varphi$ along the loop (rad)")
+        ax.set_title(f"{name}: phase $\\varphi(t)$")
+    for ax in axes:
+        _legend(ax, ncol=1)
 
 
 def _demo_arrays(system, demo):
@@ -230,19 +350,39 @@ class _Drawing:
         self.grid_n, self.stream_n = grid_n, stream_n
         self.center = in_plane(self.system, self.system.center)
         self.plane_note = "" if self.text["planar"] else " (periodic plane)"
+        self.demo = demo
+        self._grid, self._course = None, None
+
+    @property
+    def grid(self):  # the energy on the grid: its contours and its V = c for both planar panels
+        if self._grid is None:
+            self._grid = energy_grid(self.system, self.bounds, self.grid_n)
+        return self._grid
+
+    @property
+    def course(self):
+        if self._course is None:
+            first = self.demo[0] if isinstance(self.demo, (list, tuple)) else self.demo
+            self._course = time_course(self.system, first)
+        return self._course
+
+    @property
+    def n_time_axes(self) -> int:
+        return self.system.n_features + (self.course["phase_reproduction"] is not None)
 
     def energy(self, fig, ax):
-        X, Y, V = energy_grid(self.system, self.bounds, self.grid_n)
+        X, Y, V = self.grid
         cs = plot_energy(ax, X, Y, V, demonstrations=self.planar_demos, center=self.center,
                          level=self.system.level, xlabel=self.text["plane"][0], ylabel=self.text["plane"][1],
                          title=f"{self.text['name']}: energy $V${self.plane_note}")
-        bar = fig.colorbar(cs, cax=ax.inset_axes([1.04, 0.0, 0.045, 1.0]), label=ENERGY_LABEL, format="%.2g")
-        bar.set_ticks(cs.levels[::3])
+        _energy_bar(fig, cs, level=self.system.level, cax=ax.inset_axes([1.04, 0.0, 0.045, 1.0]))
         _legend(ax)
 
     def field(self, ax):
+        X, Y, V = self.grid
         plot_vector_field(ax, *velocity_grid(self.system, self.bounds, self.stream_n),
                           demonstrations=self.planar_demos, rollouts=self.planar_paths, center=self.center,
+                          level_curves=level_set_curves(X, Y, V, self.system.level),
                           xlabel=self.text["plane"][0], ylabel=self.text["plane"][1],
                           title=f"{self.text['name']}: vector field and rollouts{self.plane_note}")
         _legend(ax, ncol=3)
@@ -255,19 +395,27 @@ class _Drawing:
     def energy_time(self, ax):
         plot_energy_along(ax, self.t, self.energies, level=self.system.level,
                           rate=self.system.rate / self.system.level,
-                          title=f"{self.text['name']}: energy along rollouts\ndashed: the rate eq. 15 prescribes")
+                          title=f"{self.text['name']}: energy along rollouts, until they settle\n"
+                                "dashed: the rate eq. 15 prescribes")
         _legend(ax)
+
+    def time(self, axes):
+        plot_time(axes, self.course, labels=self.text["space"], name=self.text["name"])
 
 
 def plot(model, demo=None, *, rollouts=None, t_max=20.0, dt=0.02, units=None, name=None, grid_n=150,
          stream_n=60) -> Figure:
     """The standard panel of a fitted system, as one matplotlib ``Figure``.
 
-    Energy contours with ``V = c``; the vector field's streamlines with
-    rollouts and their start points; ``V(t)`` along the rollouts against
-    eq. 15; and, for a 3-D system, a 3-D view of the demonstration and
-    rollouts.  Systems of more than two dimensions are drawn in their
-    periodic plane.
+    Energy contours with ``V = c`` (a logarithmic colour scale,
+    :func:`energy_color_limits`); the vector field's streamlines with
+    rollouts, their start points and ``V = c``; ``V(t)`` along the rollouts
+    against eq. 15, until they settle; for a 3-D system, a 3-D view of the
+    demonstration and rollouts (one scale on all axes); and a row of time
+    panels (:func:`plot_time`): each coordinate and the phase against time,
+    the reproduction from the first demonstrated sample beside the
+    demonstration.  The planar panels of a system of more than two
+    dimensions lie in its periodic plane.
 
     Parameters
     ----------
@@ -297,13 +445,17 @@ def plot(model, demo=None, *, rollouts=None, t_max=20.0, dt=0.02, units=None, na
         _, *rollouts = reproduce(model, t_max=t_max, dt=dt)
     d = _Drawing(model, demo, *rollouts, units=units, name=name, grid_n=grid_n, stream_n=stream_n)
     three_d = d.paths.shape[-1] == 3
-    fig = Figure(figsize=(13, 11.5), layout="constrained")
-    grid = fig.add_gridspec(2, 2, height_ratios=(1.35, 1))
+    (x0, x1), (y0, y1) = d.bounds
+    top = float(np.clip(1.2 * (y1 - y0) / (x1 - x0) + 0.3, 0.8, 1.7))  # the equal-aspect panels' row, legends included
+    fig = Figure(figsize=(13, 5 * (top + 1.75) + 0.5), layout="constrained")
+    grid = fig.add_gridspec(3, 2, height_ratios=(top, 1, 0.75))
     d.energy(fig, fig.add_subplot(grid[0, 0]))
     d.field(fig.add_subplot(grid[0, 1]))
     if three_d:
         d.paths_3d(fig.add_subplot(grid[1, 0], projection="3d"))
     d.energy_time(fig.add_subplot(grid[1, 1] if three_d else grid[1, :]))
+    row = grid[2, :].subgridspec(1, d.n_time_axes)
+    d.time([fig.add_subplot(row[0, k]) for k in range(d.n_time_axes)])
     fig.suptitle(f"{d.text['name']}: the learned periodic system", fontsize=13)
     return fig
 
@@ -311,9 +463,9 @@ def plot(model, demo=None, *, rollouts=None, t_max=20.0, dt=0.02, units=None, na
 def write_figures(model, out_dir, t, paths, energies, *, name=None, units=None, demo=None, grid_n=200):
     """The panels of :func:`plot`, one PNG file each, in ``out_dir``; returns the paths.
 
-    ``energy.png``, ``vector_field.png``, ``paths_3d.png`` (3-D systems) and
-    ``energy_time.png``; ``name``, ``units`` and ``demo`` as in :func:`plot`
-    (``name`` wins over ``demo.name``).
+    ``energy.png``, ``vector_field.png``, ``paths_3d.png`` (3-D systems),
+    ``energy_time.png`` and ``time.png`` (:func:`plot_time`); ``name``,
+    ``units`` and ``demo`` as in :func:`plot` (``name`` wins over ``demo.name``).
     """
     d = _Drawing(model, demo, t, paths, energies, units=units, name=name, grid_n=grid_n, stream_n=60)
     out = Path(out_dir)
@@ -336,6 +488,10 @@ def write_figures(model, out_dir, t, paths, energies, *, name=None, units=None, 
     fig = Figure(figsize=(8, 4.5), layout="constrained")
     d.energy_time(fig.subplots())
     files.append(save_figure(fig, out / "energy_time.png"))
+
+    fig = Figure(figsize=(3.6 * d.n_time_axes, 3.8), layout="constrained")
+    d.time(list(np.atleast_1d(fig.subplots(1, d.n_time_axes))))
+    files.append(save_figure(fig, out / "time.png"))
     return files
 
 
@@ -353,7 +509,8 @@ def save_figure(fig, path, dpi: int = 110):
 def plot_verify(ax, report: VerifyReport, *, xlabel="x (data units)", ylabel="y (data units)", name=None):
     """Draw a :class:`VerifyReport`: contours of ``V`` and every problem region.
 
-    Filled contours of ``log10 V``; ``V = c`` in red, above the
+    Filled contours of ``V`` on the logarithmic scale that :func:`plot` uses
+    (:func:`energy_color_limits`); ``V = c`` in red, above the
     demonstration (cyan dots); pale dashed regions where the correction is infeasible; red squares where
     ``V ≤ 0`` or the speed bound fails; critical points (crosses: saddles,
     triangles: extrema; red when near the loop or a trap); basin starts
@@ -375,9 +532,7 @@ def plot_verify(ax, report: VerifyReport, *, xlabel="x (data units)", ylabel="y 
         The filled contour set (for a colour bar).
     """
     X, Y = report.X, report.Y
-    logv = np.log10(np.clip(np.nan_to_num(report.V, nan=np.finfo(float).max), 1e-300, None))
-    lo, hi = np.quantile(logv, [0.02, 0.98])
-    cs = ax.contourf(X, Y, np.clip(logv, lo, hi), levels=20, cmap="viridis", alpha=0.85)
+    cs = _log_contours(ax, X, Y, report.V, report.level, 20, alpha=0.85)
     if report.infeasible.any():
         mask = report.infeasible.astype(float)
         ax.contourf(X, Y, mask, levels=[0.5, 1.5], colors=["white"], alpha=0.55)
@@ -439,7 +594,7 @@ def write_verify(report: VerifyReport, out_dir, *, name="verify", model=None, de
     else:
         plane = (f"x ({units or 'data units'})", f"y ({units or 'data units'})")
     cs = plot_verify(ax, report, xlabel=plane[0], ylabel=plane[1], name=dataset)
-    fig.colorbar(cs, ax=ax, label=r"$\log_{10}$ " + ENERGY_LABEL, location="bottom", shrink=0.6, aspect=40)
+    _energy_bar(fig, cs, level=report.level, ax=ax, location="bottom", shrink=0.6, aspect=40)
     png = save_figure(fig, out / f"{name}.png")
     return js, png
 
