@@ -1,6 +1,8 @@
 """The command-line interface, end to end with tiny settings."""
 
 import json
+import re
+import warnings
 
 import numpy as np
 import pytest
@@ -32,8 +34,33 @@ def test_fit_rollout_plot(tmp_path):
     res = runner.invoke(app, ["fit", str(data), "-o", str(model), "--epochs", "30", "--quiet"])
     assert res.exit_code == 0, res.output
     assert PeriodicDS.load(model).center_.shape == (2,)
+    # the end of fit says what was read, what was kept, the verdict and the settled loop's distance
+    lines = res.output.splitlines()
+    (read,) = [line for line in lines if line.startswith("read ")]
+    assert f"read {data}: 160 samples of 2-D positions (data units), no time column: dt 0.02 s assumed" in read
+    assert sum(line.startswith("warning: ") and "assumed dt = 0.02 s" in line for line in lines) == 1
+    assert any(line.startswith("laps: ") for line in lines)
+    (energy,) = [line for line in lines if line.startswith("energy: ")]
+    trained = PeriodicDS.load(model).training_
+    kept = trained["kept_attempt"]
+    assert ("flow energy" if trained["energy"] == "flow" else "paper's energy") in energy
+    assert f"candidate {kept + 1} of the {trained['attempts']} trained" in energy or trained["attempts"] == 1
+    for j, why in enumerate(trained["attempt_misses"]):  # every dropped candidate is named with its reason
+        assert (f"candidate {j + 1} " in res.output and why in res.output) if j != kept and why else True
+    (verdict,) = [line for line in lines if line.startswith("verdict: ")]
+    assert verdict.startswith("verdict: pass") == (not trained["attempt_misses"][kept])
+    (settled,) = [line for line in lines if line.startswith("settled loop: ")]
+    found = re.search(r"mean distance ([\d.]+)% / worst ([\d.]+)% of the diagonal", settled)
+    mean, worst = (float(v) for v in found.groups())
+    assert 0 <= mean <= worst
     res = runner.invoke(app, ["rollout", str(model), "--start", "0,0;2,1", "--t-max", "1"])
     assert res.exit_code == 0 and res.output.count("start") == 2, res.output
+    res = runner.invoke(app, ["rollout", str(model), "--start", "0 0; 2 1", "--t-max", "1"])  # spaces too
+    assert res.exit_code == 0 and res.output.count("start") == 2, res.output
+    for start, phrase in [("0,0,0", "the point '0,0,0' has 3 coordinate(s), but the model is 2-D: give 'x,y'"),
+                          ("a,b", "'a,b' is not a point; give 'x,y'")]:
+        res = runner.invoke(app, ["rollout", str(model), "--start", start])
+        assert res.exit_code == 2 and phrase in res.output and "Traceback" not in res.output, res.output
     paths = tmp_path / "paths.npy"
     res = runner.invoke(app, ["rollout", str(model), "--start", "0,0", "--t-max", "1", "-o", str(paths)])
     assert res.exit_code == 0 and np.load(paths).shape == (1, 51, 2)
@@ -50,6 +77,9 @@ def test_fit_rollout_plot(tmp_path):
     assert res.exit_code == 0 and "panel.png" in res.output, res.output
     res = runner.invoke(app, ["plot", str(model), "-o", str(tmp_path / "x"), "--data", str(tmp_path / "no.csv")])
     assert res.exit_code == 2 and "error" in res.output
+    res = runner.invoke(app, ["plot", str(model), "--t-max", "1"])  # no -o: a folder named after the model, beside it
+    assert res.exit_code == 0 and (tmp_path / "m-plot" / "panel.png").exists() and "m-plot" in res.output
+    assert (tmp_path / "m-plot" / "time.png").exists()
 
 
 def test_fit_3d_laps_option(tmp_path):
@@ -78,13 +108,77 @@ def test_errors_are_reported_not_raised(tmp_path):
     assert res.exit_code == 2 and "not found" in res.output
 
 
-def test_datasets_lists_names():
+def _needs_data():
     try:
         datasets.data_dir()
     except FileNotFoundError:
         pytest.skip("shared data folder not present")
+
+
+def test_datasets_lists_names_dimensions_sizes_and_units():
+    _needs_data()
     res = runner.invoke(app, ["datasets"])
-    assert res.exit_code == 0 and "RShape" in res.output and "synthetic" in res.output
+    assert res.exit_code == 0 and "synthetic" in res.output
+    rows = {line.split()[0]: line.split() for line in res.output.splitlines()[2:] if line.strip()}
+    for name in ("RShape", "U_shape", "circle"):
+        demo = datasets.load(name)
+        assert rows[name][1:3] == [f"{demo.dim}-D", str(demo.n_points)], rows[name]
+        assert f"{demo.duration:.1f}" in rows[name]
+    assert rows["RShape"][6:8] == ["drawing", "units"] and rows["U_shape"][6] == "m"  # after "16.7 s"
+
+
+def test_a_dataset_name_in_another_case_is_said(tmp_path, monkeypatch):
+    _needs_data()
+    seen = _capture_fit(monkeypatch)
+    res = runner.invoke(app, ["fit", "Rshape", "-o", str(tmp_path / "m.safetensors")])
+    assert seen and seen[0].name == "RShape"
+    assert "note: 'Rshape' read as the dataset 'RShape'" in res.output
+    assert "read dataset RShape" in res.output and "drawing units" in res.output
+
+
+def test_no_help_shows_a_type_tag_on_a_flag():
+    import typer.main
+
+    commands = typer.main.get_command(app).commands
+    assert {"fit", "plot", "simulate", "app", "benchmark"} <= set(commands)
+    for name in commands:
+        res = runner.invoke(app, [name, "--help"], terminal_width=120)
+        assert res.exit_code == 0 and "<bool>" not in res.output, (name, res.output)
+    res = runner.invoke(app, ["fit", "--help"], terminal_width=120)
+    assert "--quiet " in res.output and "--no-quiet" not in res.output
+
+
+def test_library_warnings_are_one_line_messages_in_the_cli_and_warnings_in_the_api(tmp_path, monkeypatch):
+    """A warning raised during the fit (here: the quick check's, and scikit-learn's GP optimiser's) is printed as
+    one "warning:" line, without the file, line number and source line that Python's warning display shows."""
+    from sklearn.exceptions import ConvergenceWarning
+
+    import periodic_ds.fit._estimator as estimator
+
+    def noisy(report, terms, kinds):
+        warnings.warn("the learned model fails the quick verify checks: critical_points: 2 spurious critical "
+                      "point(s). Remedy: a larger n_init", RuntimeWarning, stacklevel=3)
+        warnings.warn("The optimal value found for dimension 0 of parameter k1__k2__length_scale is close to the "
+                      "specified lower bound 1e-05. Decreasing the bound and calling fit again may find a better "
+                      "value.", ConvergenceWarning, stacklevel=2)
+
+    monkeypatch.setattr(estimator, "_warn", noisy)
+    demo = datasets.synthetic("ellipse", n_loops=2, points_per_loop=80)
+    data = tmp_path / "ellipse.csv"
+    np.savetxt(data, demo.positions, delimiter=",")
+    res = runner.invoke(app, ["fit", str(data), "-o", str(tmp_path / "m.safetensors"), "--epochs", "20",
+                              "--n-init", "1", "--dt", "0.02", "--quiet"])
+    assert res.exit_code == 0, res.output
+    warned = [line for line in res.output.splitlines() if line.startswith("warning: ")]
+    assert warned == ["warning: the learned model fails the quick verify checks: critical_points: 2 spurious "
+                      "critical point(s). Remedy: a larger n_init",
+                      "warning: scikit-learn's GP fit: The optimal value found for dimension 0 of parameter "
+                      "k1__k2__length_scale is close to the specified lower bound 1e-05 (ConvergenceWarning; the "
+                      "fitted field is still used)"]
+    for leak in ("RuntimeWarning:", "cli.py", "warnings.warn(", "UserWarning"):
+        assert leak not in res.output
+    with pytest.warns(RuntimeWarning, match="fails the quick verify checks"):  # the API keeps them as warnings
+        PeriodicDS(epochs=5, n_init=1, gp_max_points=60, random_state=0).fit(demo)
 
 
 def _capture_fit(monkeypatch):

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 import typer
 
+# rich_markup_mode=None: click's plain help, where a flag shows no "<bool>" type tag
 app = typer.Typer(help="Learn stable dynamical systems that reproduce complex periodic motion.",
-                  no_args_is_help=True, add_completion=False)
+                  no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
 
 def _setup():
@@ -56,19 +59,47 @@ def _file_options(dt=None, time_column=None, columns=None, units=None, nan=None,
     return opts
 
 
-def _load_demo(data: str, data_dir: Path | None, xy_only: bool, options: dict | None = None):
-    import warnings
+def _one_line(w: warnings.WarningMessage) -> str:
+    """A library warning as one line for the console: its message, without the file and source line."""
+    text = " ".join(str(w.message).split())
+    if w.category.__name__ == "ConvergenceWarning":  # scikit-learn's optimiser of a GP's kernel
+        first = text.split(". ")[0].rstrip(".")
+        return f"scikit-learn's GP fit: {first} (ConvergenceWarning; the fitted field is still used)"
+    return text
 
+
+def _echo_warnings(caught, seen: set | None = None) -> None:
+    """Each recorded warning once, as ``warning: ...`` on stderr (in the API they stay warnings)."""
+    seen = set() if seen is None else seen
+    for w in caught:
+        line = _one_line(w)
+        if line not in seen:
+            seen.add(line)
+            typer.secho(f"warning: {line}", fg=typer.colors.YELLOW, err=True)
+
+
+@contextlib.contextmanager
+def _plain_warnings():
+    """Record the library's warnings while a command runs and print them as one line each when it ends."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            _echo_warnings(caught)
+
+
+def _load_demo(data: str, data_dir: Path | None, xy_only: bool, options: dict | None = None):
     from . import datasets
 
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", datasets.DefaultDtWarning)
+        warnings.simplefilter("always")
         demos = datasets.load_spec(data, data_dir=data_dir, **(options or {}))
-    for w in caught:
-        if issubclass(w.category, datasets.DefaultDtWarning):
-            typer.secho(f"warning: {w.message}", fg=typer.colors.YELLOW, err=True)
-        else:
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    _echo_warnings(caught)  # now, before a long fit: an assumed dt, say
+    name = demos[0].meta.get("dataset") if demos and demos[0].meta else None
+    if name is not None and name != data:
+        typer.secho(f"note: {data!r} read as the dataset {name!r} (names are matched ignoring case, spaces, '-', "
+                    "'_' and '.')", err=True)
     if xy_only:
         demos = [d.select([0, 1]) if d.dim > 2 else d for d in demos]
     return demos
@@ -91,38 +122,129 @@ def _load_model(path: Path):
 @app.command("datasets")
 def datasets_cmd(data_dir: Path | None = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
                                                                     "then ../shared/datasets).")):
-    """List the bundled demonstration datasets by the paper's names."""
+    """List the bundled demonstration datasets: dimension, samples, sampling, duration and units of each.
+
+    The figures are those of the demonstration `fit NAME` learns from (the
+    robot recordings' approach from the home pose dropped, subsampled as
+    the paper does).
+    """
     from . import datasets
 
     try:
         root = datasets.data_dir(data_dir)
         names = datasets.available(data_dir)
+        rows = [("name", "dim", "samples", "dt (s)", "duration", "units", "the file")]
+        for n in names:
+            loaded = datasets.load(n, data_dir=data_dir)
+            demos = loaded if isinstance(loaded, list) else [loaded]
+            samples = (str(demos[0].n_points) if len(demos) == 1 else
+                       f"{len(demos)} x {round(np.mean([d.n_points for d in demos]))}")
+            rows.append((n, f"{demos[0].dim}-D", samples, f"{demos[0].dt:.4g}",
+                         f"{sum(d.duration for d in demos):.1f} s", datasets.info(n).units,
+                         datasets.info(n).description))
     except (FileNotFoundError, ValueError) as exc:
         _fail(exc)
     typer.echo(f"data folder: {root}")
-    for n in names:
-        typer.echo(f"  {n}")
-    typer.echo("  synthetic  (procedural, built in)")
+    widths = [max(len(r[k]) for r in rows) for k in range(6)]
+    for r in rows:
+        typer.echo("  " + "  ".join(r[k].ljust(widths[k]) for k in range(6)) + "  " + r[6])
+    typer.echo("  synthetic[:KIND]  procedural, built in: 2-D, drawing units (kinds: "
+               f"{', '.join(datasets.SYNTHETIC_KINDS)})")
+
+
+def _read_line(spec: str, demos: list, options: dict) -> str:
+    """What ``fit`` read: the source, the samples, where the timing came from, the duration and the units."""
+    from . import datasets
+
+    d, meta = demos[0], dict(demos[0].meta or {})
+    n = sum(x.n_points for x in demos)
+    count = f"{n} samples" if len(demos) == 1 else f"{len(demos)} demonstrations, {n} samples"
+    step = f"dt {d.dt:.4g} s"
+    if "dataset" in meta:
+        what = f"dataset {meta['dataset']} ({meta['source']})"
+        stamped = datasets.info(meta["dataset"]).layout.startswith("t_")
+        timing = (f"time stamps from its first column, median step {d.dt:.4g} s" if stamped
+                  else f"{step}, the dataset's sampling period")
+    elif spec == "synthetic" or spec.startswith("synthetic:"):
+        what, timing = f"the synthetic demonstration {d.name!r}", step
+    else:
+        what = meta.get("source", spec)
+        column = options.get("time_column", meta.get("time_column"))
+        if column is not None:
+            timing = f"time stamps from column {column!r}, median step {d.dt:.4g} s"
+        elif "dt" in options:
+            timing = f"{step} (--dt)"
+        else:
+            timing = f"no time column: {step} assumed (give --dt)"
+        if "index_column" in meta:
+            timing += f"; column {meta['index_column']} counts the samples and was left out"
+    units = meta.get("units") or "data units"
+    duration = sum(x.duration for x in demos)
+    return f"read {what}: {count} of {d.dim}-D positions ({units}), {timing}, {duration:.1f} s"
+
+
+_ENERGY_NAMES = {"flow": "the flow energy (V = |Φ(x) − Φ(x_c)|², no spurious critical point by construction)",
+                 "neum": "the paper's energy (NEUM, eqs. 1-3)"}
+
+
+def _fit_report(model, n_init: int, settled: bool = True) -> list[str]:
+    """The end of ``fit``: the kept energy and why earlier candidates were dropped, the verdict, the settled loop."""
+    from .evaluation import CORE_LIMITS
+    from .fit import missed_checks, rollout_check
+
+    tr = model.training_
+    kinds, kept = list(tr.get("attempt_energies", [tr.get("energy", "neum")])), int(tr.get("kept_attempt", 0))
+    misses = list(tr.get("attempt_misses", [""] * len(kinds)))
+    lines = []
+    if len(kinds) == 1:
+        lines.append(f"energy: {_ENERGY_NAMES[kinds[0]]}, one training" +
+                     (" (--n-init 1: not checked by rollouts during the fit)" if n_init == 1 else ""))
+    else:
+        passed = not misses[kept]
+        lines.append(f"energy: {_ENERGY_NAMES[kinds[kept]]}, candidate {kept + 1} of the {len(kinds)} trained"
+                     + ("" if passed else ": none passed the fit's checks, and it came closest"))
+        for j, why in enumerate(misses):
+            if j != kept and why:
+                short = "flow energy" if kinds[j] == "flow" else "paper's energy"
+                lines.append(f"  candidate {j + 1} ({short}) was dropped: it missed the {why}")
+    check = tr if "check_mean" in tr else rollout_check(model.system_)  # --n-init 1: the same check, here
+    grid = tr.get("quick_check", {})
+    why = misses[kept] or missed_checks(check)  # the second: the check run here
+    if not grid.get("passed", True) and "grid checks" not in why:
+        why = " and the ".join([w for w in (why, f"grid checks of quick_check ({', '.join(grid['failed'])})") if w])
+    if not why:
+        lines.append("verdict: pass (the settled loop is within the core check's limits, and the grid checks of "
+                     "quick_check pass); `periodic-ds verify MODEL` runs every check")
+    else:
+        lines.append(f"verdict: FAIL: it misses the {why}; `periodic-ds verify MODEL` shows where")
+    if settled:
+        limits = f"{100 * CORE_LIMITS['loop_mean_rel']:g}% / {100 * CORE_LIMITS['loop_worst_rel']:g}%"
+        lines.append(f"settled loop: mean distance {100 * check['check_mean']:.2f}% / worst "
+                     f"{100 * check['check_worst']:.2f}% of the diagonal (limits {limits}), demonstration covered "
+                     "within "
+                     f"{100 * check['check_coverage']:.2f}%; rollouts from the first sample and 24 starts around it")
+    return lines
 
 
 @app.command()
 def fit(
-    data: str = typer.Argument(..., help="Dataset name (see `datasets`), 'synthetic[:KIND]', or a txt/csv/npy "
-                                         "file."),
+    data: str = typer.Argument(..., metavar="DATA", help="Dataset name (see `datasets`), 'synthetic[:KIND]', or a "
+                                                         "txt/csv/npy file."),
     output: Path = typer.Option(..., "-o", "--output", help="Model file to write (.safetensors)."),
     epochs: int | None = typer.Option(None, help="Adam epochs for V (default: 2000 for the paper's energy, 1500 "
                                                  "for the flow)."),
     seed: int = typer.Option(0, help="random_state."),
-    paper: bool = typer.Option(False, help="The paper's choices: no shape term, no tangential floor."),
+    paper: bool = typer.Option(False, "--paper", help="The paper's choices: no shape term, no tangential floor."),
     data_dir: Path | None = typer.Option(None, help="Data folder."),
-    xy_only: bool = typer.Option(False, help="Keep only x-y of 3-D data (default: learn all coordinates, "
-                                             "the periodic plane by PCA and the rest tracked, eq. 16)."),
+    xy_only: bool = typer.Option(False, "--xy-only", help="Keep only x-y of 3-D data (default: learn all "
+                                                          "coordinates, the periodic plane by PCA and the rest "
+                                                          "tracked, eq. 16)."),
     track_gain: float = typer.Option(5.0, help="k of eq. 16 for tracked coordinates (1/s)."),
     laps: str = typer.Option("auto", help="Learn from 'all' laps, the 'medoid' lap, or 'auto' (medoid for 3-D "
                                           "data, all for planar)."),
     n_init: int = typer.Option(5, "--n-init", help="Most trainings of V, each checked by rollouts (1: one "
                                                    "training, no rollout check; faster)."),
-    quiet: bool = typer.Option(False, help="No progress bar."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars (the summary at the end is printed)."),
     dt: float | None = _DT,
     time_column: str | None = _TIME_COLUMN,
     columns: str | None = _COLUMNS,
@@ -130,41 +252,65 @@ def fit(
     nan: str | None = _NAN,
     velocity: str | None = _VELOCITY,
 ):
-    """Learn a model from a demonstration and save it."""
+    """Learn a model from a demonstration and save it; say what was read, what was kept, and the verdict."""
     _setup()
     from .fit import PeriodicDS
 
+    options = _file_options(dt, time_column, columns, units, nan, velocity)
     try:
-        demos = _load_demo(data, data_dir, xy_only, _file_options(dt, time_column, columns, units, nan, velocity))
+        demos = _load_demo(data, data_dir, xy_only, options)
+        typer.echo(_read_line(data, demos, options))
         kw = dict(mu3=0.0, tangential="none", laps="all") if paper else dict(laps=laps)
-        model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
-                           n_init=n_init, **kw).fit(demos)
-        model.save(output)
+        with _plain_warnings():
+            model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
+                               n_init=n_init, **kw).fit(demos)
+            model.save(output)
     except (FileNotFoundError, ValueError) as exc:
         _fail(exc)
     laps = model.laps_
-    lap = (f"; learned from the medoid of {laps['n_laps']} laps, samples {laps['start']}-{laps['stop']}"
-           if laps["mode"] == "medoid" else "")
-    typer.echo(f"wrote {output}  (centre {model.center_.round(4).tolist()}, "
-               f"mean |V-c| on demo {model.training_['level_error']:.4f}{lap})")
+    typer.echo(f"laps: {laps['n_laps']} whole lap(s) found" +
+               (f"; learned from the medoid of {laps['n_laps']} laps, samples {laps['start']}-{laps['stop']}"
+                if laps["mode"] == "medoid" else "; learned from every sample"))
+    with _plain_warnings():
+        for line in _fit_report(model, n_init):
+            typer.echo(line)
+    typer.echo(f"wrote {output}  (centre {model.center_.round(4).tolist()}, one lap in {model.period_:.2f} s)")
+
+
+def _starts(text: str, dim: int) -> np.ndarray:
+    """``--start``: points separated by ';', coordinates by commas or spaces; ``ValueError`` naming the form."""
+    form = "'x,y'" if dim == 2 else "'x,y,z'" if dim == 3 else f"{dim} numbers"
+    points = []
+    for part in (p for p in text.split(";") if p.strip()):
+        tokens = [t for t in part.replace(",", " ").split() if t]
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            raise ValueError(f"--start {text!r}: {part.strip()!r} is not a point; give {form} (commas or spaces "
+                             "between the coordinates, ';' between points, e.g. '0,0;1,1')") from None
+        if len(values) != dim:
+            raise ValueError(f"--start {text!r}: the point {part.strip()!r} has {len(values)} coordinate(s), but "
+                             f"the model is {dim}-D: give {form}")
+        points.append(values)
+    if not points:
+        raise ValueError(f"--start {text!r} holds no point; give {form}")
+    return np.array(points)
 
 
 @app.command()
 def rollout(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
-    start: str = typer.Option(..., help="Start point 'x,y' (or 'x,y,z' for a 3-D model); repeat with ';' for "
-                                       "several: '0,0;1,1'."),
+    start: str = typer.Option(..., help="Start point 'x,y' (or 'x,y,z' for a 3-D model; commas or spaces between "
+                                       "the coordinates); several separated by ';': '0,0;1,1'."),
     t_max: float = typer.Option(30.0, help="Duration (s)."),
     dt: float = typer.Option(0.02, help="Step (s)."),
     output: Path | None = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .csv."),
 ):
     """Integrate the learned system from start points."""
     _setup()
-    import numpy as np
-
     model = _load_model(model_path)
     try:
-        starts = np.array([[float(v) for v in s.split(",")] for s in start.split(";")])
+        starts = _starts(start, model.n_features_in_)
         paths = model.rollout(starts, t_max=t_max, dt=dt)
     except (FileNotFoundError, ValueError) as exc:
         _fail(exc)
@@ -190,7 +336,9 @@ def rollout(
 @app.command()
 def plot(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
-    output: Path = typer.Option(..., "-o", "--output", help="Folder for the figures."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Folder for the figures (default: MODEL's "
+                                                                      "name without its suffix, beside it, plus "
+                                                                      "'-plot': r.safetensors -> r-plot/)."),
     t_max: float = typer.Option(20.0, help="Rollout duration (s)."),
     data: str | None = typer.Option(None, help="The demonstration to draw (dataset name, 'synthetic[:KIND]' or "
                                                   "file): gives the titles its name and the axes its units; "
@@ -216,7 +364,8 @@ def plot(
         _fail(exc)
     if name is None and demo is None:
         name = model_path.stem
-    with Stages("plot", ["rollouts", "panel", "figures"]) as stages:
+    output = model_path.with_name(f"{model_path.stem}-plot") if output is None else output
+    with _plain_warnings(), Stages("plot", ["rollouts", "panel", "figures"]) as stages:
         stages.start("rollouts")
         summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
         stages.start("panel")
@@ -243,7 +392,8 @@ def evaluate(
     from .io import write_json
 
     model = _load_model(model_path)
-    result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin, progress=True)
+    with _plain_warnings():
+        result = evaluate_method(model, model.demonstrations_[0], model.dt_, basin_n=basin, progress=True)
     rows = describe(result, units=units)
     width = max(len(r["measure"]) for r in rows)
     for r in rows:
@@ -260,7 +410,7 @@ def evaluate(
 @app.command()
 def benchmark(
     output: Path = typer.Option(Path("benchmarks/results/paper"), "-o", "--output", help="Report folder."),
-    quick: bool = typer.Option(False, help="Small settings: a smoke test of a few minutes."),
+    quick: bool = typer.Option(False, "--quick", help="Small settings: a smoke test of a few minutes."),
     jobs: int = typer.Option(2, help="Worker processes."),
     speed: bool = typer.Option(False, "--speed", help="Run the speed benchmark instead (writes OUTPUT/speed.json)."),
 ):
@@ -285,7 +435,7 @@ def demo(
     """The main job: fit the built-in synthetic example, write model, figures and metrics."""
     _setup()
     from . import datasets
-    from .evaluation import reproduce
+    from .evaluation import CORE_LIMITS, reproduce
     from .fit import PeriodicDS
     from .io import write_json
     from .plotting import plot as plot_panel
@@ -293,17 +443,21 @@ def demo(
 
     d = datasets.synthetic()
     typer.echo(f"fitting {d!r}")
-    model = PeriodicDS(epochs=epochs, random_state=seed, verbose=True).fit(d)
-    output.mkdir(parents=True, exist_ok=True)
-    files = [model.save(output / "model.safetensors")]
-    summary, t, paths, energies = reproduce(model, t_max=20.0, dt=0.02)
-    summary["training"] = model.training_
-    files.append(save_figure(plot_panel(model, d, rollouts=(t, paths, energies)), output / "panel.png"))
-    files += write_figures(model, output, t, paths, energies, name=d.name, demo=d)
-    files.append(write_json(output / "metrics.json", summary))
+    with _plain_warnings():
+        model = PeriodicDS(epochs=epochs, random_state=seed, verbose=True).fit(d)
+        output.mkdir(parents=True, exist_ok=True)
+        files = [model.save(output / "model.safetensors")]
+        summary, t, paths, energies = reproduce(model, t_max=20.0, dt=0.02)
+        summary["training"] = model.training_
+        files.append(save_figure(plot_panel(model, d, rollouts=(t, paths, energies)), output / "panel.png"))
+        files += write_figures(model, output, t, paths, energies, name=d.name, demo=d)
+        files.append(write_json(output / "metrics.json", summary))
+        for line in _fit_report(model, model.n_init, settled=False):
+            typer.echo(line)
     w = summary["worst_over_starts"]
     typer.echo(f"settled loop: mean distance {100 * w['mean']:.2f}% / worst {100 * w['worst']:.2f}% of the "
-               f"diagonal; min speed {w['min_speed']:.2f}x the demonstrated one")
+               f"diagonal (limits {100 * CORE_LIMITS['loop_mean_rel']:g}% / {100 * CORE_LIMITS['loop_worst_rel']:g}%) "
+               f"after 20 s from {len(paths)} starts; min speed {w['min_speed']:.2f}x the demonstrated one")
     for f in files:
         typer.echo(f"wrote {f}")
 
@@ -338,7 +492,7 @@ def simulate(
     model_path: Path = typer.Argument(..., metavar="MODEL"),
     seconds: float = typer.Option(30.0, help="Simulated duration (s)."),
     output: Path = typer.Option(..., "-o", "--output", help="Folder for trajectory.npz, summary.json, figures."),
-    render: bool = typer.Option(False, "--render/--no-render", help="Also render frames offscreen (MUJOCO_GL=egl)."),
+    render: bool = typer.Option(False, "--render", help="Also render frames offscreen (MUJOCO_GL=egl)."),
     field_every: int = typer.Option(1, help="Evaluate the model every N physics steps of 1 ms (held between)."),
     max_speed: float | None = typer.Option(None, help="Speed bound (m/s); default the model's."),
     data: str | None = typer.Option(None, help="Demonstration to measure the path against (dataset name or "
@@ -385,9 +539,10 @@ def simulate(
         sim.check_reachable(learned, z=sim.HOME_EE[2])
         pushes = [_disturbance(p, 5, "--push T,DURATION,FX,FY,FZ") for p in push]
         holds = [_disturbance(h, 2, "--hold T,DURATION") for h in hold]
-        result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every,
-                              pushes=[{"t": p[0], "duration": p[1], "force": tuple(p[2:])} for p in pushes] or None,
-                              holds=[{"t": h[0], "duration": h[1]} for h in holds] or None, progress=True)
+        with _plain_warnings():
+            result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every,
+                                  pushes=[{"t": p[0], "duration": p[1], "force": tuple(p[2:])} for p in pushes] or None,
+                                  holds=[{"t": h[0], "duration": h[1]} for h in holds] or None, progress=True)
         files = sim.write_outputs(result, output, demonstration=demo)
         if render:
             try:
@@ -421,7 +576,8 @@ def verify_cmd(
 
     model = _load_model(model_path)
     try:
-        report = verify(model, grid=grid, basin=basin, progress=True)
+        with _plain_warnings():
+            report = verify(model, grid=grid, basin=basin, progress=True)
     except ValueError as exc:
         _fail(exc)
     out = model_path.parent if output is None else output
@@ -475,9 +631,10 @@ def tune_cmd(
                                                                            velocity))]
         fixed = json.loads(base)
         output.mkdir(parents=True, exist_ok=True)
-        res = tune(demos, n_trials=trials, storage=storage if storage else output / "tune.db", study_name=study,
-                   timeout=timeout, random_state=seed, epochs=epochs, base_params=fixed, verify_basin=verify_basin,
-                   until_complete=until_complete, stale_after=stale_after)
+        with _plain_warnings():
+            res = tune(demos, n_trials=trials, storage=storage if storage else output / "tune.db", study_name=study,
+                       timeout=timeout, random_state=seed, epochs=epochs, base_params=fixed,
+                       verify_basin=verify_basin, until_complete=until_complete, stale_after=stale_after)
     except (FileNotFoundError, ValueError, TuningError, ImportError) as exc:
         _fail(exc)
     path = write_json(output / "best_params.json", res.best_params)
@@ -498,7 +655,7 @@ def app_cmd(
 ):
     """Serve the drawing page: draw a loop (or upload a CSV), fit it, drop start points, drag it, download it.
 
-    Needs the `app` extra: pip install "periodic-ds\\[app]".  Stop with Ctrl-C.
+    Needs the `app` extra: pip install "periodic-ds[app]".  Stop with Ctrl-C.
     """
     _setup()
     try:

@@ -90,6 +90,11 @@ class DatasetInfo:
     description: str
     aliases: tuple[str, ...] = ()
 
+    @property
+    def units(self) -> str:
+        """Length unit of the positions: ``"m"`` for the robot recordings, ``"drawing units"`` for the letters."""
+        return "m" if self.path.startswith("franka") else "drawing units"
+
 
 _DATASETS: tuple[DatasetInfo, ...] = (
     DatasetInfo("RShape", "shapes2d/RShape.txt", "RShape", "xy", True, False, 1,
@@ -860,7 +865,7 @@ def load(
         )
     step = ds.subsample if subsample is None else _positive_int(subsample, "subsample")
     keep_xy = ds.xy_only if xy_only is None else bool(xy_only)
-    meta = {"source": str(path), "dataset": ds.name, "paper_name": ds.paper_name}
+    meta = {"source": str(path), "dataset": ds.name, "paper_name": ds.paper_name, "units": ds.units}
 
     if ds.layout == "npy":
         arr = _read_npy(path)
