@@ -141,3 +141,34 @@ def test_a_child_s_console_output_is_shown_here_line_by_line(capsys):
     assert "training 0: " in err and "training 1: " in err  # both children's progress, not only the first's
     for line in err.split("\n"):  # no line holds both children's messages
         assert not ("candidate 0" in line and "candidate 1" in line), line
+
+
+def _draws_a_bar(k):
+    from tqdm.auto import tqdm as auto
+
+    for _ in auto(range(3), desc=f"child {k}", leave=False):  # tqdm.auto's class, with the lock it had at the fork
+        pass
+    return k
+
+
+@forks
+def test_a_child_draws_its_bar_although_the_parent_held_tqdm_s_lock_at_the_fork():
+    """tqdm.auto's class keeps its own lock once it has drawn a bar; a child forked while that lock is held
+    (here by the parent itself; in a fit, by tqdm's monitor thread) must not wait on it forever."""
+    import signal
+
+    from tqdm.auto import tqdm as auto
+
+    auto(total=1, leave=False).close()  # the parent has drawn a tqdm.auto bar: the class has its lock
+
+    def too_long(*_):
+        raise TimeoutError("a child waited on the lock it inherited")
+
+    previous = signal.signal(signal.SIGALRM, too_long)
+    signal.alarm(60)
+    try:
+        with auto.get_lock():
+            assert first_accepted(_draws_a_bar, 2, 2, lambda r: False) == [0, 1]
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)

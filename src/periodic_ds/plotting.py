@@ -99,7 +99,7 @@ def figure_text(model, demo=None, *, units=None, name=None) -> dict:
 
 
 def energy_color_limits(V, level: float = 1.0, quantiles=(0.02, 0.98)) -> tuple[float, float]:
-    """The limits ``(vmin, vmax)`` of the logarithmic colour scale of ``V`` that :func:`plot` and :func:`plot_verify` share.
+    """The limits ``(vmin, vmax)`` of the log colour scale of ``V`` that :func:`plot` and :func:`plot_verify` share.
 
     The quantiles of the positive, finite values of ``V`` (so that the few
     points of a far corner, where ``V`` grows quadratically, do not take the

@@ -86,14 +86,16 @@ class _Relay:
     """
 
     def __init__(self, conn, min_interval: float = 0.2):
-        self._conn, self._min_interval = conn, min_interval
+        self._conn, self._min_interval, self._parent = conn, min_interval, os.getppid()
         self._partial, self._sent, self._last = "", "", 0.0
 
     def _send(self, kind: str, text: str) -> None:
+        if os.getppid() != self._parent:  # the parent died: nobody reads this pipe, nobody wants the result
+            os._exit(1)
         try:
             self._conn.send_bytes(pickle.dumps((_PROGRESS, kind, text)))
-        except (OSError, ValueError):  # the parent stopped listening: nothing to show it
-            pass
+        except (OSError, ValueError):  # the parent closed the pipe: it has stopped this candidate
+            os._exit(1)
 
     def write(self, text) -> int:
         self._partial += _ESCAPES.sub("", str(text))
@@ -116,9 +118,14 @@ class _Relay:
         return False
 
 
-def _child(make: Callable, k: int, conn) -> None:
+def _child(make: Callable, k: int, conn, others=()) -> None:
+    for other in others:  # the parent's ends of the other children's pipes: only the parent may hold them, so
+        other.close()  # that a child whose parent died gets an error on its pipe instead of blocking on it
     torch.set_num_threads(1)
-    tqdm.set_lock(threading.RLock())  # the parent's may have been held by its monitor thread at the fork
+    for cls in {tqdm, tqdm_auto}:  # tqdm.auto's class keeps a lock of its own once it has drawn a bar
+        cls.set_lock(threading.RLock())  # the parent's may have been held by its monitor thread at the fork
+        if "_instances" in vars(cls):
+            cls._instances.clear()  # the parent's bars (its status lines): this child must not redraw them
     sys.stderr = _Relay(conn)
     try:  # plain pickle, by value: the pipe's default pickler would hand torch tensors over as file
         conn.send_bytes(pickle.dumps(_outcome(make, k)))  # descriptors that die with this child
@@ -155,10 +162,10 @@ class _Display:
 class _Running:
     """A candidate computing in a forked child."""
 
-    def __init__(self, ctx, make: Callable, k: int):
+    def __init__(self, ctx, make: Callable, k: int, others=()):
         self.k, self.make = k, make
         self.recv, send = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(target=_child, args=(make, k, send), daemon=True)
+        self.process = ctx.Process(target=_child, args=(make, k, send, [self.recv, *others]), daemon=True)
         self.process.start()
         send.close()
 
@@ -235,7 +242,7 @@ def first_accepted(make: Callable[[int], object], n: int, n_jobs: int, accept: C
     try:
         while len(out) < n:
             while len(running) < n_jobs and started < n:
-                running[started] = _Running(ctx, make, started)
+                running[started] = _Running(ctx, make, started, [job.recv for job in running.values()])
                 started += 1
             if len(out) not in finished:  # wait for any child, keep its outcome until its turn
                 ready = multiprocessing.connection.wait([job.recv for job in running.values()])
