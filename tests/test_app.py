@@ -169,6 +169,40 @@ def test_bad_uploads_get_a_4xx_naming_the_problem(client):
     assert r.status_code == 422 and "does not close" in r.json()["detail"]
 
 
+def test_an_upload_is_named_and_drawn_while_it_fits(client):
+    """The file's name, its path (in its own units) and the box to draw it in come back with the job, and the
+    job's status names the file (the page says "Fitting loop.csv…", not "Your stroke")."""
+    theta = np.linspace(0, 2 * np.pi * 3, 361)
+    xy = 100 + 50 * (kidney(theta) - 0.5)
+    text = "t,x,y\n" + "\n".join(f"{t:.4f},{x:.6f},{y:.6f}" for t, (x, y) in zip(np.linspace(0, 12, 361), xy))
+    r = client.post("/api/fit-file", files={"file": ("my loop.csv", text.encode(), "text/csv")})
+    assert r.status_code == 202, r.text
+    body = r.json()
+    assert body["name"] == "my loop.csv" and np.asarray(body["stroke"]).shape == (300, 2)
+    (x0, x1), (y0, y1) = body["view"]
+    stroke_xy = np.asarray(body["stroke"])
+    assert x0 < stroke_xy[:, 0].min() and stroke_xy[:, 0].max() < x1 and y0 < stroke_xy[:, 1].min()
+    status = client.get(f"/api/jobs/{body['id']}").json()
+    assert status["name"] == "my loop.csv" and status["state"] in ("queued", "fitting")
+
+
+def test_the_worker_s_progress_becomes_stages():
+    """What the fit writes to stderr (the compile message, the training's bar, each candidate's checks) is turned
+    into the stage the page shows."""
+    from periodic_ds.app._jobs import _Progress
+
+    stages = []
+    progress = _Progress(stages.append)
+    progress.write("periodic-ds: compiling the run-time kernels (first run only, from 20 s to 2 minutes; ...")
+    progress._last = 0.0
+    progress.write("\rlearning V (1/2, flow energy):  45%|####5     | 135/300 [00:03<00:04, 41.2it/s, loss=0.1]")
+    progress._last = 0.0
+    progress.write("\x1b[A\rchecking V (2/2): 1/3 stages |###3      | 00:02 , rollout check\r")
+    assert stages == ["compiling the run-time kernels (first run only: up to 2 minutes)",
+                      "learning the energy V (training 1 of at most 2): 45%",
+                      "checking training 2 of at most 2: rollout check (step 2 of 3)"]
+
+
 def test_unknown_jobs_and_models_are_404(client):
     assert client.get("/api/jobs/nope").status_code == 404
     assert client.get("/api/models/nope/scene").status_code == 404
@@ -406,6 +440,22 @@ def test_the_page_draws_fits_animates_drags_and_downloads(server, browser, tmp_p
     x = demo[::30]
     np.testing.assert_allclose(moved.velocity(x + [dx, dy]), first.velocity(x), rtol=1e-9, atol=1e-12)
     _wait(lambda: data("rollouts") == "1" and int(data("rollout-points")) > 0, 20, "the rollout after the drag")
+
+    # an uploaded file: drawn at once, named (not "Your stroke"), and its progress shown while it fits
+    theta = np.linspace(0, 2 * np.pi * 3, 361)
+    xy = 100 + 50 * (kidney(theta) - 0.5)  # its own units, far from the canvas box
+    upload = tmp_path / "wiping.csv"
+    upload.write_text("t,x,y\n" + "\n".join(f"{t:.4f},{x:.6f},{y:.6f}" for t, (x, y) in
+                                           zip(np.linspace(0, 12, 361), xy)))
+    d.find_element(By.ID, "file").send_keys(str(upload))
+    _wait(lambda: data("state") == "fitting" and int(data("stroke-points")) == 300, 30, "the upload drawn")
+    assert d.find_element(By.ID, "notes").text.startswith("Wiping.csv: ")
+    assert "Your stroke" not in d.find_element(By.ID, "notes").text
+    assert d.find_element(By.ID, "figure-title").text == "Wiping.csv: fitting…"
+    status = lambda: d.find_element(By.ID, "status").text
+    _wait(lambda: "Fitting wiping.csv…" in status() and ("learning the energy V" in status()
+                                                          or "checking training" in status()), 120,
+          "the upload's progress")
     shot = os.environ.get("PERIODIC_DS_APP_SCREENSHOT")
     if shot:
         d.save_screenshot(str(Path(shot)))

@@ -41,20 +41,35 @@ VERIFY_SETTINGS = {"grid": 80, "basin": 4}
 MODEL_FILE = "model.safetensors"
 STATUS_FILE = "status.json"
 _BAR = re.compile(r"learning V \((\d+)/(\d+)[^)]*\):\s*(\d+)%")
+_CHECKS = re.compile(r"checking V \((\d+)/(\d+)\): (\d+)/(\d+) stages[^\r\n]*?, ([a-z ]+?)\s*(?:\r|\n|\x1b|$)")
+_COMPILE = "compiling the run-time kernels"
 
 
 class _Progress:
-    """A stand-in for ``sys.stderr`` in the worker: turns the training's tqdm bar into ``status.json`` stages."""
+    """A stand-in for ``sys.stderr`` in the worker: turns the fit's progress into ``status.json`` stages.
+
+    The training's bar (``learning V (k/n …): p%``), the checks of each
+    candidate (``checking V (k/n): i/j stages …, name``) and the first run's
+    compile message.
+    """
 
     def __init__(self, status):
         self._status, self._last = status, 0.0
 
     def write(self, text):
-        found = _BAR.findall(text)
         now = time.monotonic()
-        if found and now - self._last > 0.3:
-            k, n, pct = found[-1]
-            self._status(f"learning the energy V (training {k} of at most {n}): {pct}%")
+        if _COMPILE in text:
+            self._status("compiling the run-time kernels (first run only: up to 2 minutes)")
+            self._last = now
+            return len(text)
+        bars, checks = _BAR.findall(text), _CHECKS.findall(text)
+        if (bars or checks) and now - self._last > 0.3:
+            if bars:
+                k, n, pct = bars[-1]
+                self._status(f"learning the energy V (training {k} of at most {n}): {pct}%")
+            else:
+                k, n, done, total, stage = checks[-1]
+                self._status(f"checking training {k} of at most {n}: {stage} (step {int(done) + 1} of {total})")
             self._last = now
         return len(text)
 
@@ -73,7 +88,7 @@ def _warm_up() -> bool:
     return True
 
 
-def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
+def run_fit(job_dir: str, positions, dt: float, params: dict, name: str = "drawn loop") -> dict:
     """Fit, verify and save one model (runs in the worker process).
 
     Parameters
@@ -85,6 +100,8 @@ def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
     dt : float
     params : dict
         ``PeriodicDS`` keyword arguments.
+    name : str
+        The demonstration's name (an uploaded file's stem).
 
     Returns
     -------
@@ -100,7 +117,7 @@ def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
     t0 = time.perf_counter()
     stderr = sys.stderr
     try:
-        demo = Demonstration(positions, dt=dt, name="drawn loop")
+        demo = Demonstration(positions, dt=dt, name=name)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             sys.stderr = _Progress(status)
@@ -128,7 +145,8 @@ def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
 class Job:
     """One fit: its folder, state and, once done, the fitted model read back from its file.
 
-    ``state`` is ``"queued"``, ``"fitting"``, ``"done"`` or ``"error"``.
+    ``state`` is ``"queued"``, ``"fitting"``, ``"done"`` or ``"error"``; ``name`` is what the page calls the
+    demonstration ("your stroke", or an uploaded file's name).
     """
 
     id: str
@@ -137,6 +155,7 @@ class Job:
     view: list
     notes: list
     stroke: list
+    name: str = "your stroke"
     state: str = "queued"
     error: str | None = None
     result: dict | None = None
@@ -157,7 +176,7 @@ class Job:
                 stage = None
         end = self.finished if self.finished is not None else time.time()
         out = {"id": self.id, "state": self.state, "stage": stage, "elapsed": round(end - self.created, 1),
-               "preset": self.preset, "notes": self.notes}
+               "preset": self.preset, "notes": self.notes, "name": self.name}
         if self.state == "error":
             out["error"] = self.error
         if self.state == "done":
@@ -189,23 +208,28 @@ class JobManager:
         """Start the worker now (its imports take seconds), instead of at the first fit."""
         return self._pool.submit(_warm_up)
 
-    def submit(self, demonstration: Demonstration, preset: str, *, view, notes=(), stroke=()) -> Job:
-        """Queue the fit of ``demonstration`` with :data:`FIT_PRESETS` ``[preset]``; returns the job at once."""
+    def submit(self, demonstration: Demonstration, preset: str, *, view, notes=(), stroke=(),
+               name: str = "your stroke") -> Job:
+        """Queue the fit of ``demonstration`` with :data:`FIT_PRESETS` ``[preset]``; returns the job at once.
+
+        ``name`` is what the page calls it ("your stroke", or the uploaded file's name).
+        """
         if preset not in FIT_PRESETS:
             raise ValueError(f"unknown fit preset {preset!r}: use one of {sorted(FIT_PRESETS)}")
         job_id = uuid.uuid4().hex[:12]
         folder = self.root / job_id
         folder.mkdir()
-        job = Job(id=job_id, folder=folder, preset=preset, view=list(view), notes=list(notes), stroke=list(stroke))
+        job = Job(id=job_id, folder=folder, preset=preset, view=list(view), notes=list(notes), stroke=list(stroke),
+                  name=str(name))
+        args = (run_fit, str(folder), demonstration.positions, demonstration.dt, FIT_PRESETS[preset],
+                demonstration.name or "drawn loop")
         with self._lock:
             self._jobs[job_id] = job
             try:
-                job.future = self._pool.submit(run_fit, str(folder), demonstration.positions, demonstration.dt,
-                                               FIT_PRESETS[preset])
+                job.future = self._pool.submit(*args)
             except BrokenProcessPool:  # the worker died (killed, out of memory): start a new one
                 self._pool = self._new_pool()
-                job.future = self._pool.submit(run_fit, str(folder), demonstration.positions, demonstration.dt,
-                                               FIT_PRESETS[preset])
+                job.future = self._pool.submit(*args)
         job.future.add_done_callback(lambda f: self._finish(job, f))
         return job
 

@@ -7,7 +7,8 @@ Routes (JSON unless said otherwise; every bad input is a 4xx whose
 ``GET  /``                             the page (``static/index.html``)
 ``POST /api/fit``                      ``{"points": [[x, y, t_ms], ...], "preset": "quick"}``
                                        → 202 ``{"id": job}``; 422 for a stroke that cannot be fitted
-``POST /api/fit-file``                 multipart ``file`` (csv/txt/npy) and ``preset`` → as above
+``POST /api/fit-file``                 multipart ``file`` (csv/txt/npy) and ``preset`` → as above,
+                                       with the file's ``name`` and the ``view`` and ``stroke`` to draw
 ``GET  /api/jobs/{id}``                the job's state: ``queued``, ``fitting`` (with ``stage``),
                                        ``done`` (with ``result``: verify verdict, notes) or ``error``
 ``GET  /api/models/{id}/scene``        ``?dx=&dy=``: contours, velocity field, loop of the model
@@ -141,7 +142,7 @@ def create_app(work_dir=None, *, warm_up: bool = True):
         stroke = np.asarray(points, float)[:, :2].tolist()
         job = app.state.jobs.submit(prepared.demonstration, preset, view=DRAWING_BOX, notes=prepared.notes,
                                     stroke=stroke)
-        return {"id": job.id, "notes": prepared.notes}
+        return {"id": job.id, "notes": prepared.notes, "name": job.name}
 
     @app.post("/api/fit-file", status_code=202)
     def fit_file(file: UploadFile = File(...), preset: str = Form("quick")):
@@ -164,8 +165,8 @@ def create_app(work_dir=None, *, warm_up: bool = True):
                 raise HTTPException(422, f"{name}: {exc}") from exc
         pos = prepared.demonstration.positions
         job = app.state.jobs.submit(prepared.demonstration, preset, view=view_box(pos), notes=prepared.notes,
-                                    stroke=pos.tolist())
-        return {"id": job.id, "notes": prepared.notes}
+                                    stroke=pos.tolist(), name=name)
+        return {"id": job.id, "notes": prepared.notes, "name": name, "view": job.view, "stroke": job.stroke}
 
     @app.get("/api/jobs/{job_id}")
     def job_status(job_id: str):

@@ -17,7 +17,7 @@
 
   const S = {
     mode: "draw", view: DRAWING_BOX, units: "canvas units", stroke: [], lastStroke: null, drawing: false,
-    job: null, model: null, scene: null, sceneOffset: [0, 0], offset: [0, 0], drag: null,
+    job: null, name: "your stroke", model: null, scene: null, sceneOffset: [0, 0], offset: [0, 0], drag: null,
     starts: [], rollouts: [], seq: 0, pollTimer: null, counts: { contours: 0, arrows: 0 },
   };
 
@@ -192,8 +192,9 @@
     el.hidden = false;
     el.textContent = message;
   }
+  const capital = (text) => text.charAt(0).toUpperCase() + text.slice(1);
   function showNotes(notes) {
-    $("notes").textContent = notes && notes.length ? `Your stroke: ${notes.join("; ")}.` : "";
+    $("notes").textContent = notes && notes.length ? `${capital(S.name)}: ${notes.join("; ")}.` : "";
   }
   async function readError(resp) {
     try {
@@ -264,9 +265,16 @@
     }
     const body = await resp.json();
     S.job = body.id;
+    if (body.name) S.name = body.name;
+    if (body.stroke) {  // an uploaded file: drawn at once, in its own units, while it is fitted
+      S.view = body.view; S.units = "file units"; S.stroke = body.stroke;
+      renderLayer();
+    }
+    $("figure-title").textContent = `${capital(S.name)}: fitting…`;
     showNotes(body.notes);
     $("progress").hidden = false;
-    $("progress").value = 0;
+    $("progress").removeAttribute("value");  // indeterminate until a stage reports a percentage
+    setState("fitting", `Fitting ${S.name}… (waiting for the fitting process)`);
     poll(body.id);
   }
 
@@ -296,10 +304,11 @@
       showError(status.error);
       return;
     }
-    const stage = status.stage || "waiting for the fitting process to start";
+    const stage = status.stage || (status.state === "queued" ? "queued behind another fit, or waiting for the "
+                                     + "fitting process to start" : "starting");
     const pct = /(\d+)%/.exec(stage);
-    if (pct) $("progress").value = Number(pct[1]);
-    setState("fitting", `Fitting… ${status.elapsed.toFixed(0)} s (${status.preset} fit): ${stage}`);
+    if (pct) $("progress").value = Number(pct[1]); else $("progress").removeAttribute("value");
+    setState("fitting", `Fitting ${status.name || S.name}… ${status.elapsed.toFixed(0)} s (${status.preset} fit): ${stage}`);
     S.pollTimer = setTimeout(() => poll(jobId), 500);
   }
 
@@ -315,10 +324,12 @@
     await loadScene();
     showVerify(result.verify);
     const warn = result.warnings && result.warnings.length ? ` Warnings: ${result.warnings.join(" ")}` : "";
-    setState("done", `Fitted in ${result.fit_seconds.toFixed(1)} s (${status.preset} fit, ${result.energy} energy), ` +
+    setState("done", `Fitted ${status.name || S.name} in ${result.fit_seconds.toFixed(1)} s (${status.preset} fit, ` +
+             `${result.energy} energy), ` +
              `verified in ${result.verify_seconds.toFixed(1)} s; one lap takes ${result.period.toFixed(2)} s. ` +
              "Click to drop start points." + warn);
-    $("figure-title").textContent = `Learned energy V, velocity field and rollouts — verify ${result.verify.passed ? "PASSED" : "FAILED"}`;
+    $("figure-title").textContent = `${capital(status.name || S.name)}: learned energy V, velocity field and ` +
+      `rollouts — verify ${result.verify.passed ? "PASSED" : "FAILED"}`;
     document.querySelector('input[name="mode"][value="start"]').checked = true;
     setMode("start");
     updateDownload();
@@ -366,6 +377,7 @@
     if (S.mode === "draw") {
       if (S.pollTimer) clearTimeout(S.pollTimer);
       S.job = null;
+      S.name = "your stroke";
       resetModel();
       S.view = DRAWING_BOX; S.units = "canvas units";
       S.drawing = true;
@@ -427,6 +439,7 @@
     if (!file) return;
     resetModel();
     S.stroke = [];
+    S.name = file.name;
     const form = new FormData();
     form.append("file", file);
     form.append("preset", $("quick").checked ? "quick" : "full");
