@@ -1,59 +1,62 @@
-"""Fit your own demonstration from a CSV file, check it, replay it faster, and save it.
+"""
+Your own data: a CSV file with time stamps
+==========================================
 
-    python examples/fit_your_csv.py [demo.csv] [--epochs N] [-o model.safetensors]
-
-Without a file, one is written first: three laps of a hand-drawn-like loop
-sampled at 50 Hz (columns t, x, y).  The time column is read from the file.
+A recording as a logger writes it: a header, a time column in seconds and
+positions in millimetres at 100 Hz, with some sensor noise.
+:func:`periodic_ds.datasets.load_file` finds the time column, converts the
+units to metres and estimates velocities robustly; the fit replays the
+demonstrated timing along the loop, which the time panel shows.
 """
 
-from __future__ import annotations
-
-import argparse
+import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from periodic_ds import PeriodicDS, datasets
-from periodic_ds.verify import verify
+from periodic_ds.evaluation import time_course
+from periodic_ds.plotting import plot_time
 
+QUICK = bool(os.environ.get("PERIODIC_DS_EXAMPLE_QUICK"))  # the test suite's tiny settings
+EPOCHS = 30 if QUICK else 1000
 
-def write_example_csv(path: Path) -> Path:
-    t = np.arange(0, 3 * 4.0, 0.02)  # three laps of 4 s at 50 Hz
-    a = 2 * np.pi * t / 4.0
-    x = np.column_stack([t, 0.1 * np.cos(a) + 0.02 * np.cos(3 * a), 0.07 * np.sin(a)])  # metres
-    np.savetxt(path, x, delimiter=",", header="t,x,y", comments="")
-    return path
+# %%
+# Write the file: three laps of 4 s of a lopsided loop, slower on its left side.
+work = Path(tempfile.mkdtemp(prefix="periodic-ds-example-"))
+t = np.arange(0, 12.0, 0.01)
+phase = 2 * np.pi * t / 4.0 + 0.3 * np.sin(2 * np.pi * t / 4.0)  # uneven speed along the loop
+x = 100 * np.cos(phase) + 20 * np.cos(3 * phase)
+y = 70 * np.sin(phase)
+noise = np.random.default_rng(0).normal(scale=0.3, size=(len(t), 2))  # 0.3 mm of sensor noise
+path = work / "recording.csv"
+np.savetxt(path, np.column_stack([t, np.column_stack([x, y]) + noise]), delimiter=",",
+           header="time,x,y", comments="", fmt="%.4f")
+print(path.read_text().splitlines()[:3])
 
+# %%
+# Read it: the time column is found by its header, millimetres become metres,
+# and Savitzky-Golay velocities do not amplify the noise.
+demo = datasets.load_file(path, units="mm", velocity="savgol")
+print(f"{demo.n_points} samples, dt = {demo.dt:.4f} s from column {demo.meta['time_column']}, "
+      f"{demo.duration:.1f} s, units {demo.meta['units']}")
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("csv", nargs="?", type=Path)
-    ap.add_argument("--epochs", type=int, default=2000)
-    ap.add_argument("--n-init", type=int, default=5)
-    ap.add_argument("-o", "--output", type=Path, default=None)
-    args = ap.parse_args(argv)
-    work = Path(tempfile.mkdtemp(prefix="periodic-ds-example-"))
-    path = args.csv or write_example_csv(work / "demo.csv")
-    demo = datasets.load_file(path)
-    print(f"read {path}: {demo.n_points} samples, dt = {demo.dt:.4f} s")
+# %%
+# Fit, then compare the reproduction from the first sample with the recording,
+# sample by sample: position and phase against time.
+# One training of the paper's energy (energy_type="neum"): seconds here.  The default, the flow energy,
+# certified by construction, trains longer (the quick start shows it).
+model = PeriodicDS(energy_type="neum", epochs=EPOCHS, n_init=1, n_jobs=1, random_state=0).fit(demo)
+system = model.system_
+course = time_course(model, demo)
+fig = Figure(figsize=(11, 3.6), layout="constrained")
+plot_time(fig.subplots(1, 3), course, labels=("x (m)", "y (m)"), name="recording.csv")
 
-    model = PeriodicDS(epochs=args.epochs, n_init=args.n_init, random_state=0).fit(demo)
-    print(f"learned: centre {np.round(model.center_, 4).tolist()}, speed bound {model.max_speed_:.3f} units/s, "
-          f"period {model.period_:.2f} s")
-
-    system = model.system_
-    if system.tangential == "phase":
-        print(f"replays the demonstrated timing: one lap in {system.lap_time:.2f} s; system.with_tempo(2) runs "
-              f"the same loop in {system.with_tempo(2.0).lap_time:.2f} s")
-    else:
-        print(f"replays the demonstrated speed ({model.training_.get('phase_reason')})")
-
-    report = verify(model, grid=80, basin=4)
-    print(report.table())
-    out = model.save(args.output or work / "model.safetensors")
-    print(f"saved {out}; PeriodicDS.load(path) reads it back")
-
-
-if __name__ == "__main__":
-    main()
+# %%
+# The same loop twice as fast, without refitting; then save and read back.
+print(f"one lap in {system.lap_time:.2f} s; with_tempo(2): {system.with_tempo(2.0).lap_time:.2f} s")
+saved = model.save(work / "model.safetensors")
+print(f"saved {saved.name}: the same velocities after loading:",
+      np.allclose(PeriodicDS.load(saved).velocity(demo.positions[:5]), model.velocity(demo.positions[:5])))

@@ -1,43 +1,47 @@
-"""Replay a learned skill on the simulated Franka Panda (MuJoCo; the ``sim`` extra).
+"""
+The simulated Franka Panda
+==========================
 
-    python examples/simulated_robot.py [--epochs N] [--seconds S] [-o out/]
-
-A synthetic planar loop sized for the arm's workspace is learned and drawn at
-the home height, from the home pose, at 1 kHz.
+A planar loop sized for the arm's workspace is learned in metres in the
+robot's base frame and replayed on a simulated Franka Panda (MuJoCo; the
+``sim`` extra), from its home pose, at 1 kHz: the learned velocity is
+commanded at the measured end-effector position through damped least
+squares on the site Jacobian, with the orientation held, the joint limits
+and the model's speed bound.  A planar model draws at the home height.
+``periodic-ds simulate MODEL -o out/`` does the same from the command line.
 """
 
-from __future__ import annotations
-
-import argparse
-import tempfile
-from pathlib import Path
+import os
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from periodic_ds import Demonstration, PeriodicDS, sim
 
+QUICK = bool(os.environ.get("PERIODIC_DS_EXAMPLE_QUICK"))  # the test suite's tiny settings
+EPOCHS, SECONDS = (30, 1.0) if QUICK else (1000, 10.0)
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--epochs", type=int, default=2000)
-    ap.add_argument("--n-init", type=int, default=5)
-    ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("-o", "--output", type=Path, default=None)
-    args = ap.parse_args(argv)
-    a = np.linspace(0, 6 * np.pi, 600, endpoint=False)
-    centre = sim.HOME_EE[:2]
-    loop = centre + np.column_stack([0.08 * np.cos(a) + 0.015 * np.cos(2 * a), 0.06 * np.sin(a)])  # metres
-    demo = Demonstration(loop, dt=0.02, name="loop")
-    model = PeriodicDS(epochs=args.epochs, n_init=args.n_init, random_state=0).fit(demo)
-    result = sim.simulate(model, seconds=args.seconds)
-    summary = result.summary(loop)
-    print(f"simulated {args.seconds:g} s: mean / worst distance to the demonstration "
-          f"{1000 * summary['path_to_demo_mean']:.2f} / {1000 * summary['path_to_demo_max']:.2f} mm, "
-          f"largest command {result.max_cmd_speed:.3f} m/s (bound {result.speed_bound:.3f} m/s)")
-    out = args.output or Path(tempfile.mkdtemp(prefix="periodic-ds-sim-"))
-    files = sim.write_outputs(result, out, loop)
-    print(f"wrote {len(files)} files to {out}")
+# %%
+# Three laps of an 16 cm wide loop around the point below the home pose, 4 s per lap.
+a = np.linspace(0, 6 * np.pi, 600, endpoint=False)
+loop = sim.HOME_EE[:2] + np.column_stack([0.08 * np.cos(a) + 0.015 * np.cos(2 * a), 0.06 * np.sin(a)])  # m
+demo = Demonstration(loop, dt=0.02, name="loop", meta={"units": "m"})
+# One training of the paper's energy (energy_type="neum"): seconds here.  The default, the flow energy,
+# certified by construction, trains longer (the quick start shows it).
+model = PeriodicDS(energy_type="neum", epochs=EPOCHS, n_init=1, n_jobs=1, random_state=0).fit(demo)
 
+# %%
+# Replay it: the arm starts at rest at its home pose, away from the loop.
+result = sim.simulate(model, seconds=SECONDS)
+summary = result.summary(loop)
+print(f"simulated {SECONDS:g} s in {result.wall_time:.1f} s: mean / worst distance to the demonstration "
+      f"{1000 * summary['path_to_demo_mean']:.2f} / {1000 * summary['path_to_demo_max']:.2f} mm (last half), "
+      f"largest command {result.max_cmd_speed:.3f} m/s (bound {result.speed_bound:.3f} m/s)")
 
-if __name__ == "__main__":
-    main()
+fig = Figure(figsize=(11, 4), layout="constrained")
+ax3d = fig.add_subplot(1, 3, 1, projection="3d")
+sim.plot_path3d(ax3d, result.ee_pos, sim.demonstration_3d(loop, result.z_ref))
+ax3d.legend(fontsize=7)
+t, error, speed = sim.tracking_data(result)
+sim.plot_energy(fig.add_subplot(1, 3, 2), result.t, result.V, level=result.level)
+sim.plot_tracking(fig.add_subplot(1, 3, 3), t, error, speed)
