@@ -2,8 +2,8 @@
 Tuning with a shared study
 ==========================
 
-:func:`periodic_ds.tuning.tune` searches ``γ``, ``μ1``, the rate ``d/c``, the
-network width and the initial centre with Optuna, scoring each trial on a
+:func:`periodic_ds.tuning.tune` searches ``γ``, ``μ1``, the convergence rate,
+the network width and the initial centre with Optuna, scoring each trial on a
 held-out loop of the demonstration (phase-free distances plus the verify
 checks).  A study lives in a storage: an SQLite file here; a PostgreSQL URL
 lets workers on several machines add to one study at once (``periodic-ds tune
@@ -42,10 +42,10 @@ for seed in (1, 2):
           f"{result.best_value:.4f} (trial {result.best_trial})")
 
 # %%
-# The best parameters, as ``PeriodicDS`` keyword arguments
-# (``result.model()`` is the estimator with them).
-tuned = {k: result.best_params[k] for k in ("gamma", "mu1", "rate", "width", "center_init")}
-print(tuned)
+# The best trial's values (``result.best_params`` holds every ``PeriodicDS``
+# keyword argument with them, and ``result.model()`` is that estimator).
+best = min((t for t in result.trials if t["state"] == "COMPLETE"), key=lambda t: t["value"])
+print({k: round(v, 3) if isinstance(v, float) else v for k, v in best["params"].items()})
 
 # %%
 # Every trial of the study, by the worker that ran it.
@@ -55,7 +55,6 @@ done = [t for t in result.trials if t["state"] == "COMPLETE"]
 for seed in (1, 2):
     mine = [t for t in done if ran_by[t["number"]] == seed]
     ax.plot([t["number"] for t in mine], [t["value"] for t in mine], "o", ms=7, label=f"worker {seed}")
-best = min(done, key=lambda t: t["value"])
 ax.plot(best["number"], best["value"], "*", ms=16, mfc="none", mec="k", label="best")
 ax.set_xlabel("trial number")
 ax.set_ylabel("held-out score (lower is better)")

@@ -61,7 +61,7 @@ from tqdm.auto import tqdm
 from . import _runtime_numba as nb
 from ._backend import COMPILED, DEFAULT_BACKEND, check_backend
 from .energy._fast import FlatEnergy, layout_offsets
-from .energy._flow import flow_layout
+from .energy._flow import flow_layout, kernel_arrays
 
 __all__ = ["RuntimeState", "export_runtime", "field", "field_full", "rollout", "energy_and_gradient", "warmup",
            "PARALLEL_MIN"]
@@ -80,9 +80,10 @@ class RuntimeState(NamedTuple):
     ``[o_x, o_y, speed]`` on normalised positions; ``track_*`` the tracking GP
     (``q = track_alpha.shape[1]`` outputs, zero columns without tracking);
     ``energy_kind`` is "neum" (eqs. 1-3) or "flow"
-    (:class:`periodic_ds.energy.FlowEnergy`: ``n_layers`` couplings of width
-    ``width``, ``phi_center = Φ(x_c)``, ``layout`` all zeros: the centre
-    leads the flat vector); ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
+    (:class:`periodic_ds.energy.FlowEnergy` in its kernel form
+    ``FlowEnergy.kernel_arrays()``: ``n_layers`` couplings whose splines have
+    ``width`` intervals, ``phi_center = Φ(x_c)``, ``layout`` all zeros: the
+    centre leads the vector); ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
     speeds; ``(0, 6)`` unless ``tangential="phase"``); ``tempo`` the factor
     already applied to every rate; ``scalars`` packs the scalars for the
     compiled kernels.
@@ -209,7 +210,7 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
 
 def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, tangential,
                    track_gp=None, k_track=1.0, offset=None, scale=1.0, vmax=None, phase_loop=None,
-                   phase_speed=None, tempo=1.0) -> RuntimeState:
+                   phase_speed=None, tempo=1.0, tangent_band=0.0) -> RuntimeState:
     """Copy a fitted model's parts into a :class:`RuntimeState`.
 
     Parameters
@@ -239,16 +240,21 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         units per second); required with ``tangential="phase"``.
     tempo : float
         Multiplies every rate of the law (see the module docstring); ``> 0``.
+    tangent_band : float
+        ``δ`` (normalised units) of the phase law's fade: its speed is
+        ``s · δ² / (δ² + d²)`` at distance ``d`` from its loop; ``0``: no fade.
     """
     announce_first_compile()
     if tangential not in _MODES:
         raise ValueError(f"tangential must be one of {sorted(_MODES)}, got {tangential!r}")
     kind = getattr(energy, "kind", "neum")
+    bound = 0.0
     if kind == "flow":
-        flat = np.ascontiguousarray(energy.flat(), np.float64)
-        width, n_layers, eta, ln_eps = int(energy.width), int(energy.n_layers), 0.0, 0.0
+        flat = np.ascontiguousarray(energy.kernel_arrays(), np.float64)
+        width, n_layers, eta, ln_eps = int(energy.knots), int(energy.n_layers), 0.0, 0.0
+        bound = float(energy.bound)
         layout = np.zeros(len(nb.LAYOUT_BLOCKS), np.int64)  # only L_CENTER is read: the centre leads the vector
-        phi_c = nb.flow_transform(flat, width, n_layers, np.ascontiguousarray(flat[None, :2]))[0][0]
+        phi_c = nb.flow_transform(flat, width, n_layers, bound, np.ascontiguousarray(flat[None, :2]))[0][0]
     else:
         fe = energy if isinstance(energy, FlatEnergy) else FlatEnergy.from_module(energy, dtype=np.float64)
         flat = np.ascontiguousarray(fe.flat, np.float64).copy()
@@ -264,6 +270,8 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         raise ValueError(f"vmax_n must be positive, got {vmax_n}")
     vmax = vmax_n * scale if vmax is None else float(vmax)
     tempo = float(tempo)
+    if not (np.isfinite(float(tangent_band)) and float(tangent_band) >= 0):
+        raise ValueError(f"tangent_band must be finite and non-negative, got {tangent_band}")
     if not (np.isfinite(tempo) and tempo > 0):
         raise ValueError(f"tempo must be positive and finite, got {tempo}")
     ph = np.zeros((0, 6))
@@ -302,9 +310,10 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         state["eta"], state["ln_eps"], gamp**2, gls**2, state["orientation"], state["speed_gain"],
         state["rate"], state["level"], vmax_n, float(_MODES[tangential]),
         offset[0], offset[1], scale, vmax, tamp**2, tls**2, state["k_track"],
-        1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]),
-    ])  # order: _runtime_numba.ETA ... PHIC1
-    if len(sc) != nb.PHIC1 + 1:
+        1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]), bound,
+        float(tangent_band) ** 2,
+    ])  # order: _runtime_numba.ETA ... TAN_BAND2
+    if len(sc) != nb.TAN_BAND2 + 1:
         raise AssertionError("the packed scalars do not match _runtime_numba's indices")
     return RuntimeState(**state, scalars=sc)
 
@@ -332,13 +341,14 @@ def warmup(state: RuntimeState | None = None) -> float:
 
 
 class _ZeroFlow:
-    """A flow energy of one coupling of width 1, all weights zero (the identity): compiles the flow kernels."""
+    """A flow energy of one coupling with one spline interval, all coefficients zero (the identity): compiles
+    the flow kernels."""
 
-    kind, width, n_layers = "flow", 1, 1
+    kind, knots, n_layers, bound = "flow", 1, 1, 1.0
 
     @staticmethod
-    def flat():
-        return np.zeros(flow_layout(1, 1))
+    def kernel_arrays():
+        return kernel_arrays(np.zeros(flow_layout(1, 1)), 1, 1)
 
 
 def _dummy_state(flow: bool = False):
