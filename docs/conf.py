@@ -112,7 +112,7 @@ nitpick_ignore_regex = [
     (r"py:func", r"tempfile\..*"),
     # names a docstring uses for what it does not export (module constants, attributes of instances)
     (r"py:(data|attr|meth|func|obj)", r"(periodic_ds\.[\w.]*\.)?(PROGRESS_MIN_WORK|PROGRESS_SECONDS|JUMP|"
-                                      r"last_state_ok|pose_velocity|estimate_velocity|save|zeros|empty|dtype)"),
+                                      r"last_state_ok|pose_velocity|estimate_velocity|save|zeros|empty|dtype|flow_layout|STOPPING)"),
 ]
 
 # --------------------------------------------------------------------------- the gallery

@@ -170,9 +170,8 @@ class PeriodicDS(BaseEstimator):
         The demonstrated positions learned from (user units).
     training_ : dict
         Loss terms of the kept training and its validation scores;
-        ``attempt_energies`` (the energy of each training), ``attempt_misses``
-        (for each, the checks it missed, in words; ``""`` if it passed or was
-        not checked), ``kept_attempt`` and ``energy`` (the kept one's).
+        ``attempt_energies`` (the energy of each training), ``attempt_misses`` (the checks
+        each missed, in words; ``""``: none), ``kept_attempt`` and ``energy`` (the kept one's).
     fit_times_ : dict
         Seconds: ``original_system_s``, ``energy_s`` and ``validation_s`` (one
         entry per training).
@@ -317,18 +316,15 @@ class PeriodicDS(BaseEstimator):
             rollouts = float(terms["score"]) == 0.0 or bool(terms.get("within_core", False))
             return rollouts and bool(terms.get("quick_check_passed", True))
 
-        misses = []
+        misses = []  # the checks each candidate missed, in words
 
         def report_progress(k, result):
             misses.append("" if passes(result) else missed_checks(result[1], result[2]))
-            if self.verbose and misses[-1]:
-                then = "the next is training" if k + 1 < self.n_init else "no candidate is left"
-                tqdm.write(f"periodic-ds: candidate {k + 1}/{self.n_init} ({_KIND_NAMES[kinds[k]]}) missed the "
-                           f"{misses[-1]}; {then}", file=sys.stderr)
+            _say(self.verbose and misses[-1], f"candidate {k + 1}/{self.n_init} ({_KIND_NAMES[kinds[k]]}) missed the "
+                 f"{misses[-1]}; " + ("the next is training" if k + 1 < self.n_init else "no candidate is left"))
 
         announce_first_compile()  # here, once: not in each child, and not under a progress bar
-        # the candidate that ends the restarts is kept; if none does, the best by key
-        results = first_accepted(make, self.n_init, jobs, passes, on_result=report_progress)
+        results = first_accepted(make, self.n_init, jobs, passes, on_result=report_progress)  # first to pass ends it
         for _, _, _, seconds in results:
             timings["energy_s"].append(seconds[0])
             timings["validation_s"] += [] if seconds[1] is None else [seconds[1]]
@@ -341,11 +337,7 @@ class PeriodicDS(BaseEstimator):
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary(),
                               attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept], attempt_misses=misses)
-        if self.verbose and any(misses):
-            why = ("it passed the rollout check and the grid checks" if not misses[kept] else
-                   f"none of {len(results)} passed, and it came closest (it missed the {misses[kept]})")
-            tqdm.write(f"periodic-ds: kept candidate {kept + 1}/{self.n_init} ({_KIND_NAMES[kinds[kept]]}): {why}",
-                       file=sys.stderr)
+        _say(self.verbose and any(misses), _kept(kept, self.n_init, kinds[kept], misses, len(results)))
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
         _warn(report, terms, kinds)
@@ -495,6 +487,19 @@ class PeriodicDS(BaseEstimator):
         model.demonstrations_ = list(system.demonstrations)
         model.training_ = dict(header.get("training") or {})
         return model
+
+
+def _say(when, text: str) -> None:
+    """A line of the fit's progress on stderr, above any progress bar, when ``when`` holds."""
+    if when:
+        tqdm.write(f"periodic-ds: {text}", file=sys.stderr)
+
+
+def _kept(kept: int, n_init: int, kind: str, misses: list, n: int) -> str:
+    """The console's line on the kept candidate."""
+    why = (f"none of {n} passed, and it came closest (it missed the {misses[kept]})" if misses[kept]
+           else "it passed the rollout check and the grid checks")
+    return f"kept candidate {kept + 1}/{n_init} ({_KIND_NAMES[kind]}): {why}"
 
 
 def missed_checks(terms, report=None) -> str:
