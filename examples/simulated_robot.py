@@ -40,6 +40,7 @@ print(f"simulated {SECONDS:g} s in {result.wall_time:.1f} s: mean / worst distan
 
 fig = Figure(figsize=(11, 4), layout="constrained")
 ax3d = fig.add_subplot(1, 3, 1, projection="3d")
+ax3d.set_box_aspect(None, zoom=0.8)  # room for its z label beside the next panel
 sim.plot_path3d(ax3d, result.ee_pos, sim.demonstration_3d(loop, result.z_ref))
 ax3d.legend(fontsize=7)
 t, error, speed = sim.tracking_data(result)

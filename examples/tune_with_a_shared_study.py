@@ -59,5 +59,5 @@ ax.plot(best["number"], best["value"], "*", ms=16, mfc="none", mec="k", label="b
 ax.set_xlabel("trial number")
 ax.set_ylabel("held-out score (lower is better)")
 ax.set_xticks(np.arange(len(result.trials)))
-ax.set_title("one study, two workers")
+ax.set_title("one study, two workers (pruned trials have no score)")
 ax.legend(fontsize=8)

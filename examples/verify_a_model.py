@@ -37,7 +37,8 @@ print(report.table())
 # The figure of the report: ``V`` on the logarithmic colour scale ``plot``
 # uses, ``V = c``, where the correction is infeasible (inside the loop the
 # field is allowed to saturate), critical points if any, and the starts.
-fig = Figure(figsize=(8.5, 6), layout="constrained")
+fig = Figure(figsize=(9, 6), layout="constrained")
 ax = fig.subplots()
 cs = plot_verify(ax, report, xlabel="x (drawing units)", ylabel="y (drawing units)", name=demo.name)
-fig.colorbar(cs, ax=ax, location="bottom", shrink=0.6, aspect=40, label="energy V (dimensionless), log scale")
+fig.colorbar(cs, ax=ax, location="bottom", shrink=0.6, aspect=40, ticks=[0.01, 0.1, 1, 10, 100], format="%g",
+             label="energy V (dimensionless), log scale")

@@ -256,7 +256,8 @@ def plot_energy_along(ax, t, V, *, level=1.0, rate=None, title="energy along rol
     plain = FuncFormatter(lambda v, _: f"{v:g}")  # 0.3, 1, 10 as on the energy's colour bar
     lo, hi = ax.get_ylim()
     ax.yaxis.set_major_formatter(plain)
-    ax.yaxis.set_minor_formatter(plain if hi < 30 * lo else NullFormatter())  # minor ticks named on a short axis
+    some = FuncFormatter(lambda v, _: f"{v:g}" if round(v / 10 ** np.floor(np.log10(v))) in (2, 5) else "")
+    ax.yaxis.set_minor_formatter(some if hi < 1000 * lo else NullFormatter())  # 2 and 5 named on a short axis
     ax.set_xlabel("time $t$ (s)")
     ax.set_ylabel("energy $V$ (dimensionless, log scale)")
     ax.set_title(title)
