@@ -64,20 +64,35 @@ STOP_GRACE = 5.0
 MODEL_FILE = "model.safetensors"
 STATUS_FILE = "status.json"
 _BAR = re.compile(r"learning V \((\d+)/(\d+)[^)]*\):\s*(\d+)%")
+_CHECKS = re.compile(r"checking V \((\d+)/(\d+)\): (\d+)/(\d+) stages[^\r\n]*?, ([a-z ]+?)\s*(?:\r|\n|\x1b|$)")
+_COMPILE = "compiling the run-time kernels"
 
 
 class _Progress:
-    """A stand-in for ``sys.stderr`` in the worker: turns the training's tqdm bar into ``status.json`` stages."""
+    """A stand-in for ``sys.stderr`` in the worker: turns the fit's progress into ``status.json`` stages.
+
+    The training's bar (``learning V (k/n …): p%``), the checks of each
+    candidate (``checking V (k/n): i/j stages …, name``) and the first run's
+    compile message.
+    """
 
     def __init__(self, status):
         self._status, self._last = status, 0.0
 
     def write(self, text):
-        found = _BAR.findall(text)
         now = time.monotonic()
-        if found and now - self._last > 0.3:
-            k, n, pct = found[-1]
-            self._status(f"learning the energy V (training {k} of at most {n}): {pct}%")
+        if _COMPILE in text:
+            self._status("compiling the run-time kernels (first run only: up to 2 minutes)")
+            self._last = now
+            return len(text)
+        bars, checks = _BAR.findall(text), _CHECKS.findall(text)
+        if (bars or checks) and now - self._last > 0.3:
+            if bars:
+                k, n, pct = bars[-1]
+                self._status(f"learning the energy V (training {k} of at most {n}): {pct}%")
+            else:
+                k, n, done, total, stage = checks[-1]
+                self._status(f"checking training {k} of at most {n}: {stage} (step {int(done) + 1} of {total})")
             self._last = now
         return len(text)
 
@@ -91,7 +106,7 @@ def _status_writer(job_dir: Path):
     return status
 
 
-def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
+def run_fit(job_dir: str, positions, dt: float, params: dict, name: str = "drawn loop") -> dict:
     """Fit, verify and save one model (runs in the worker process).
 
     Parameters
@@ -103,6 +118,8 @@ def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
     dt : float
     params : dict
         ``PeriodicDS`` keyword arguments.
+    name : str
+        The demonstration's name (an uploaded file's stem).
 
     Returns
     -------
@@ -118,7 +135,7 @@ def run_fit(job_dir: str, positions, dt: float, params: dict) -> dict:
     t0 = time.perf_counter()
     stderr = sys.stderr
     try:
-        demo = Demonstration(positions, dt=dt, name="drawn loop")
+        demo = Demonstration(positions, dt=dt, name=name)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             sys.stderr = _Progress(status)
@@ -154,7 +171,8 @@ class QueueFull(RuntimeError):
 class Job:
     """One fit: its folder, state and, once done, the fitted model read back from its file.
 
-    ``state`` is ``"queued"``, ``"fitting"``, ``"done"`` or ``"error"``.
+    ``state`` is ``"queued"``, ``"fitting"``, ``"done"`` or ``"error"``; ``name`` is what the page calls the
+    demonstration ("your stroke", or an uploaded file's name).
     """
 
     id: str
@@ -164,6 +182,7 @@ class Job:
     notes: list
     stroke: list
     task: tuple = ()
+    name: str = "your stroke"
     state: str = "queued"
     error: str | None = None
     result: dict | None = None
@@ -184,7 +203,7 @@ class Job:
                 stage = None
         end = self.finished if self.finished is not None else time.time()
         out = {"id": self.id, "state": self.state, "stage": stage, "elapsed": round(end - self.created, 1),
-               "preset": self.preset, "notes": self.notes}
+               "preset": self.preset, "notes": self.notes, "name": self.name}
         if self.state == "error":
             out["error"] = self.error
         if self.state == "done":
@@ -322,8 +341,11 @@ class JobManager:
         self._warm.set()
         self._queue.put(("warm", None))
 
-    def submit(self, demonstration: Demonstration, preset: str, *, view, notes=(), stroke=()) -> Job:
+    def submit(self, demonstration: Demonstration, preset: str, *, view, notes=(), stroke=(),
+               name: str = "your stroke") -> Job:
         """Queue the fit of ``demonstration`` with :data:`FIT_PRESETS` ``[preset]``; returns the job at once.
+
+        ``name`` is what the page calls it ("your stroke", or the uploaded file's name).
 
         Raises
         ------
@@ -346,8 +368,9 @@ class JobManager:
             folder = self.root / job_id
             folder.mkdir()
             job = Job(id=job_id, folder=folder, preset=preset, view=list(view), notes=list(notes),
-                      stroke=list(stroke), task=(str(folder), demonstration.positions, demonstration.dt,
-                                                 FIT_PRESETS[preset]))
+                      stroke=list(stroke), name=str(name),
+                      task=(str(folder), demonstration.positions, demonstration.dt, FIT_PRESETS[preset],
+                            demonstration.name or "drawn loop"))
             self._jobs[job_id] = job
             self._pending += 1
         self._queue.put(("job", job))
