@@ -17,14 +17,14 @@ from pathlib import Path
 MODEL_ENV = "PERIODIC_DS_TEST_MODEL"
 
 
-def sleep(job_dir, positions, dt, params) -> dict:
+def sleep(job_dir, positions, dt, params, name="drawn loop") -> dict:
     """A fit that never ends on its own (an hour of sleep): for the wall-time limit, kills and stops."""
     Path(job_dir, "status.json").write_text('{"stage": "sleeping", "time": 0}')
     time.sleep(3600)
     return {"error": "not reached"}
 
 
-def copy_model(job_dir, positions, dt, params) -> dict:
+def copy_model(job_dir, positions, dt, params, name="drawn loop") -> dict:
     """A fit that succeeds at once: the model named by ``$PERIODIC_DS_TEST_MODEL``, with a made-up result."""
     shutil.copy(os.environ[MODEL_ENV], Path(job_dir) / "model.safetensors")
     return {"verify": {"passed": True, "verdict": "PASSED (stand-in)", "checks": []}, "warnings": [],

@@ -210,14 +210,14 @@ def test_newer_format_version(model_file, tmp_path):
     assert "pip install -U periodic-ds" in str(info.value)
 
 
-@pytest.mark.parametrize("written, refused", [("99.0.0", True), ("0.1.1", True), ("0.10", True),
-                                              ("0.1.0", False), ("0.0.9", False), ("0.1.0rc1", False)])
+@pytest.mark.parametrize("written, refused", [("99.0.0", True), ("0.3.1", True), ("0.30", True),
+                                              ("0.3.0", False), ("0.2.0", False), ("0.3.0rc1", False)])
 def test_a_newer_library_version_is_refused_naming_both(model_file, tmp_path, written, refused):
     """Same format version, newer library: refused (it may record constants this release would ignore)."""
     from periodic_ds import __version__
     from periodic_ds.io import load_arrays, save_arrays
 
-    assert __version__ == "0.1.0"  # the cases above are written against it
+    assert __version__ == "0.3.0"  # the cases above are written against it
     _, path, _ = model_file
     arrays, header = load_arrays(path)
     header = {k: v for k, v in header.items() if k not in ("format", "format_version", "sha256")}

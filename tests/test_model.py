@@ -150,6 +150,20 @@ def test_save_load_round_trip(small_model, tmp_path, rng):
     assert not list(tmp_path.glob(".*.tmp"))  # no temporary files left behind
 
 
+def test_a_file_of_the_last_release_with_its_retired_hyperparameter_loads(small_model, tmp_path):
+    """0.2 files record ``flow_width`` (the network flow's width, gone with the spline flow): it is dropped on
+    load, the other hyperparameters are kept and the model replays exactly."""
+    from periodic_ds.io import load_arrays, save_arrays
+
+    arrays, header = load_arrays(small_model.save(tmp_path / "m.safetensors"))
+    header = {k: v for k, v in header.items() if k not in ("format", "format_version", "sha256")}
+    header.update(library_version="0.2.0", params=dict(header["params"], flow_width=32))
+    old = PeriodicDS.load(save_arrays(tmp_path / "old.safetensors", arrays, header))
+    assert old.get_params() == small_model.get_params()
+    x = small_model.center_ + np.array([[0.3, -0.2], [1.0, 0.5]])
+    np.testing.assert_array_equal(old.velocity(x), small_model.velocity(x))
+
+
 def test_load_rejects_bad_files(small_model, tmp_path):
     good = small_model.save(tmp_path / "m.safetensors").read_bytes()
     cases = {

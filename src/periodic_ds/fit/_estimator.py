@@ -453,7 +453,8 @@ def _load(cls, path):
             raise ModelFileError(f"{path}: the file's {part!r} record is a {type(header[part]).__name__}, not a "
                                  "mapping (file damaged or written by another program)")
     params = dict(header.get("params") or {})
-    params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
+    for retired in ("auto", "auto_trials", "flow_width"):  # tuning moved out; the network flow's width (0.2)
+        params.pop(retired, None)
     known = set(cls().get_params())
     unknown = set(params) - known
     if unknown:
