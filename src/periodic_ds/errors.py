@@ -12,11 +12,15 @@ import from it.
   (:mod:`periodic_ds.tuning`).
 * :class:`DefaultDtWarning` -- positions came without a sampling period and
   the default one was assumed.
+* :class:`RecordingWarning` -- a recording was read or fitted with a repair
+  (receive times for missing stamps, an off-loop lead-in dropped, a
+  demonstration left out); the message says what and how much.
 """
 
 from __future__ import annotations
 
-__all__ = ["DemonstrationError", "ModelFileError", "NotFittedError", "TuningError", "DefaultDtWarning"]
+__all__ = ["DemonstrationError", "ModelFileError", "NotFittedError", "TuningError", "DefaultDtWarning",
+           "RecordingWarning"]
 
 
 class DemonstrationError(ValueError):
@@ -46,4 +50,14 @@ class DefaultDtWarning(UserWarning):
 
     The message says how to pass the real one.  Silence it by passing ``dt``
     (or ``times``), not by filtering it: every speed and the period scale with it.
+    """
+
+
+class RecordingWarning(UserWarning):
+    """A recording was read or fitted with a repair, and the message says which and how much.
+
+    Raised as a warning (never an error) when a ROS bag's header stamps are
+    missing and the receive times are used instead, when a fit drops a
+    demonstration's off-loop lead-in or tail, or when it leaves out a
+    demonstration that does not close into a loop and fits the others.
     """
