@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 __all__ = [
     "signed_area",
+    "area_plane",
     "area_centroid",
     "winding_number",
     "turns",
@@ -42,6 +43,30 @@ def signed_area(curve: np.ndarray) -> float:
     """
     x, y = curve[:, 0], curve[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def area_plane(curves) -> tuple[np.ndarray, np.ndarray]:
+    """The plane in which closed curves in ``D ≥ 2`` dimensions enclose most area: origin ``(D,)``, basis ``(D, D)``.
+
+    Each curve ``(n_k, D)``, closed by its last-to-first segment, has the area
+    bivector ``A_k = ½ Σ_i (y_i y_{i+1}ᵀ − y_{i+1} y_iᵀ)`` (``y`` about its mean;
+    in 3-D the vector area ``½ Σ y_i × y_{i+1}`` in matrix form).  The first
+    two columns of the basis span the plane of the leading singular pair of
+    ``Σ_k A_k``; the others complete it, orthonormal.  A straight lead-in or a
+    slow drift encloses little area, so unlike the plane of largest spread
+    this one stays with the loop (``datasets.loop_span`` is judged in it before
+    the lead-in is known).  Origin: the mean of all samples.
+    """
+    curves = [np.asarray(c, float) for c in curves]
+    dim = curves[0].shape[1]
+    bivector = np.zeros((dim, dim))
+    for c in curves:
+        y = c - c.mean(axis=0)
+        nxt = np.roll(y, -1, axis=0)
+        bivector += 0.5 * (y.T @ nxt - nxt.T @ y)
+    u = np.linalg.svd(bivector)[0]
+    basis = np.linalg.qr(np.column_stack([u[:, :2], np.eye(dim)]))[0][:, :dim]
+    return np.concatenate(curves).mean(axis=0), basis
 
 
 def area_centroid(curve: np.ndarray) -> np.ndarray:

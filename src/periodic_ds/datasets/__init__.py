@@ -19,7 +19,8 @@ Examples
 >>> circle = datasets.load("circle")   # doctest: +SKIP
 """
 
-from ..errors import DefaultDtWarning, DemonstrationError
+from ..errors import DefaultDtWarning, DemonstrationError, RecordingWarning
+from ._bags import GAP_STEPS, POSE_TYPES, BagTopic, bag_topics, is_bag, load_bag, write_bag
 from ._checks import check_loop, loop_problems, self_intersections
 from ._demonstration import (
     MIN_POINTS,
@@ -32,8 +33,9 @@ from ._demonstration import (
     closure_error,
     is_periodic,
 )
-from ._laps import medoid_lap, split_laps
+from ._laps import medoid_lap, split_laps, winding_laps, winding_turns
 from ._loaders import (
+    BAG_OPTIONS,
     ENV_VAR,
     UNITS,
     DatasetInfo,
@@ -46,12 +48,26 @@ from ._loaders import (
     load_spec,
 )
 from ._period import demonstration_period, estimate_loop_period, estimate_period, estimate_period_seconds
-from ._synthetic import SYNTHETIC_KINDS, synthetic, synthetic_wiping
+from ._synthetic import SYNTHETIC_KINDS, synthetic, synthetic_recordings, synthetic_wiping
+from ._trim import CLOSURE_TOL, DRIFT_TOL, LoopSpan, loop_span
 
 __all__ = [
+    "GAP_STEPS",
+    "POSE_TYPES",
+    "BagTopic",
+    "RecordingWarning",
+    "bag_topics",
+    "is_bag",
+    "load_bag",
+    "write_bag",
+    "CLOSURE_TOL",
+    "DRIFT_TOL",
+    "LoopSpan",
+    "loop_span",
     "check_loop",
     "loop_problems",
     "self_intersections",
+    "BAG_OPTIONS",
     "ENV_VAR",
     "UNITS",
     "MIN_POINTS",
@@ -59,6 +75,7 @@ __all__ = [
     "check_orientations",
     "SYNTHETIC_KINDS",
     "synthetic_wiping",
+    "synthetic_recordings",
     "DatasetInfo",
     "DatasetNotFoundError",
     "DefaultDtWarning",
@@ -81,5 +98,7 @@ __all__ = [
     "load_spec",
     "medoid_lap",
     "split_laps",
+    "winding_laps",
+    "winding_turns",
     "synthetic",
 ]

@@ -455,22 +455,31 @@ class Demonstration:
         """
         if isinstance(n_first, (bool, np.bool_)) or not isinstance(n_first, (int, np.integer)):
             raise DemonstrationError(f"number of rows to drop must be an integer, got {n_first!r}")
-        n_first = int(n_first)
         if n_first < 0:
             raise DemonstrationError(f"number of rows to drop must be >= 0, got {n_first}")
         if self.n_points - n_first < MIN_POINTS:
-            raise DemonstrationError(
-                f"dropping {n_first} of {self.n_points} rows would leave fewer than "
-                f"{MIN_POINTS} points"
-            )
-        if n_first == 0:
-            return self._derive(self._positions, self._velocities, self._times, self._dt)
-        sl = slice(n_first, None)
-        dropped = int(self._meta.get("dropped_rows", 0)) + n_first
-        return self._derive(
-            self._positions[sl], self._velocities[sl], self._times[sl], self._dt, rows=sl,
-            dropped_rows=dropped,
-        )
+            raise DemonstrationError(f"dropping {n_first} of {self.n_points} rows would leave fewer than {MIN_POINTS} "
+                                     "points")
+        return self.crop(int(n_first)) if n_first else self._derive(self._positions, self._velocities, self._times,
+                                                                     self._dt)
+
+    def crop(self, start: int, stop: int | None = None) -> Demonstration:
+        """The samples ``start … stop − 1`` with their time stamps; ``meta["dropped_rows"]`` grows by ``start`` and
+        ``meta["dropped_tail"]`` by the rows after ``stop``.  ``DemonstrationError`` for bad indices or < 20 left."""
+        n = self.n_points
+        stop = n if stop is None else stop
+        for v in (start, stop):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+                raise DemonstrationError(f"crop needs integer sample indices, got {start!r}, {stop!r}")
+        start, stop = int(start), int(stop)
+        if not 0 <= start < stop <= n:
+            raise DemonstrationError(f"crop needs 0 <= start < stop <= {n}, got start={start}, stop={stop}")
+        if stop - start < MIN_POINTS:
+            raise DemonstrationError(f"cropping to samples {start}-{stop - 1} would leave fewer than {MIN_POINTS}")
+        sl = slice(start, stop)
+        return self._derive(self._positions[sl], self._velocities[sl], self._times[sl], self._dt, rows=sl,
+                            dropped_rows=int(self._meta.get("dropped_rows", 0)) + start,
+                            dropped_tail=int(self._meta.get("dropped_tail", 0)) + n - stop)
 
     def laps(self, period: int | None = None, anchor: int | str = "consistent") -> list[Demonstration]:
         """Whole laps, cut by :func:`~periodic_ds.datasets.split_laps`.

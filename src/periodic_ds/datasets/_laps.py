@@ -6,7 +6,10 @@ each other (in 3-D, e.g. in height at the same place of the curve).
 picks the lap closest to all the others, the one a model with a
 single-valued reference should reproduce (see ``PeriodicDS(laps=...)``).
 :meth:`Demonstration.laps <periodic_ds.datasets.Demonstration.laps>` and the
-fit cut with the same default, ``anchor="consistent"``.
+fit cut with the same default, ``anchor="consistent"``.  Where no period is
+found (laps of very uneven duration, or a recording of two laps with a
+lead-in), :func:`winding_laps` cuts where the angle about the loop's area
+centroid completes each turn.
 """
 
 from __future__ import annotations
@@ -18,11 +21,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import DemonstrationError
-from ..geometry import point_to_curve_distance
+from ..geometry import area_centroid, point_to_curve_distance
 from ._arrays import _positions_2d
 from ._period import estimate_period
 
-__all__ = ["split_laps", "medoid_lap"]
+__all__ = ["split_laps", "medoid_lap", "winding_laps", "winding_turns"]
 
 
 def split_laps(positions: Any, *, period: int | None = None, anchor: int | str = "consistent",
@@ -142,3 +145,47 @@ def medoid_lap(laps: Sequence[Any]) -> tuple[int, np.ndarray]:
                          for a in arrs])
         cost = dist.sum(1) / (k - 1)
     return int(np.argmin(cost)), cost
+
+
+def _winding_angle(p: np.ndarray, center: Any = None) -> np.ndarray:
+    """The unwrapped angle (rad) of each planar sample ``p (n, 2)`` about ``center`` (default the area centroid)."""
+    c = area_centroid(p) if center is None else np.asarray(center, float).reshape(2)
+    return np.unwrap(np.arctan2(*(p - c).T[::-1]))
+
+
+def winding_turns(positions: Any, center: Any = None) -> float:
+    """Turns a planar path makes about a centre: ``|θ_end − θ_start| / 2π`` (a fraction: 1.8 for 1.8 laps).
+
+    Unlike :func:`~periodic_ds.geometry.turns` (the winding number of the
+    closed polyline) it counts the part of a lap.  ``center`` ``(2,)``:
+    default the area centroid of the first two coordinates.
+    """
+    p = _positions_2d(positions)[:, :2]
+    angle = _winding_angle(p, center)
+    return float(abs(angle[-1] - angle[0]) / (2 * np.pi))
+
+
+def winding_laps(positions: Any) -> list[slice]:
+    """Whole laps cut where the angle about the area centroid first completes each turn.
+
+    The fallback of the fit's lap cutting where no period is found
+    (:func:`~periodic_ds.datasets.estimate_period`): the laps start at the
+    first sample, each ends where the angle of the path about the area
+    centroid of the first two coordinates has grown (or shrunk) by another
+    ``2π``; a partial lap at the end is left out.
+
+    Parameters
+    ----------
+    positions : array_like, shape (n, d) or Demonstration
+        The first two coordinates are the plane.
+
+    Returns
+    -------
+    list of slice
+        Laps of at least 3 samples; empty when the path does not turn once.
+    """
+    p = _positions_2d(positions)[:, :2]
+    angle = _winding_angle(p)
+    turn = np.floor((angle - angle[0]) * np.sign(angle[-1] - angle[0]) / (2 * np.pi)).astype(int)
+    cuts = np.flatnonzero(np.diff(np.maximum.accumulate(turn)) > 0) + 1  # the first sample of each new turn
+    return [slice(int(i), int(j)) for i, j in zip(np.r_[0, cuts], cuts) if j - i >= 3]

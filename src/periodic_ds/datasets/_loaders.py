@@ -19,11 +19,14 @@ import numpy as np
 
 from ..errors import DemonstrationError
 from ._arrays import _positive_int
+from ._bags import is_bag, load_bag
 from ._cleaning import NAN_MODES, rows_text
 from ._demonstration import DEFAULT_DT, MIN_POINTS, Demonstration, approach_length, warn_default_dt
+from ._poses import EULER_DEFAULT, orientation_columns, read_npz
 from ._synthetic import synthetic
 
 __all__ = [
+    "BAG_OPTIONS",
     "ENV_VAR",
     "UNITS",
     "DatasetInfo",
@@ -38,6 +41,9 @@ __all__ = [
 
 #: Environment variable that names the data folder.
 ENV_VAR = "PERIODIC_DS_DATA"
+
+#: The options of :func:`~periodic_ds.datasets.load_bag` that :func:`load_spec` and :func:`load` pass to it.
+BAG_OPTIONS = ("topic", "frame", "child_frame", "orientation", "gaps")
 
 
 class DatasetNotFoundError(FileNotFoundError):
@@ -526,8 +532,12 @@ def _split_table(
     header: list[str] | None,
     columns: Mapping[str, Any] | Sequence[int | str] | None,
     time_column: int | str | None,
+    exclude: Sequence[int] = (),
 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, int | None]:
-    """Split a table (rows, cols) into times (or None), positions, velocities (or None) and the time column."""
+    """Split a table (rows, cols) into times (or None), positions, velocities (or None) and the time column.
+
+    The columns in ``exclude`` (a pose file's orientation) are neither time nor, by default, positions.
+    """
     ncols = table.shape[1]
     if isinstance(columns, Mapping):
         unknown = set(columns) - {"time", "position", "velocity"}
@@ -550,8 +560,11 @@ def _split_table(
         return (None if t_idx is None else table[:, t_idx], table[:, pos_idx],
                 None if vel_idx is None else table[:, vel_idx], t_idx)
     pos_idx = None if columns is None else _columns(columns, header, ncols, "columns")
+    if pos_idx is not None and set(pos_idx) & set(exclude):
+        raise DemonstrationError("columns names orientation columns as positions; give the position columns only")
     if time_column == "auto":
-        t_col = _find_time(table, header, list(range(ncols))) if pos_idx is None else None
+        free = [c for c in range(ncols) if c not in exclude]
+        t_col = _find_time(table, header, free) if pos_idx is None else None
     elif time_column is None or time_column is False:
         t_col = None
     else:
@@ -561,7 +574,7 @@ def _split_table(
     t = None if t_col is None else table[:, t_col]
     if pos_idx is not None:
         return t, table[:, pos_idx], None, t_col
-    rest = [c for c in range(ncols) if c != t_col]
+    rest = [c for c in range(ncols) if c != t_col and c not in exclude]
     if time_column == "auto" and t is not None and _is_row_index(t, header, t_col):
         t = None  # 0, 1, 2, ... (e.g. pandas' index column): a sample count, not seconds, and not a coordinate
     m = len(rest)
@@ -615,8 +628,12 @@ def load_file(
     velocity: str | None = None,
     window: int | None = None,
     name: str | None = None,
+    euler: str = EULER_DEFAULT,
+    degrees: bool = False,
+    scalar_first: bool | None = None,
+    orientation: bool = True,
 ) -> Demonstration | list[Demonstration]:
-    """Read a demonstration from a text (.txt, .csv, ...) or ``.npy`` file.
+    """Read a demonstration from a text (.txt, .csv, ...), ``.npy`` or ``.npz`` file.
 
     Text files: numbers separated by whitespace, commas, semicolons or tabs
     (detected from the first data line); blank lines and ``#`` comments are
@@ -628,6 +645,16 @@ def load_file(
     are read with ``allow_pickle=False``; a 2-D array ``(n, c)`` is one
     table, a 3-D array ``(k, n, c)`` is ``k`` tables (a list of
     demonstrations; a leading axis of length 1 gives a single one).
+    ``.npz`` files hold named arrays (:func:`~periodic_ds.datasets._poses.read_npz`):
+    ``positions`` with optional ``orientations``, ``euler``, ``velocities``
+    and ``times``, or one 1-D array per column named like a header.
+
+    Pose files: header columns ``qx, qy, qz, qw`` (any order; also
+    ``quat_x``, ``orientation.x``, ...) or ``roll, pitch, yaw`` are the tool
+    orientation (``Demonstration.orientations``, scalar-last unit
+    quaternions), not positions; the other columns are read as below, e.g.
+    ``t,x,y,z,qx,qy,qz,qw`` or ``x,y,z,roll,pitch,yaw``.
+    ``meta["orientation"]`` says how they were read.
 
     Column layout, when ``columns`` is not given:
 
@@ -684,6 +711,20 @@ def load_file(
         Savitzky-Golay window in samples (with ``velocity="savgol"``).
     name : str, optional
         Demonstration name; default the file stem (``"<stem>[i]"`` in a list).
+    euler : str, default "xyz"
+        Convention of ``roll, pitch, yaw`` columns, SciPy's
+        (:meth:`~scipy.spatial.transform.Rotation.from_euler`): roll turns about
+        x, pitch about y, yaw about z, in this order, lower case about the
+        fixed axes, upper case about the turning ones.  The default is ROS's
+        roll-pitch-yaw (REP 103), ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
+    degrees : bool, default False
+        Euler angles in degrees (radians beyond 2π are refused as degrees).
+    scalar_first : bool, optional
+        For quaternion columns that do not name the scalar (``q0 ... q3``)
+        and ``.npz`` ``orientations`` arrays (default scalar-last).
+    orientation : bool, default True
+        Keep a pose file's orientation; ``False`` reads its positions only
+        (the orientation columns are still not positions).
 
     Returns
     -------
@@ -711,6 +752,10 @@ def load_file(
         _check_table(p, arr, _npy_rows(arr), nan)
         tables = [arr] if arr.ndim == 2 else list(arr)
         headers: list[list[str] | None] = [None] * len(tables)
+    elif p.suffix.lower() == ".npz":
+        table, header = read_npz(p, scalar_first)
+        _check_table(p, table, lambda rows: rows_text(rows), nan)
+        tables, headers = [table], [header]
     else:
         table, header, lineno = _read_text(p)
         _check_table(p, table, lambda rows: rows_text(lineno[rows], word="line"), nan)
@@ -720,7 +765,9 @@ def load_file(
         meta.update(units="m", file_units=str(units).strip())
     demos = []
     for k, (table, header) in enumerate(zip(tables, headers)):
-        t, pos, vel, t_col = _split_table(table, header, columns, time_column)
+        quat, used, how = orientation_columns(table, header, euler=euler, degrees=degrees, scalar_first=scalar_first,
+                                              what=str(p))
+        t, pos, vel, t_col = _split_table(table, header, columns, time_column, exclude=used)
         if velocity is not None:
             vel = None
         if factor is not None:
@@ -740,10 +787,13 @@ def load_file(
         nm = label if len(tables) == 1 else f"{label}[{k}]"
         auto = t_col is not None and columns is None and time_column == "auto"
         extra = {} if not auto else {"time_column": t_col} if t is not None else {"index_column": t_col}
+        if quat is not None and orientation:
+            extra["orientation"] = how
         try:
             demos.append(
                 Demonstration(pos, vel, dt=DEFAULT_DT if dt is None and t is None else dt, name=nm, times=t,
-                              meta={**meta, **extra}, nan=nan, velocity=velocity or "gradient", window=window)
+                              meta={**meta, **extra}, nan=nan, velocity=velocity or "gradient", window=window,
+                              orientations=quat if orientation else None)
             )
         except DemonstrationError as exc:
             raise DemonstrationError(f"{p}: {exc}") from exc
@@ -792,8 +842,14 @@ def load(
     xy_only: bool | None = None,
     drop_approach: str | bool | int | None = "auto",
     subsample: int | None = None,
+    **bag_options: Any,
 ) -> Demonstration | list[Demonstration]:
-    """Load a named demonstration of the shared data folder.
+    """Load a named demonstration of the shared data folder, or a ROS bag.
+
+    A ``name`` that is a ROS bag (a ``.bag`` file or a ROS 2 bag folder) is
+    read by :func:`~periodic_ds.datasets.load_bag` with ``bag_options``
+    (``topic=``, ``frame=``, ``child_frame=``, ``orientation=``, ``gaps=``,
+    ``dt=``): ``datasets.load("rec.bag", topic="/ee_pose")``.
 
     Names (case-insensitive; spaces, ``-`` and ``_`` ignored; paper names
     and a few aliases also work, e.g. ``"2-D star1"``/``"star1"`` for
@@ -838,11 +894,14 @@ def load(
         Keep every ``subsample``-th row after dropping. Default 5 for the
         franka_zjut files (the paper's preparation: it drops 500 rows and
         keeps every 5th), 1 otherwise.
+    **bag_options
+        For a ROS bag only: the keyword arguments of
+        :func:`~periodic_ds.datasets.load_bag`.
 
     Returns
     -------
     Demonstration or list of Demonstration
-        A list only for ``IShape_3demos``.
+        A list only for ``IShape_3demos`` (and a bag split at gaps).
 
     Raises
     ------
@@ -851,6 +910,11 @@ def load(
     DatasetNotFoundError
         If the data folder or the file is missing.
     """
+    if is_bag(name):
+        return load_bag(name, **bag_options)
+    if bag_options:
+        raise DemonstrationError(f"{', '.join(f'{k}=' for k in bag_options)} apply to ROS bags; {str(name)!r} is not "
+                                 "one (a .bag file or a ROS 2 bag folder with metadata.yaml)")
     ds = info(name)
     root = _resolve(data_dir)
     path = root / ds.path
@@ -895,7 +959,8 @@ def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None,
     Parameters
     ----------
     spec : str
-        A file that exists (:func:`load_file`), ``"synthetic"`` or
+        A ROS bag (:func:`~periodic_ds.datasets.load_bag`: a ``.bag`` file or a
+        ROS 2 bag folder), a file that exists (:func:`load_file`), ``"synthetic"`` or
         ``"synthetic:KIND"`` (:func:`~periodic_ds.datasets.synthetic`,
         default kind "rose"), else a dataset name (:func:`load`). A spec
         that looks like a path (it has a suffix or a folder) but names no
@@ -905,8 +970,10 @@ def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None,
         Data folder for a dataset name.
     **file_options
         Keyword arguments of :func:`load_file` (``dt``, ``columns``,
-        ``time_column``, ``units``, ``nan``, ``velocity``, ``window``); they
-        apply to files only (a dataset's layout is known).
+        ``time_column``, ``units``, ``nan``, ``velocity``, ``window``,
+        ``euler``, ``degrees``, ``scalar_first``) or, for a bag, of
+        :func:`~periodic_ds.datasets.load_bag` (:data:`BAG_OPTIONS` and ``dt``);
+        they apply to files only (a dataset's layout is known).
 
     Returns
     -------
@@ -921,6 +988,20 @@ def load_spec(spec: str, *, data_dir: str | os.PathLike[str] | None = None,
         given with a dataset name.
     """
     path = Path(spec).expanduser()
+    bag_options = {k: file_options.pop(k) for k in BAG_OPTIONS if k in file_options}
+    if is_bag(path):
+        wrong = sorted(set(file_options) - {"dt"})
+        if wrong:
+            raise DemonstrationError(f"{', '.join(f'{k}=' for k in wrong)} describe text and NumPy files; {path} is a "
+                                     "ROS bag, read with topic=, frame=, child_frame=, orientation=, gaps= and dt=")
+        demo = load_bag(path, dt=file_options.get("dt"), **bag_options)
+        return demo if isinstance(demo, list) else [demo]
+    if bag_options.get("orientation", True) is False and path.is_file():
+        file_options["orientation"] = bag_options.pop("orientation")
+    bag_options.pop("orientation", None)  # a bundled dataset has none
+    if bag_options:
+        raise DemonstrationError(f"{', '.join(f'{k}=' for k in bag_options)} describe ROS bags (a .bag file or a "
+                                 f"ROS 2 bag folder); {spec!r} is not one")
     if path.is_file():
         demo = load_file(path, **file_options)
         return demo if isinstance(demo, list) else [demo]

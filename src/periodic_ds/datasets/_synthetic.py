@@ -11,7 +11,7 @@ from ..errors import DemonstrationError
 from ._arrays import _positive_int, _validate_dt
 from ._demonstration import Demonstration
 
-__all__ = ["SYNTHETIC_KINDS", "synthetic", "synthetic_wiping"]
+__all__ = ["HOME", "SYNTHETIC_KINDS", "synthetic", "synthetic_recordings", "synthetic_wiping"]
 
 # Each curve maps phase theta (any shape) to (points, derivative) of shape
 # theta.shape + (d,): c(theta) and dc/dtheta, both analytic.
@@ -221,3 +221,84 @@ def synthetic_wiping(n_laps: int = 3, n_per_lap: int = 200, period: float = 4.0,
     quat = (tilt * Rotation.from_quat(np.asarray(base_orientation, float))).as_quat()
     return Demonstration(pos, vel, dt=dt, name=name, orientations=quat,
                          meta={"kind": "wiping", "tilt_deg": float(tilt_deg), "period": float(period)})
+
+
+#: The Franka Panda's home flange position (m, base frame), where :func:`synthetic_recordings` starts and ends.
+HOME = (0.31, 0.0, 0.49)
+
+
+def _min_jerk(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points from ``a`` to ``b`` (rows) along a minimum-jerk profile, ``b`` excluded."""
+    s = np.arange(n) / n
+    return a + (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None] * (b - a)
+
+
+def synthetic_recordings(n_demos: int = 6, *, rate: float = 100.0, period: float = 4.0, laps: float = 2.0,
+                         faults: bool = True, seed: int = 0) -> list[Demonstration]:
+    """Pose recordings with the faults of real ones: a multi-demonstration test set (m, s; no data file).
+
+    Each demonstration traces ``laps ± 0.2`` laps of a 0.21 × 0.12 m rounded
+    loop in a horizontal plane about (0.45, 0, 0.30) m at ``rate`` Hz, one lap
+    in ``period · (1 ± 4 %)`` s with the speed varying ±20 % along it; the
+    laps differ by a few millimetres, positions carry 0.3 mm of noise and
+    the angles 0.2°.  The tool points down and tilts with the phase ``θ``:
+    roll ``π + 10° sin θ`` (wrapping at ±π), pitch ``8° cos θ``, yaw
+    ``20° + 6° sin 2θ`` (ROS's roll-pitch-yaw, ``euler="xyz"``), stored as
+    quaternions.  With ``faults`` (as in the recordings of issue 26):
+
+    * demonstrations 0, 2, 4, … start at the home pose :data:`HOME`, wait
+      0.3 s and approach the loop in 1.5 s;
+    * 1, 4, 7, … end with a 1 s move up and back, away from the loop;
+    * the height (a tracked coordinate) drifts by 0, +1.2, −0.8, +1.5, 0,
+      +1.0 cm per lap (repeating);
+    * demonstration 5 (of six or more) does not close: its second lap is
+      drawn 6 cm beside the first (in x and in y).
+
+    ``meta["truth"]`` records each one's ``period`` (s), ``lead_in_s``,
+    ``tail_s``, ``drift_per_lap`` (m) and ``closes``.
+    """
+    n_demos = _positive_int(n_demos, "n_demos")
+    dt = _validate_dt(1.0 / float(rate))
+    rng = np.random.default_rng(seed)
+    home = np.asarray(HOME, float)
+    home_rpy = np.array([np.pi, 0.0, 0.0])
+    drifts = (0.0, 0.012, -0.008, 0.015, 0.0, 0.010)
+    out = []
+    for k in range(n_demos):
+        period_k = float(period) * (1 + 0.04 * rng.uniform(-1, 1))
+        laps_k = float(laps) + 0.2 * rng.uniform(-1, 1)
+        w = 2 * np.pi / period_k
+        t = dt * np.arange(int(round(laps_k * period_k / dt)))
+        th = w * t + 0.2 * np.sin(w * t)  # dθ/dt = w (1 + 0.2 cos w t) > 0
+        phase = rng.uniform(0, 2 * np.pi, 3)
+        scale = 1 + 0.015 * np.sin(0.5 * w * t + phase[0])
+        moves = faults and k == 5
+        shift = 0.06 * np.clip((t / period_k - 0.6) / 0.5, 0, 1) ** 2 if moves else 0.0
+        drift = drifts[k % len(drifts)] if faults else 0.0
+        pos = np.column_stack([
+            0.45 + scale * (0.095 * np.cos(th) + 0.012 * np.cos(2 * th)) + 0.003 * np.sin(0.37 * w * t + phase[1])
+            + shift,
+            scale * (0.060 * np.sin(th) - 0.008 * np.sin(2 * th)) + 0.003 * np.sin(0.41 * w * t + phase[2])
+            + shift,
+            0.30 + 0.010 * np.sin(th + 0.7) + drift * t / period_k])
+        rpy = np.column_stack([np.pi + np.radians(10) * np.sin(th), np.radians(8) * np.cos(th),
+                               np.radians(20) + np.radians(6) * np.sin(2 * th)])
+        lead = faults and k % 2 == 0
+        tail = faults and k % 3 == 1
+        if lead:
+            wait, move = int(round(0.3 / dt)), int(round(1.5 / dt))
+            pos = np.vstack([np.repeat(home[None], wait, axis=0), _min_jerk(home, pos[0], move), pos])
+            rpy = np.vstack([np.repeat(home_rpy[None], wait, axis=0), _min_jerk(home_rpy, rpy[0], move), rpy])
+        if tail:
+            move = int(round(1.0 / dt))
+            away = _min_jerk(pos[-1], pos[-1] + [-0.06, 0.0, 0.08], move + 1)[1:]
+            pos = np.vstack([pos, away])
+            rpy = np.vstack([rpy, np.repeat(rpy[-1:], move, axis=0)])
+        pos = pos + rng.normal(scale=3e-4, size=pos.shape)
+        rpy = rpy + rng.normal(scale=np.radians(0.2), size=rpy.shape)
+        truth = {"period": period_k, "lead_in_s": 1.8 if lead else 0.0, "tail_s": 1.0 if tail else 0.0,
+                 "drift_per_lap": drift, "closes": not moves, "laps": laps_k}
+        out.append(Demonstration(pos, dt=dt, name=f"recording[{k}]",
+                                 orientations=Rotation.from_euler("xyz", rpy).as_quat(),
+                                 meta={"kind": "recording", "truth": truth, "units": "m"}))
+    return out
