@@ -14,13 +14,14 @@ from tqdm.auto import tqdm
 
 from .._backend import DEFAULT_BACKEND
 from .._progress import Stages
-from ..datasets import Demonstration, as_demonstrations, bound_speeds, check_loop, demonstration_period
+from ..datasets import Demonstration, as_demonstrations, bound_speeds, demonstration_period
 from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
 from ..system import TANGENTIAL_MODES, PeriodicSystem
 from ..verify import quick_check
 from . import _steps as steps
 from ._parallel import effective_jobs, first_accepted
+from ._screen import screen
 
 __all__ = ["PeriodicDS"]
 
@@ -130,6 +131,9 @@ class PeriodicDS(BaseEstimator):
     laps : {"auto", "all", "medoid"}, default="auto"
         Learn from every sample, or from the medoid lap; "auto" is "medoid"
         with tracked coordinates, "all" for planar data.
+    trim : bool, default=True
+        Drop off-loop lead-ins and tails (:func:`periodic_ds.datasets.loop_span`, docs/design.md, section 2.25);
+        whatever ``trim``, demonstrations that do not close are left out, named in ``training_["screening"]``.
     dtype : {"float32", "float64"}, default="float32"
         Precision of the training of ``V``; the system evaluates in float64.
     random_state : int or None
@@ -160,7 +164,7 @@ class PeriodicDS(BaseEstimator):
                  width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_width=32, use_trend=True,
                  learn_center=True, center_init="auto",
                  tangential="phase", speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
-                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
+                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto", trim=True,
                  dtype="float32", n_jobs=2, random_state=None, verbose=False):
         self.level = level
         self.rate = rate
@@ -188,6 +192,7 @@ class PeriodicDS(BaseEstimator):
         self.track_max_points = track_max_points
         self.track_band = track_band
         self.laps = laps
+        self.trim = trim
         self.dtype = dtype
         self.n_jobs = n_jobs
         self.random_state = random_state
@@ -217,13 +222,12 @@ class PeriodicDS(BaseEstimator):
         if dim < 2:
             raise DemonstrationError(f"{type(self).__name__} needs demonstrations of at least 2 dimensions, "
                                      f"got {dim}-D")
+        demos, screening = screen(demos, self.plane, trim=self.trim)  # closing loops, without lead-ins
         pos = [np.asarray(d.positions, float) for d in demos]
         vel = [np.asarray(d.velocities, float) for d in demos]
         speeds = [bound_speeds(d) for d in demos]
         origin, basis = steps.frame(np.concatenate(pos), self.plane)
         ys = [(p - origin) @ basis for p in pos]
-        for d, yk in zip(demos, ys):  # a figure eight, a line or an open stroke has no loop to learn
-            check_loop(yk[:, :2], name=d.name)
         mode = self.laps if self.laps != "auto" else ("medoid" if dim > 2 else "all")
         keep, laps = steps.select_laps(ys, mode)
         recordings = list(pos)  # every lap: the timing is learned from all of them, whichever lap the shape uses
@@ -294,7 +298,7 @@ class PeriodicDS(BaseEstimator):
         self.demonstrations_ = list(system.demonstrations)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary(),
-                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept])
+                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept], screening=screening)
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
         _warn(report, terms, kinds)

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ..datasets import estimate_period as _estimate_period
-from ..datasets import medoid_lap, split_laps
+from ..datasets import medoid_lap, split_laps, winding_laps
 from ..dynamics import (
     GPVelocityField,
     OrientationTracker,
@@ -92,10 +92,11 @@ def frame(positions: np.ndarray, plane) -> tuple[np.ndarray, np.ndarray]:
 
 def _whole_laps(y: np.ndarray) -> list:
     """Slices of the whole laps of ``y (n, D)``: period on the periodic pair ``y[:, :2]``, cut where the laps agree
-    best in all coordinates (:func:`~periodic_ds.datasets.split_laps`, ``anchor="consistent"``); none without a
-    period."""
+    best in all coordinates (:func:`~periodic_ds.datasets.split_laps`, ``anchor="consistent"``); without a period
+    (or a cut), where the angle about the pair's area centroid completes each turn
+    (:func:`~periodic_ds.datasets.winding_laps`: a two-lap recording of uneven laps)."""
     period = _estimate_period(y[:, :2])
-    return split_laps(y, period=period, anchor="consistent") if period is not None else []
+    return (split_laps(y, period=period, anchor="consistent") if period is not None else []) or winding_laps(y)
 
 
 def select_laps(ys: list, mode: str) -> tuple[list, dict]:
@@ -307,14 +308,6 @@ def initial_center(center_init, npos: list, to_normalised, kind: str = "neum") -
     return to_normalised(center_init)
 
 
-def _winding_laps(y: np.ndarray) -> list:
-    """Whole laps of ``y (n, 2)`` cut where its angle about its area centroid first completes each turn."""
-    angle = np.unwrap(np.arctan2(*(y - area_centroid(y)).T[::-1]))
-    turn = np.floor((angle - angle[0]) * np.sign(angle[-1] - angle[0]) / (2 * np.pi)).astype(int)
-    cuts = np.flatnonzero(np.diff(np.maximum.accumulate(turn)) > 0) + 1  # the first sample of each new turn
-    return [y[i:j] for i, j in zip(np.r_[0, cuts], cuts) if j - i >= 3]
-
-
 def reference_lap(npos: list) -> np.ndarray:
     """The lap ``(n, 2)`` that the flow's phases are measured on: the medoid of the demonstrations' whole laps.
 
@@ -329,8 +322,7 @@ def reference_lap(npos: list) -> np.ndarray:
     laps = []
     for y in npos:
         y = np.asarray(y, float)
-        cut = [y[s] for s in _whole_laps(y)]
-        laps += [lap for lap in (cut or _winding_laps(y)) if abs(tangent_turns(lap)) == 1]
+        laps += [lap for lap in (y[s] for s in _whole_laps(y)) if abs(tangent_turns(lap)) == 1]
     if laps:
         return laps[medoid_lap(laps)[0]]
     y = np.asarray(npos[0], float)
