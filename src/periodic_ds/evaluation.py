@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from . import metrics
 from ._progress import Stages
-from .datasets import estimate_period
+from .datasets import estimate_period, estimate_period_seconds, split_laps, winding_laps
 from .dynamics import follow_loop, loop_geometry, loop_point
+from .geometry import point_to_curve_distance
 from .grids import default_starts, grid_starts
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, stall_limit, tail
 from .system import as_system
 
-__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "CORE_LIMITS"]
+__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "recording_check", "lap_durations", "CORE_LIMITS"]
 
 #: the core check's phase-free limits (``benchmarks/core_check.py`` reads them here): fractions of the
 #: diagonal, basin coverage at least this share of the starts
@@ -276,3 +279,71 @@ def timing_oracle(model, demonstration, dt: float) -> dict:
     ell = follow_loop(geometry, system.normalised_plane(floor["replay"])) * geometry.length / (2 * np.pi)
     replay = system.from_plane(loop_point(geometry, ell) * system.scale + system.offset)
     return {"rmse": metrics.rmse(replay, x), "sea": metrics.swept_error_area(replay, x), "replay": replay}
+
+
+def lap_durations(system, positions, dt: float) -> np.ndarray:
+    """Durations (s) of the whole laps of a recording ``(n, D)``, cut in the system's periodic plane.
+
+    :func:`~periodic_ds.datasets.split_laps` on the plane, else (no period)
+    :func:`~periodic_ds.datasets.winding_laps`; empty when neither finds a lap.
+    """
+    plane = as_system(system).to_plane(np.asarray(positions, float))
+    laps = split_laps(plane) or winding_laps(plane)
+    return np.array([(s.stop - s.start) * float(dt) for s in laps])
+
+
+def recording_check(model, recordings, *, laps: float = 1.5, settle_laps: float = 4.0, start=None) -> dict:
+    """A fitted skill's settled loop against recordings: its shape, its lap time and (pose skills) the tool.
+
+    One rollout from ``start`` (default the first recording's first sample)
+    of ``settle_laps + laps`` lap times (:attr:`~periodic_ds.PeriodicSystem.lap_time`, else the
+    demonstrated period; step :func:`~periodic_ds.metrics.check_dt`); its last ``laps`` lap times
+    are the settled loop.
+
+    Parameters
+    ----------
+    model : PeriodicSystem or fitted PeriodicDS
+    recordings : list of Demonstration
+        In the model's units and frame (those it learned from, or others of the skill).
+    laps, settle_laps : float
+    start : array-like (D,), optional
+
+    Returns
+    -------
+    dict
+        ``loop_mean_rel`` / ``loop_worst_rel``: distance of the settled samples
+        to the nearest recording (each its own polyline), over the bounding-box
+        diagonal of all recorded samples (``diagonal``); ``lap_time`` (s, the
+        settled rollout's period, :func:`~periodic_ds.datasets.estimate_period_seconds`),
+        ``recorded_lap_time`` (the median of the recordings' whole laps,
+        :func:`lap_durations`) and ``lap_time_error`` (relative); for a pose
+        skill with recorded orientations, ``orientation_error_deg_mean`` /
+        ``_max``: the angle between ``R*(x)`` at the settled samples and the
+        recorded orientation nearest in position.  Also ``t`` and ``path`` of the
+        settled loop (arrays).
+    """
+    system = as_system(model)
+    recs = list(recordings)
+    pos = [np.asarray(r.positions, float) for r in recs]
+    x0 = pos[0][0] if start is None else np.asarray(start, float)
+    lap = float(system.lap_time) if np.isfinite(system.lap_time) else float(system.period)
+    dt = metrics.check_dt(lap)
+    path = system.rollout(x0, t_max=(settle_laps + laps) * lap, dt=dt)
+    settled = path[-int(round(laps * lap / dt)) - 1:]
+    allpos = np.concatenate(pos)
+    diag = bounding_box_diagonal(allpos)
+    dist = np.min([point_to_curve_distance(settled, p) for p in pos], axis=0)
+    durations = np.concatenate([lap_durations(system, p, r.dt) for p, r in zip(pos, recs)])
+    recorded = float(np.median(durations)) if durations.size else float("nan")
+    measured = estimate_period_seconds(system.to_plane(path[len(path) // 2:]), dt, fallback=True)
+    out = {"diagonal": diag, "loop_mean_rel": float(dist.mean() / diag), "loop_worst_rel": float(dist.max() / diag),
+           "lap_time": float(measured), "recorded_lap_time": recorded,
+           "lap_time_error": float(abs(measured / recorded - 1)), "n_recorded_laps": int(durations.size),
+           "t": np.arange(len(settled)) * dt, "path": settled}
+    quats = [r.orientations for r in recs]
+    if system.attitude is not None and all(q is not None for q in quats):
+        nearest = cKDTree(allpos).query(settled)[1]
+        recorded_rot = Rotation.from_quat(np.concatenate(quats)[nearest])
+        angle = np.degrees((system.orientation_target(settled).inv() * recorded_rot).magnitude())
+        out.update(orientation_error_deg_mean=float(angle.mean()), orientation_error_deg_max=float(angle.max()))
+    return out

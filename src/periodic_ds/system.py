@@ -87,6 +87,22 @@ class _PoseSkill:
         """``ω (..., 3)`` of :meth:`pose_velocity` (world frame, rad/s)."""
         return self.pose_velocity(x, rotation, backend, velocity)[1]
 
+    def pose_rollout(self, x0, orientation0=None, t_max: float = 30.0, dt: float = 0.02,
+                     backend: str = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(m, n + 1, D)`` and tool orientations ``(m, n + 1, 4)`` (scalar-last) from ``m`` starts.
+
+        The positions are :meth:`rollout`'s (RK4, ``n = round(t_max / dt)``
+        steps); the orientation is integrated along them on SO(3) by the
+        midpoint rule, ``R_{k+½} = exp(½ dt ω(x_k, R_k)) R_k`` and ``R_{k+1} =
+        exp(dt ω(x_{k+½}, R_{k+½})) R_k``, with ``x_{k+½}`` the mean of ``x_k``
+        and ``x_{k+1}`` and the path's velocity ``(x_{k+1} − x_k) / dt`` (error
+        O(dt²) per unit time).  ``orientation0``: a Rotation, quaternions
+        ``(m, 4)`` or one ``(4,)``, or matrices; default the target
+        ``R*(x0)``.  A start ``x0`` of shape ``(D,)`` gives ``(n + 1, D)`` and
+        ``(n + 1, 4)``.
+        """
+        return _pose_rollout(self, x0, orientation0, t_max, dt, backend)
+
 
 @dataclass(frozen=True, eq=False, repr=False)
 class PeriodicSystem(_PoseSkill):
@@ -620,6 +636,31 @@ def _pose_velocity(system: PeriodicSystem, x, rotation, backend, velocity=None) 
     pdot_n = (v @ system.frame_basis)[..., :2] / system.scale
     w = tracker.angular_velocity(system.normalised_plane(x), pdot_n, rot, rate=system.tempo)
     return v, w
+
+
+def _pose_rollout(system: PeriodicSystem, x0, orientation0, t_max, dt, backend) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`PeriodicSystem.pose_rollout`."""
+    _pose_tracker(system)
+    x0 = np.asarray(x0, float)
+    single = x0.ndim == 1
+    paths = system.rollout(np.atleast_2d(x0), t_max=t_max, dt=dt)
+    m, steps = paths.shape[0], paths.shape[1] - 1
+    rot = system.orientation_target(paths[:, 0]) if orientation0 is None else as_rotation(orientation0, "orientation0")
+    if len(rot.as_quat().reshape(-1, 4)) == 1 and m > 1:
+        rot = Rotation.from_quat(np.repeat(rot.as_quat().reshape(1, 4), m, axis=0))
+    if len(rot) != m if not rot.single else m != 1:
+        raise ValueError(f"orientation0 must be one rotation or one per start ({m}), got {len(rot)}")
+    quats = np.empty((m, steps + 1, 4))
+    quats[:, 0] = rot.as_quat().reshape(m, 4)
+    for k in range(steps):  # sequential in time; batched over the starts
+        a, b = paths[:, k], paths[:, k + 1]
+        v = (b - a) / dt
+        r = Rotation.from_quat(quats[:, k])
+        w1 = system.angular_velocity(a, r, backend, velocity=v)
+        half = Rotation.from_rotvec(0.5 * dt * w1) * r
+        w2 = system.angular_velocity(0.5 * (a + b), half, backend, velocity=v)
+        quats[:, k + 1] = (Rotation.from_rotvec(dt * w2) * r).as_quat()
+    return (paths[0], quats[0]) if single else (paths, quats)
 
 
 def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
