@@ -36,6 +36,39 @@ _VELOCITY = typer.Option(None, "--velocity", help="Velocities from positions: 'g
                                                   "file's velocity columns, else finite differences.")
 
 
+# What a ROS bag or a pose file holds beside the positions: shared by every command that reads a recording.
+_TOPIC = typer.Option(None, "--topic", help="ROS bag: the topic to read poses from (default: the only one with "
+                                            "poses; `periodic-ds datasets BAG` lists them).")
+_FRAME = typer.Option(None, "--frame", help="ROS bag, /tf topic: the frame the poses are in (e.g. base_link).")
+_CHILD_FRAME = typer.Option(None, "--child-frame", help="ROS bag, /tf topic: the frame whose pose is read (e.g. the "
+                                                        "tool's); a chain of transforms is composed.")
+_ORIENTATION = typer.Option(True, "--orientation/--no-orientation", help="Learn the tool orientation a bag or pose "
+                                                                         "file holds (a pose skill), or the positions "
+                                                                         "only.")
+_GAPS = typer.Option(None, "--gaps", help="ROS bag: dropped stretches (a step over 5 median steps) 'raise' an error "
+                                          "(default) or 'split' the recording into demonstrations.")
+_EULER = typer.Option(None, "--euler", help="Convention of roll,pitch,yaw columns, as scipy's from_euler: 'xyz' "
+                                            "(default, ROS's: turns about the fixed x, y, z axes; the same as 'ZYX' "
+                                            "about the turning ones), 'XYZ', 'zyx', ...")
+_DEGREES = typer.Option(False, "--degrees", help="roll,pitch,yaw columns in degrees (default radians).")
+_SCALAR_FIRST = typer.Option(None, "--scalar-first/--scalar-last", help="Quaternion columns q0..q3 or an .npz "
+                                                                        "'orientations' array: scalar first (w, x, y, "
+                                                                        "z) or last (x, y, z, w; SciPy's and ROS's, "
+                                                                        "the default).")
+
+
+def _pose_options(topic=None, frame=None, child_frame=None, orientation=True, gaps=None, euler=None, degrees=False,
+                  scalar_first=None) -> dict:
+    """The load_bag / load_file pose keywords the user gave (none: the defaults)."""
+    opts = {k: v for k, v in (("topic", topic), ("frame", frame), ("child_frame", child_frame), ("gaps", gaps),
+                              ("euler", euler), ("scalar_first", scalar_first)) if v is not None}
+    if not orientation:
+        opts["orientation"] = False
+    if degrees:
+        opts["degrees"] = True
+    return opts
+
+
 def _index_or_name(token: str):
     token = token.strip()
     return int(token) if token.lstrip("-").isdigit() else token
@@ -56,19 +89,57 @@ def _file_options(dt=None, time_column=None, columns=None, units=None, nan=None,
     return opts
 
 
-def _load_demo(data: str, data_dir: Path | None, xy_only: bool, options: dict | None = None):
-    import warnings
+class _Notes:
+    """Show a block's warnings as it ends: the assumed sampling period in yellow, a recording's repairs as notes."""
 
+    def __enter__(self):
+        import warnings
+
+        from .errors import DefaultDtWarning, RecordingWarning
+
+        self._catch = warnings.catch_warnings(record=True)
+        self._caught = self._catch.__enter__()
+        warnings.simplefilter("always", DefaultDtWarning)
+        warnings.simplefilter("always", RecordingWarning)
+        self._kinds = (DefaultDtWarning, RecordingWarning)
+        return self
+
+    def __exit__(self, *exc):
+        import warnings
+
+        self._catch.__exit__(*exc)
+        for w in self._caught:
+            if issubclass(w.category, self._kinds[0]):
+                typer.secho(f"warning: {w.message}", fg=typer.colors.YELLOW, err=True)
+            elif issubclass(w.category, self._kinds[1]):
+                typer.secho(f"note: {w.message}", fg=typer.colors.YELLOW, err=True)
+            else:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        return False
+
+
+def _bag_summary(demo) -> str | None:
+    """One line on how a demonstration was read from a ROS bag (None for other sources)."""
+    m = demo.meta
+    if "topic" not in m:
+        return None
+    stamps = "header stamps" if m["time_source"] == "header" else "the bag's receive times (no usable header stamps)"
+    part = f", part {m['part'] + 1} of {m['n_parts']} (split at gaps)" if m["n_parts"] > 1 else ""
+    pose = "poses" if demo.orientations is not None else "positions (orientation left out)"
+    return (f"read {m['n_messages']} {pose} of {m['topic']} ({m['msgtype']}) from {m['source']}: "
+            f"{m['rate_hz']:.4g} Hz by {stamps}, step jitter {1e3 * m['jitter_rms_s']:.3f} ms RMS (max "
+            f"{1e3 * m['jitter_max_s']:.3f} ms); resampled every {m['dt']:g} s to {demo.n_points} samples{part}")
+
+
+def _load_demo(data: str, data_dir: Path | None, xy_only: bool, options: dict | None = None):
     from . import datasets
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", datasets.DefaultDtWarning)
+    with _Notes():
         demos = datasets.load_spec(data, data_dir=data_dir, **(options or {}))
-    for w in caught:
-        if issubclass(w.category, datasets.DefaultDtWarning):
-            typer.secho(f"warning: {w.message}", fg=typer.colors.YELLOW, err=True)
-        else:
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    for d in demos:
+        line = _bag_summary(d)
+        if line:
+            typer.echo(line)
     if xy_only:
         demos = [d.select([0, 1]) if d.dim > 2 else d for d in demos]
     return demos
@@ -89,11 +160,28 @@ def _load_model(path: Path):
 
 
 @app.command("datasets")
-def datasets_cmd(data_dir: Path | None = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
+def datasets_cmd(bag: Path | None = typer.Argument(None, metavar="[BAG]", help="A ROS bag (.bag file or ROS 2 bag "
+                                                                              "folder): list its topics instead."),
+                 data_dir: Path | None = typer.Option(None, help="Data folder (default: $PERIODIC_DS_DATA, "
                                                                     "then ../shared/datasets).")):
-    """List the bundled demonstration datasets by the paper's names."""
+    """List the bundled demonstration datasets by the paper's names, or a ROS bag's topics."""
     from . import datasets
 
+    if bag is not None:
+        try:
+            topics = datasets.bag_topics(bag)
+        except (FileNotFoundError, ValueError, ImportError) as exc:
+            _fail(exc)
+        typer.echo(f"{bag}: {len(topics)} topic{'s' * (len(topics) != 1)}")
+        width = max([len(t.topic) for t in topics] + [5])
+        kind = max([len(t.msgtype) for t in topics] + [4])
+        typer.echo(f"  {'topic':<{width}}  {'type':<{kind}}  {'messages':>8}  {'rate (Hz)':>9}  {'duration (s)':>12}  "
+                   "poses")
+        for t in topics:
+            rate = f"{t.rate_hz:9.4g}" if np.isfinite(t.rate_hz) else f"{'-':>9}"
+            typer.echo(f"  {t.topic:<{width}}  {t.msgtype:<{kind}}  {t.count:>8}  {rate}  {t.duration_s:>12.3f}  "
+                       + ("yes" if t.pose else "no") + (f" ({', '.join(t.frames)})" if t.frames else ""))
+        return
     try:
         root = datasets.data_dir(data_dir)
         names = datasets.available(data_dir)
@@ -122,6 +210,8 @@ def fit(
                                           "data, all for planar)."),
     n_init: int = typer.Option(5, "--n-init", help="Most trainings of V, each checked by rollouts (1: one "
                                                    "training, no rollout check; faster)."),
+    trim: bool = typer.Option(True, "--trim/--no-trim", help="Drop each demonstration's off-loop lead-in and tail "
+                                                             "(default), or learn from every sample."),
     quiet: bool = typer.Option(False, help="No progress bar."),
     dt: float | None = _DT,
     time_column: str | None = _TIME_COLUMN,
@@ -129,24 +219,42 @@ def fit(
     units: str | None = _UNITS,
     nan: str | None = _NAN,
     velocity: str | None = _VELOCITY,
+    topic: str | None = _TOPIC,
+    frame: str | None = _FRAME,
+    child_frame: str | None = _CHILD_FRAME,
+    orientation: bool = _ORIENTATION,
+    gaps: str | None = _GAPS,
+    euler: str | None = _EULER,
+    degrees: bool = _DEGREES,
+    scalar_first: bool | None = _SCALAR_FIRST,
 ):
-    """Learn a model from a demonstration and save it."""
+    """Learn a model from a demonstration (a dataset, a text/NumPy file or a ROS bag) and save it."""
     _setup()
     from .fit import PeriodicDS
 
     try:
-        demos = _load_demo(data, data_dir, xy_only, _file_options(dt, time_column, columns, units, nan, velocity))
-        kw = dict(mu3=0.0, tangential="none", laps="all") if paper else dict(laps=laps)
-        model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
-                           n_init=n_init, **kw).fit(demos)
+        options = {**_file_options(dt, time_column, columns, units, nan, velocity),
+                   **_pose_options(topic, frame, child_frame, orientation, gaps, euler, degrees, scalar_first)}
+        demos = _load_demo(data, data_dir, xy_only, options)
+        kw = dict(mu3=0.0, tangential="none", laps="all", trim=False) if paper else dict(laps=laps, trim=trim)
+        with _Notes():
+            model = PeriodicDS(epochs=epochs, random_state=seed, verbose=not quiet, track_gain=track_gain,
+                               n_init=n_init, **kw).fit(demos)
         model.save(output)
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError, ImportError) as exc:
         _fail(exc)
     laps = model.laps_
     lap = (f"; learned from the medoid of {laps['n_laps']} laps, samples {laps['start']}-{laps['stop']}"
            if laps["mode"] == "medoid" else "")
     typer.echo(f"wrote {output}  (centre {model.center_.round(4).tolist()}, "
                f"mean |V-c| on demo {model.training_['level_error']:.4f}{lap})")
+    attitude = model.system_.attitude
+    if attitude is not None:
+        typer.echo(f"learned the tool orientation: a pose skill (R*(p) about the mean orientation "
+                   f"{np.round(attitude.mean, 4).tolist()} (x, y, z, w); errors decay as exp(-{track_gain:g} t); "
+                   f"angular speed bound {attitude.max_angular_speed:.3g} rad/s)")
+    elif not orientation:
+        typer.echo("positions only: a recorded orientation was left out (--no-orientation)")
 
 
 @app.command()
@@ -156,35 +264,54 @@ def rollout(
                                        "several: '0,0;1,1'."),
     t_max: float = typer.Option(30.0, help="Duration (s)."),
     dt: float = typer.Option(0.02, help="Step (s)."),
-    output: Path | None = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .csv."),
+    start_orientation: str | None = typer.Option(None, help="Pose skill: the tool's start orientation qx,qy,qz,qw "
+                                                            "(scalar last), one for all starts (default: the skill's "
+                                                            "own R*(x) at each start)."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Write the paths as .npy / .npz / .csv (a pose "
+                                                                    "skill's with the tool orientation)."),
 ):
-    """Integrate the learned system from start points."""
+    """Integrate the learned system from start points (a pose skill: the tool orientation too)."""
     _setup()
     import numpy as np
 
     model = _load_model(model_path)
+    pose = model.system_.attitude is not None
     try:
         starts = np.array([[float(v) for v in s.split(",")] for s in start.split(";")])
-        paths = model.rollout(starts, t_max=t_max, dt=dt)
+        if start_orientation is not None and not pose:
+            raise ValueError("--start-orientation applies to a pose skill (a model fitted on orientations)")
+        q0 = None if start_orientation is None else _disturbance(start_orientation, 4, "--start-orientation "
+                                                                                          "QX,QY,QZ,QW")
+        if pose:
+            paths, quats = model.system_.pose_rollout(starts, q0, t_max=t_max, dt=dt)
+        else:
+            paths, quats = model.rollout(starts, t_max=t_max, dt=dt), None
     except (FileNotFoundError, ValueError) as exc:
         _fail(exc)
     if output is None:
-        for p in paths:
-            typer.echo(f"start {p[0].tolist()} -> end {p[-1].round(5).tolist()}  V_end={model.energy(p[-1]):.4f}")
+        for k, p in enumerate(paths):
+            tool = "" if quats is None else f"  tool {quats[k, -1].round(4).tolist()} (x, y, z, w)"
+            typer.echo(f"start {p[0].tolist()} -> end {p[-1].round(5).tolist()}  V_end={model.energy(p[-1]):.4f}{tool}")
     else:
         from .io import atomic_write
 
+        t = np.arange(paths.shape[1]) * dt
+        dim = paths.shape[-1]
+        names = ["x", "y", "z"] if dim == 3 else [f"x{k + 1}" for k in range(dim)] if dim > 3 else ["x", "y"]
         if output.suffix == ".csv":
-            t = np.arange(paths.shape[1]) * dt
-            dim = paths.shape[-1]
-            rows = np.column_stack([np.repeat(np.arange(len(paths)), paths.shape[1]), np.tile(t, len(paths)),
-                                    paths.reshape(-1, dim)])
-            names = ["x", "y", "z"] if dim == 3 else [f"x{k + 1}" for k in range(dim)] if dim > 3 else ["x", "y"]
-            header = ",".join(["start", "t"] + names)
+            cols = [np.repeat(np.arange(len(paths)), paths.shape[1]), np.tile(t, len(paths)), paths.reshape(-1, dim)]
+            cols += [] if quats is None else [quats.reshape(-1, 4)]
+            rows = np.column_stack(cols)
+            header = ",".join(["start", "t"] + names + ([] if quats is None else ["qx", "qy", "qz", "qw"]))
             atomic_write(output, lambda tmp: np.savetxt(tmp, rows, delimiter=",", header=header, comments=""))
-        else:
-            atomic_write(output, lambda tmp: np.save(open(tmp, "wb"), paths))
-        typer.echo(f"wrote {output} {paths.shape}")
+        elif output.suffix == ".npz":
+            arrays = {"t": t, "positions": paths, **({} if quats is None else {"orientations": quats})}
+            atomic_write(output, lambda tmp: np.savez(open(tmp, "wb"), **arrays))
+        else:  # .npy: one array; a pose skill's holds the quaternion after the position
+            data = paths if quats is None else np.concatenate([paths, quats], axis=-1)
+            atomic_write(output, lambda tmp: np.save(open(tmp, "wb"), data))
+        shape = paths.shape if quats is None else f"{paths.shape} positions and {quats.shape} orientations"
+        typer.echo(f"wrote {output} {shape}")
 
 
 @app.command()
@@ -200,23 +327,34 @@ def plot(
                                                   "demonstration's name, else the model file's name)."),
     units: str | None = typer.Option(None, help="Units of the positions for the axis labels, e.g. 'm' "
                                                    "(default: the demonstration's, else 'data units')."),
+    topic: str | None = _TOPIC,
+    frame: str | None = _FRAME,
+    child_frame: str | None = _CHILD_FRAME,
 ):
-    """The standard panel (panel.png: energy contours, vector field with rollouts, V(t)) and each part alone."""
+    """The standard panel (panel.png: energy contours, vector field with rollouts, V(t)) and each part alone.
+
+    A pose skill adds orientation.png: the tool's angle to its target R*(x) against time from starts tilted by
+    30°, with the law's exponential decay, and with --data holding orientations, its angle to the recorded one.
+    """
     _setup()
+    from matplotlib.figure import Figure
+
     from ._progress import Stages
-    from .evaluation import reproduce
+    from .evaluation import orientation_errors, reproduce
     from .io import write_json
     from .plotting import plot as plot_panel
-    from .plotting import save_figure, write_figures
+    from .plotting import plot_orientation_error, save_figure, write_figures
 
     model = _load_model(model_path)
     try:
-        demo = None if data is None else _load_demo(data, data_dir, False)[0]
-    except (FileNotFoundError, ValueError) as exc:
+        demo = None if data is None else _load_demo(data, data_dir, False,
+                                                    _pose_options(topic, frame, child_frame))[0]
+    except (FileNotFoundError, ValueError, ImportError) as exc:
         _fail(exc)
     if name is None and demo is None:
         name = model_path.stem
-    with Stages("plot", ["rollouts", "panel", "figures"]) as stages:
+    pose = model.system_.attitude is not None
+    with Stages("plot", ["rollouts", "panel", "figures"] + (["orientation"] if pose else [])) as stages:
         stages.start("rollouts")
         summary, t, paths, energies = reproduce(model, t_max=t_max, dt=0.02)
         stages.start("panel")
@@ -224,6 +362,23 @@ def plot(
         files = [save_figure(fig, output / "panel.png")]
         stages.start("figures")
         files += write_figures(model, output, t, paths, energies, name=name, units=units, demo=demo)
+        if pose:
+            stages.start("orientation")
+            err = orientation_errors(model, paths[:3, 0], t_max=t_max, dt=0.02,
+                                     recordings=None if demo is None else [demo])
+            series = {f"to the target R*(x), from starts tilted {err['tilt_deg']:g}°": err["to_target"]}
+            if "to_recorded" in err:
+                series["to the recorded orientation nearest in position"] = err["to_recorded"]
+            fig = Figure(figsize=(8, 4.5), layout="constrained")
+            plot_orientation_error(fig.subplots(), err["t"], series, gain=err["gain"],
+                                   title=f"{name or (demo.name if demo is not None else '')}: tool orientation "
+                                         "of the pose skill")
+            files.append(save_figure(fig, output / "orientation.png"))
+            late = err["t"] >= 0.5 * err["t"][-1]
+            summary["orientation"] = {"tilt_deg": err["tilt_deg"], "gain_per_s": err["gain"],
+                                      "to_target_deg_final_max": float(err["to_target"][:, -1].max()),
+                                      **({"to_recorded_deg_mean_last_half": float(err["to_recorded"][:, late].mean())}
+                                         if "to_recorded" in err else {})}
         files.append(write_json(output / "metrics.json", summary))
     for f in files:
         typer.echo(f"wrote {f}")
@@ -359,13 +514,20 @@ def simulate(
     offset: str | None = typer.Option(None, "--offset", help="Then move it by X,Y (planar) or X,Y,Z (m, base "
                                                              "frame)."),
     tempo: float = typer.Option(1.0, "--tempo", help="Run it this many times faster (the period divided by it)."),
+    topic: str | None = _TOPIC,
+    frame: str | None = _FRAME,
+    child_frame: str | None = _CHILD_FRAME,
+    euler: str | None = _EULER,
+    degrees: bool = _DEGREES,
 ):
     """Replay a model on a simulated Franka Panda (MuJoCo and pybullet: the `sim` extra).
 
     The model must be in metres in the robot base frame, or be brought there
     by --scale and --offset (``x' = scale·x + offset``, the model's
     ``transformed``: every guarantee carries over); a planar model draws at
-    the home-pose height.  --data is measured as given.
+    the home-pose height.  --data is measured as given.  A pose skill's
+    tool follows its learned orientation (orientation.png; with --data
+    holding orientations, also against the recorded one).
     """
     _setup()
     if render:
@@ -374,21 +536,27 @@ def simulate(
     try:
         from . import sim
 
-        options = _file_options(dt, time_column, columns, units, nan, velocity)
+        options = {**_file_options(dt, time_column, columns, units, nan, velocity),
+                   **_pose_options(topic, frame, child_frame, euler=euler, degrees=degrees)}
         if data is None and options:
-            raise ValueError("--dt, --time-column, --columns, --units, --nan and --velocity describe the --data file; "
-                             "give --data as well")
+            raise ValueError("--dt, --time-column, --columns, --units, --nan, --velocity, --topic, --frame, "
+                             "--child-frame, --euler and --degrees describe the --data recording; give --data as well")
         if (scale, offset, tempo) != (1.0, None, 1.0):
             model = _modulated(model, scale, offset, tempo)
         learned = np.asarray(model.demonstrations[0] if hasattr(model, "demonstrations") else model.demonstrations_[0])
-        demo = learned if data is None else _load_demo(data, data_dir, False, options)[0].positions
+        recorded = None if data is None else _load_demo(data, data_dir, False, options)[0]
+        demo = learned if recorded is None else recorded.positions
+        pose = getattr(model, "system_", model).attitude is not None
+        if pose:
+            typer.echo("pose skill: the arm follows the learned tool orientation R*(x)")
         sim.check_reachable(learned, z=sim.HOME_EE[2])
         pushes = [_disturbance(p, 5, "--push T,DURATION,FX,FY,FZ") for p in push]
         holds = [_disturbance(h, 2, "--hold T,DURATION") for h in hold]
         result = sim.simulate(model, seconds, max_speed=max_speed, field_every=field_every,
                               pushes=[{"t": p[0], "duration": p[1], "force": tuple(p[2:])} for p in pushes] or None,
                               holds=[{"t": h[0], "duration": h[1]} for h in holds] or None, progress=True)
-        files = sim.write_outputs(result, output, demonstration=demo)
+        files = sim.write_outputs(result, output, demonstration=demo,
+                                  orientations=None if recorded is None else recorded.orientations)
         if render:
             try:
                 files.update(sim.render_frames(result, output))

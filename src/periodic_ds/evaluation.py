@@ -15,7 +15,8 @@ from .grids import default_starts, grid_starts
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, stall_limit, tail
 from .system import as_system
 
-__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "recording_check", "lap_durations", "CORE_LIMITS"]
+__all__ = ["reproduce", "evaluate", "timing_oracle", "describe", "recording_check", "lap_durations",
+           "orientation_errors", "CORE_LIMITS"]
 
 #: the core check's phase-free limits (``benchmarks/core_check.py`` reads them here): fractions of the
 #: diagonal, basin coverage at least this share of the starts
@@ -346,4 +347,38 @@ def recording_check(model, recordings, *, laps: float = 1.5, settle_laps: float 
         recorded_rot = Rotation.from_quat(np.concatenate(quats)[nearest])
         angle = np.degrees((system.orientation_target(settled).inv() * recorded_rot).magnitude())
         out.update(orientation_error_deg_mean=float(angle.mean()), orientation_error_deg_max=float(angle.max()))
+    return out
+
+
+def orientation_errors(model, starts, *, t_max: float = 10.0, dt: float = 0.02, tilt_deg: float = 30.0,
+                       recordings=None) -> dict:
+    """A pose skill's tool from tilted starts: its angle to the target ``R*(x(t))`` and to the recording.
+
+    Each start ``x0`` (rows of ``starts``, ``(m, D)``) begins with the tool
+    turned by ``tilt_deg`` from ``R*(x0)`` (about the x, y, z axes in turn),
+    then :meth:`~periodic_ds.PeriodicSystem.pose_rollout` runs ``t_max``
+    seconds.  With ``recordings`` (Demonstrations with orientations), the
+    angle to the recorded orientation nearest in position is added.
+
+    Returns
+    -------
+    dict
+        ``t (n,)``, ``to_target (m, n)`` and, with recordings, ``to_recorded
+        (m, n)``, in degrees; ``gain`` (1/s) and ``tilt_deg``.
+    """
+    system = as_system(model)
+    x0 = np.atleast_2d(np.asarray(starts, float))
+    axes = np.eye(3)[np.arange(len(x0)) % 3]
+    tilt = Rotation.from_rotvec(np.radians(tilt_deg) * axes) * system.orientation_target(x0)
+    paths, quats = system.pose_rollout(x0, tilt, t_max=t_max, dt=dt)
+    rot = Rotation.from_quat(quats.reshape(-1, 4))
+    to_target = np.degrees((system.orientation_target(paths.reshape(-1, paths.shape[-1])).inv() * rot).magnitude())
+    out = {"t": np.arange(paths.shape[1]) * dt, "to_target": to_target.reshape(paths.shape[:2]),
+           "gain": float(system.attitude.gain * system.tempo), "tilt_deg": float(tilt_deg)}
+    recs = [r for r in (recordings or []) if getattr(r, "orientations", None) is not None]
+    if recs:
+        pos = np.concatenate([r.positions for r in recs])
+        near = cKDTree(pos).query(paths.reshape(-1, paths.shape[-1]))[1]
+        recorded = Rotation.from_quat(np.concatenate([r.orientations for r in recs])[near])
+        out["to_recorded"] = np.degrees((recorded.inv() * rot).magnitude()).reshape(paths.shape[:2])
     return out

@@ -41,6 +41,7 @@ __all__ = [
     "plot_vector_field",
     "plot_energy_along",
     "plot_paths_3d",
+    "plot_orientation_error",
     "in_plane",
     "plot_verify",
     "save_figure",
@@ -443,3 +444,34 @@ def write_verify(report: VerifyReport, out_dir, *, name="verify", model=None, de
     png = save_figure(fig, out / f"{name}.png")
     return js, png
 
+
+
+def plot_orientation_error(ax, t, errors, *, gain=None, limit=None, title="tool orientation error"):
+    """A pose skill's orientation error (degrees) against time ``t`` (s), on a log axis.
+
+    ``errors`` maps a label to an array ``(n,)`` or ``(m, n)`` (one row per
+    rollout) of angles in degrees.  With ``gain`` (``k``, 1/s), the law's
+    ``e(0) e^{−k t}`` is drawn dashed from the first series' start values
+    (docs/design.md, section 2.22); with ``limit`` (degrees), a dotted line.
+    The axis stops at 0.001°.
+    """
+    t = np.asarray(t, float)
+    top = 1.0
+    for k, (label, err) in enumerate(errors.items()):
+        rows = np.atleast_2d(np.asarray(err, float))
+        top = max(top, float(np.nanmax(rows)))
+        for j, row in enumerate(rows):
+            ax.plot(t[:len(row)], row, lw=1, color=f"C{k}", alpha=0.9 if j == 0 else 0.5,
+                    label=label if j == 0 else None)
+        if k == 0 and gain is not None:
+            for j, row in enumerate(rows):
+                ax.plot(t, row[0] * np.exp(-gain * t), "--", color="black", lw=0.7,
+                        label=rf"law: $e(0)\,e^{{-{gain:g}\,t}}$" if j == 0 else None)
+    if limit is not None:
+        ax.axhline(limit, color="red", ls=":", lw=1, label=f"{limit:g}°")
+    ax.set_yscale("log")
+    ax.set_ylim(1e-3, 2 * top)  # below a thousandth of a degree is rounding and the integrator's error
+    ax.set_xlabel("time $t$ (s)")
+    ax.set_ylabel("orientation error (degrees, log scale)")
+    ax.set_title(title)
+    ax.legend(fontsize=7)

@@ -55,7 +55,7 @@ def _quaternion_index(names: list[str], scalar_first: bool | None, what: str) ->
             raise DemonstrationError(
                 f"{what}: the header names quaternion columns {', '.join(names[c] for v in found.values() for c in v)}"
                 + (f", with {', '.join(twice)} twice" if twice else "")
-                + (f", without {', '.join(missing)}" if missing else "")
+                + (f", without a {', '.join(missing)} component" if missing else "")
                 + "; a pose file needs each of qx, qy, qz, qw once")
         return [found[k][0] for k in "xyzw"]
     numbered = [c for c, name in enumerate(names) if _NUMBERED.match(name)]

@@ -196,7 +196,8 @@ DOWN = (1.0, 0.0, 0.0, 0.0)
 
 def synthetic_wiping(n_laps: int = 3, n_per_lap: int = 200, period: float = 4.0, *,
                      center=(0.42, 0.0, 0.45), axes=(0.10, 0.06), lift: float = 0.01, tilt_deg: float = 15.0,
-                     tilt_axis=(1.0, 0.0, 0.0), base_orientation=DOWN, name: str = "wiping") -> Demonstration:
+                     tilt_axis=(1.0, 0.0, 0.0), base_orientation=DOWN, plane_tilt_deg: float = 0.0,
+                     name: str = "wiping") -> Demonstration:
     """A wiping motion whose tool tilts along the loop: a pose-skill demonstration (m, s, no data file).
 
     Positions ``c + (a cos θ, b sin θ, lift · sin 2θ)`` (metres, a horizontal
@@ -204,7 +205,9 @@ def synthetic_wiping(n_laps: int = 3, n_per_lap: int = 200, period: float = 4.0,
     reach), ``θ = 2π t / period``; orientations ``Rot(tilt_axis, tilt_deg ·
     sin θ) · base_orientation`` (the tool tilts ±``tilt_deg`` about a world
     axis, smoothly in the phase), as unit quaternions ``(x, y, z, w)``.
-    Velocities are the analytic derivatives.
+    ``plane_tilt_deg`` then turns the whole motion, tool included, about the
+    world x axis through ``center`` (a tilted 3-D loop).  Velocities are the
+    analytic derivatives.
     """
     n = _positive_int(n_laps, "n_laps") * _positive_int(n_per_lap, "n_per_lap")
     dt = _validate_dt(float(period) / int(n_per_lap))
@@ -218,9 +221,12 @@ def synthetic_wiping(n_laps: int = 3, n_per_lap: int = 200, period: float = 4.0,
     axis = np.asarray(tilt_axis, float)
     axis = axis / np.linalg.norm(axis)
     tilt = Rotation.from_rotvec(np.radians(float(tilt_deg)) * np.sin(th)[:, None] * axis)
-    quat = (tilt * Rotation.from_quat(np.asarray(base_orientation, float))).as_quat()
+    turn = Rotation.from_rotvec([np.radians(float(plane_tilt_deg)), 0.0, 0.0])
+    pos, vel = c + turn.apply(pos - c), turn.apply(vel)
+    quat = (turn * tilt * Rotation.from_quat(np.asarray(base_orientation, float))).as_quat()
     return Demonstration(pos, vel, dt=dt, name=name, orientations=quat,
-                         meta={"kind": "wiping", "tilt_deg": float(tilt_deg), "period": float(period)})
+                         meta={"kind": "wiping", "tilt_deg": float(tilt_deg), "period": float(period),
+                               "plane_tilt_deg": float(plane_tilt_deg)})
 
 
 #: The Franka Panda's home flange position (m, base frame), where :func:`synthetic_recordings` starts and ends.

@@ -87,8 +87,8 @@ def screen(demos: list[Demonstration], plane, trim: bool = True) -> tuple[list[D
         found = s is not None and s.closes  # then its laps meet: closure was judged there, in the plane
         problems = loop_problems(((c.positions - origin) @ basis)[:, :2], closure_tol=np.inf if found else CLOSURE_TOL)
         drifts = s is not None and not s.closes and np.isfinite(s.drift) and s.drift > DRIFT_TOL
-        if not problems and s is not None and not found and max(s.laps, s.turns) >= MIN_LAPS and not drifts:
-            problems = [s.reason]  # laps that do not meet, though the recording ends where it began
+        if s is not None and not found and max(s.laps, s.turns) >= MIN_LAPS and (problems or not drifts):
+            problems = [s.reason] + problems  # laps that do not meet (though it may end where it began), or drift
         if problems:
             left_out.append({"name": d.name, "reason": "it " + "; it ".join(problems), "problems": problems})
             continue

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_write, write_json
+from ..plotting import plot_orientation_error
 from ._figures import demonstration_3d, plot_energy, plot_path3d, plot_tracking, tracking_data
 from ._panda import _require_mujoco, panda_spec
 
@@ -35,7 +36,7 @@ def _write_npz(path, arrays):
     return atomic_write(path, write)
 
 
-def write_outputs(result, outdir, demonstration=None, *, dpi=110, extra_summary=None) -> dict:
+def write_outputs(result, outdir, demonstration=None, *, dpi=110, extra_summary=None, orientations=None) -> dict:
     """Write a run's arrays, summary and figures into ``outdir``.
 
     Parameters
@@ -48,15 +49,22 @@ def write_outputs(result, outdir, demonstration=None, *, dpi=110, extra_summary=
     dpi : int
     extra_summary : dict, optional
         Added to ``summary.json`` under ``"extra"`` (JSON-serialisable).
+    orientations : array-like of shape (m, 4), optional
+        The demonstrated tool orientation at each row of ``demonstration``
+        (scalar-last): the summary and ``orientation.png`` then also measure
+        the tool against the recorded orientation nearest in position.
 
     Returns
     -------
     dict of str to Path
         ``trajectory`` (``trajectory.npz``: ``t (n,)``, ``ee_pos (n, 3)``,
         ``ee_cmd_vel (n, 3)``, ``q (n, 7)``, ``V (n,)``, plus ``ee_vel``,
-        ``qdot``, ``tracking_error``), ``summary`` (``summary.json``: the
+        ``qdot``, ``tracking_error``; a pose skill's also ``ee_quat (n, 4)`` and
+        ``target_quat (n, 4)``), ``summary`` (``summary.json``: the
         :meth:`SimResult.summary`), ``path3d`` (``path3d.png``), ``energy``
-        (``energy.png``) and ``tracking`` (``tracking.png``).
+        (``energy.png``), ``tracking`` (``tracking.png``) and, for a pose
+        skill, ``orientation`` (``orientation.png``: the tool's angle to
+        ``R*(x)`` and to the demonstration against time).
     """
     from matplotlib.figure import Figure
 
@@ -65,9 +73,13 @@ def write_outputs(result, outdir, demonstration=None, *, dpi=110, extra_summary=
     files = {}
     arrays = {k: np.asarray(getattr(result, k), float) for k in TRAJECTORY_KEYS}
     arrays.update(ee_vel=result.ee_vel, qdot=result.qdot, tracking_error=result.tracking_error())
+    pose = result.target_quat is not None
+    if pose:
+        arrays.update(ee_quat=np.asarray(result.ee_quat, float), target_quat=np.asarray(result.target_quat, float))
     files["trajectory"] = _write_npz(out / "trajectory.npz", arrays)
 
-    summary = result.summary(demonstration)
+    recorded = orientations is not None and demonstration is not None and np.shape(demonstration)[-1] == 3
+    summary = result.summary(demonstration, orientations=orientations if recorded else None)
     if extra_summary:
         summary["extra"] = extra_summary
     files["summary"] = write_json(out / "summary.json", summary, allow_nan=False)
@@ -85,6 +97,15 @@ def write_outputs(result, outdir, demonstration=None, *, dpi=110, extra_summary=
     fig = Figure(figsize=(6, 3.5))
     plot_tracking(fig.add_subplot(), *tracking_data(result))
     files["tracking"] = _save_figure(fig, out / "tracking.png", dpi)
+
+    if pose:
+        series = {"to the model's target R*(x)": result.orientation_error_deg()}
+        if recorded:
+            series["to the demonstrated orientation nearest in position"] = result.orientation_error_deg(
+                orientations, demonstration)
+        fig = Figure(figsize=(6.5, 3.8))
+        plot_orientation_error(fig.add_subplot(), result.t, series, title="tool orientation on the simulated arm")
+        files["orientation"] = _save_figure(fig, out / "orientation.png", dpi)
     return files
 
 
