@@ -244,7 +244,7 @@ class PeriodicDS(BaseEstimator):
         pos, vel, ys, speeds = ([a[j][s] for j, s in keep] for a in (pos, vel, ys, speeds))
         dt = float(np.median([demos[j].dt for j, _ in keep]))
         offset, scale, npos, nvel = steps.normalise(ys, [v @ basis for v in vel])
-        quats = self._orientations(demos, keep)
+        quats = _orientations(demos, keep)
 
         t0 = time.perf_counter()
         gp, tracker = steps.fit_fields(npos, nvel, [y[:, 2:] for y in ys], gp_max_points=self.gp_max_points,
@@ -313,18 +313,6 @@ class PeriodicDS(BaseEstimator):
         self.loss_history_ = terms["history"]
         _warn(report, terms, kinds)
         return self
-
-    @staticmethod
-    def _orientations(demos, keep) -> list | None:
-        """The kept samples' orientations ``(n, 4)`` per kept slice, or None; all demonstrations or none have them."""
-        given = [d.orientations is not None for d in demos]
-        if not any(given):
-            return None
-        if not all(given):
-            raise DemonstrationError(f"{given.count(False)} of {len(demos)} demonstrations have no "
-                                     "orientations: a pose skill needs Demonstration(..., orientations=...) for "
-                                     "every one, or none")
-        return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
 
     def _candidate(self, data, phases, c0, base, k, kind, recordings, verbose):
         """One training of ``V`` of energy ``kind`` (eqs. 4–7, or the flow's curve loss), its system, its checks."""
@@ -496,6 +484,18 @@ class PeriodicDS(BaseEstimator):
         model.demonstrations_ = list(system.demonstrations)
         model.training_ = dict(header.get("training") or {})
         return model
+
+
+def _orientations(demos, keep) -> list | None:
+    """The kept samples' orientations ``(n, 4)`` per kept slice, or None; all demonstrations or none have them."""
+    given = [d.orientations is not None for d in demos]
+    if not any(given):
+        return None
+    if not all(given):
+        raise DemonstrationError(f"{given.count(False)} of {len(demos)} demonstrations have no "
+                                 "orientations: a pose skill needs Demonstration(..., orientations=...) for "
+                                 "every one, or none")
+    return [np.asarray(demos[j].orientations, float)[s] for j, s in keep]
 
 
 def _warn(report, terms, kinds):
