@@ -31,6 +31,7 @@ def main(quick: bool = False):
 
     torch.set_num_threads(1)
     import safetensors.numpy as stn
+    from scipy.spatial.transform import Rotation
 
     from periodic_ds import Demonstration, PeriodicDS, datasets
     from periodic_ds.datasets._checks import check_loop
@@ -237,6 +238,57 @@ def main(quick: bool = False):
         return (f"an approach of 100 samples from a home pose 0.19 m away that crosses the loop: trim_approach() "
                 f"removed {d.n_points - kept.n_points}; check_loop passes on the rest")
 
+    wiping = datasets.synthetic_wiping(n_laps=2, n_per_lap=100, period=2.0)
+
+    def bag(name, **kw):
+        """A ROS 2 bag of the wiping motion on /ee_pose (and /goal), written with rosbags."""
+        path = tmp / name
+        if not path.exists():
+            datasets.write_bag(path, {"/ee_pose": wiping, "/goal": wiping}, **kw)
+        return path
+
+    def string_bag():
+        from rosbags.rosbag2 import Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        store, path = get_typestore(Stores.ROS2_HUMBLE), tmp / "strings"
+        with Writer(path, version=9) as w:
+            conn = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+            for k in range(50):
+                w.write(conn, k * 10**8, store.serialize_cdr(store.types["std_msgs/msg/String"](data="hi"),
+                                                             "std_msgs/msg/String"))
+        return path
+
+    def gap_bag():
+        keep = np.r_[0:80, 120:200]
+        gappy = Demonstration(wiping.positions[keep], dt=wiping.dt, times=wiping.times[keep],
+                              orientations=wiping.orientations[keep])
+        return datasets.write_bag(tmp / "gap", gappy)
+
+    def truncated_bag():
+        path = datasets.write_bag(tmp / "trunc.bag", wiping, ros=1)
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+        return datasets.load_bag(path)
+
+    def unset_stamps():
+        d = datasets.load_bag(datasets.write_bag(tmp / "stamps0", wiping, start=0.0))
+        return f"{d.n_points} poses, time from {d.meta['time_source']} times"
+
+    def pose_csv(name, header, columns):
+        p = tmp / name
+        np.savetxt(p, np.column_stack(columns), delimiter=",", header=header, comments="")
+        return p
+
+    rpy = np.degrees(Rotation.from_quat(wiping.orientations).as_euler("xyz"))
+
+    def untidy(indices):
+        def run():
+            recs = datasets.synthetic_recordings(seed=0)
+            m = PeriodicDS(epochs=20, n_init=1, random_state=0, gp_max_points=100, track_max_points=200).fit(
+                [recs[k] for k in indices])
+            return f"fitted {len(m.training_['screening']['trimmed'])} trimmed demonstration(s)"
+        return run
+
     def torch_file():
         p = tmp / "model.pt"
         torch.save({"w": torch.zeros(3)}, p)
@@ -289,6 +341,22 @@ def main(quick: bool = False):
         ("NaN rows, dropped on request", nan_option("drop")),
         ("NaN rows, interpolated on request", nan_option("interpolate")),
         ("approach from a home pose that crosses the loop", approach),
+        ("ROS bag: no such topic", lambda: datasets.load_bag(bag("two"), topic="/ee")),
+        ("ROS bag: several pose topics, none chosen", lambda: datasets.load_bag(bag("two"))),
+        ("ROS bag: a topic without poses", lambda: datasets.load_bag(string_bag(), topic="/chatter")),
+        ("ROS bag: dropped messages (a gap)", lambda: datasets.load_bag(gap_bag())),
+        ("ROS bag: truncated file", truncated_bag),
+        ("ROS bag: header stamps not set", warned(unset_stamps)),
+        ("ROS bag: frames asked of a topic that is not /tf", lambda: datasets.load_bag(bag("two"), topic="/ee_pose",
+                                                                                     frame="base")),
+        ("pose file: roll-pitch-yaw in degrees", lambda: datasets.load_file(pose_csv(
+            "deg.csv", "t,x,y,z,roll,pitch,yaw", [wiping.times, wiping.positions, rpy]))),
+        ("pose file: quaternion columns q0..q3", lambda: datasets.load_file(pose_csv(
+            "q0.csv", "t,x,y,z,q0,q1,q2,q3", [wiping.times, wiping.positions, wiping.orientations]))),
+        ("recordings with lead-ins, tails and one that does not close", warned(untidy([0, 1, 5]))),
+        ("several demonstrations, none closes", lambda: PeriodicDS(epochs=2, n_init=1).fit(
+            [Demonstration(shapes["open stroke (does not close)"], dt=0.02, name="stroke"),
+             Demonstration(datasets.synthetic_recordings(seed=0)[5].positions[:, :2], dt=0.01, name="moved")])),
         ("a pickle given as a model", lambda: PeriodicDS.load(write("model.pkl", data=b"\x80\x04\x95" + bytes(40)))),
         ("a torch checkpoint given as a model", torch_file),
         ("an empty file given as a model", lambda: PeriodicDS.load(write("empty.safetensors", data=b""))),
