@@ -16,7 +16,7 @@ from periodic_ds.energy._shared import value_and_gradient
 from periodic_ds.fit import flow_phases, geodesic_center, initial_center, inner_point, reference_lap
 from periodic_ds.geometry import loop_phases, signed_area, turns
 from periodic_ds.verify import verify
-from tolerances import KERNEL_RTOL, assert_same_formula
+from tolerances import assert_same_formula
 
 U = np.finfo(float).eps
 
@@ -329,7 +329,8 @@ def _compiled_curve_loss(flow, x, theta, offset, n_curve, level, spread, smoothi
 
     flat = flow.flat()
     E = kernel_arrays(flat, flow.knots, flow.n_layers)
-    angle = np.concatenate([theta.detach().numpy() + float(offset.detach()), np.arange(n_curve) * (2 * np.pi / n_curve)])
+    angle = np.concatenate([theta.detach().numpy() + float(offset.detach()),
+                            np.arange(n_curve) * (2 * np.pi / n_curve)])
     m = len(angle)
     gE, g_angle = np.empty_like(E), np.empty(m)
     out = K.curve_loss_grad(E, flow.knots, flow.bound, flow.n_layers, x.numpy(), angle, len(x), np.sqrt(level),
