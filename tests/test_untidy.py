@@ -157,3 +157,12 @@ def test_a_fit_of_untidy_recordings_learns_from_the_loops_only(recordings):
     learned = np.asarray(model.demonstrations_[0])
     home = np.asarray(recordings[0].positions[0])
     assert np.linalg.norm(learned - home, axis=1).min() > 0.1
+
+
+def test_a_subsampled_search_keeps_every_sample_of_a_tidy_recording():
+    """Longer recordings are searched on an even subsample; the samples after the last one stay in the span."""
+    from periodic_ds.datasets import synthetic
+
+    demo = synthetic("rose", n_loops=3, points_per_loop=333, noise=0.0)  # 999 samples, searched every 5th
+    span = loop_span(demo.positions, max_points=200)
+    assert span.closes and (span.start, span.stop) == (0, demo.n_points)

@@ -256,7 +256,8 @@ def loop_span(positions: Any, *, tol: float = CLOSURE_TOL, drift_tol: float = DR
                         "must)", spread, drift)
         if arc[b] - arc[a] < 0.8 * lap_arc:
             return none(f"repeats itself for only {(arc[b] - arc[a]) / lap_arc:.2f} laps, less than one", spread, drift)
-        return LoopSpan(int(idx[a]), int(min(n, idx[b] + 1)), n, True, "", float(laps), spread, drift, float(turns))
+        stop = n if b == m - 1 else int(idx[b]) + 1  # the last subsample stands for the samples after it
+        return LoopSpan(int(idx[a]), stop, n, True, "", float(laps), spread, drift, float(turns))
     if z.shape[1] and find(e_plane, diag)[0] is not None:
         worst = change[np.isfinite(change)]
         drift = float(np.percentile(worst, 95)) / diag if worst.size else float("inf")
