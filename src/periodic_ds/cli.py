@@ -546,8 +546,7 @@ def simulate(
         learned = np.asarray(model.demonstrations[0] if hasattr(model, "demonstrations") else model.demonstrations_[0])
         recorded = None if data is None else _load_demo(data, data_dir, False, options)[0]
         demo = learned if recorded is None else recorded.positions
-        pose = getattr(model, "system_", model).attitude is not None
-        if pose:
+        if getattr(getattr(model, "system_", model), "attitude", None) is not None:
             typer.echo("pose skill: the arm follows the learned tool orientation R*(x)")
         sim.check_reachable(learned, z=sim.HOME_EE[2])
         pushes = [_disturbance(p, 5, "--push T,DURATION,FX,FY,FZ") for p in push]
