@@ -150,8 +150,7 @@ class PeriodicDS(BaseEstimator):
         Learn from every sample, or from the medoid lap; "auto" is "medoid"
         with tracked coordinates, "all" for planar data.
     trim : bool, default=True
-        Drop off-loop lead-ins and tails (:func:`periodic_ds.datasets.loop_span`, docs/design.md, section 2.25);
-        whatever ``trim``, demonstrations that do not close are left out, named in ``training_["screening"]``.
+        Drop off-loop lead-ins and tails (``datasets.loop_span``; ``training_["screening"]``, design.md 2.25).
     dtype : {"float32", "float64"}, default="float32"
         Precision of the training of the paper's energy (the flow trains in
         float64); the system evaluates in float64.
