@@ -14,7 +14,7 @@ stamps are zero or repeated, the bag's receive times, with a
 onto a uniform step (positions linearly, orientations by spherical linear
 interpolation), and the step's jitter is reported in ``meta``.  A step longer
 than :data:`GAP_STEPS` median steps is a dropped stretch: refused with its
-time named, or split at (``gaps="split"``).  docs/design.md, section 2.24.
+time named, or split at (``gaps="split"``).  docs/design.md, section 2.26.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ A file's header names its orientation columns:
   ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``, the same rotation as ``"ZYX"``.
   Radians unless ``degrees=True``.
 
-docs/design.md, section 2.24, says why.
+docs/design.md, section 2.26, says why.
 """
 
 from __future__ import annotations

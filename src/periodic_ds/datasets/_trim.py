@@ -8,7 +8,7 @@ about a lap earlier or later: some sample at least half a lap of path length
 away lies within a tolerance of it in the plane, and within :data:`DRIFT_TOL`
 of it in every tracked coordinate.  The lead-in is what comes before the
 first sample from which the path stays on the loop; the tail, symmetrically,
-what comes after the last.  docs/design.md, section 2.25, has the rule and
+what comes after the last.  docs/design.md, section 2.27, has the rule and
 its thresholds.
 """
 

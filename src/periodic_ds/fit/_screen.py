@@ -2,7 +2,7 @@
 
 Real recordings start with an approach, may end with the tool moved away,
 and some of several demonstrations do not close into a loop.  :func:`screen`
-judges each in the periodic plane (docs/design.md, section 2.25):
+judges each in the periodic plane (docs/design.md, section 2.27):
 
 1. a provisional plane, the one where the demonstrations enclose the most area
    (:func:`~periodic_ds.geometry.area_plane`: a lead-in encloses none);
