@@ -20,9 +20,10 @@ import numpy as np
 from ..errors import DemonstrationError
 from ._arrays import _positive_int
 from ._bags import is_bag, load_bag
+from ._binary import read_npy, read_npz
 from ._cleaning import NAN_MODES, rows_text
 from ._demonstration import DEFAULT_DT, MIN_POINTS, Demonstration, approach_length, warn_default_dt
-from ._poses import EULER_DEFAULT, orientation_columns, read_npz
+from ._poses import EULER_DEFAULT, orientation_columns, pose_npz_table
 from ._synthetic import synthetic
 
 __all__ = [
@@ -425,21 +426,41 @@ def _check_table(path: Path, table: np.ndarray, where: Any, nan: str) -> None:
 
 
 def _read_npy(path: Path) -> np.ndarray:
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        raise DemonstrationError(f"{path}: cannot read .npy without pickles ({exc})") from exc
-    except OSError as exc:
-        raise DemonstrationError(f"{path}: not a valid .npy file ({exc})") from exc
-    if arr.dtype.kind not in "iuf":
-        raise DemonstrationError(f"{path}: array must be real numeric, got dtype {arr.dtype}")
+    arr = read_npy(path)
+    _check_array_shape(path, arr)
+    return arr
+
+
+def _check_array_shape(path: Path, arr: np.ndarray, what: str = "array") -> None:
     if arr.ndim not in (2, 3):
         raise DemonstrationError(
-            f"{path}: array must have shape (n, d) or (k, n, d), got {arr.shape}"
+            f"{path}: {what} must have shape (n, d) or (k, n, d), got {arr.shape}"
         )
     if arr.size == 0:
-        raise DemonstrationError(f"{path}: array is empty, shape {arr.shape}")
-    return arr.astype(np.float64)
+        raise DemonstrationError(f"{path}: {what} is empty, shape {arr.shape}")
+
+
+def _read_npz_table(path: Path, scalar_first: bool | None = None) -> tuple[np.ndarray, list[str] | None]:
+    """An ``.npz``: one (n, d) or (k, n, d) array (as a ``.npy``), 1-D columns named like a CSV header, or a pose
+    file's ``positions`` and ``orientations`` (:func:`~periodic_ds.datasets._poses.pose_npz_table`)."""
+    arrays = read_npz(path)
+    if "positions" in arrays:
+        return pose_npz_table(arrays, path, scalar_first)
+    if len(arrays) == 1:
+        (name, arr), = arrays.items()
+        _check_array_shape(path, arr, f"array {name!r}")
+        return arr, None
+    lengths = {a.shape[0] if a.ndim == 1 else -1 for a in arrays.values()}
+    if len(lengths) != 1 or -1 in lengths:
+        shapes = ", ".join(f"{k} {a.shape}" for k, a in list(arrays.items())[:8])
+        raise DemonstrationError(
+            f"{path}: an .npz demonstration holds one (n, d) or (k, n, d) array, or 1-D columns of one length "
+            f"named like a CSV header (np.savez(path, t=t, x=x, y=y)); this one holds {shapes}")
+    n = lengths.pop()
+    if n < 2:
+        raise DemonstrationError(f"{path}: the columns hold {n} value(s); a demonstration needs at least "
+                                 f"{MIN_POINTS} rows")
+    return np.column_stack(list(arrays.values())), list(arrays)
 
 
 def _npy_rows(arr: np.ndarray):
@@ -644,10 +665,14 @@ def load_file(
     empty field between separators is a missing value (NaN). ``.npy`` files
     are read with ``allow_pickle=False``; a 2-D array ``(n, c)`` is one
     table, a 3-D array ``(k, n, c)`` is ``k`` tables (a list of
-    demonstrations; a leading axis of length 1 gives a single one).
-    ``.npz`` files hold named arrays (:func:`~periodic_ds.datasets._poses.read_npz`):
-    ``positions`` with optional ``orientations``, ``euler``, ``velocities``
-    and ``times``, or one 1-D array per column named like a header.
+    demonstrations; a leading axis of length 1 gives a single one).  An
+    ``.npz`` archive holds either one such array, or 1-D arrays of one
+    length that are the columns of a table, named like a CSV header
+    (``np.savez(path, t=t, x=x, y=y)``), or a pose file's ``positions`` with
+    optional ``orientations``, ``euler``, ``velocities`` and ``times``
+    (:func:`~periodic_ds.datasets._poses.pose_npz_table`).  A binary file's
+    header is checked against the bytes really there before anything is
+    allocated.
 
     Pose files: header columns ``qx, qy, qz, qw`` (any order; also
     ``quat_x``, ``orientation.x``, ...) or ``roll, pitch, yaw`` are the tool
@@ -747,15 +772,12 @@ def load_file(
         raise DatasetNotFoundError(_no_such_file(p) if not p.exists() else f"{p} is a folder, not a file")
     factor = _units_factor(units)
     label = p.stem if name is None else str(name)
-    if p.suffix.lower() == ".npy":
-        arr = _read_npy(p)
-        _check_table(p, arr, _npy_rows(arr), nan)
+    suffix = p.suffix.lower()
+    if suffix in (".npy", ".npz"):
+        arr, names = (_read_npy(p), None) if suffix == ".npy" else _read_npz_table(p, scalar_first)
+        _check_table(p, arr, _npy_rows(arr) if names is None else (lambda rows: rows_text(rows)), nan)
         tables = [arr] if arr.ndim == 2 else list(arr)
-        headers: list[list[str] | None] = [None] * len(tables)
-    elif p.suffix.lower() == ".npz":
-        table, header = read_npz(p, scalar_first)
-        _check_table(p, table, lambda rows: rows_text(rows), nan)
-        tables, headers = [table], [header]
+        headers: list[list[str] | None] = [names] * len(tables)
     else:
         table, header, lineno = _read_text(p)
         _check_table(p, table, lambda rows: rows_text(lineno[rows], word="line"), nan)

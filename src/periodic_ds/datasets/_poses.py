@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import DemonstrationError
 
-__all__ = ["EULER_DEFAULT", "orientation_columns", "read_npz"]
+__all__ = ["EULER_DEFAULT", "orientation_columns", "pose_npz_table"]
 
 #: Roll-pitch-yaw convention of files and of ``--euler``: about the fixed x, y, z axes in turn (ROS's, REP 103).
 EULER_DEFAULT = "xyz"
@@ -144,62 +144,46 @@ def orientation_columns(table: np.ndarray, header: list[str] | None, *, euler: s
     return quats, angles, f"roll-pitch-yaw, euler={seq!r}, {'degrees' if degrees else 'radians'}"
 
 
-def read_npz(path: Path, scalar_first: bool | None = None) -> tuple[np.ndarray, list[str]]:
-    """An ``.npz`` pose file as a table and its column names (read without pickles).
+def pose_npz_table(arrays: dict, path: Path, scalar_first: bool | None = None) -> tuple[np.ndarray, list[str]]:
+    """A pose ``.npz``'s arrays (name -> array, as the safe reader returns them) as a table and its column names.
 
-    Either arrays ``positions (n, d)`` with optional ``orientations`` (or
-    ``quaternions``) ``(n, 4)``, ``euler`` ``(n, 3)`` (roll, pitch, yaw),
-    ``velocities (n, d)`` and ``times`` (or ``t``) ``(n,)``; or one 1-D array
-    per column, named as a text file's header would name it (``x, y, z, qx, qy,
-    qz, qw, t``, …).  ``orientations`` are scalar-last unless
-    ``scalar_first=True``.
+    ``positions (n, d)`` with optional ``orientations`` (or ``quaternions``)
+    ``(n, 4)``, ``euler`` ``(n, 3)`` (roll, pitch, yaw), ``velocities (n, d)``
+    and ``times`` (or ``t``) ``(n,)``.  ``orientations`` are scalar-last
+    unless ``scalar_first=True``.  (An archive of 1-D columns named like a
+    header is a table already.)
     """
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: np.asarray(npz[k]) for k in npz.files}
-    except (ValueError, OSError, EOFError) as exc:
-        raise DemonstrationError(f"{path}: not a readable .npz file without pickles ({exc})") from exc
-    if not arrays:
-        raise DemonstrationError(f"{path}: the .npz file holds no array")
-    bad = [k for k, a in arrays.items() if a.dtype.kind not in "iuf"]
-    if bad:
-        raise DemonstrationError(f"{path}: arrays {', '.join(bad)} are not real numbers")
-    columns: list[np.ndarray] = []
-    names: list[str] = []
-    if "positions" in arrays:
-        pos = np.atleast_2d(arrays.pop("positions").T).T
-        n, d = pos.shape
-        names += ["x", "y", "z"][:d] if d <= 3 else [f"x{k + 1}" for k in range(d)]
-        columns += list(pos.T)
-        for key, cols in (("velocities", None), ("orientations", 4), ("quaternions", 4), ("euler", 3)):
-            if key not in arrays:
-                continue
-            a = arrays.pop(key)
-            want = (n, d if cols is None else cols)
-            if a.shape != want:
-                raise DemonstrationError(f"{path}: {key} must have shape {want} like positions, got {a.shape}")
-            if key == "velocities":
-                names += [f"v{nm}" for nm in names[:d]]
-            elif key == "euler":
-                names += ["roll", "pitch", "yaw"]
-            else:
-                names += ["qw", "qx", "qy", "qz"] if scalar_first else ["qx", "qy", "qz", "qw"]
-            columns += list(a.T)
-        for key in ("times", "t"):
-            if key in arrays:
-                names.append("t")
-                columns.append(arrays.pop(key).reshape(-1))
-                break
-        if arrays:
-            raise DemonstrationError(f"{path}: unknown arrays {', '.join(sorted(arrays))} beside positions; a pose "
-                                     "file holds positions, velocities, orientations (or euler) and times")
-    else:
-        wrong = [f"{k} {a.shape}" for k, a in arrays.items() if a.ndim != 1]
-        if wrong:
-            raise DemonstrationError(f"{path}: without a 'positions' array every array is one column (1-D), got "
-                                     f"{', '.join(wrong)}")
-        names, columns = list(arrays), list(arrays.values())
-    lengths = sorted({len(c) for c in columns})
-    if len(lengths) > 1:
-        raise DemonstrationError(f"{path}: the arrays have different lengths {lengths}")
-    return np.column_stack([np.asarray(c, float) for c in columns]), names
+    arrays = dict(arrays)
+    pos = np.asarray(arrays.pop("positions"), float)
+    pos = pos[:, None] if pos.ndim == 1 else pos
+    if pos.ndim != 2:
+        raise DemonstrationError(f"{path}: positions must have shape (n, d), got {pos.shape}")
+    n, d = pos.shape
+    names = ["x", "y", "z"][:d] if d <= 3 else [f"x{k + 1}" for k in range(d)]
+    columns = list(pos.T)
+    for key, cols in (("velocities", None), ("orientations", 4), ("quaternions", 4), ("euler", 3)):
+        if key not in arrays:
+            continue
+        a = np.asarray(arrays.pop(key), float)
+        want = (n, d if cols is None else cols)
+        if a.shape != want:
+            raise DemonstrationError(f"{path}: {key} must have shape {want} like positions, got {a.shape}")
+        if key == "velocities":
+            names += [f"v{nm}" for nm in names[:d]]
+        elif key == "euler":
+            names += ["roll", "pitch", "yaw"]
+        else:
+            names += ["qw", "qx", "qy", "qz"] if scalar_first else ["qx", "qy", "qz", "qw"]
+        columns += list(a.T)
+    for key in ("times", "t"):
+        if key in arrays:
+            t = np.asarray(arrays.pop(key), float).reshape(-1)
+            if t.shape != (n,):
+                raise DemonstrationError(f"{path}: {key} must have shape ({n},) like positions, got {t.shape}")
+            names.append("t")
+            columns.append(t)
+            break
+    if arrays:
+        raise DemonstrationError(f"{path}: unknown arrays {', '.join(sorted(arrays))} beside positions; a pose "
+                                 "file holds positions, velocities, orientations (or euler) and times")
+    return np.column_stack(columns), names

@@ -308,7 +308,7 @@ class PeriodicDS(BaseEstimator):
                 data = EnergyTrainingSet.build(npos, nvel, center=c0 if neum else None, band=self.band,
                                                dtype=_DTYPES[self.dtype] if neum else torch.float64)
                 flow = None if neum else {"phases": steps.flow_phases(npos, data.x.double().numpy()),
-                                          "shape": shape_targets(npos, float(self.level))}
+                                          "shape": shape_targets(npos)}
                 prepared[kind] = c0, data, flow
             return prepared[kind]
 
@@ -440,18 +440,27 @@ class PeriodicDS(BaseEstimator):
         periodic_ds.ModelFileError
             Missing, truncated, edited, foreign or newer-version file.
         """
-        system, header = PeriodicSystem.read(path)
-        params = dict(header.get("params") or {})
-        params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
-        known = set(cls().get_params())
-        unknown = set(params) - known
-        if unknown:
-            raise ModelFileError(f"{path}: unknown hyperparameters {sorted(unknown)}")
-        model = cls(**params)
-        model.system_ = system
-        model.demonstrations_ = list(system.demonstrations)
-        model.training_ = dict(header.get("training") or {})
-        return model
+        return _load(cls, path)
+
+
+def _load(cls, path):
+    """:meth:`PeriodicDS.load` (kept outside the class to keep it short)."""
+    system, header = PeriodicSystem.read(path)
+    for part in ("params", "training"):
+        if not isinstance(header.get(part) or {}, dict):
+            raise ModelFileError(f"{path}: the file's {part!r} record is a {type(header[part]).__name__}, not a "
+                                 "mapping (file damaged or written by another program)")
+    params = dict(header.get("params") or {})
+    params.pop("auto", None), params.pop("auto_trials", None)  # tuning moved out of the estimator
+    known = set(cls().get_params())
+    unknown = set(params) - known
+    if unknown:
+        raise ModelFileError(f"{path}: unknown hyperparameters {sorted(unknown)}")
+    model = cls(**params)
+    model.system_ = system
+    model.demonstrations_ = list(system.demonstrations)
+    model.training_ = dict(header.get("training") or {})
+    return model
 
 
 def _orientations(demos, keep) -> list | None:
@@ -553,6 +562,9 @@ def _candidate(self, data, flow, c0, base, k, kind, recordings, verbose):
     epochs, lr = self._schedule(kind)
     if kind == "flow":
         energy = FlowEnergy(knots=self.flow_knots, n_layers=self.flow_layers, center=c0).double()
+        if k > 0:  # the flow starts as the identity; a restart turns its couplings' axes at random (its seed)
+            with torch.no_grad():
+                energy.angles.uniform_(0.0, np.pi)
         energy.center.requires_grad_(bool(self.learn_center))
         terms = train_flow(energy, data.x, flow["phases"], epochs=epochs, lr=lr, level=self.level,
                            smoothing=float(self.flow_smoothing), shape=flow["shape"],
