@@ -89,3 +89,16 @@ def test_quaternion_columns_that_do_not_name_the_scalar_need_it_said(tmp_path, p
         load_file(_csv(tmp_path / "three.csv", "t,x,y,z,qx,qy,qz", [t, p, q[:, :3]]))
     with pytest.raises(DemonstrationError, match="not unit quaternions"):
         load_file(_csv(tmp_path / "norm.csv", "t,x,y,z,qx,qy,qz,qw", [t, p, 2 * q]))
+
+
+def test_fortran_ordered_arrays_read_as_saved(tmp_path, pose):
+    """``np.save`` of a transposed or column-indexed array writes it column by column (``fortran_order``)."""
+    t, p, q = pose
+    columns = np.asfortranarray(np.column_stack([t, p]))
+    assert np.isfortran(columns)
+    np.save(tmp_path / "f.npy", columns)
+    np.savez(tmp_path / "f.npz", positions=np.asfortranarray(p), orientations=q[:, [3, 0, 1, 2]], times=t)
+    np.testing.assert_array_equal(load_file(tmp_path / "f.npy").positions, p)
+    d = load_file(tmp_path / "f.npz", scalar_first=True)
+    np.testing.assert_array_equal(d.positions, p)
+    np.testing.assert_allclose(d.orientations, q, rtol=0, atol=4 * U)

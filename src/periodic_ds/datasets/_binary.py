@@ -35,14 +35,15 @@ _PARSE_ERRORS = (ValueError, OSError, EOFError, KeyError, IndexError, TypeError,
                  tokenize.TokenError)
 
 
-def _read_header(fh, what: str) -> tuple[tuple[int, ...], np.dtype]:
-    """Shape and dtype from an open ``.npy`` stream positioned at its start (refuses object dtypes)."""
+def _read_header(fh, what: str) -> tuple[tuple[int, ...], np.dtype, bool]:
+    """Shape, dtype and whether the data are in Fortran order, from an open ``.npy`` stream positioned at its start
+    (refuses object dtypes)."""
     try:
         version = npformat.read_magic(fh)
         if version == (1, 0):
-            shape, _, dtype = npformat.read_array_header_1_0(fh)
+            shape, fortran, dtype = npformat.read_array_header_1_0(fh)
         elif version == (2, 0):
-            shape, _, dtype = npformat.read_array_header_2_0(fh)
+            shape, fortran, dtype = npformat.read_array_header_2_0(fh)
         else:
             raise ValueError(f"npy format version {version[0]}.{version[1]} (this reader knows 1.0 and 2.0)")
     except _PARSE_ERRORS as exc:
@@ -55,11 +56,12 @@ def _read_header(fh, what: str) -> tuple[tuple[int, ...], np.dtype]:
         raise DemonstrationError(f"{what}: array must be real numeric, got dtype {dtype}")
     if any(n < 0 for n in shape):
         raise DemonstrationError(f"{what}: the header records a negative shape {shape}")
-    return shape, dtype
+    return shape, dtype, bool(fortran)
 
 
-def _read_data(fh, shape, dtype, available: int, what: str) -> np.ndarray:
-    """The array of ``shape``, ``dtype`` from ``fh`` once its header claim fits in ``available`` bytes."""
+def _read_data(fh, shape, dtype, fortran: bool, available: int, what: str) -> np.ndarray:
+    """The array of ``shape``, ``dtype`` from ``fh`` once its header claim fits in ``available`` bytes (a Fortran-
+    ordered array, as ``np.save`` writes a transposed one, is laid out column by column)."""
     need = int(np.prod(shape, dtype=object)) * dtype.itemsize
     if need > available:
         raise DemonstrationError(
@@ -69,7 +71,9 @@ def _read_data(fh, shape, dtype, available: int, what: str) -> np.ndarray:
         data = fh.read(need)
         if len(data) != need:
             raise EOFError(f"read {len(data)} of {need} bytes")
-        return np.frombuffer(data, dtype=dtype).reshape(shape).astype(np.float64)
+        flat = np.frombuffer(data, dtype=dtype)
+        arr = flat.reshape(shape[::-1]).T if fortran else flat.reshape(shape)
+        return np.ascontiguousarray(arr, dtype=np.float64)
     except _PARSE_ERRORS as exc:
         raise DemonstrationError(f"{what}: cannot read the array ({type(exc).__name__}: {exc})") from exc
 
@@ -79,8 +83,8 @@ def read_npy(path: Path) -> np.ndarray:
     try:
         size = path.stat().st_size
         with open(path, "rb") as fh:
-            shape, dtype = _read_header(fh, str(path))
-            return _read_data(fh, shape, dtype, size - fh.tell(), str(path))
+            shape, dtype, fortran = _read_header(fh, str(path))
+            return _read_data(fh, shape, dtype, fortran, size - fh.tell(), str(path))
     except OSError as exc:
         raise DemonstrationError(f"{path}: cannot read the file ({exc})") from exc
 
@@ -109,8 +113,9 @@ def read_npz(path: Path, max_bytes: int | None = None) -> dict[str, np.ndarray]:
             for info in infos:
                 what = f"{path} (array {info.filename[:-4]!r})"
                 with zf.open(info) as fh:
-                    shape, dtype = _read_header(fh, what)
-                    arrays[info.filename[:-4]] = _read_data(fh, shape, dtype, info.file_size - fh.tell(), what)
+                    shape, dtype, fortran = _read_header(fh, what)
+                    arrays[info.filename[:-4]] = _read_data(fh, shape, dtype, fortran, info.file_size - fh.tell(),
+                                                            what)
             return arrays
     except DemonstrationError:
         raise
