@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 
 from .._backend import DEFAULT_BACKEND
 from .._progress import Stages
-from ..datasets import Demonstration, as_demonstrations, bound_speeds, check_loop, demonstration_period
+from ..datasets import Demonstration, as_demonstrations, bound_speeds, demonstration_period
 from ..energy import EnergyTrainingSet, FlowEnergy, NeumEnergy, shape_targets, train_energy, train_flow
 from ..errors import DemonstrationError, ModelFileError, NotFittedError
 from ..evaluation import CORE_LIMITS
@@ -24,6 +24,7 @@ from ..system import TANGENTIAL_MODES, PeriodicSystem
 from ..verify import quick_check
 from . import _steps as steps
 from ._parallel import effective_jobs, first_accepted
+from ._screen import screen
 
 __all__ = ["PeriodicDS", "missed_checks"]
 
@@ -163,6 +164,8 @@ class PeriodicDS(BaseEstimator):
     laps : {"auto", "all", "medoid"}, default="auto"
         Learn from every sample, or from the medoid lap; "auto" is "medoid"
         with tracked coordinates, "all" for planar data.
+    trim : bool, default=True
+        Drop off-loop lead-ins and tails (``datasets.loop_span``; ``training_["screening"]``, design.md 2.27).
     dtype : {"float32", "float64"}, default="float32"
         Precision of the training of the paper's energy (the flow trains in
         float64); the system evaluates in float64.
@@ -194,7 +197,7 @@ class PeriodicDS(BaseEstimator):
                  lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
                  flow_shape=0.3, flow_tol=0.01, use_trend=True, learn_center=True, center_init="auto",
                  tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
-                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto",
+                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto", trim=True,
                  dtype="float32", n_jobs=1, random_state=None, verbose=False):
         self.level = level
         self.rate = rate
@@ -227,6 +230,7 @@ class PeriodicDS(BaseEstimator):
         self.track_max_points = track_max_points
         self.track_band = track_band
         self.laps = laps
+        self.trim = trim
         self.dtype = dtype
         self.n_jobs = n_jobs
         self.random_state = random_state
@@ -260,13 +264,12 @@ class PeriodicDS(BaseEstimator):
         if dim < 2:
             raise DemonstrationError(f"{type(self).__name__} needs demonstrations of at least 2 dimensions, "
                                      f"got {dim}-D")
+        demos, screening = screen(demos, self.plane, trim=self.trim)  # closing loops, without lead-ins
         pos = [np.asarray(d.positions, float) for d in demos]
         vel = [np.asarray(d.velocities, float) for d in demos]
         speeds = [bound_speeds(d) for d in demos]
         origin, basis = steps.frame(np.concatenate(pos), self.plane)
         ys = [(p - origin) @ basis for p in pos]
-        for d, yk in zip(demos, ys):  # a figure eight, a line or an open stroke has no loop to learn
-            check_loop(yk[:, :2], name=d.name)
         mode = self.laps if self.laps != "auto" else ("medoid" if dim > 2 else "all")
         keep, laps = steps.select_laps(ys, mode)
         recordings = list(pos)  # every lap: the timing is learned from all of them, whichever lap the shape uses
@@ -350,7 +353,8 @@ class PeriodicDS(BaseEstimator):
         self.demonstrations_ = list(system.demonstrations)
         self.training_ = {k: v for k, v in terms.items() if k != "history"}
         self.training_.update(attempts=len(scores), attempt_scores=scores, quick_check=report.summary(),
-                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept], attempt_misses=misses)
+                              attempt_energies=kinds, kept_attempt=kept, energy=kinds[kept], attempt_misses=misses,
+                              screening=screening)
         _say(self.verbose and any(misses), _kept(kept, self.n_init, kinds[kept], misses, len(results)))
         self.fit_times_ = timings
         self.loss_history_ = terms["history"]
@@ -520,6 +524,8 @@ def missed_checks(terms, report=None) -> str:
         parts.append("grid checks of quick_check" + (" (" + "; ".join(f"{c.name}: {c.message}" for c in failed) + ")"
                                                      if failed else ""))
     return " and the ".join(parts)
+
+
 
 
 def _warn(report, terms, kinds):
