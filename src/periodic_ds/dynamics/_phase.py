@@ -31,7 +31,7 @@ import torch
 
 __all__ = ["resample_loop", "LoopGeometry", "loop_geometry", "nearest_on_loop", "loop_phase", "follow_loop",
            "PhaseRate", "fit_phase_rate", "node_speeds", "loop_lap_time", "loop_speed_torch", "MIN_RATE_FRACTION",
-           "loop_point", "arc_at_times"]
+           "loop_point", "arc_at_times", "segment_times", "nearest_segment_torch"]
 
 #: ``t'(φ)`` is kept at least this fraction of its mean ``κ`` (``ω`` at most ``1/fraction`` times the mean rate)
 MIN_RATE_FRACTION = 0.1
@@ -151,13 +151,16 @@ class PhaseRate(NamedTuple):
 
     ``cos_coef`` and ``sin_coef`` have shape ``(K,)``; ``t'`` is clipped below
     at ``min_fraction · κ`` and rescaled to keep its mean ``κ``
-    (:meth:`derivative`).
+    (:meth:`derivative`).  ``offsets``: each demonstration's time offset
+    ``a_d`` (s, ``t_i = a_d + t(φ_i)``) when the fit was not anchored at the
+    first samples (:func:`fit_phase_rate` with ``anchor=False``), else empty.
     """
 
     kappa: float
     cos_coef: np.ndarray
     sin_coef: np.ndarray
     min_fraction: float = MIN_RATE_FRACTION
+    offsets: tuple = ()
 
     @property
     def period(self) -> float:
@@ -183,7 +186,8 @@ class PhaseRate(NamedTuple):
 
 
 def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge: float = 1e-6,
-                   period: float | None = None, monotone: float = 0.3, max_ridge: float = 1.0) -> PhaseRate:
+                   period: float | None = None, monotone: float = 0.3, max_ridge: float = 1.0,
+                   anchor: bool = True) -> PhaseRate:
     """Learn ``t(φ)`` from every lap of every demonstration (linear least squares).
 
     Demonstration ``d`` contributes the equations, one per sample ``i``,
@@ -200,6 +204,10 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
     drift, as a hand that slows down, pull the periodic part into swings
     that a phase rate cannot follow), the ridge grows tenfold until
     ``t' ≥ monotone · κ`` over the whole lap, or up to ``max_ridge``.
+    ``anchor=False`` replaces the anchoring by a free time offset per
+    demonstration, ``t_i = a_d + κ φ_i + Σ_k b_k cos kφ_i + c_k sin kφ_i``
+    (every sample counts alike: the mean lap's timing, as a clock sees it);
+    the offsets are returned in ``PhaseRate.offsets``.
 
     Parameters
     ----------
@@ -230,7 +238,7 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
     if len(phases) != len(times) or not phases:
         raise ValueError("phases and times must be non-empty sequences of the same length")
     k = np.arange(1, int(n_harmonics) + 1)
-    rows, rhs, total = [], [], 0.0
+    rows, rhs, spread, total = [], [], [], 0.0
     for d, (phi, t) in enumerate(zip(phases, times)):
         phi = np.asarray(phi, float)
         t = np.asarray(t, float)
@@ -238,18 +246,25 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
             raise ValueError(f"demonstration {d}: phases and times must be 1-D arrays of one length >= 2")
         w = np.ones_like(phi) if weights is None else np.asarray(weights[d], float)
         kp = np.multiply.outer(phi, k)
-        kp0 = k * phi[0]
-        a = np.hstack([(phi - phi[0])[:, None], np.cos(kp) - np.cos(kp0), np.sin(kp) - np.sin(kp0)])
+        if anchor:
+            kp0 = k * phi[0]
+            a = np.hstack([(phi - phi[0])[:, None], np.cos(kp) - np.cos(kp0), np.sin(kp) - np.sin(kp0)])
+            rhs.append((t - t[0]) * w)
+        else:  # a column of ones per demonstration: its offset
+            ones = np.zeros((len(phi), len(phases)))
+            ones[:, d] = 1.0
+            a = np.hstack([phi[:, None], np.cos(kp), np.sin(kp), ones])
+            rhs.append(t * w)
         rows.append(a * w[:, None])
-        rhs.append((t - t[0]) * w)
+        spread.append((phi - phi[0]) * w)
         total += phi[-1] - phi[0]
     if total < 2.0 * np.pi:
         raise ValueError(f"the demonstrations cover {total / (2 * np.pi):.2f} laps of the loop; at least one is "
                          "needed to learn the phase rate")
     a = np.vstack(rows)
     y = np.concatenate(rhs)
-    pen = np.concatenate([[0.0], k.astype(float) ** 4, k.astype(float) ** 4])
-    scale = max(np.mean(a[:, 0] ** 2), 1e-300)
+    pen = np.concatenate([[0.0], k.astype(float) ** 4, k.astype(float) ** 4, np.zeros(a.shape[1] - 1 - 2 * len(k))])
+    scale = max(np.mean(np.concatenate(spread) ** 2), 1e-300)
     if period is not None and not (np.isfinite(period) and period > 0):
         raise ValueError(f"period must be positive, got {period}")
     n = len(k)
@@ -267,7 +282,8 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
         kappa = float(coef[0])
         if not kappa > 0:
             raise ValueError("the demonstrations do not go round the loop in its direction of travel")
-        rate = PhaseRate(kappa, coef[1:1 + n].copy(), coef[1 + n:].copy())
+        rate = PhaseRate(kappa, coef[1:1 + n].copy(), coef[1 + n:1 + 2 * n].copy(),
+                         offsets=tuple(float(v) for v in coef[1 + 2 * n:]))
         if rate._raw_derivative(grid).min() >= monotone * kappa or lam * 10 > max_ridge * (1 + 1e-9):
             return rate
         lam *= 10.0
@@ -286,12 +302,25 @@ def loop_lap_time(nodes, speeds) -> float:
     takes ``∫₀¹ len df / ((1 − f) s_j + f s_{j+1}) = len ln(s_{j+1}/s_j) / (s_{j+1} − s_j)``
     (``2 len / (s_j + s_{j+1})`` when they are equal).
     """
-    g = loop_geometry(nodes)
+    return float(segment_times(loop_geometry(nodes), speeds).sum())
+
+
+def segment_times(geometry: LoopGeometry, speeds) -> np.ndarray:
+    """Time to cross each segment of the loop at the law's speed ``(M,)`` (s): ``len ln(s_{j+1}/s_j) / Δs``.
+
+    The speed is linear in the fraction ``f`` along segment ``j``, from
+    ``s_j`` to ``s_{j+1}`` (``speeds (M,)``, positive), so the crossing
+    takes ``∫₀¹ len df / ((1 − f) s_j + f s_{j+1})``, and its limit
+    ``2 len / (s_j + s_{j+1})`` where the two agree to ``1e-12``.
+    """
+    g = geometry
     s0 = np.asarray(speeds, float)
+    if s0.shape != (len(g.nodes),) or not np.all(s0 > 0):
+        raise ValueError(f"speeds must be positive with shape ({len(g.nodes)},), got {s0.shape}")
     s1 = np.roll(s0, -1)
-    same = np.isclose(s0, s1, rtol=1e-9, atol=0.0)
-    factor = np.where(same, 2.0 / (s0 + s1), np.log(s1 / s0) / np.where(same, 1.0, s1 - s0))
-    return float((g.lengths * factor).sum())
+    ds = s1 - s0
+    flat = np.abs(ds) <= 1e-12 * np.maximum(s0, s1)
+    return np.where(flat, 2.0 * g.lengths / (s0 + s1), g.lengths * np.log(s1 / s0) / np.where(flat, 1.0, ds))
 
 
 def loop_point(geometry: LoopGeometry, ell) -> np.ndarray:
@@ -315,13 +344,10 @@ def arc_at_times(geometry: LoopGeometry, speeds, ell0: float, times) -> np.ndarr
     of an integrator.
     """
     g = geometry
+    seg_t = segment_times(g, speeds)
     s0 = np.asarray(speeds, float)
-    if s0.shape != (len(g.nodes),) or not np.all(s0 > 0):
-        raise ValueError(f"speeds must be positive with shape ({len(g.nodes)},), got {s0.shape}")
-    s1 = np.roll(s0, -1)
-    ds = s1 - s0
-    flat = np.abs(ds) <= 1e-12 * np.maximum(s0, s1)
-    seg_t = np.where(flat, 2.0 * g.lengths / (s0 + s1), g.lengths * np.log(s1 / s0) / np.where(flat, 1.0, ds))
+    ds = np.roll(s0, -1) - s0
+    flat = np.abs(ds) <= 1e-12 * np.maximum(s0, np.roll(s0, -1))
     t_node = np.concatenate([[0.0], np.cumsum(seg_t)])  # time from node 0 to node j, (M + 1,)
     lap = float(t_node[-1])
 
@@ -344,6 +370,22 @@ def arc_at_times(geometry: LoopGeometry, speeds, ell0: float, times) -> np.ndarr
     return (laps * g.length + g.cum[j] + f * g.lengths[j]) - (e0 - float(ell0))
 
 
+def nearest_segment_torch(nodes: torch.Tensor, x: torch.Tensor):
+    """Nearest segment of the loop ``nodes (M, 2)`` to each state ``x (..., 2)``: ``j``, ``f`` and the squared distance.
+
+    The torch form of :func:`nearest_on_loop` (and of the compiled kernel's
+    search): ``j (...)`` int64, ``f (...)`` the fraction along it in ``[0, 1]``,
+    ``d² (...)``; ties go to the lowest segment index.
+    """
+    edges = torch.roll(nodes, -1, dims=0) - nodes
+    inv = 1.0 / (edges * edges).sum(-1)
+    rel = x[..., None, :] - nodes
+    f = torch.clamp((rel * edges).sum(-1) * inv, 0.0, 1.0)
+    d2 = ((rel - f[..., None] * edges) ** 2).sum(-1)
+    j = torch.argmin(d2, dim=-1, keepdim=True)
+    return j[..., 0], torch.gather(f, -1, j)[..., 0], torch.gather(d2, -1, j)[..., 0]
+
+
 def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor, band2: float = 0.0) -> torch.Tensor:
     """The law's speed ``s(x) = (1 − f) s_j + f s_{j+1}`` at the nearest loop segment, ``(..., 2) -> (...)``.
 
@@ -352,16 +394,8 @@ def loop_speed_torch(nodes: torch.Tensor, speeds: torch.Tensor, x: torch.Tensor,
     fades the speed with the distance ``d`` to that segment:
     ``s · δ² / (δ² + d²)`` (:attr:`periodic_ds.PeriodicSystem.tangent_band`).
     """
-    edges = torch.roll(nodes, -1, dims=0) - nodes
-    inv = 1.0 / (edges * edges).sum(-1)
-    rel = x[..., None, :] - nodes
-    f = torch.clamp((rel * edges).sum(-1) * inv, 0.0, 1.0)
-    d2 = ((rel - f[..., None] * edges) ** 2).sum(-1)
-    j = torch.argmin(d2, dim=-1, keepdim=True)
-    fj = torch.gather(f, -1, j)[..., 0]
-    s0 = speeds[j[..., 0]]
-    s1 = torch.roll(speeds, -1)[j[..., 0]]
-    speed = (1.0 - fj) * s0 + fj * s1
+    j, fj, d2 = nearest_segment_torch(nodes, x)
+    speed = (1.0 - fj) * speeds[j] + fj * torch.roll(speeds, -1)[j]
     if band2 > 0:
-        speed = speed * (band2 / (band2 + torch.gather(d2, -1, j)[..., 0]))
+        speed = speed * (band2 / (band2 + d2))
     return speed
