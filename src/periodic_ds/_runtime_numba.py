@@ -46,6 +46,8 @@ OFF0, OFF1, SCALE, VMAX, TR_AMP2, TR_LS2, K_TRACK = range(10, 17)
 ENERGY, N_LAYERS, PHIC0, PHIC1, FLOW_BOUND = range(17, 22)
 # the phase law's speed fades with the distance d to its loop: s · δ² / (δ² + d²), δ² = TAN_BAND2 (0: no fade)
 TAN_BAND2 = 22
+# synchronised replay: the gain K (1/s) of s = r_j (ψ̇_ref + K wrap(ψ_ref − ψ(x))) (dynamics._sync)
+K_SYNC = 23
 
 #: the parameter blocks the energy kernel reads, in the order of the offsets ``L`` it receives
 LAYOUT_BLOCKS = ("center", "W1", "b1", "gamma", "beta_ln", "W2", "b2", "W3", "b3", "Wa", "ba", "Wb", "bb", "Wc", "bc")
@@ -56,10 +58,12 @@ _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
 _LOG2E = 1.4426950408889634
 _TINY = 2.2250738585072014e-308  # torch.finfo(float64).tiny
+_TWO_PI = 2.0 * math.pi
 
 # scalar rows of the block workspace R (each of length BLOCK)
 (R_XB0, R_XB1, R_R2, R_MEAN, R_MT0, R_MT1, R_VAR, R_S, R_DM0, R_DM1, R_TH, R_TH0, R_TH1, R_CS, R_SN,
- R_Y0, R_Y1, R_RY2, R_R, R_YH0, R_YH1, R_LAM, R_LR, R_LP, R_A0, R_A1, R_A2, R_T, R_E, R_SP, R_D2, N_R) = range(32)
+ R_Y0, R_Y1, R_RY2, R_R, R_YH0, R_YH1, R_LAM, R_LR, R_LP, R_A0, R_A1, R_A2, R_T, R_E, R_SP, R_D2, R_JB, R_FB,
+ N_R) = range(34)
 # feature rows of the block workspace F (each (H, BLOCK))
 (F_H, F_HT0, F_HT1, F_A, F_AT0, F_AT1, F_ACC, F_ACC0, F_ACC1, F_P, F_PT, F_P2, F_P2T, F_PRE, N_F) = range(15)
 N_OUT = 12  # direction-network outputs (3 nets x 2) and their angular derivatives
@@ -553,9 +557,10 @@ def gp_block(X, alpha, y_mean, amp2, ls2, x0, x1, n, out, IB, jac):
 
 
 @njit(cache=True)
-def loop_speed_block(PH, x0, x1, n, best, sp):
+def loop_speed_block(PH, x0, x1, n, best, sp, jb, fb):
     """Speed of the phase law at ``n`` points into ``sp``: node speeds interpolated along the nearest segment
-    of the loop ``PH``; ``best`` receives the squared distance to it.  Ties go to the lowest segment index."""
+    of the loop ``PH``; ``best`` receives the squared distance to it, ``jb`` that segment's index (as a float)
+    and ``fb`` the fraction along it.  Ties go to the lowest segment index."""
     m = PH.shape[0]
     for p in range(n):
         best[p] = np.inf
@@ -579,15 +584,20 @@ def loop_speed_block(PH, x0, x1, n, best, sp):
             if d2 < best[p]:
                 best[p] = d2
                 sp[p] = (1.0 - f) * s0 + f * s1
+                jb[p] = j
+                fb[p] = f
 
 
 @njit(cache=True)
-def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
+def field_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, x0, x1, n, F, R, O, IB, ACC, w0, w1, feas):
     """Corrected velocity (normalised units) and feasibility at ``n`` normalised points.
 
     ``PH (M, 6)``: the phase law's loop, one row per node ``j``: ``P_j``, the edge ``P_{j+1} − P_j``,
     ``1/len_j²`` and the node speed ``s_j`` (:mod:`periodic_ds.dynamics._phase`); empty unless
-    ``S[MODE] == 3``.
+    ``S[MODE] == 3``.  With ``sync`` (phase law only), the speed along the level set is the synchronised
+    one, ``r_j (ψ̇_ref + K wrap(ψ_ref − ψ(x)))`` (:mod:`periodic_ds.dynamics._sync`): ``CK (M, 3)`` holds
+    ``ψ_j, Δψ_j, r_j`` per segment, ``RF[0, p]`` and ``RF[1, p]`` the reference's phase (rad) and rate
+    (rad/s) at point ``p``, ``S[K_SYNC]`` the gain ``K``; without it ``CK`` and ``RF`` are not read.
     """
     V = R[R_A0]
     g0 = R[R_A1]
@@ -618,9 +628,12 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
     c1 = E[L[L_CENTER] + 1]
     SP = R[R_SP]
     D2 = R[R_D2]
+    JB = R[R_JB]
+    FB = R[R_FB]
     band2 = S[TAN_BAND2]
+    ksync = S[K_SYNC]
     if mode > 2.5:
-        loop_speed_block(PH, x0, x1, n, D2, SP)
+        loop_speed_block(PH, x0, x1, n, D2, SP, JB, FB)
     for p in range(n):
         a0 = g0[p]
         a1 = g1[p]
@@ -637,7 +650,13 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
                 t1 = 0.0
             if mode > 2.5:  # off the loop, less speed along it (tangent_band)
                 fade = band2 / (band2 + D2[p]) if band2 > 0.0 else 1.0
-                sp = min(max(SP[p] * fade, 0.0), vmax)
+                if sync:  # the clock phase of the nearest loop point against the reference's
+                    j = int(JB[p])
+                    e = RF[0, p] - (CK[j, 0] + FB[p] * CK[j, 1])
+                    e = e - _TWO_PI * math.floor((e + math.pi) / _TWO_PI)
+                    sp = min(max(CK[j, 2] * (RF[1, p] + ksync * e) * fade, 0.0), vmax)
+                else:
+                    sp = min(max(SP[p] * fade, 0.0), vmax)
             else:
                 sp = gain * min(max(ACC[2, p], 0.0), vmax)
             gap = sp - (o0 * t0 + o1 * t1)
@@ -699,8 +718,9 @@ def field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, 
 
 
 @njit(cache=True)
-def full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
-    """Velocity of eq. 16 in user units at the rows ``y[:n]`` (``(n, 2 + q)``) into ``v[:n]``."""
+def full_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, trX, trA, trM, y, n, F, R, O, IB, ACC, v, feas):
+    """Velocity of eq. 16 in user units at the rows ``y[:n]`` (``(n, 2 + q)``) into ``v[:n]`` (``CK, RF, sync``:
+    :func:`field_block`)."""
     scale = S[SCALE]
     pn0 = R[R_T]
     pn1 = R[R_E]
@@ -709,7 +729,7 @@ def full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, n, F, R, O, IB, 
         pn1[p] = (y[p, 1] - S[OFF1]) / scale
     w0 = O[0]  # O is free again after field_block's energy part: use rows 0, 1
     w1 = O[1]
-    field_block(E, L, H, S, gpX, gpA, gpM, PH, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
+    field_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, pn0, pn1, n, F, R, O, IB, ACC, w0, w1, feas)
     nq = trA.shape[1]
     if nq > 0:
         gp_block(trX, trA, trM, S[TR_AMP2], S[TR_LS2], pn0, pn1, n, ACC, IB, True)
@@ -741,7 +761,9 @@ def _gather_block(x, s, n, x0, x1):
 
 
 @njit(cache=True)
-def field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas):
+def field_batch(E, L, H, S, gpX, gpA, gpM, PH, CK, refs, sync, xn, w, feas):
+    """:func:`field_block` at the rows of ``xn (m, 2)``; with ``sync``, ``refs (m, 2)`` holds each row's reference
+    phase and rate."""
     F, R, O, IB, ACC = workspace(_feature_rows(H, S))
     m = xn.shape[0]
     x0 = np.empty(BLOCK)
@@ -749,10 +771,13 @@ def field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas):
     w0 = np.empty(BLOCK)
     w1 = np.empty(BLOCK)
     fb = np.empty(BLOCK, np.bool_)
+    RF = np.zeros((2, BLOCK))
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
         _gather_block(xn, s, n, x0, x1)
-        field_block(E, L, H, S, gpX, gpA, gpM, PH, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
+        if sync:
+            _gather_block(refs, s, n, RF[0], RF[1])
+        field_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, x0, x1, n, F, R, O, IB, ACC, w0, w1, fb)
         for p in range(n):
             w[s + p, 0] = w0[p]
             w[s + p, 1] = w1[p]
@@ -760,17 +785,19 @@ def field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas):
 
 
 @njit(cache=True, parallel=True)
-def field_batch_parallel(E, L, H, S, gpX, gpA, gpM, PH, xn, w, feas, chunk):
+def field_batch_parallel(E, L, H, S, gpX, gpA, gpM, PH, CK, refs, sync, xn, w, feas, chunk):
     m = xn.shape[0]
     nchunks = (m + chunk - 1) // chunk
     for c in prange(nchunks):
         lo = c * chunk
         hi = min(m, lo + chunk)
-        field_batch(E, L, H, S, gpX, gpA, gpM, PH, xn[lo:hi], w[lo:hi], feas[lo:hi])
+        field_batch(E, L, H, S, gpX, gpA, gpM, PH, CK, refs[lo:hi] if sync else refs, sync, xn[lo:hi], w[lo:hi],
+                    feas[lo:hi])
 
 
 @njit(cache=True)
-def full_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, v, feas):
+def full_batch(E, L, H, S, gpX, gpA, gpM, PH, CK, refs, sync, trX, trA, trM, y, v, feas):
+    """:func:`full_block` at the rows of ``y (m, 2 + q)``; with ``sync``, ``refs (m, 2)`` as in :func:`field_batch`."""
     nq = trA.shape[1]
     F, R, O, IB, ACC = workspace(_feature_rows(H, S), nq)
     m = y.shape[0]
@@ -778,23 +805,38 @@ def full_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y, v, feas):
     yb = np.empty((BLOCK, dim))
     vb = np.empty((BLOCK, dim))
     fb = np.empty(BLOCK, np.bool_)
+    RF = np.zeros((2, BLOCK))
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
         for p in range(n):
             for j in range(dim):
                 yb[p, j] = y[s + p, j]
-        full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
+        if sync:
+            _gather_block(refs, s, n, RF[0], RF[1])
+        full_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, trX, trA, trM, yb, n, F, R, O, IB, ACC, vb, fb)
         for p in range(n):
             for j in range(dim):
                 v[s + p, j] = vb[p, j]
             feas[s + p] = fb[p]
 
 
+@njit(cache=True, inline="always")
+def _stage(RF, stages, k, n, sync):
+    """The reference of stage row ``k`` (:func:`periodic_ds.dynamics.reference_stages`) for the block's ``n`` points."""
+    if sync:
+        for p in range(n):
+            RF[0, p] = stages[k, 0]
+            RF[1, p] = stages[k, 1]
+
+
 @njit(cache=True)
-def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps, rk4, out):
+def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, CK, stages, sync, trX, trA, trM, y0, dt, n_steps, rk4, out):
     """Fixed-step RK4 (or Euler) of :func:`full_block` from the rows of ``y0``, into ``out (m, n+1, dim)``.
 
-    Same arithmetic as :func:`periodic_ds.integrate.rk4`; the starts advance together in blocks.
+    Same arithmetic as :func:`periodic_ds.integrate.rk4`; the starts advance together in blocks.  With
+    ``sync``, ``stages (2 n_steps + 1, 2)`` is the reference on the stage times ``k dt/2``
+    (:func:`periodic_ds.dynamics.reference_stages`): step ``i`` reads rows ``2i``, ``2i + 1`` (both middle
+    stages) and ``2i + 2``; every start sees the same reference.
     """
     nq = trA.shape[1]
     dim = 2 + nq
@@ -806,6 +848,7 @@ def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps,
     k3 = np.empty((BLOCK, dim))
     k4 = np.empty((BLOCK, dim))
     fb = np.empty(BLOCK, np.bool_)
+    RF = np.zeros((2, BLOCK))
     m = y0.shape[0]
     for s in range(0, m, BLOCK):
         n = min(BLOCK, m - s)
@@ -814,20 +857,26 @@ def rollout_batch(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, y0, dt, n_steps,
                 x[p, j] = y0[s + p, j]
                 out[s + p, 0, j] = x[p, j]
         for it in range(n_steps):
-            full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
+            _stage(RF, stages, 2 * it, n, sync)
+            full_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, trX, trA, trM, x, n, F, R, O, IB, ACC, k1, fb)
             if rk4:
+                _stage(RF, stages, 2 * it + 1, n, sync)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + 0.5 * dt * k1[p, j]
-                full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, trX, trA, trM, xt, n, F, R, O, IB, ACC, k2,
+                           fb)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + 0.5 * dt * k2[p, j]
-                full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, trX, trA, trM, xt, n, F, R, O, IB, ACC, k3,
+                           fb)
+                _stage(RF, stages, 2 * it + 2, n, sync)
                 for p in range(n):
                     for j in range(dim):
                         xt[p, j] = x[p, j] + dt * k3[p, j]
-                full_block(E, L, H, S, gpX, gpA, gpM, PH, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4, fb)
+                full_block(E, L, H, S, gpX, gpA, gpM, PH, CK, RF, sync, trX, trA, trM, xt, n, F, R, O, IB, ACC, k4,
+                           fb)
                 for p in range(n):
                     for j in range(dim):
                         x[p, j] = x[p, j] + (dt / 6.0) * (k1[p, j] + 2.0 * k2[p, j] + 2.0 * k3[p, j] + k4[p, j])

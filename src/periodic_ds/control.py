@@ -5,11 +5,15 @@ ros2_control at 1 kHz, or a simulator): ``step(x_measured)`` returns the
 commanded velocity, limited in speed by the system's bound and, optionally,
 in acceleration.  The law itself is autonomous (the phase is a function of
 the state), so the only state the controller keeps is its last command,
-for the acceleration limit, and the modulation in force.
+for the acceleration limit, and the modulation in force; with a phase
+reference (``step(x, phase_reference=ψ)``, synchronised replay) it also keeps
+the last reference, whose difference gives the reference's rate.
 
 It takes the system by its interface (``velocity``, ``transformed``,
-``speed_limit``, ``n_features``), so this module imports nothing from the
-package and :class:`periodic_ds.system.PeriodicSystem` can hand one out.
+``speed_limit``, ``n_features``, ``tempo``, ``loop_clock``, ``max_phase_rate``), so this
+module imports nothing from the package but the phase wrap of
+:mod:`periodic_ds.dynamics`, and :class:`periodic_ds.system.PeriodicSystem`
+can hand one out.
 docs/design.md, section 2.19, says what it guarantees and why.
 """
 
@@ -18,6 +22,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+
+from .dynamics import wrap_phase
 
 __all__ = ["Controller", "PoseCommand"]
 
@@ -69,6 +75,16 @@ class Controller:
     command: there the speed bound wins.  A measured state that is not
     finite (a sensor fault) commands a stop, reached within the acceleration
     limit, and sets :attr:`last_state_ok` to ``False``.
+
+    With ``step(x, phase_reference=ψ)`` the skill's clock is entrained to
+    ``ψ`` (rad, the reference's clock phase at this tick, wrapped or
+    unwrapped; docs/design.md, section 2.26): the reference's rate is the
+    difference of successive references (wrapped into ``[−π, π)``) over
+    ``dt``, clipped to ``±system.max_phase_rate``; on the first tick, or the
+    first after one without a reference, it is the skill's own clock rate.
+    The limits above hold as without it.  A reference that is not finite
+    runs that tick on the autonomous law, forgets the last reference, and
+    sets :attr:`last_reference_ok` to ``False``.
     """
 
     def __init__(self, system, dt: float = 0.001, max_acceleration: float | None = None,
@@ -85,6 +101,9 @@ class Controller:
         self._command = np.zeros(system.n_features)
         self._angular = np.zeros(3)
         self.last_state_ok = True
+        self.last_reference_ok = True
+        self._reference = None  # the last finite phase reference (rad), or None
+        self._clock_rates = None  # the system in force's own clock rate and max_phase_rate (rad/s)
 
     # ------------------------------------------------------------ state
     @property
@@ -116,6 +135,8 @@ class Controller:
         self._command = c * min(1.0, self.speed_limit / norm) if norm > 0 else c
         self._angular = np.zeros(3)
         self.last_state_ok = True
+        self.last_reference_ok = True
+        self._reference = None
 
     def modulate(self, *, scale=None, rotation=None, offset=None, tempo=None) -> None:
         """Change the modulation while running: the skill becomes ``system.transformed(...)`` of these values.
@@ -130,24 +151,50 @@ class Controller:
                 new[name] = value
         self._system = self._base.transformed(**new)  # validates; the old modulation stays if it raises
         self._modulation = new
+        self._clock_rates = None
 
     # ------------------------------------------------------------ step
-    def step(self, x_measured) -> np.ndarray:
-        """The velocity command ``(D,)`` for the measured state ``x_measured (D,)`` (user units)."""
-        return self._step(x_measured)[0]
+    def step(self, x_measured, phase_reference=None) -> np.ndarray:
+        """The velocity command ``(D,)`` for the measured state ``x_measured (D,)`` (user units).
 
-    def _step(self, x_measured) -> tuple[np.ndarray, np.ndarray]:
+        ``phase_reference``: the reference clock phase at this tick (rad;
+        synchronised replay, see the class notes); ``None``: the autonomous law.
+        """
+        return self._step(x_measured, phase_reference)[0]
+
+    def _phase_reference(self, phase) -> tuple[float, float] | None:
+        """The reference ``(phase, rate)`` for this tick from the given phase, or None (the autonomous law)."""
+        if phase is None:
+            self._reference = None
+            return None
+        phase = float(np.asarray(phase, float).reshape(()))
+        self.last_reference_ok = bool(np.isfinite(phase))
+        if not self.last_reference_ok:
+            self._reference = None
+            return None
+        if self._clock_rates is None:
+            self._clock_rates = (self._system.tempo * self._system.loop_clock.omega, self._system.max_phase_rate)
+        own, bound = self._clock_rates
+        if self._reference is None:
+            rate = own
+        else:
+            rate = float(np.clip(wrap_phase(phase - self._reference) / self.dt, -bound, bound))
+        self._reference = phase
+        return phase, rate
+
+    def _step(self, x_measured, phase_reference=None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step`'s command ``(D,)`` and the system's velocity at the state, before the limits."""
         x = np.asarray(x_measured, float).reshape(-1)
         d = self._base.n_features
         if x.shape != (d,):
             raise ValueError(f"x_measured must have shape ({d},), got {np.shape(x_measured)}")
         self.last_state_ok = bool(np.all(np.isfinite(x)))
-        target = self._system.velocity(x[None])[0] if self.last_state_ok else np.zeros(d)
+        reference = self._phase_reference(phase_reference)
+        target = self._system.velocity(x[None], reference=reference)[0] if self.last_state_ok else np.zeros(d)
         self._command = _limited(target, self._command, self.max_acceleration, self.dt, self.speed_limit)
         return self._command.copy(), target
 
-    def step_pose(self, x_measured, orientation_measured) -> PoseCommand:
+    def step_pose(self, x_measured, orientation_measured, phase_reference=None) -> PoseCommand:
         """The velocity and angular velocity for a measured pose (pose skills only; docs/design.md, "Pose skills").
 
         ``orientation_measured``: a :class:`scipy.spatial.transform.Rotation`,
@@ -161,7 +208,7 @@ class Controller:
         position or orientation commands ``ω = 0`` (reached within the
         angular acceleration limit) and sets :attr:`last_state_ok` to ``False``.
         """
-        v, target = self._step(x_measured)
+        v, target = self._step(x_measured, phase_reference)
         ok = self.last_state_ok
         try:
             q = np.asarray(getattr(orientation_measured, "as_quat", lambda: orientation_measured)(), float)

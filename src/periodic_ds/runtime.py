@@ -12,6 +12,8 @@ layout and scalars).  Then
   coordinates ``z``);
 * :func:`rollout` integrates :func:`field_full` with fixed-step RK4 or Euler
   (all steps inside the kernel);
+* each of these three takes ``reference``, the phase reference of
+  synchronised replay (phase law only; :mod:`periodic_ds.dynamics._sync`);
 * :func:`energy_and_gradient` is ``V`` and ``∇V`` of the energy.
 
 Backend
@@ -41,9 +43,17 @@ Tracking (eq. 16), :func:`field_full`: ``p_n = (y[:2] − offset)/scale``,
 and, if ``‖v‖ > vmax``, ``v ← v · vmax/‖v‖`` (a uniform scaling keeps the
 signs of ``V̇`` and of the tracking error's decay).
 
+Synchronised replay (``reference`` given): under the phase law, ``s_loop`` is
+replaced by ``r_j (ψ̇_ref + K wrap(ψ_ref − ψ(x)))`` before the fade and the clip
+(:func:`periodic_ds.dynamics.sync_speed_torch`; ``K = sync_gain · Ω``, ``Ω``
+the law's own clock rate).  Without it the kernel runs the autonomous law
+above, bit for bit.
+
 Tempo: ``export_runtime(..., tempo=k)`` multiplies every rate of the law by
-``k`` (the GP outputs, ``rate``, the speed bounds, the loop speeds and
-``k_track``), which is exactly ``v ← k v``: the same paths, ``k`` times as fast.
+``k`` (the GP outputs, ``rate``, the speed bounds, the loop speeds,
+``k_track`` and the synchronisation gain ``K``), which is exactly
+``v ← k v``: the same paths, ``k`` times as fast (a synchronised rollout
+then follows its reference ``k`` times as fast as well).
 """
 
 from __future__ import annotations
@@ -59,6 +69,7 @@ from tqdm.auto import tqdm
 
 from . import _runtime_numba as nb
 from ._backend import COMPILED, DEFAULT_BACKEND, check_backend
+from .dynamics import loop_clock, loop_geometry
 from .energy._fast import FlatEnergy, layout_offsets
 from .energy._flow import flow_layout, kernel_arrays
 
@@ -83,7 +94,10 @@ class RuntimeState(NamedTuple):
     ``FlowEnergy.kernel_arrays()``: ``n_layers`` couplings whose splines have
     ``width`` intervals, ``phi_center = Φ(x_c)``, ``layout`` all zeros: the
     centre leads the vector); ``phase (M, 6)`` the phase law's loop (nodes, edges, ``1/len²``, node
-    speeds; ``(0, 6)`` unless ``tangential="phase"``); ``tempo`` the factor
+    speeds; ``(0, 6)`` unless ``tangential="phase"``); ``clock (M, 3)`` its clock
+    (:meth:`periodic_ds.dynamics.LoopClock.kernel_array`: ``ψ_j, Δψ_j, r_j``; ``(0, 3)``
+    without the phase law) and ``sync_gain`` the gain ``K`` (1/s, tempo
+    included) of synchronised replay; ``tempo`` the factor
     already applied to every rate; ``scalars`` packs the scalars for the
     compiled kernels.
     """
@@ -114,6 +128,8 @@ class RuntimeState(NamedTuple):
     track_length_scale: float
     k_track: float
     phase: np.ndarray
+    clock: np.ndarray
+    sync_gain: float
     tempo: float
     energy_kind: str
     n_layers: int
@@ -197,7 +213,7 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
 
 def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, tangential,
                    track_gp=None, k_track=1.0, offset=None, scale=1.0, vmax=None, phase_loop=None,
-                   phase_speed=None, tempo=1.0, tangent_band=0.0) -> RuntimeState:
+                   phase_speed=None, tempo=1.0, tangent_band=0.0, sync_gain=0.0, clock=None) -> RuntimeState:
     """Copy a fitted model's parts into a :class:`RuntimeState`.
 
     Parameters
@@ -230,6 +246,12 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
     tangent_band : float
         ``δ`` (normalised units) of the phase law's fade: its speed is
         ``s · δ² / (δ² + d²)`` at distance ``d`` from its loop; ``0``: no fade.
+    sync_gain : float
+        The synchronisation gain per radian of the clock (dimensionless,
+        ``≥ 0``): ``K = sync_gain · clock.omega · tempo`` (1/s).
+    clock : periodic_ds.dynamics.LoopClock, optional
+        The clock phases along the loop for synchronised replay (default:
+        the law's own timing, :func:`periodic_ds.dynamics.loop_clock`).
     """
     announce_first_compile()
     if tangential not in _MODES:
@@ -261,7 +283,9 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         raise ValueError(f"tangent_band must be finite and non-negative, got {tangent_band}")
     if not (np.isfinite(tempo) and tempo > 0):
         raise ValueError(f"tempo must be positive and finite, got {tempo}")
-    ph = np.zeros((0, 6))
+    if not (np.isfinite(float(sync_gain)) and float(sync_gain) >= 0):
+        raise ValueError(f"sync_gain must be finite and non-negative, got {sync_gain}")
+    ph, ck, k_sync = np.zeros((0, 6)), np.zeros((0, 3)), 0.0
     if tangential == "phase":
         if phase_loop is None or phase_speed is None:
             raise ValueError('tangential="phase" needs phase_loop and phase_speed')
@@ -275,6 +299,11 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         if not (np.all(np.isfinite(nodes)) and np.all(np.isfinite(speeds)) and np.all(len2 > 0)):
             raise ValueError("the phase loop must be finite with distinct consecutive nodes")
         ph = np.ascontiguousarray(np.column_stack([nodes, edges, 1.0 / len2, tempo * speeds]))
+        if clock is None:  # tempo-free: ψ and r_j are shares of a lap
+            clock = loop_clock(loop_geometry(nodes), speeds)
+        ck, k_sync = clock.kernel_array(), float(sync_gain) * clock.omega * tempo
+        if ck.shape != (len(nodes), 3):
+            raise ValueError(f"the clock must have one row per loop node ({len(nodes)}), got {ck.shape[0]}")
     gX, gA, gM, gamp, gls = _gp_arrays(gp)
     if tempo != 1.0:  # every rate of the law, scaled once here
         gA, gM = gA * tempo, gM * tempo
@@ -290,7 +319,8 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         orientation=float(orientation), speed_gain=float(speed_gain), rate=float(rate), level=float(level),
         vmax_n=vmax_n, tangential=tangential, offset=offset, scale=scale, vmax=vmax,
         track_X=tX, track_alpha=tA, track_y_mean=tM, track_amplitude=tamp, track_length_scale=tls,
-        k_track=float(k_track), phase=ph, tempo=tempo, energy_kind=kind, n_layers=n_layers,
+        k_track=float(k_track), phase=ph, clock=ck, sync_gain=k_sync, tempo=tempo, energy_kind=kind,
+        n_layers=n_layers,
         phi_center=np.asarray(phi_c, float),
     )
     sc = np.array([
@@ -298,9 +328,9 @@ def export_runtime(energy, gp, *, orientation, speed_gain, rate, level, vmax_n, 
         state["rate"], state["level"], vmax_n, float(_MODES[tangential]),
         offset[0], offset[1], scale, vmax, tamp**2, tls**2, state["k_track"],
         1.0 if kind == "flow" else 0.0, float(n_layers), float(phi_c[0]), float(phi_c[1]), bound,
-        float(tangent_band) ** 2,
-    ])  # order: _runtime_numba.ETA ... TAN_BAND2
-    if len(sc) != nb.TAN_BAND2 + 1:
+        float(tangent_band) ** 2, k_sync,
+    ])  # order: _runtime_numba.ETA ... K_SYNC
+    if len(sc) != nb.K_SYNC + 1:
         raise AssertionError("the packed scalars do not match _runtime_numba's indices")
     return RuntimeState(**state, scalars=sc)
 
@@ -365,6 +395,29 @@ def _as_points(x, dim, name):
     return np.ascontiguousarray(arr.reshape(-1, dim)), lead
 
 
+_NO_REFERENCE = np.zeros((0, 2))
+
+
+def _references(state: RuntimeState, reference, lead) -> tuple[np.ndarray, bool]:
+    """``reference (..., 2)`` (phase, rate per state, broadcast to ``lead``) as ``(m, 2)`` rows, and whether given."""
+    if reference is None:
+        return _NO_REFERENCE, False
+    if state.tangential != "phase":
+        raise ValueError(f'synchronised replay needs the phase law (tangential="phase"), this state has '
+                         f'{state.tangential!r}')
+    ref = np.asarray(reference, np.float64)
+    if ref.ndim < 1 or ref.shape[-1] != 2:
+        raise ValueError(f"reference must have shape (..., 2): phase (rad) and rate (rad/s), got {ref.shape}")
+    try:
+        ref = np.broadcast_to(ref, tuple(lead) + (2,))
+    except ValueError:
+        raise ValueError(f"reference of shape {ref.shape} does not broadcast against the states' "
+                         f"{tuple(lead)}") from None
+    if not np.all(np.isfinite(ref)):
+        raise ValueError("reference contains NaN or infinite values")
+    return np.ascontiguousarray(ref.reshape(-1, 2)), True
+
+
 # ------------------------------------------------------------------ API
 def energy_and_gradient(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
     """``V (...)`` and ``∇V (..., 2)`` (eqs. 1-3) at normalised points ``xn (..., 2)``."""
@@ -376,18 +429,21 @@ def energy_and_gradient(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
     return V.reshape(lead), g.reshape(lead + (2,))
 
 
-def field(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
+def field(state: RuntimeState, xn, backend=DEFAULT_BACKEND, reference=None):
     """Corrected velocity ``w (..., 2)`` (normalised units) and ``feasible (...)`` at ``xn (..., 2)``.
 
-    The field of the module docstring ("Semantics"), i.e. the fitted model's planar field.
+    The field of the module docstring ("Semantics"), i.e. the fitted model's
+    planar field; ``reference (..., 2)``: each state's reference phase (rad)
+    and rate (rad/s) for the synchronised law (broadcast against the states).
     """
     _compiled(backend)
     pts, lead = _as_points(xn, 2, "xn")
+    refs, sync = _references(state, reference, lead)
     m = len(pts)
     w = np.empty((m, 2))
     feas = np.empty(m, np.bool_)
     args = (state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha, state.gp_y_mean,
-            state.phase, pts, w, feas)
+            state.phase, state.clock, refs, sync, pts, w, feas)
     if m >= PARALLEL_MIN:
         nb.field_batch_parallel(*args, 1024)
     else:
@@ -395,14 +451,19 @@ def field(state: RuntimeState, xn, backend=DEFAULT_BACKEND):
     return w.reshape(lead + (2,)), feas.reshape(lead)
 
 
-def field_full(state: RuntimeState, y, backend=DEFAULT_BACKEND):
-    """Velocity of eq. 16 ``v (..., 2 + q)`` in user units and ``feasible (...)`` at ``y (..., 2 + q)``."""
+def field_full(state: RuntimeState, y, backend=DEFAULT_BACKEND, reference=None):
+    """Velocity of eq. 16 ``v (..., 2 + q)`` in user units and ``feasible (...)`` at ``y (..., 2 + q)``.
+
+    ``reference``: as in :func:`field`.
+    """
     _compiled(backend)
     pts, lead = _as_points(y, 2 + state.q, "y")
+    refs, sync = _references(state, reference, lead)
     v = np.empty_like(pts)
     feas = np.empty(len(pts), np.bool_)
     nb.full_batch(state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha,
-                  state.gp_y_mean, state.phase, state.track_X, state.track_alpha, state.track_y_mean, pts, v, feas)
+                  state.gp_y_mean, state.phase, state.clock, refs, sync, state.track_X, state.track_alpha,
+                  state.track_y_mean, pts, v, feas)
     return v.reshape(lead + (2 + state.q,)), feas.reshape(lead)
 
 
@@ -410,14 +471,17 @@ def field_full(state: RuntimeState, y, backend=DEFAULT_BACKEND):
 PROGRESS_MIN_WORK = 2_000_000
 
 
-def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_BACKEND, progress=None):
+def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_BACKEND, progress=None,
+            reference=None):
     """Integrate :func:`field_full` from each start ``y0 (m, 2 + q)`` (or ``(2 + q,)``).
 
     Same steps as :func:`periodic_ds.integrate.rk4`; returns ``(m, n_steps + 1, 2 + q)``
     (``(n_steps + 1, 2 + q)`` for a single start).  ``progress`` (default:
     when ``m · n_steps`` exceeds :data:`PROGRESS_MIN_WORK`) integrates in
     100 blocks of steps under a tqdm bar; the steps, and so the result, are
-    the same.
+    the same.  ``reference (2 n_steps + 1, 2)``: the phase reference on the
+    stage times ``k dt / 2`` (:func:`periodic_ds.dynamics.reference_stages`),
+    the same for every start; ``None``: the autonomous law.
     """
     _compiled(backend)
     if method not in ("rk4", "euler"):
@@ -426,6 +490,7 @@ def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_
     single = y0.ndim == 1
     pts, _ = _as_points(np.atleast_2d(y0), 2 + state.q, "y0")
     n_steps = int(n_steps)
+    stages, sync = _references(state, reference, (2 * n_steps + 1,))
     out = np.empty((len(pts), n_steps + 1, pts.shape[1]))
     show = len(pts) * n_steps > PROGRESS_MIN_WORK if progress is None else bool(progress)
     block = max(1, -(-n_steps // 100)) if show else max(1, n_steps)
@@ -435,9 +500,10 @@ def rollout(state: RuntimeState, y0, dt, n_steps, method="rk4", backend=DEFAULT_
         k = min(block, n_steps - done)
         part = out[:, done:done + k + 1] if done + k + 1 <= n_steps + 1 else out[:, done:]
         seg = np.empty((len(pts), k + 1, pts.shape[1]))
+        rows = stages[2 * done:2 * (done + k) + 1] if sync else stages
         nb.rollout_batch(state.energy, state.layout, state.width, state.scalars, state.gp_X, state.gp_alpha,
-                         state.gp_y_mean, state.phase, state.track_X, state.track_alpha, state.track_y_mean,
-                         np.ascontiguousarray(start), float(dt), k, method == "rk4", seg)
+                         state.gp_y_mean, state.phase, state.clock, rows, sync, state.track_X, state.track_alpha,
+                         state.track_y_mean, np.ascontiguousarray(start), float(dt), k, method == "rk4", seg)
         part[...] = seg
         done += k
         bar.update(k)

@@ -40,7 +40,19 @@ from ._backend import DEFAULT_BACKEND, TORCH, check_backend
 from ._version import __version__
 from .control import Controller
 from .datasets import demonstration_period
-from .dynamics import GPVelocityField, OrientationTracker, as_rotation, loop_geometry, loop_lap_time, loop_phase
+from .dynamics import (
+    GPVelocityField,
+    LoopClock,
+    OrientationTracker,
+    PhaseClock,
+    as_rotation,
+    clock_phase,
+    loop_clock,
+    loop_geometry,
+    loop_lap_time,
+    loop_phase,
+    reference_stages,
+)
 from .energy import FlowEnergy, NeumEnergy
 from .errors import ModelFileError, NotFittedError
 
@@ -88,8 +100,136 @@ class _PoseSkill:
         return self.pose_velocity(x, rotation, backend, velocity)[1]
 
 
+class _LoopSkill:
+    """The phase law's loop, its clock, and rollouts with or without a phase reference (methods of
+    :class:`PeriodicSystem`, kept apart to keep the class short; docs/design.md, sections 2.9 and 2.26)."""
+
+    @property
+    def lap_time(self) -> float:
+        """Duration of one lap of the settled loop under the phase law (s): ``∮ dℓ / s(ℓ) / tempo``.
+
+        NaN unless ``tangential="phase"``.
+        """
+        if self.phase_loop is None:
+            return float("nan")
+        return loop_lap_time(self.phase_loop, self.phase_speed) / self.tempo
+
+    def phase(self, x) -> np.ndarray:
+        """Phase ``φ(x) ∈ [0, 2π)`` of states ``(..., D) -> (...)``: where the nearest loop point is along the loop.
+
+        Needs ``tangential="phase"`` (``ValueError`` otherwise).
+        """
+        return loop_phase(loop_geometry(_phase_loop(self, "phase()")), self.normalised_plane(x))
+
+    @property
+    def loop_clock(self) -> LoopClock:
+        """The clock along the phase law's loop (:class:`periodic_ds.dynamics.LoopClock`; ``omega`` at tempo 1).
+
+        The recordings' own timing when the system has it
+        (:attr:`recording_clock`), else the law's own
+        (:func:`periodic_ds.dynamics.loop_clock`).
+        """
+        geometry = loop_geometry(_phase_loop(self, "loop_clock"))
+        if self.recording_clock is None:
+            return loop_clock(geometry, self.phase_speed)
+        start = np.asarray(self.recording_clock["phases"], float)
+        step = np.diff(np.append(start, 2 * np.pi))
+        return LoopClock(start, step, geometry.lengths / step, float(self.recording_clock["omega"]))
+
+    def clock_phase(self, x) -> np.ndarray:
+        """Clock phase ``ψ(x) ∈ [0, 2π)`` of states ``(..., D) -> (...)``: the phase a synchronised reference is
+        compared with.
+
+        The share of a lap's time, times 2π, that the phase law takes from the
+        loop's node 0 to the state's nearest loop point; under the autonomous law
+        it advances at the uniform rate ``2π / lap_time``, as a DMP's clock does
+        (docs/design.md, section 2.26).  ``phase_reference=lambda t: ω t +
+        clock_phase(x_star)`` puts the point ``x_star`` at the clock's zeros.
+        """
+        geometry = loop_geometry(_phase_loop(self, "clock_phase()"))
+        return clock_phase(geometry, self.loop_clock, self.normalised_plane(x))
+
+    @property
+    def max_phase_rate(self) -> float:
+        """The fastest clock rate the speed bound allows anywhere on the loop (rad/s, tempo included).
+
+        A reference's rate is clipped to ``±max_phase_rate`` (beyond it every
+        segment of the loop would move at the bound anyway).
+        """
+        _phase_loop(self, "max_phase_rate")
+        return float(self.tempo * (self.max_speed / self.scale) / self.kernel_state.clock[:, 2].min())
+
+    @property
+    def demonstration_clock(self) -> PhaseClock:
+        """The first recording's own clock: ``t`` (s from its first sample) -> clock phase (rad).
+
+        ``ψ(t) = ω t + ψ₀``, with ``ω`` (times ``tempo``) fitted over every lap
+        of every recording given to ``fit`` and ``ψ₀`` this recording's offset
+        (docs/design.md, section 2.26).  ``rollout(recording[0], ...,
+        phase_reference=system.demonstration_clock)`` replays the recording
+        in step with its own rhythm, as a DMP's clock does.  ``ValueError``
+        for a system without one (not the phase law, or a model file written
+        before this clock existed: refit it).
+        """
+        return self.demonstration_clocks[0]
+
+    @property
+    def demonstration_clocks(self) -> tuple[PhaseClock, ...]:
+        """The clock of each recording given to ``fit``, in order (see :attr:`demonstration_clock`)."""
+        clock = self.recording_clock
+        if clock is None:
+            raise ValueError("this system has no demonstration clock: it needs the phase law (tangential='phase'), "
+                             "and model files written before periodic-ds recorded it have none; refit the model "
+                             "(PeriodicDS().fit(demo)) to get one")
+        return tuple(PhaseClock(self.tempo * float(clock["omega"]), float(c)) for c in clock["offsets"])
+
+    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None,
+                phase_reference=None) -> np.ndarray:
+        """Integrate the system from starts ``x0 (m, D)`` or ``(D,)`` at once (compiled kernel).
+
+        ``t_max`` and the fixed step ``dt`` in seconds; ``method`` "rk4" or
+        "euler"; ``progress``: a progress bar (default: for long rollouts,
+        :data:`periodic_ds.runtime.PROGRESS_MIN_WORK`).  Returns
+        ``(m, n_steps + 1, D)``, or ``(n_steps + 1, D)`` for a single start of
+        shape ``(D,)``; ``n_steps = round(t_max / dt)``.
+
+        ``phase_reference``: synchronised replay (phase law only; docs/design.md,
+        section 2.26).  A callable from times ``t (k,)`` (s from the rollout's
+        start) to clock phases ``(k,)`` in radians, wrapped or unwrapped
+        (:attr:`demonstration_clock`, a :class:`~periodic_ds.dynamics.PhaseClock`,
+        or any function), evaluated on the RK4 stage times; its rate is
+        ``phase_reference.rate(t)`` if it has one, else a difference over the
+        step.  Only the speed along the level set follows it: the state moves
+        along the loop, never backwards and never above the speed bound, so
+        eq. 15 holds as without it.  ``None`` (the default): the autonomous law.
+        """
+        x0 = np.asarray(x0, float)
+        single = x0.ndim == 1
+        xs = self.check_states(np.atleast_2d(x0), "x0")
+        if not (np.isfinite(dt) and np.isfinite(t_max) and dt > 0 and t_max > 0):
+            raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
+        if method not in ("rk4", "euler"):
+            raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
+        n_steps = int(round(t_max / dt))
+        stages = None
+        if phase_reference is not None:
+            _phase_loop(self, "phase_reference")
+            stages = reference_stages(phase_reference, dt, n_steps, self.max_phase_rate)
+        traj = runtime.rollout(self._kernel, self.frame_coords(xs), dt, n_steps, method=method, progress=progress,
+                               reference=stages)
+        traj = self.from_frame(traj)
+        return traj[0] if single else traj
+
+
+def _phase_loop(system, what: str) -> np.ndarray:
+    """The system's phase loop, or ``ValueError`` saying that ``what`` needs the phase law."""
+    if system.phase_loop is None:
+        raise ValueError(f'{what} needs a system with tangential="phase", this one has {system.tangential!r}')
+    return system.phase_loop
+
+
 @dataclass(frozen=True, eq=False, repr=False)
-class PeriodicSystem(_PoseSkill):
+class PeriodicSystem(_LoopSkill, _PoseSkill):
     """A fitted system ``ẋ = o(x) + u(x)`` (eqs. 10–15) with tracked coordinates (eq. 16).
 
     Parameters
@@ -148,6 +288,15 @@ class PeriodicSystem(_PoseSkill):
         A pose skill's tool orientation ``R*(p) = R̄ exp(r(p_n))`` and the
         angular velocity tracking it (:meth:`pose_velocity`; docs/design.md,
         "Pose skills"); ``None`` for a skill of positions only.
+    sync_gain : float
+        Synchronised replay's gain per radian of the skill's clock: the phase
+        error shrinks by ``e`` while the clock advances ``1/sync_gain`` rad
+        (``K = sync_gain · 2π / lap time``; docs/design.md, section 2.26).
+    recording_clock : mapping or None
+        The recordings' own clock (:func:`periodic_ds.dynamics.fit_clock`):
+        ``omega`` (rad/s), ``offsets`` (rad, one per recording given to
+        ``fit``: :attr:`demonstration_clocks`) and ``phases``, the clock phase
+        of each node of ``phase_loop`` (``(M,)``, from 0, increasing).
     """
 
     energy_model: NeumEnergy | FlowEnergy
@@ -174,6 +323,8 @@ class PeriodicSystem(_PoseSkill):
     tempo: float = 1.0
     attitude: OrientationTracker | None = None
     tangent_band: float = 0.0
+    sync_gain: float = 2.0
+    recording_clock: Mapping | None = None
     _kernel: runtime.RuntimeState = field(init=False)
     _identity_frame: bool = field(init=False)
     center: np.ndarray = field(init=False)
@@ -185,7 +336,7 @@ class PeriodicSystem(_PoseSkill):
         set_(self, "frame_origin", _frozen_array(self.frame_origin, (dim,)))
         set_(self, "frame_basis", _frozen_array(self.frame_basis, (dim, dim)))
         for name in ("scale", "level", "rate", "max_speed", "orientation", "speed_gain", "track_gain", "dt",
-                     "period", "tempo", "tangent_band"):
+                     "period", "tempo", "tangent_band", "sync_gain"):
             set_(self, name, float(getattr(self, name)))
         set_(self, "period_measured", bool(self.period_measured))
         set_(self, "demonstrations", tuple(_frozen_array(d) for d in self.demonstrations))
@@ -212,6 +363,8 @@ class PeriodicSystem(_PoseSkill):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive and finite, got {v}")
+        set_(self, "recording_clock", _checked_clock(self.recording_clock, self.phase_loop))
+        clock = None if self.phase_loop is None else self.loop_clock
         if (self.tracker is None) != (dim == 2):
             raise ValueError(f"a {dim}-D system needs {'a' if dim > 2 else 'no'} tracker")
         if self.tracker is not None and np.shape(self.tracker.alpha_)[1] != dim - 2:
@@ -228,7 +381,7 @@ class PeriodicSystem(_PoseSkill):
             level=self.level, vmax_n=self.max_speed / self.scale, tangential=self.tangential,
             track_gp=self.tracker, k_track=self.track_gain, offset=self.offset, scale=self.scale,
             vmax=self.max_speed, phase_loop=self.phase_loop, phase_speed=self.phase_speed, tempo=self.tempo,
-            tangent_band=self.tangent_band_normalised))
+            tangent_band=self.tangent_band_normalised, sync_gain=self.sync_gain, clock=clock))
         c = energy.center.detach().numpy().astype(float) * self.scale + self.offset
         set_(self, "center", _frozen_array(self.from_plane(c)))
 
@@ -258,16 +411,6 @@ class PeriodicSystem(_PoseSkill):
     def speed_limit(self) -> float:
         """The bound on ``‖ẋ‖`` (user units per second): ``tempo · max_speed``."""
         return self.tempo * self.max_speed
-
-    @property
-    def lap_time(self) -> float:
-        """Duration of one lap of the settled loop under the phase law (s): ``∮ dℓ / s(ℓ) / tempo``.
-
-        NaN unless ``tangential="phase"``.
-        """
-        if self.phase_loop is None:
-            return float("nan")
-        return loop_lap_time(self.phase_loop, self.phase_speed) / self.tempo
 
     def with_tempo(self, tempo: float) -> PeriodicSystem:
         """The same system ``tempo`` times as fast: identical paths, laps of ``period / tempo`` (the DMP's ``1/τ``)."""
@@ -312,15 +455,6 @@ class PeriodicSystem(_PoseSkill):
         """A :class:`periodic_ds.control.Controller` for a control loop of period ``dt`` (s): ``step(x) -> u``."""
         return Controller(self, dt=dt, max_acceleration=max_acceleration,
                           max_angular_acceleration=max_angular_acceleration)
-
-    def phase(self, x) -> np.ndarray:
-        """Phase ``φ(x) ∈ [0, 2π)`` of states ``(..., D) -> (...)``: where the nearest loop point is along the loop.
-
-        Needs ``tangential="phase"`` (``ValueError`` otherwise).
-        """
-        if self.phase_loop is None:
-            raise ValueError(f'phase() needs a system with tangential="phase", this one has {self.tangential!r}')
-        return loop_phase(loop_geometry(self.phase_loop), self.normalised_plane(x))
 
     def replace(self, **changes) -> PeriodicSystem:
         """A new system with some constants changed (``speed_gain=...``, say); this one is untouched."""
@@ -410,51 +544,38 @@ class PeriodicSystem(_PoseSkill):
         return self.embed_plane(self.gp.predict(self.normalised_plane(x))[..., :2] * self.scale)
 
     # -------------------------------------------------------- velocity
-    def velocity_and_feasible(self, x, backend: str = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
-        """Corrected velocity ``(..., D)`` (user units) and whether eq. 11 was feasible ``(...)`` at ``x (..., D)``."""
+    def velocity_and_feasible(self, x, backend: str = DEFAULT_BACKEND,
+                              reference=None) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected velocity ``(..., D)`` (user units) and whether eq. 11 was feasible ``(...)`` at ``x (..., D)``.
+
+        ``reference``: ``(phase, rate)``, the synchronised law's reference clock
+        phase (rad) and its rate (rad/s), each broadcast against ``x[..., 0]``.
+        """
         y = self.frame_coords(self.check_states(x))
+        ref = None if reference is None else np.stack(np.broadcast_arrays(*map(np.asarray, reference)), -1)
         if check_backend(backend) == TORCH:
-            v, ok = self.torch_field(torch.tensor(y, dtype=torch.float64))
+            v, ok = self.torch_field(torch.tensor(y, dtype=torch.float64),
+                                     reference=None if ref is None else torch.as_tensor(ref).unbind(-1))
             v, ok = v.detach().numpy().astype(float), ok.numpy()
         elif self.n_features == 2:  # field() has the multi-threaded kernel for large batches
-            w, ok = runtime.field(self._kernel, (y - self.offset) / self.scale)
+            w, ok = runtime.field(self._kernel, (y - self.offset) / self.scale, reference=ref)
             v = w * self.scale
         else:
-            v, ok = runtime.field_full(self._kernel, y)
+            v, ok = runtime.field_full(self._kernel, y, reference=ref)
         return (v if self._identity_frame else v @ self.frame_basis.T), ok
 
-    def velocity(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+    def velocity(self, x, backend: str = DEFAULT_BACKEND, reference=None) -> np.ndarray:
         """Corrected velocity ``o(x) + u(x)`` (eqs. 10–15, eq. 16 for tracked coordinates), ``(..., D) -> (..., D)``.
 
         Finite and within ``speed_limit`` for every finite ``x``; NaN or
-        infinite input raises ``ValueError``.
+        infinite input raises ``ValueError``.  ``reference``: the synchronised
+        law's ``(phase, rate)`` (:meth:`velocity_and_feasible`).
         """
-        return self.velocity_and_feasible(x, backend)[0]
+        return self.velocity_and_feasible(x, backend, reference)[0]
 
     def feasible(self, x, backend: str = DEFAULT_BACKEND) -> np.ndarray:
         """Whether the correction problem (eq. 11) is feasible at ``x``, ``(..., D) -> (...)``."""
         return self.velocity_and_feasible(x, backend)[1]
-
-    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None) -> np.ndarray:
-        """Integrate the system from starts ``x0 (m, D)`` or ``(D,)`` at once (compiled kernel).
-
-        ``t_max`` and the fixed step ``dt`` in seconds; ``method`` "rk4" or
-        "euler"; ``progress``: a progress bar (default: for long rollouts,
-        :data:`periodic_ds.runtime.PROGRESS_MIN_WORK`).  Returns
-        ``(m, n_steps + 1, D)``, or ``(n_steps + 1, D)`` for a single start of
-        shape ``(D,)``; ``n_steps = round(t_max / dt)``.
-        """
-        x0 = np.asarray(x0, float)
-        single = x0.ndim == 1
-        xs = self.check_states(np.atleast_2d(x0), "x0")
-        if not (np.isfinite(dt) and np.isfinite(t_max) and dt > 0 and t_max > 0):
-            raise ValueError(f"t_max and dt must be positive and finite, got t_max={t_max}, dt={dt}")
-        if method not in ("rk4", "euler"):
-            raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
-        traj = runtime.rollout(self._kernel, self.frame_coords(xs), dt, int(round(t_max / dt)), method=method,
-                               progress=progress)
-        traj = self.from_frame(traj)
-        return traj[0] if single else traj
 
     # ------------------------------------------------- torch reference
     def plane_field_torch(self, xn: torch.Tensor, create_graph: bool = False):
@@ -465,13 +586,14 @@ class PeriodicSystem(_PoseSkill):
         """
         return _torch_law.plane_field(self, xn, create_graph)
 
-    def torch_field(self, y: torch.Tensor, create_graph: bool = False):
+    def torch_field(self, y: torch.Tensor, create_graph: bool = False, reference=None):
         """Velocity in frame coordinates ``(..., D)`` (user units) at ``y (..., D)``: eq. 16 on the planar law.
 
         Where ``‖(ṗ, ż)‖`` exceeds :attr:`speed_limit` the whole velocity is
-        scaled by one factor (:func:`periodic_ds._torch_law.frame_field`).
+        scaled by one factor (:func:`periodic_ds._torch_law.frame_field`);
+        ``reference``: the synchronised law's ``(phase, rate)`` tensors.
         """
-        return _torch_law.frame_field(self, y, create_graph)
+        return _torch_law.frame_field(self, y, create_graph, reference)
 
     def forward(self, t, x: torch.Tensor) -> torch.Tensor:
         """Vector field for torch ODE solvers: ``(t, x (..., D)) -> ẋ (..., D)`` in user units.
@@ -564,6 +686,22 @@ def _upgrade(arrays: Mapping, header: Mapping) -> tuple[dict, dict]:
         fitted["period"], fitted["period_measured"] = demonstration_period(demos, float(fitted["dt"]), lap=lap,
                                                                            plane=plane)
     return arrays, fitted
+
+
+def _checked_clock(clock, phase_loop) -> dict | None:
+    """A recording clock as ``{"omega": ω > 0, "offsets": [ψ₀, ...], "phases": (M,)}``, or None; ValueError if bad."""
+    if clock is None:
+        return None
+    if phase_loop is None:
+        raise ValueError("a recording clock needs the phase law (tangential='phase')")
+    omega, offsets = float(clock["omega"]), [float(c) for c in clock["offsets"]]
+    phases = _frozen_array(clock["phases"], (len(phase_loop),))
+    steps = np.diff(np.append(phases, 2 * np.pi))
+    if not (np.isfinite(omega) and omega > 0 and offsets and np.all(np.isfinite(offsets))):
+        raise ValueError(f"invalid recording clock: omega {omega!r} must be positive, offsets {offsets!r} finite")
+    if not (phases[0] == 0.0 and np.all(steps > 0)):
+        raise ValueError("invalid recording clock: its phases must start at 0 and increase below 2π")
+    return {"omega": omega, "offsets": offsets, "phases": phases}
 
 
 def _band_normalised(system: PeriodicSystem) -> float:
@@ -661,7 +799,11 @@ def _to_arrays(system: PeriodicSystem) -> tuple[dict, dict]:
               "flow_bound": float(getattr(system.energy_model, "bound", 0.0)),
               "n_layers": int(getattr(system.energy_model, "n_layers", 0)),
               "n_demonstrations": len(system.demonstrations), "n_features": system.n_features,
-              "laps": dict(system.laps), "tempo": system.tempo, "tangent_band": system.tangent_band}
+              "laps": dict(system.laps), "tempo": system.tempo, "tangent_band": system.tangent_band,
+              "sync_gain": system.sync_gain, "recording_clock": None if system.recording_clock is None else {
+                  "omega": system.recording_clock["omega"], "offsets": system.recording_clock["offsets"]}}
+    if system.recording_clock is not None:
+        arrays["clock.phases"] = np.asarray(system.recording_clock["phases"], float)
     return arrays, fitted
 
 
@@ -695,6 +837,9 @@ def _from_arrays(cls, arrays: Mapping, fitted: Mapping) -> PeriodicSystem:
                period_measured=bool(fitted["period_measured"]), laps=laps,
                phase_loop=arrays.get("phase.loop"), phase_speed=arrays.get("phase.speed"),
                tempo=float(fitted.get("tempo", 1.0)), tangent_band=float(fitted.get("tangent_band", 0.0)),
+               sync_gain=float(fitted.get("sync_gain", PeriodicSystem.sync_gain)),
+               recording_clock=None if fitted.get("recording_clock") is None else {
+                   **fitted["recording_clock"], "phases": arrays["clock.phases"]},
                attitude=OrientationTracker.from_state(pose) if pose else None)
 
 

@@ -31,7 +31,8 @@ _FORWARDED = {"center_": "center", "level_": "level", "max_speed_": "max_speed",
               "gp_": "gp", "tracker_": "tracker", "offset_": "offset", "scale_": "scale",
               "n_features_in_": "n_features", "frame_origin_": "frame_origin", "frame_basis_": "frame_basis",
               "orientation_": "orientation", "speed_gain_": "speed_gain", "dt_": "dt", "laps_": "laps",
-              "period_": "period"}
+              "period_": "period", "demonstration_clock": "demonstration_clock",
+              "demonstration_clocks": "demonstration_clocks"}
 
 
 class PeriodicDS(BaseEstimator):
@@ -174,7 +175,9 @@ class PeriodicDS(BaseEstimator):
         ``energy_``, ``gp_``, ``tracker_``, ``offset_``, ``scale_``,
         ``n_features_in_``, ``frame_origin_``, ``frame_basis_``,
         ``orientation_``, ``speed_gain_``, ``dt_``, ``laps_`` and ``period_``
-        read its fields.
+        read its fields; ``demonstration_clock`` (the first recording's own
+        clock, the ``phase_reference`` of a replay in step with it) and
+        ``demonstration_clocks`` its properties (docs/design.md, section 2.26).
     demonstrations_ : list of ndarray (n_k, D)
         The demonstrated positions learned from (user units).
     training_ : dict
@@ -341,6 +344,8 @@ class PeriodicDS(BaseEstimator):
         scores, kinds = [float(r[1]["score"]) for r in results], kinds[:len(results)]
         kept = len(results) - 1 if passes(results[-1]) else min(range(len(results)), key=lambda k: key(results[k]))
         system, terms, report, _ = results[kept]
+        system, clock = steps.recording_clock(system, recordings, [d.dt for d in demos])
+        terms.update(clock)
         report = quick_check(system) if report is None else report
         self.system_ = system
         self.demonstrations_ = list(system.demonstrations)
@@ -399,9 +404,11 @@ class PeriodicDS(BaseEstimator):
         """:meth:`PeriodicSystem.from_plane`: ``(..., 2) -> (..., D)``."""
         return self.system_.from_plane(p, offset)
 
-    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None) -> np.ndarray:
-        """:meth:`PeriodicSystem.rollout`: ``(m, D) -> (m, n_steps + 1, D)``."""
-        return self.system_.rollout(x0, t_max=t_max, dt=dt, method=method, progress=progress)
+    def rollout(self, x0, t_max: float = 30.0, dt: float = 0.02, method: str = "rk4", progress=None,
+                phase_reference=None) -> np.ndarray:
+        """:meth:`PeriodicSystem.rollout`: ``(m, D) -> (m, n_steps + 1, D)`` (``phase_reference``: in step with it)."""
+        return self.system_.rollout(x0, t_max=t_max, dt=dt, method=method, progress=progress,
+                                    phase_reference=phase_reference)
 
     def transformed(self, scale: float = 1.0, rotation=None, offset=None, tempo: float = 1.0) -> PeriodicSystem:
         """:meth:`PeriodicSystem.transformed`: the fitted system moved, scaled, rotated, sped up: ``s R x(k t) + o``."""

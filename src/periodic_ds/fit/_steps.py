@@ -24,6 +24,7 @@ from ..dynamics import (
     OrientationTracker,
     PhaseRate,
     arc_at_times,
+    fit_clock,
     fit_phase_rate,
     follow_loop,
     loop_geometry,
@@ -40,7 +41,7 @@ from ..metrics import bounding_box_diagonal, check_dt, estimate_loop_period, rol
 __all__ = ["energy_schedule", "frame", "select_laps", "normalise", "fit_fields", "fit_attitude", "band_samples",
            "inner_point", "geodesic_center", "initial_center", "reference_lap", "flow_phases", "validation_score",
            "travel_orientation", "calibrate_rhythm", "settled_loop", "learn_phase", "calibrate_phase", "bounded_rate",
-           "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
+           "recording_clock", "rollout_check", "CHECK_LIMITS", "PHASE_DEFAULTS"]
 
 #: the phase law's loop resolution, harmonics of t(φ) and roughness penalty (docs/design.md, section 2.9)
 PHASE_DEFAULTS = {"n_nodes": 256, "n_harmonics": 10, "ridge": 1e-6,
@@ -571,6 +572,27 @@ def calibrate_phase(law, rate: PhaseRate, recordings, *, rounds: int = PHASE_DEF
     return current, rate, {"phase_calibration_rounds": kept,
                            "phase_rmse_before": float(np.sqrt(start_err) * law.scale),
                            "phase_rmse_after": float(np.sqrt(best_err) * law.scale)}
+
+
+def recording_clock(system, recordings, dts) -> tuple:
+    """``system`` with the recordings' own clock (``recording_clock``; docs/design.md, section 2.26) and a record.
+
+    ``recordings``: every recording given to ``fit`` (user coordinates, all
+    laps), ``dts`` their sample times.  A system without the phase law, or
+    recordings that do not go round its loop, keep no clock (the record says
+    why).
+    """
+    if system.phase_loop is None:
+        return system, {"clock_reason": "no phase law"}
+    planes = [system.normalised_plane(r) for r in recordings]
+    try:
+        clock, offsets, record = fit_clock(loop_geometry(system.phase_loop), planes, dts,
+                                           system.max_speed / system.scale)
+    except ValueError as exc:
+        return system, {"clock_reason": str(exc)}
+    record["clock_rmse"] = float(record["clock_rmse"] * system.scale)  # user units
+    record["clock_period_s"] = float(2 * np.pi / clock.omega)
+    return system.replace(recording_clock={"omega": clock.omega, "offsets": offsets, "phases": clock.start}), record
 
 
 def rollout_check(system) -> dict:
