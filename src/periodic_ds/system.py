@@ -734,10 +734,8 @@ def _check_record(arrays: Mapping, fitted: Mapping) -> None:
 
 def _checked_clock(clock, phase_loop) -> dict | None:
     """A recording clock as ``{"omega": ω > 0, "offsets": [ψ₀, ...], "phases": (M,)}``, or None; ValueError if bad."""
-    if clock is None:
+    if clock is None or phase_loop is None:  # a clock lives on the phase law's loop: dropped with it
         return None
-    if phase_loop is None:
-        raise ValueError("a recording clock needs the phase law (tangential='phase')")
     omega, offsets = float(clock["omega"]), [float(c) for c in clock["offsets"]]
     phases = _frozen_array(clock["phases"], (len(phase_loop),))
     steps = np.diff(np.append(phases, 2 * np.pi))
