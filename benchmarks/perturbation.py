@@ -5,7 +5,11 @@ the same demonstration, runs every scenario of
 :data:`periodic_ds.benchmark._perturb.SCENARIOS` from the demonstration's
 first point (perturbation at 1.5 demonstrated periods, step 0.01 s) and
 measures the recovery (:func:`periodic_ds.benchmark._perturb.recovery`).
-Writes ``OUT/REPORT.md``, ``OUT/results.json`` and one figure per dataset.
+periodic-ds runs twice: autonomous, and synchronised to the demonstration's
+own clock (``phase_reference=model.demonstration_clock``, which runs on
+through a hold as the DMP's clock does).  Writes ``OUT/REPORT.md``,
+``OUT/results.json``, one figure of paths per dataset and ``phase_error.png``
+(the phase against the demonstration's clock after a hold and a push).
 
 Usage::
 
@@ -30,6 +34,11 @@ DATASETS = ["star2", "RShape", "SShape", "OShape", "circle", "star", "Z_shape", 
 DT = 0.01
 TOL = 0.02
 FIGURES = 3  # the report shows the first three datasets' figures
+#: the scenarios of the phase-error figure
+PHASE_FIGURE = ("hold 1 s", "normal 15%")
+#: the methods, in the tables' order: key, label, colour
+METHODS = (("ours", "periodic-ds", "tab:blue"), ("sync", "periodic-ds synchronised", "tab:green"),
+           ("dmp", "rhythmic DMP", "tab:orange"))
 
 
 def run_dataset(name):
@@ -38,8 +47,16 @@ def run_dataset(name):
     from periodic_ds import PeriodicDS
     from periodic_ds.baselines import RhythmicDMP
     from periodic_ds.benchmark._data import load_demo
-    from periodic_ds.benchmark._perturb import SCENARIOS, recovery, reference_lap, simulate_dmp, simulate_system
+    from periodic_ds.benchmark._perturb import (
+        SCENARIOS,
+        phase_error,
+        recovery,
+        reference_lap,
+        simulate_dmp,
+        simulate_system,
+    )
     from periodic_ds.datasets import estimate_period_seconds
+    from periodic_ds.dynamics import wrap_phase
     from periodic_ds.metrics import bounding_box_diagonal
 
     torch.set_num_threads(1)
@@ -54,20 +71,27 @@ def run_dataset(name):
         system = PeriodicDS(random_state=0).fit(demo).system_
     fit_s = time.perf_counter() - t0
     dmp = RhythmicDMP().fit(demo)
-    out = {"dataset": name, "diagonal": diag, "period": period, "fit_s": fit_s, "scenarios": {}}
+    clock = system.demonstration_clock
+    out = {"dataset": name, "diagonal": diag, "period": period, "fit_s": fit_s, "scenarios": {},
+           "clock_period": clock.period}
     t_p, t_after = 1.5 * period, 2.0 * period
-    methods = (("ours", simulate_system, system), ("dmp", simulate_dmp, dmp))
+    methods = (("ours", simulate_system, system, {}), ("sync", simulate_system, system, {"reference": clock}),
+               ("dmp", simulate_dmp, dmp, {}))
     own = {}
-    for method, sim, model in methods:  # each method's own settled loop, unperturbed
-        _, path, _, _ = sim(model, x[0], t_p=t_p, kind="hold", size=0.0, diag=diag, lap=lap, t_after=t_after, dt=DT)
+    for method, sim, model, kw in methods:  # each method's own settled loop, unperturbed
+        _, path, _, _ = sim(model, x[0], t_p=t_p, kind="hold", size=0.0, diag=diag, lap=lap, t_after=t_after, dt=DT,
+                            **kw)
         own[method] = path[-int(round(period / DT)) - 1:]
     for label, kind, size in SCENARIOS:
         rows = {}
-        for method, sim, model in methods:
+        for method, sim, model, kw in methods:
             t, path, p, r = sim(model, x[0], t_p=t_p, kind=kind, size=size, diag=diag, lap=lap, t_after=t_after,
-                                dt=DT)
+                                dt=DT, **kw)
             m = recovery(path, p, r, x, own[method], DT, tol=TOL)
-            rows[method] = {**m, "path": path, "perturbed": p, "release": r}
+            err = phase_error(system, clock, path, DT)  # every method against the demonstration's clock
+            k = min(len(path) - 1, r + int(round(1.0 / DT)))
+            rows[method] = {**m, "path": path, "perturbed": p, "release": r, "phase_error": err,
+                            "lag_after_1s": float(wrap_phase(err[k] - err[p - 1])) / (2 * np.pi)}
         out["scenarios"][label] = rows
     out["demo"] = x
     out["lap"] = lap
@@ -78,8 +102,17 @@ def _fmt_time(v):
     return "never" if not np.isfinite(v) else f"{v:.2f}"
 
 
+def _verdict(a, b):
+    """``a`` against ``b`` on (largest distance, return time, skipped share): more of the three better wins."""
+    score_a = (a["max_distance"], a["return_time"], a["skipped"])
+    score_b = (b["max_distance"], b["return_time"], b["skipped"])
+    wins = sum(x < y - 1e-9 for x, y in zip(score_a, score_b))
+    losses = sum(y < x - 1e-9 for x, y in zip(score_a, score_b))
+    return "better" if wins > losses else ("worse" if losses > wins else "even")
+
+
 def write_report(out, results):
-    lines = ["# Perturbations in mid-lap: periodic-ds against a rhythmic DMP", "",
+    lines = ["# Perturbations in mid-lap: periodic-ds, autonomous and synchronised, against a rhythmic DMP", "",
              "Each run starts on the demonstration's first point; at 1.5 demonstrated periods (mid-lap, after "
              "one settled lap) the robot is held still for 1 s, or pushed by 5 % or 15 % of the demonstration's "
              "bounding-box diagonal along the outward normal or forward along the tangent of the demonstrated "
@@ -87,33 +120,72 @@ def write_report(out, results):
              "method's own unperturbed loop for good (so that a method's accuracy on the loop does not count as a "
              "slow recovery); `max dist` = largest distance from the demonstrated path until then (% of the "
              "diagonal); `skipped` = share of the loop's length ahead of the perturbation that the state did not "
-             "come within 2 % of before it returned. periodic-ds: `PeriodicDS()` defaults; DMP: `RhythmicDMP()` "
-             "defaults (its clock runs on while the robot is held; a push keeps its phase). Step 0.01 s, "
-             f"reference path: the demonstration's first whole lap. Command: `python benchmarks/perturbation.py -o "
-             f"{out}`.", ""]
-    header = ["dataset", "scenario", "return ours (s)", "return DMP (s)", "max dist ours", "max dist DMP",
-              "skipped ours", "skipped DMP", "verdict"]
+             "come within 2 % of before it returned; `lag 1 s` = how far behind the demonstration's clock the "
+             "state is 1 s after the release, less how far it was just before the perturbation (% of a lap; "
+             "measured for every method with the same yardstick, the clock phase of the nearest point of "
+             "periodic-ds's loop). `ours` = `PeriodicDS()` defaults, autonomous; `sync` = the same model "
+             "synchronised to the demonstration's own clock (`phase_reference=model.demonstration_clock`; the "
+             "clock runs on while the robot is held, and the skill catches up along the loop at up to its speed "
+             "bound); DMP = `RhythmicDMP()` defaults (its clock runs on while the robot is held; a push keeps "
+             "its phase). Verdicts: more of (max dist, return, skipped) better. Step 0.01 s, reference path: the "
+             f"demonstration's first whole lap. Command: `python benchmarks/perturbation.py -o {out}`.", ""]
+    header = ["dataset", "scenario", "return ours / sync / DMP (s)", "max dist ours / sync / DMP",
+              "skipped ours / sync / DMP", "lag 1 s ours / sync / DMP", "ours vs DMP", "sync vs DMP"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    summary = {"ours": 0, "dmp": 0, "tie": 0}
+    summary = {m: {"better": 0, "worse": 0, "even": 0} for m in ("ours", "sync")}
     for res in results:
         for label, rows in res["scenarios"].items():
-            o, d = rows["ours"], rows["dmp"]
-            # better: returns sooner (never counts as infinitely late) with no larger detour, or a smaller detour
-            score_o = (o["max_distance"], o["return_time"], o["skipped"])
-            score_d = (d["max_distance"], d["return_time"], d["skipped"])
-            wins = sum(a < b - 1e-9 for a, b in zip(score_o, score_d))
-            losses = sum(b < a - 1e-9 for a, b in zip(score_o, score_d))
-            verdict = "ours better" if wins > losses else ("DMP better" if losses > wins else "even")
-            summary["ours" if wins > losses else ("dmp" if losses > wins else "tie")] += 1
-            lines.append(f"| {res['dataset']} | {label} | {_fmt_time(o['return_time'])} | "
-                         f"{_fmt_time(d['return_time'])} | {100 * o['max_distance']:.1f}% | "
-                         f"{100 * d['max_distance']:.1f}% | {100 * o['skipped']:.1f}% | {100 * d['skipped']:.1f}% | "
-                         f"{verdict} |")
-    lines += ["", f"Verdict (more of the three measures better): periodic-ds better in {summary['ours']} runs, the "
-              f"DMP in {summary['dmp']}, even in {summary['tie']}.", ""]
+            cells = [" / ".join(_fmt_time(rows[m]["return_time"]) for m in ("ours", "sync", "dmp")),
+                     " / ".join(f"{100 * rows[m]['max_distance']:.1f}%" for m in ("ours", "sync", "dmp")),
+                     " / ".join(f"{100 * rows[m]['skipped']:.1f}%" for m in ("ours", "sync", "dmp")),
+                     " / ".join(f"{100 * rows[m]['lag_after_1s']:+.1f}%" for m in ("ours", "sync", "dmp"))]
+            verdicts = []
+            for m in ("ours", "sync"):
+                v = _verdict(rows[m], rows["dmp"])
+                summary[m][v] += 1
+                verdicts.append({"better": "better", "worse": "DMP better", "even": "even"}[v])
+            lines.append(f"| {res['dataset']} | {label} | " + " | ".join(cells + verdicts) + " |")
+    lines += [""]
+    for m, name in (("ours", "periodic-ds (autonomous)"), ("sync", "periodic-ds synchronised")):
+        c = summary[m]
+        lines.append(f"- {name} against the DMP: better in {c['better']} runs, the DMP in {c['worse']}, even in "
+                     f"{c['even']}.")
+    lines += ["", "![phase error after a hold and a push](phase_error.png)", ""]
     for res in results[:FIGURES]:
         lines += [f"![{res['dataset']}]({res['dataset']}.png)", ""]
     (out / "REPORT.md").write_text("\n".join(lines))
+
+
+def draw_phase(out, results):
+    """Phase error against the demonstration's clock after the release: a row per dataset, a column per scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5.2 * len(PHASE_FIGURE), 2.9 * len(results)))
+    axs = fig.subplots(len(results), len(PHASE_FIGURE), squeeze=False)
+    for row, res in enumerate(results):
+        for col, label in enumerate(PHASE_FIGURE):
+            ax = axs[row, col]
+            for method, name, color in METHODS:
+                r = res["scenarios"][label][method]
+                t = (np.arange(len(r["path"])) - r["release"]) * DT
+                keep = t >= -1.5
+                ax.plot(t[keep], 100 * r["phase_error"][keep] / (2 * np.pi), color=color, lw=1.4, label=name)
+                held = (r["release"] - r["perturbed"]) * DT
+            if held > 0:
+                ax.axvspan(-held, 0.0, color="0.9", label="held")
+            ax.axhline(0.0, color="0.6", lw=0.8)
+            ax.axvline(0.0, color="0.6", lw=0.8, ls="--")
+            ax.set_title(f"{res['dataset']}: {label} ({'released' if held > 0 else 'pushed'} at t = 0)", fontsize=9)
+            ax.set_xlabel("time after the release (s)", fontsize=8)
+            ax.set_ylabel("behind the clock (% of a lap)", fontsize=8)
+            ax.tick_params(labelsize=7)
+    axs[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Phase against the demonstration's clock (positive: behind)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "phase_error.png", dpi=90)
 
 
 def draw(out, res):
@@ -123,12 +195,11 @@ def draw(out, res):
     from matplotlib.figure import Figure
 
     labels = list(res["scenarios"])
-    fig = Figure(figsize=(3.2 * len(labels), 6.6))
-    axs = fig.subplots(2, len(labels), squeeze=False)
+    fig = Figure(figsize=(3.2 * len(labels), 3.3 * len(METHODS)))
+    axs = fig.subplots(len(METHODS), len(labels), squeeze=False)
     demo = res["demo"]
     for col, label in enumerate(labels):
-        for row, (method, name, color) in enumerate((("ours", "periodic-ds", "tab:blue"),
-                                                     ("dmp", "rhythmic DMP", "tab:orange"))):
+        for row, (method, name, color) in enumerate(METHODS):
             ax = axs[row, col]
             r = res["scenarios"][label][method]
             path, p, rel = r["path"], r["perturbed"], r["release"]
@@ -147,7 +218,8 @@ def draw(out, res):
             ax.set_ylabel("y (data units)", fontsize=8)
             ax.tick_params(labelsize=7)
     axs[0, 0].legend(fontsize=6, loc="best")
-    fig.suptitle(f"{res['dataset']}: perturbations at 1.5 periods (top: periodic-ds, bottom: rhythmic DMP)")
+    fig.suptitle(f"{res['dataset']}: perturbations at 1.5 periods (rows: periodic-ds, periodic-ds synchronised, "
+                 "rhythmic DMP)")
     fig.tight_layout()
     fig.savefig(out / f"{res['dataset']}.png", dpi=90)
 
@@ -168,9 +240,11 @@ def main(argv=None):
         results = list(tqdm(ex.map(run_dataset, args.datasets), total=len(args.datasets), desc="perturbation"))
     for res in results[:FIGURES]:
         draw(out, res)
+    draw_phase(out, results[:FIGURES])
     write_report(out, results)
     slim = [{**{k: v for k, v in r.items() if k not in ("demo", "lap", "scenarios")},
-             "scenarios": {lab: {m: {k: v for k, v in row.items() if k != "path"} for m, row in rows.items()}
+             "scenarios": {lab: {m: {k: v for k, v in row.items() if k not in ("path", "phase_error")}
+                                 for m, row in rows.items()}
                            for lab, rows in r["scenarios"].items()}} for r in results]
     write_json(out / "results.json", slim)
     print(f"wrote {out / 'REPORT.md'}")

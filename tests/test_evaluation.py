@@ -1,6 +1,7 @@
 """The common evaluation harness, on an analytic limit cycle with known answers."""
 
 import numpy as np
+import pytest
 
 from periodic_ds.evaluation import CORE_LIMITS, describe, evaluate
 
@@ -60,3 +61,20 @@ def test_describe_gives_units_definitions_and_verdicts():
     assert rows["rmse"]["verdict"] == ""  # no core limit on the time-aligned measures
     assert all(r["definition"] for r in rows.values())
     assert CORE_LIMITS["loop_worst_rel"] == 0.06
+
+
+def test_a_late_start_costs_time_aligned_accuracy_but_not_phase_aligned():
+    """The demonstration stays 0.4 rad behind the model's phase after its first second: time-aligned the model is
+    a chord of 0.4 rad off from then on; phase-aligned (the replay read 0.4 rad later in its next lap, a shift of
+    T − 0.4/ω: shifts only go forward in time) only that first second is off."""
+    dt = 0.02
+    t = np.arange(600) * dt
+    phase = _Circle.omega * t - 0.4 * np.clip(t, 0.0, 1.0)  # slows down during the first second
+    demo = np.column_stack([np.cos(phase), np.sin(phase)])
+    res = evaluate(_Circle(), demo, dt, basin_n=0)
+    chord = 2 * np.sin(0.2 * np.clip(t, 0.0, 1.0))  # the exact flow's distance to the demonstration
+    assert res["rmse"] == pytest.approx(np.sqrt(np.mean(chord**2)), rel=1e-9)
+    # a whole number of samples: within ω dt / 2 = 0.016 rad after the first second, up to 0.41 rad during it
+    assert res["rmse_phase"] < 0.25 * res["rmse"]
+    assert res["phase_shift"] == pytest.approx(4.0 - 0.4 / _Circle.omega, abs=dt)
+    assert "rmse_sync" not in res  # no demonstration clock: no synchronised replay

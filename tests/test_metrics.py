@@ -311,3 +311,21 @@ def test_stall_limit_follows_the_demonstrations_slowest_stretch(slow, expected):
     limit, own = stall_limit(x, dt, window_s=1.0)
     assert own == pytest.approx(slow, rel=1e-4)
     assert limit == pytest.approx(expected, rel=1e-4)
+
+
+def test_phase_aligned_finds_the_constant_offset_of_a_periodic_replay():
+    """A replay on the demonstrated circle but ``k0`` samples ahead: time-aligned it is a chord away everywhere,
+    phase-aligned it is exact at the shift ``per_lap − k0`` (the replay has gone round once more by then)."""
+    from periodic_ds.metrics import phase_aligned, rmse
+
+    per_lap, k0 = 100, 23
+    w = 2 * np.pi * np.arange(4 * per_lap) / per_lap
+    demo = np.stack([np.cos(w), np.sin(w)], 1)[:300]
+    ahead = np.stack([np.cos(w + 2 * np.pi * k0 / per_lap), np.sin(w + 2 * np.pi * k0 / per_lap)], 1)
+    assert rmse(ahead, demo) == pytest.approx(2 * np.sin(np.pi * k0 / per_lap), rel=1e-12)
+    out = phase_aligned(ahead, demo, max_shift=per_lap)
+    assert out["shift"] == per_lap - k0 and out["rmse"] < 1e-12 and out["sea"] < 1e-12
+    same = phase_aligned(demo, demo, max_shift=0)
+    assert same["shift"] == 0 and same["rmse"] == 0.0
+    with pytest.raises(ValueError, match="at least"):
+        phase_aligned(demo[:310], demo, max_shift=per_lap)

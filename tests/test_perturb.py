@@ -79,3 +79,24 @@ def test_a_held_dmp_keeps_its_clock_running():
     assert np.all(held[p:r + 1] == held[p])
     # the clock ran through the 1 s hold: 1 s before its end the held run is where the free run ends
     np.testing.assert_allclose(held[-1 - 100], free[-1], atol=0.05)
+
+
+def test_a_held_synchronised_system_reads_its_clock_on_from_the_release(small_model, rose):
+    """The clock runs through the hold: after the release the rollout is the one started there with the clock
+    read from the release's time on (bit for bit), and the phase error it starts with is what the hold cost."""
+    from periodic_ds.benchmark._perturb import phase_error
+
+    system = small_model.system_
+    clock = system.demonstration_clock
+    x = rose.positions
+    diag = float(np.linalg.norm(np.ptp(x, axis=0)))
+    kw = dict(t_p=1.0, kind="hold", size=0.5, diag=diag, lap=x[:200], t_after=1.0, dt=0.01)
+    _, path, p, r = simulate_system(system, x[0], reference=clock, **kw)
+    assert r - p == 50 and np.all(path[p:r + 1] == path[p])
+    np.testing.assert_array_equal(path[r:], system.rollout(path[p], t_max=1.0, dt=0.01,
+                                                           phase_reference=clock.shifted(1.5)))
+    err = phase_error(system, clock, path, 0.01)
+    lost = clock.omega * 0.5  # the reference ran on for 0.5 s while the state stood still
+    assert err[r] - err[p] == pytest.approx(lost, abs=1e-6)
+    _, free, _, _ = simulate_system(system, x[0], **kw)  # autonomous: the hold's lag stays
+    assert abs(phase_error(system, clock, free, 0.01)[-1]) > abs(err[-1]) + 0.5 * lost

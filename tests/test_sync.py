@@ -302,7 +302,7 @@ def test_bad_references_are_refused_with_the_problem_named(system, fitted):
         system.rollout(x0, t_max=1.0, phase_reference=lambda t: np.zeros((len(t), 2)))
     with pytest.raises(ValueError, match="NaN"):
         system.rollout(x0, t_max=1.0, phase_reference=lambda t: np.full_like(t, np.nan))
-    with pytest.raises(ValueError, match="phase law"):
+    with pytest.raises(ValueError, match='tangential="phase"'):
         system.replace(tangential="speed").rollout(x0, t_max=1.0, phase_reference=PhaseClock(1.0))
 
 
@@ -393,3 +393,16 @@ def test_the_controller_runs_on_the_autonomous_law_when_the_reference_fails(syst
     assert ctl.last_reference_ok
     u = ctl.step(np.full(2, np.nan), phase_reference=0.5)  # a sensor fault still commands a stop
     assert not ctl.last_state_ok and np.all(np.isfinite(u))
+
+
+def test_evaluate_measures_the_synchronised_replay(fitted):
+    from periodic_ds.evaluation import evaluate
+
+    model, demo = fitted
+    res = evaluate(model, demo.positions, demo.dt, basin_n=0, min_duration=0.0)
+    n = len(demo.positions)
+    synced = model.rollout(demo.positions[0], t_max=(n - 1) * demo.dt, dt=demo.dt,
+                           phase_reference=model.demonstration_clock)
+    assert res["rmse_sync"] == metrics.rmse(synced, demo.positions)
+    assert res["sea_sync"] == metrics.swept_error_area(synced, demo.positions)
+    assert res["rmse_phase"] <= res["rmse"]  # the shift 0 is among those tried

@@ -8,6 +8,7 @@ from . import metrics
 from ._progress import Stages
 from .datasets import estimate_period
 from .dynamics import follow_loop, loop_geometry, loop_point
+from .errors import NotFittedError
 from .grids import default_starts, grid_starts
 from .metrics import bounding_box_diagonal, loop_errors, min_speed, stall_limit, tail
 from .system import as_system
@@ -24,6 +25,11 @@ _MEASURES = {
     "rmse": ("length", "time-aligned RMSE: root mean squared distance between the reproduction from the "
                        "demonstration's first point and the demonstration, sample by sample (Table II)"),
     "sea": ("area", "swept error area between the reproduction and the demonstration, sample by sample (Table II)"),
+    "rmse_phase": ("length", "phase-aligned RMSE: the same reproduction at its own best constant time shift"),
+    "sea_phase": ("area", "phase-aligned SEA: the swept error area at that shift"),
+    "rmse_sync": ("length", "synchronised RMSE: the reproduction from the first point in step with the "
+                            "demonstration's own clock (phase_reference=demonstration_clock), sample by sample"),
+    "sea_sync": ("area", "synchronised SEA: the swept error area of that reproduction"),
     "loop_mean_rel": ("share", "mean distance of the settled loop to the demonstration, of its diagonal"),
     "loop_worst_rel": ("share", "largest distance of the settled loop to the demonstration, of its diagonal"),
     "loop_coverage_mean_rel": ("share", "mean distance of the demonstration to the settled loop, of its diagonal"),
@@ -165,6 +171,16 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
     * Time-aligned (the paper's Table II): one rollout from the
       demonstration's first point with the demonstration's own step ``dt``
       and as many samples as the demonstration; RMSE and SEA against it.
+    * Phase-aligned: the same rollout, continued, at its own best constant
+      time shift within 1.1 periods (:func:`~periodic_ds.metrics.phase_aligned`):
+      ``rmse_phase``, ``sea_phase`` and ``phase_shift`` (s).  An autonomous
+      system started on the first point starts at that point's phase; this
+      measures its replay without that constraint, and a clock-driven
+      method's the same way.
+    * Synchronised (methods with a ``demonstration_clock``, the phase law):
+      a rollout from the first point with
+      ``phase_reference=method.demonstration_clock``, time-aligned:
+      ``rmse_sync``, ``sea_sync``.
     * Phase-free: a rollout from the same point for ``max(min_duration,
       (settle_periods + 3) T)`` seconds (``T`` the demonstrated period); on its
       last ``settle_periods`` periods, :func:`~periodic_ds.metrics.loop_errors`
@@ -183,7 +199,8 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
         The demonstration's sampling step (s).
 
     return_aligned : bool
-        Also return the time-aligned rollout ``(n, 2)`` as ``"aligned"``.
+        Also return the time-aligned rollout ``(n, 2)`` as ``"aligned"`` (and
+        the synchronised one as ``"synced"``).
     progress : bool, default False
         A progress bar over the stages (rollouts, measures, basin), on stderr.
 
@@ -206,7 +223,8 @@ def _evaluate(method, demo, dt, settle_periods, min_duration, basin_n, return_al
     diag = bounding_box_diagonal(demo)
     p = estimate_period(demo)
     period = (n - 1) * dt if p is None else p * dt
-    duration = max(min_duration, (settle_periods + 3) * period, (n - 1) * dt)
+    max_shift = int(np.ceil(1.1 * period / dt))
+    duration = max(min_duration, (settle_periods + 3) * period, (n - 1 + max_shift) * dt)
     # one batched rollout: the demonstration's first point, then the basin grid
     starts = demo[:1] if not basin_n else np.vstack([demo[:1], metrics.basin_starts(demo, basin_n)])
     paths = np.asarray(method.rollout(starts, t_max=duration, dt=dt)).reshape(len(starts), -1, demo.shape[1])
@@ -215,6 +233,12 @@ def _evaluate(method, demo, dt, settle_periods, min_duration, basin_n, return_al
     aligned = long[:n]
     out = {"diagonal": diag, "rmse": float(metrics.rmse(aligned, demo)),
            "sea": float(metrics.swept_error_area(aligned, demo))}
+    shifted = metrics.phase_aligned(long, demo, min(max_shift, len(long) - n))
+    out.update(rmse_phase=shifted["rmse"], sea_phase=shifted["sea"], phase_shift=shifted["shift"] * dt)
+    clock = _clock_of(method)
+    if clock is not None:
+        synced = np.asarray(method.rollout(demo[0], t_max=(n - 1) * dt, dt=dt, phase_reference=clock))[:n]
+        out.update(rmse_sync=float(metrics.rmse(synced, demo)), sea_sync=float(metrics.swept_error_area(synced, demo)))
     settled = long[-int(round(settle_periods * period / dt)) - 1:]
     loop = loop_errors(settled, demo)
     one = metrics.period_slice(settled, dt, period)
@@ -234,7 +258,17 @@ def _evaluate(method, demo, dt, settle_periods, min_duration, basin_n, return_al
         out["basin_coverage"] = metrics.settled_on_loop(paths[1:], demo)["coverage"]
     if return_aligned:
         out["aligned"] = aligned
+        if clock is not None:
+            out["synced"] = synced
     return out
+
+
+def _clock_of(method):
+    """``method.demonstration_clock``, or None for a method without one (no phase law, a baseline, an old file)."""
+    try:
+        return getattr(method, "demonstration_clock", None)
+    except (ValueError, NotFittedError):
+        return None
 
 
 def timing_oracle(model, demonstration, dt: float) -> dict:

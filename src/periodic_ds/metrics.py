@@ -45,6 +45,7 @@ __all__ = [
     "detours",
     "settled_on_loop",
     "periodic_floor",
+    "phase_aligned",
 ]
 
 
@@ -785,6 +786,41 @@ def settled_on_loop(paths, demonstration, tol: float | None = None) -> dict:
         "mean_error": mean_err,
         "worst_error": worst_err,
     }
+
+
+def phase_aligned(reproduction, demonstration, max_shift: int) -> dict:
+    """Time-aligned RMSE and SEA of a reproduction at its own best constant time shift (phase-aligned Table II).
+
+    A reproduction from the demonstration's first point is compared with the
+    demonstration sample by sample after dropping its first ``k`` samples,
+    ``RMSE_k = rmse(r[k : k + n], d)``, for every ``k ≤ max_shift``; the
+    ``k`` of the smallest RMSE is kept (one constant phase offset per
+    method: a time shift of ``k`` samples), and the SEA is taken at that
+    same shift.  ``max_shift`` should cover a period, so that every
+    constant phase is tried on a settled, periodic reproduction.
+
+    Parameters
+    ----------
+    reproduction : ndarray (n_r, d)
+        At least ``n + max_shift`` samples (``n`` the demonstration's).
+    demonstration : ndarray (n, d)
+    max_shift : int
+        Largest shift tried, in samples (``>= 0``).
+
+    Returns
+    -------
+    dict
+        ``rmse``, ``sea`` (this module's conventions) and ``shift`` (samples).
+    """
+    r = np.asarray(_positions(reproduction), float)
+    d = np.asarray(_positions(demonstration), float)
+    n, k_max = len(d), int(max_shift)
+    if k_max < 0 or len(r) < n + k_max:
+        raise ValueError(f"phase_aligned needs a reproduction of at least {n} + max_shift = {n + max(k_max, 0)} "
+                         f"samples and max_shift >= 0, got {len(r)} samples and max_shift={max_shift}")
+    sq = np.array([np.mean(np.sum((r[k:k + n] - d) ** 2, axis=-1)) for k in range(k_max + 1)])
+    k = int(np.argmin(sq))
+    return {"rmse": float(np.sqrt(sq[k])), "sea": swept_error_area(r[k:k + n], d), "shift": k}
 
 
 def periodic_floor(demonstration, dt: float, *, n_harmonics: int | None = None, period: float | None = None) -> dict:

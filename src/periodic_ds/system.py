@@ -323,7 +323,7 @@ class PeriodicSystem(_LoopSkill, _PoseSkill):
     tempo: float = 1.0
     attitude: OrientationTracker | None = None
     tangent_band: float = 0.0
-    sync_gain: float = 2.0
+    sync_gain: float = 4.0
     recording_clock: Mapping | None = None
     _kernel: runtime.RuntimeState = field(init=False)
     _identity_frame: bool = field(init=False)

@@ -14,12 +14,18 @@ after one settled lap):
   forward along the tangent, of the demonstrated path at that point.  The
   DMP's phase and velocity state are kept.
 
+A periodic-ds system may also run synchronised (``reference``: a phase
+reference, the demonstration's own clock): its clock runs on while it is
+held, as the DMP's does, and after the release it catches up along the
+loop at up to its speed bound (docs/design.md, section 2.26).
+
 After the release, :func:`recovery` measures the time until the state is
 back within 2 % of the diagonal of the demonstrated path for good, the
 largest distance from the path until then, and the share of the loop that
 the state skipped on its way back (the part of the path ahead of the
-perturbation that it never came within 2 % of before it returned).
-Arrays only; ``benchmarks/perturbation.py`` fits, runs and reports.
+perturbation that it never came within 2 % of before it returned);
+:func:`phase_error` the phase of a path against a clock.  Arrays only;
+``benchmarks/perturbation.py`` fits, runs and reports.
 """
 
 from __future__ import annotations
@@ -27,11 +33,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..datasets import split_laps
-from ..dynamics import loop_geometry, nearest_on_loop, resample_loop
+from ..dynamics import loop_geometry, nearest_on_loop, resample_loop, wrap_phase
 from ..geometry import point_to_curve_distance, signed_area
 from ..metrics import bounding_box_diagonal
 
-__all__ = ["SCENARIOS", "reference_lap", "perturbation", "simulate_system", "simulate_dmp", "recovery"]
+__all__ = ["SCENARIOS", "reference_lap", "perturbation", "simulate_system", "simulate_dmp", "recovery", "phase_error"]
 
 #: (label, kind, size): size is seconds for "hold", a fraction of the diagonal for pushes
 SCENARIOS = (("hold 1 s", "hold", 1.0), ("normal 5%", "normal", 0.05), ("normal 15%", "normal", 0.15),
@@ -61,24 +67,37 @@ def perturbation(lap: np.ndarray, x: np.ndarray, kind: str, size: float, diag: f
     return size * diag * normal
 
 
+def _read_from(reference, t0: float):
+    """The phase reference read from ``t0`` on (``t ↦ reference(t + t0)``), keeping a clock's analytic rate."""
+    if reference is None:
+        return None
+    if hasattr(reference, "shifted"):
+        return reference.shifted(t0)
+    return lambda t: reference(np.asarray(t, float) + t0)
+
+
 def simulate_system(system, x0, *, t_p: float, kind: str, size: float, diag: float, lap, t_after: float,
-                    dt: float = 0.01) -> tuple[np.ndarray, np.ndarray, int, int]:
+                    dt: float = 0.01, reference=None) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Run a :class:`~periodic_ds.system.PeriodicSystem` through one scenario.
 
-    Returns ``t (n,)``, ``path (n, 2)``, the index of the perturbation and
-    the index of the release (equal for a push).
+    ``reference``: a phase reference (``t`` in s from the start of the run ->
+    rad) to run synchronised to, which keeps running while the state is
+    held; ``None``: the autonomous law.  Returns ``t (n,)``, ``path (n, 2)``,
+    the index of the perturbation and the index of the release (equal for a
+    push).
     """
     n_p = int(round(t_p / dt))
-    before = system.rollout(np.asarray(x0, float), t_max=n_p * dt, dt=dt)
+    before = system.rollout(np.asarray(x0, float), t_max=n_p * dt, dt=dt, phase_reference=reference)
     x = before[-1]
     parts = [before]
+    n_h = int(round(size / dt)) if kind == "hold" else 0
     if kind == "hold":
-        n_h = int(round(size / dt))
         parts.append(np.repeat(x[None], max(n_h - 1, 0), axis=0))  # held at t_p … t_p + size, released then
         start = x
     else:
         start = x + perturbation(lap, x, kind, size, diag)
-    after = system.rollout(start, t_max=t_after, dt=dt)
+    # the rollout after the release starts at step n_p + n_h of the run (the push replaces step n_p)
+    after = system.rollout(start, t_max=t_after, dt=dt, phase_reference=_read_from(reference, (n_p + n_h) * dt))
     if kind == "hold" and n_h == 0:
         after = after[1:]  # no hold: the rollout goes on from the last sample
     elif kind != "hold":
@@ -127,6 +146,16 @@ def simulate_dmp(dmp, x0, *, t_p: float, kind: str, size: float, diag: float, la
         path.append(y.copy())
     path = np.asarray(path)
     return np.arange(len(path)) * dt, path, n_p, n_p + n_h
+
+
+def phase_error(system, clock, path: np.ndarray, dt: float) -> np.ndarray:
+    """``wrap(ψ_clock(t) − ψ(x(t)))`` (rad) along a path ``(n, D)`` sampled every ``dt`` from the run's start.
+
+    ``ψ(x)`` is ``system.clock_phase`` (the state's nearest loop point, on the
+    recordings' clock), so any method's path, a DMP's too, is measured with
+    the same yardstick: positive when it is behind the clock.
+    """
+    return wrap_phase(clock(np.arange(len(path)) * dt) - system.clock_phase(path))
 
 
 def recovery(path: np.ndarray, perturbed: int, release: int, demonstration: np.ndarray, own_loop: np.ndarray,

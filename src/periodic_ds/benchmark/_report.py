@@ -27,6 +27,13 @@ def _pct(x):
     return "–" if x is None else f"{100 * x:.2f}%"
 
 
+def _ratio(value, floor):
+    """``value (value/floor ×)``, or ``–`` where either is missing."""
+    if value is None or floor is None or not np.isfinite(floor) or floor <= 0:
+        return _f(value)
+    return f"{_f(value)} ({value / floor:.3f}×)"
+
+
 def _table(header, rows):
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -76,6 +83,93 @@ def _overlay_figure(path, results, names):
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def _floor_of(name):
+    demo = load_demo(name)
+    try:
+        return periodic_floor(demo.positions, demo.dt)
+    except ValueError:  # no period to replay at
+        return None
+
+
+def _modes_section(results, table2, datasets2d) -> list:
+    """Table II and every dataset by replay mode: autonomous phase-aligned, synchronised, against the floor."""
+    lines = ["## Table II by replay mode: phase-aligned and synchronised, against the floor", "",
+             "An autonomous system started on the demonstration's first point starts at that point's phase, a "
+             "clock-driven DMP at its clock's, so the time-aligned figures above mix the shape and timing of a "
+             "replay with where it starts. Here each reproduction is also measured **phase-aligned** (the same "
+             "rollout at its own best constant time shift within 1.1 periods, `periodic_ds.metrics.phase_aligned`; "
+             "SEA at the RMSE's shift) and, for periodic-ds, **synchronised** from the first point "
+             "(`rollout(x0, phase_reference=model.demonstration_clock)`: the skill's clock in step with the "
+             "recording's own, fitted over all laps, time-aligned). A DMP's time-aligned replay is already in step "
+             "with its clock, so it is the DMP's synchronised figure. `(…×)`: the ratio to the floor, the best "
+             "strictly periodic replay (`periodic_ds.metrics.periodic_floor`); targets for the synchronised "
+             "replay: RMSE within 1.05× the floor, and no worse than the DMP.", ""]
+    rows, verdict = [], []
+    for name in table2:
+        floor = _floor_of(name)
+        fr, fs = (floor["rmse"], floor["sea"]) if floor else (None, None)
+        for method in ("dmp", "gp", "paper", "ours"):
+            r = results.get(f"{name}/{method}")
+            if r is None or "error" in r:
+                continue
+            rows.append([name, METHOD_LABELS[method], _ratio(r["rmse"], fr), _ratio(r["sea"], fs),
+                         _ratio(r.get("rmse_phase"), fr), _ratio(r.get("sea_phase"), fs),
+                         _ratio(r.get("rmse_sync"), fr), _ratio(r.get("sea_sync"), fs)])
+        verdict += _mode_verdicts(name, results, fr)
+    lines += _table(["dataset", "method", "time-aligned RMSE", "SEA", "phase-aligned RMSE", "SEA",
+                     "synchronised RMSE", "SEA"], rows)
+    lines += [""] + verdict + [""]
+    lines += ["### Every 2-D dataset by replay mode", "",
+              "The same measures for `ours` and the DMP on every 2-D dataset (this library's conventions).", ""]
+    rows, tally = [], {"n": 0, "floor": 0, "rmse": 0, "sea": 0, "phase_rmse": 0, "phase_sea": 0}
+    for name in datasets2d:
+        ours, dmp = results.get(f"{name}/ours"), results.get(f"{name}/dmp")
+        if ours is None or "error" in ours:
+            continue
+        floor = _floor_of(name)
+        fr, fs = (floor["rmse"], floor["sea"]) if floor else (None, None)
+        has_dmp = dmp is not None and "error" not in dmp
+        sync = ours.get("rmse_sync")
+        if has_dmp and sync is not None and fr is not None:
+            tally["n"] += 1
+            tally["floor"] += sync <= 1.05 * fr
+            tally["rmse"] += sync <= dmp["rmse"]
+            tally["sea"] += ours["sea_sync"] <= dmp["sea"]
+            tally["phase_rmse"] += ours["rmse_phase"] <= dmp["rmse_phase"]
+            tally["phase_sea"] += ours["sea_phase"] <= dmp["sea_phase"]
+        dm = [_ratio(dmp[k], fr if "rmse" in k else fs) if has_dmp else "failed"
+              for k in ("rmse", "sea", "rmse_phase", "sea_phase")]
+        rows.append([name, _f(fr), _f(fs), _ratio(ours["rmse_phase"], fr), _ratio(ours["sea_phase"], fs),
+                     _ratio(sync, fr), _ratio(ours.get("sea_sync"), fs)] + dm)
+    lines += _table(["dataset", "floor RMSE", "floor SEA", "ours phase-aligned RMSE", "SEA", "ours synchronised RMSE",
+                     "SEA", "DMP RMSE", "SEA", "DMP phase-aligned RMSE", "SEA"], rows)
+    n = tally["n"]
+    lines += ["", f"Of the {n} datasets with a floor, a DMP and a synchronised replay: ours synchronised is within "
+              f"1.05× the floor on {tally['floor']}, has an RMSE no larger than the DMP's on {tally['rmse']} and an "
+              f"SEA no larger on {tally['sea']}; phase-aligned, ours has the RMSE no larger than the DMP's on "
+              f"{tally['phase_rmse']} and the SEA no larger on {tally['phase_sea']}.", ""]
+    return lines
+
+
+def _mode_verdicts(name, results, floor_rmse) -> list:
+    """One line per target of the synchronised and phase-aligned replays on ``name``."""
+    ours, dmp = results.get(f"{name}/ours"), results.get(f"{name}/dmp")
+    if ours is None or "error" in ours or ours.get("rmse_sync") is None:
+        return [f"- {name}: no synchronised replay (the fit has no demonstration clock)."] if ours else []
+    out = []
+    if floor_rmse:
+        ratio = ours["rmse_sync"] / floor_rmse
+        out.append(f"- {name}: synchronised RMSE {ratio:.3f}× the floor "
+                   f"({'within' if ratio <= 1.05 else '**above**'} the 1.05× target).")
+    if dmp is not None and "error" not in dmp:
+        for key, label in (("rmse", "RMSE"), ("sea", "SEA")):
+            sync, phase = ours[f"{key}_sync"], ours[f"{key}_phase"]
+            out.append(f"  - synchronised {label} {_f(sync)} against the DMP's {_f(dmp[key])} "
+                       f"({'no worse' if sync <= dmp[key] else '**worse**'}); phase-aligned {_f(phase)} against "
+                       f"{_f(dmp[f'{key}_phase'])} ({'no worse' if phase <= dmp[f'{key}_phase'] else '**worse**'}).")
+    return out
 
 
 def write_report(out: Path, results: dict, datasets2d, table2, quick):
@@ -156,6 +250,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
                            f"{_f(dmp['rmse'])} ({'better' if r_ok else '**worse**'}), SEA {_f(ours['sea'])} vs "
                            f"{_f(dmp['sea'])} ({'better' if s_ok else '**worse**'}).")
     lines += verdict + [""]
+
+    lines += _modes_section(results, table2, datasets2d)
 
     # -- time-aligned on every dataset
     lines += ["## Time-aligned accuracy on every 2-D dataset", "",
@@ -279,7 +375,8 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
     if warn:
         lines += ["## Warnings raised while fitting", ""] + [f"- {w}" for w in warn] + [""]
 
-    slim = {k: {kk: vv for kk, vv in r.items() if kk not in ("aligned", "grid", "demo")} for k, r in results.items()}
+    slim = {k: {kk: vv for kk, vv in r.items() if kk not in ("aligned", "synced", "grid", "demo")}
+            for k, r in results.items()}
     slim["table2"] = {f"{n}/{m}": {k: v for k, v in c.items() if k != "replay"} for (n, m), c in conv.items()}
     write_json(out / "results.json", slim)
     report = out / "REPORT.md"
