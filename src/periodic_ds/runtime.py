@@ -71,6 +71,7 @@ from tqdm.auto import tqdm
 from . import _runtime_numba as nb
 from ._backend import COMPILED, DEFAULT_BACKEND, check_backend
 from .dynamics import loop_clock, loop_geometry
+from .energy import warmup_training
 from .energy._fast import FlatEnergy, layout_offsets
 from .energy._flow import flow_layout, kernel_arrays
 
@@ -174,7 +175,8 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
     beside the package; a cold first run is otherwise a silent minute.  So,
     once per process and only when the cache is missing, this writes one
     line saying what is happening and roughly how long it takes, compiles
-    every run-time kernel at once (:func:`warmup`, for both energies), and
+    every run-time kernel at once (:func:`warmup`, for both energies) and
+    both energies' training kernels (:func:`~periodic_ds.energy.warmup_training`), and
     ends the same line with the time it took.  On a terminal the line shows
     the elapsed time, rewritten in place every :data:`HEARTBEAT_SECONDS`;
     elsewhere (a log, a pipe) it is written once, in two parts.  The fit
@@ -194,7 +196,8 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
     if os.path.exists(index):
         return False
     out = sys.stderr if stream is None else stream
-    head = ("periodic-ds: compiling the run-time kernels (first run only, from 20 s to 2 minutes; cached in "
+    head = ("periodic-ds: compiling the run-time kernels and the training kernels (first run only, from 20 s to 2 "
+            "minutes; cached in "
             f"{os.path.dirname(index)})")
     if not compile_now:
         print(head, file=out, flush=True)
@@ -215,6 +218,7 @@ def announce_first_compile(stream=None, *, compile_now: bool = True) -> bool:
     try:
         warmup()
         warmup(_dummy_state(flow=True))
+        warmup_training()
     finally:
         done.set()
         if terminal:
