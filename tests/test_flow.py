@@ -357,7 +357,8 @@ def test_reference_lap_is_one_whole_lap_when_the_laps_differ_in_duration():
     t = np.concatenate([2 * np.pi * (k + np.arange(n) / n) for k, n in enumerate((40, 90, 60))])
     demo = np.c_[1.4 * np.cos(t), 0.5 * np.sin(t)]
     lap = reference_lap([demo])
-    assert turns(lap) == 1 and 35 <= len(lap) <= 95
+    # a winding number is an integer; its sum of len(lap) angles (each |θ| ≤ π) rounds by at most len(lap)·π·eps
+    assert abs(turns(lap) - 1) <= len(lap) * np.pi * np.finfo(float).eps and 35 <= len(lap) <= 95
     np.testing.assert_allclose(np.abs(signed_area(lap)), np.pi * 1.4 * 0.5, rtol=0.02)  # the ellipse's area
 
 

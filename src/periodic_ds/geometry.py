@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ._geometry_numba import winding_numbers
+
 __all__ = [
     "signed_area",
     "area_plane",
@@ -103,12 +105,10 @@ def winding_number(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
         Sum of the signed angles subtended by the segments, over ``2π``.
     """
     p = np.asarray(points, dtype=float)
-    a = curve[None, :, :] - p.reshape(-1, 1, 2)
-    b = np.roll(curve, -1, axis=0)[None, :, :] - p.reshape(-1, 1, 2)
-    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    dot = (a * b).sum(-1)
-    w = np.arctan2(cross, dot).sum(-1) / (2 * np.pi)
-    return w.reshape(p.shape[:-1])
+    c = np.ascontiguousarray(curve, dtype=float)
+    if p.shape[-1:] != (2,) or c.ndim != 2 or c.shape[1] != 2 or len(c) == 0:
+        raise ValueError(f"winding_number needs points (..., 2) and a curve (n, 2), got {p.shape} and {c.shape}")
+    return winding_numbers(np.ascontiguousarray(p.reshape(-1, 2)), c).reshape(p.shape[:-1])
 
 
 def turns(curve: np.ndarray) -> float:

@@ -24,6 +24,7 @@ torch reference of the speed that the compiled kernel evaluates.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -146,6 +147,17 @@ def follow_loop(geometry: LoopGeometry, path, window: float = 0.125) -> np.ndarr
     return np.unwrap(2.0 * np.pi * ell / g.length)
 
 
+@functools.lru_cache(maxsize=16)
+def _lap_basis(n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
+    """``cos kφ`` and ``sin kφ`` ``(1024, K)`` on 1024 phases over a lap (read-only, computed once per ``K``)."""
+    grid = np.linspace(0.0, 2.0 * np.pi, 1024, endpoint=False)
+    kp = np.multiply.outer(grid, np.arange(1, n_harmonics + 1))
+    out = (np.cos(kp), np.sin(kp))
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
 class PhaseRate(NamedTuple):
     """``t(φ) = κ φ + Σ_k b_k cos kφ + c_k sin kφ`` (s); ``ω(φ) = 1/t'(φ)`` (rad/s), ``T = 2π κ``.
 
@@ -175,9 +187,11 @@ class PhaseRate(NamedTuple):
     def derivative(self, phi) -> np.ndarray:
         """``t'(φ)`` (s/rad), shape of ``phi``: clipped at ``min_fraction · κ``, then scaled to a mean over a lap
         of ``κ`` where that keeps it above the clip (the clip wins: it is the speed bound)."""
-        grid = np.linspace(0.0, 2.0 * np.pi, 1024, endpoint=False)
         floor = self.min_fraction * self.kappa
-        mean = np.maximum(self._raw_derivative(grid), floor).mean()
+        cos_kp, sin_kp = _lap_basis(len(self.cos_coef))  # _raw_derivative on the lap's 1024 phases
+        k = np.arange(1, len(self.cos_coef) + 1)
+        raw = self.kappa + (cos_kp * (k * self.sin_coef) - sin_kp * (k * self.cos_coef)).sum(-1)
+        mean = np.maximum(raw, floor).mean()
         return np.maximum(np.maximum(self._raw_derivative(phi), floor) * (self.kappa / mean), floor)
 
     def rate(self, phi) -> np.ndarray:

@@ -231,6 +231,13 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
     RB = np.empty((L, nf))
     ES = np.empty((L, nf))
     Z = np.empty((nf, 2))
+    # each coupling's derivatives, cell and weights, kept for the reverse passes (not evaluated twice)
+    FD = np.empty((L, nf, 2))
+    FW = np.empty((L, nf, 4))
+    FR = np.empty((L, nf), np.int64)
+    CD = np.empty((L, M, 2))
+    CW = np.empty((L, M, 4))
+    CR = np.empty((L, M), np.int64)
     for p in range(nf):
         a = E[0] if p == 0 else F[p - 1, 0]
         b = E[1] if p == 0 else F[p - 1, 1]
@@ -242,7 +249,9 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
             RB[k, p] = b
             u = a if k % 2 == 0 else b
             v = b if k % 2 == 0 else a
-            ls, t, _, _, _, _, _, _, _ = _coupling(E, k, W, r0, u, knots, bound)
+            ls, t, dls, dt, rs, w0, w1, w2, w3 = _coupling(E, k, W, r0, u, knots, bound)
+            FD[k, p, 0], FD[k, p, 1], FR[k, p] = dls, dt, rs
+            FW[k, p, 0], FW[k, p, 1], FW[k, p, 2], FW[k, p, 3] = w0, w1, w2, w3
             e = math.exp(ls)
             ES[k, p] = e
             if k % 2 == 0:
@@ -260,7 +269,9 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
         b = z0b + radius * math.sin(angle[p])
         for k in range(L - 1, -1, -1):
             u = a if k % 2 == 0 else b
-            ls, t, _, _, _, _, _, _, _ = _coupling(E, k, W, r0, u, knots, bound)
+            ls, t, dls, dt, rs, w0, w1, w2, w3 = _coupling(E, k, W, r0, u, knots, bound)
+            CD[k, p, 0], CD[k, p, 1], CR[k, p] = dls, dt, rs
+            CW[k, p, 0], CW[k, p, 1], CW[k, p, 2], CW[k, p, 3] = w0, w1, w2, w3
             ei = math.exp(-ls)
             if k % 2 == 0:
                 b = (b - t) * ei
@@ -356,7 +367,8 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
             else:
                 u, vp, gu, gv = pb, pa, gpb, gpa
             ei = EI[k, p]
-            _, _, dls, dt, rs, w0, w1, w2, w3 = _coupling(E, k, W, r0, u, knots, bound)
+            dls, dt, rs = CD[k, p, 0], CD[k, p, 1], CR[k, p]
+            w0, w1, w2, w3 = CW[k, p, 0], CW[k, p, 1], CW[k, p, 2], CW[k, p, 3]
             gvy = gv * ei
             gt = -gv * ei
             gls = -gv * vp
@@ -381,7 +393,8 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
             else:
                 u, v, gu, gv = RB[k, p], RA[k, p], gb, ga
             e = ES[k, p]
-            _, _, dls, dt, rs, w0, w1, w2, w3 = _coupling(E, k, W, r0, u, knots, bound)
+            dls, dt, rs = FD[k, p, 0], FD[k, p, 1], FR[k, p]
+            w0, w1, w2, w3 = FW[k, p, 0], FW[k, p, 1], FW[k, p, 2], FW[k, p, 3]
             gls = gv * v * e
             gt = gv
             gvr = gv * e
