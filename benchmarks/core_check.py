@@ -53,7 +53,7 @@ def run_one(name, out, params):
     # eq. 15 where the correction is feasible: compare V with its prediction after 1 s
     feas = model.feasible(paths)
     k = int(round(1.0 / 0.02))
-    pred = model.level_ + np.exp(-model.rate / model.level_ * t[k]) * (energies[:, 0] - model.level_)
+    pred = model.level_ + np.exp(-model.system_.rate / model.level_ * t[k]) * (energies[:, 0] - model.level_)
     ok = feas[:, : k + 1].all(axis=1)
     eq15 = float(np.max(np.abs(energies[ok, k] - pred[ok]) / np.abs(energies[ok, 0] - model.level_ + 1e-12))) \
         if ok.any() else None
@@ -77,7 +77,7 @@ def main(argv=None):
     ap.add_argument("-o", "--output", default="benchmarks/results/core")
     ap.add_argument("--datasets", nargs="*", default=DATASETS)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--epochs", type=int, default=2000)
+    ap.add_argument("--epochs", type=int, default=None, help="default: the estimator's (each energy's own budget)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--paper", action="store_true", help="the paper's loss and system (no J_s, no floor)")
     args = ap.parse_args(argv)
