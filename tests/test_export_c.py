@@ -203,12 +203,14 @@ def test_interface_macros_and_includes(spatial, planar):
     fast = planar.with_tempo(1.7)
     assert float(_macro(c_source(fast), "PERIODIC_DS_TEMPO")) == 1.7
     assert float(_macro(c_source(fast), "PERIODIC_DS_MAX_SPEED")) == fast.speed_limit
-    assert "pds_tr_X" not in c_source(planar) and int(_macro(c_source(planar), "PERIODIC_DS_DIM")) == 2
+    assert "double pds_tr_X[" not in c_source(planar) and int(_macro(c_source(planar), "PERIODIC_DS_DIM")) == 2
 
 
 def test_the_flow_file_has_the_flow_and_no_paper_energy(flow, planar):
-    assert "PDS_N_LAYERS" in c_source(flow) and "PDS_L_W1" not in c_source(flow)
-    assert "PDS_L_W1" in c_source(planar) and "PDS_N_LAYERS" not in c_source(planar)
+    """Both energies' code is in every file (the package's one source); the parameters select one of them."""
+    assert "#define PDS_N_LAYERS" in c_source(flow) and "#define PDS_L_W1" not in c_source(flow)
+    assert "#define PDS_L_W1" in c_source(planar) and "#define PDS_N_LAYERS" not in c_source(planar)
+    assert int(_macro(c_source(flow), "PDS_FLOW")) == 1 and int(_macro(c_source(planar), "PDS_FLOW")) == 0
 
 
 def test_export_writes_the_source_atomically(planar, tmp_path):
