@@ -1,26 +1,32 @@
 """A fitted system as one self-contained C99 file, for a real-time control loop.
 
 :func:`export_c` writes the law of :meth:`periodic_ds.PeriodicSystem.velocity`
-as C: the compiled kernel's state (:attr:`PeriodicSystem.kernel_state`, the
-energy's weights, the GP coefficients, the phase law's loop, the tracker,
-the frame and every scalar, with the tempo already applied) as ``static const
-double`` arrays and macros, and the kernel's arithmetic
+(and, for a pose skill, of :meth:`~periodic_ds.PeriodicSystem.pose_velocity`)
+as C.  The code is the package's own C, real ``.c``/``.h`` files in
+``periodic_ds/_c`` (:func:`source_folder`): the compiled kernel's arithmetic
 (:mod:`periodic_ds._runtime_numba`: the energy and its gradient, the GP mean,
 the tangential law, the closed-form projection of eqs. 10-11 with its
 infeasible branches, the far guard, eq. 16's tracking and the speed clip)
 transcribed operation by operation, one state per call, each sum in the
-kernel's order.  The file includes ``<math.h>``, ``<stdint.h>`` and
-``<string.h>`` (and, on x86, the compiler's SSE2/AVX2 intrinsics headers)
-and links only libm.
+kernel's order, and the pose law's rotations (``pds_rotation.h``).  The
+numbers are this module's: :func:`c_parameters` writes the kernel's state
+(:attr:`PeriodicSystem.kernel_state`, with the tempo already applied) and the
+orientation tracker as the generated header ``periodic_ds_params.h``, whose
+``#define`` switches select the parts; :func:`c_source` inlines that header
+and the sources at their ``#include`` lines into one file (docs/design.md,
+section 2.20, says why one file).  It includes ``<math.h>``, ``<stdint.h>``
+and ``<string.h>`` (and, on x86, the compiler's SSE2/AVX2 intrinsics
+headers) and links only libm.
 
 Vector paths (SSE2; AVX2 where the file is compiled for it, or, with GCC or
-Clang on x86-64, a second copy of the law for AVX2 chosen at run time by
-``__builtin_cpu_supports``) do the scalar code's operations lane by lane, so
-every path gives the same doubles; none uses FMA.  The results equal the
-compiled kernel's bit for bit for the paper's energy, as far as both call
-the same libm; the flow energy's spline couplings are the same operations as
-the kernel's (one ``exp`` per coupling), so they agree to rounding
-(``tests/test_export_c.py`` bounds the difference by ``1e-9`` relative).
+Clang on x86-64, a second copy of the GP and phase sums for AVX2 chosen at
+run time by ``__builtin_cpu_supports``) do the scalar code's operations lane
+by lane, so every path gives the same doubles; none uses FMA.  The results
+equal the compiled kernel's bit for bit for the paper's energy, as far as
+both call the same libm; the flow energy's spline couplings are the same
+operations as the kernel's (one ``exp`` per coupling), so they agree to
+rounding (``tests/test_export_c.py`` bounds the difference by ``1e-9``
+relative).
 
 The file's interface (``prefix`` is ``"periodic_ds"`` unless given)::
 
@@ -28,13 +34,22 @@ The file's interface (``prefix`` is ``"periodic_ds"`` unless given)::
     #define PERIODIC_DS_N_TRACKED  D - 2
     #define PERIODIC_DS_MAX_SPEED  ...        /* bound on |v|: system.speed_limit */
     #define PERIODIC_DS_TEMPO      ...        /* system.tempo, already in the law */
+    #define PERIODIC_DS_POSE       0 or 1     /* 1: a pose skill */
     int periodic_ds_velocity(const double *x, double *v);
     int periodic_ds_velocity_feasible(const double *x, double *v, int *feasible);
+    int periodic_ds_pose_velocity(const double *x, const double *q, double *v, double *w);  /* pose only */
 
 ``x (D)`` and ``v (D)`` are in the user's coordinates, as
 ``system.velocity(x)`` takes and returns them; ``feasible`` (may be NULL)
 receives ``system.feasible(x)``.  The calls return 0, or 1 for an ``x`` with
-a NaN or infinite entry (``v`` is then zeros and ``*feasible`` 0).  They
+a NaN or infinite entry (``v`` is then zeros and ``*feasible`` 0).
+``pose_velocity`` takes the tool orientation ``q (4)``, a unit quaternion
+``(x, y, z, w)`` (scalar last, as SciPy's), and gives ``v`` as
+``velocity`` does and ``w (3)``, the angular velocity of ``pose_velocity``
+(world frame, rad/s); it returns 1 for a non-finite ``x`` (``v`` and ``w``
+zeros) and 2 for a ``q`` that is not finite with norm within
+``QUATERNION_NORM_TOL`` of 1 (``v`` as ``velocity`` gives it, ``w`` zeros).
+A system without an orientation has no ``pose_velocity`` (a link error).  They
 allocate nothing, keep no state between calls (so they are reentrant and
 thread-safe), and every loop's length is a constant of the file.  The time
 per call still varies: far from the data the GP's terms underflow towards
