@@ -278,7 +278,7 @@ def c_parameters(system, *, prefix: str = "periodic_ds") -> str:
 
 
 def source_folder():
-    """The package's C sources (``periodic_ds.c`` and its headers), an :mod:`importlib.resources` Traversable."""
+    """The package's C sources (``periodic_ds.c`` and its headers), an ``importlib.resources`` Traversable."""
     return resources.files(__package__) / "_c"
 
 
