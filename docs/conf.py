@@ -288,6 +288,18 @@ def drop_type_docstrings(app, what, name, obj, options, lines):
         lines.clear()
 
 
+def skip_foreign_inherited(app, what, name, obj, skip, options):
+    """Classes list their inherited members (PeriodicSystem's come from private mixins) but only the package's:
+    what a class inherits from torch, scikit-learn, tuple or Exception stays in those projects' documentation."""
+    if skip or what != "class":
+        return None
+    target = obj.fget if isinstance(obj, property) else getattr(obj, "__func__", obj)
+    if not (callable(target) or inspect.isdatadescriptor(obj)):
+        return None  # a field or constant: its value's type says nothing about where it was defined
+    module = getattr(target, "__module__", None) or ""
+    return None if module.split(".")[0] == "periodic_ds" else True
+
+
 def _lookup(dotted: str) -> str | None:
     """The documented name of the object ``dotted`` names (attributes after it kept), or None."""
     parts = dotted.split(".")
@@ -317,4 +329,5 @@ def setup(app):
     write_cli_help()
     app.connect("missing-reference", resolve_alias)
     app.connect("autodoc-process-docstring", drop_type_docstrings, priority=100)
+    app.connect("autodoc-skip-member", skip_foreign_inherited)
     return {"parallel_read_safe": True}

@@ -84,7 +84,7 @@ class Controller:
     first after one without a reference, it is the skill's own clock rate.
     The limits above hold as without it.  A reference that is not finite
     runs that tick on the autonomous law, forgets the last reference, and
-    sets :attr:`last_reference_ok` to ``False``.
+    sets ``last_reference_ok`` to ``False``.
     """
 
     def __init__(self, system, dt: float = 0.001, max_acceleration: float | None = None,

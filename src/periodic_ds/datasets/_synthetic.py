@@ -252,7 +252,7 @@ def synthetic_recordings(n_demos: int = 6, *, rate: float = 100.0, period: float
     ``20° + 6° sin 2θ`` (ROS's roll-pitch-yaw, ``euler="xyz"``), stored as
     quaternions.  With ``faults`` (as in the recordings of issue 26):
 
-    * demonstrations 0, 2, 4, … start at the home pose :data:`HOME`, wait
+    * demonstrations 0, 2, 4, … start at the home pose ``HOME`` (0.31, 0, 0.49) m, wait
       0.3 s and approach the loop in 1.5 s;
     * 1, 4, 7, … end with a 1 s move up and back, away from the loop;
     * the height (a tracked coordinate) drifts by 0, +1.2, −0.8, +1.5, 0,

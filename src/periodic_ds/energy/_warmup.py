@@ -18,7 +18,7 @@ def warmup_training() -> float:
 
     numba compiles a kernel on its first call: without this, a cold first
     fit spends its first training step silently compiling (half a minute on
-    a loaded 2-core machine).  :func:`periodic_ds.runtime.announce_first_compile`
+    a loaded 2-core machine).  ``periodic_ds.runtime.announce_first_compile``
     calls it with the run-time kernels, under its one announcement.  The
     trained energies are thrown away; torch's global random state is left
     as it was.
