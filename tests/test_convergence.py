@@ -15,10 +15,14 @@ U = np.finfo(float).eps
 
 
 def test_default_rate_is_convergence_per_radian_of_phase(small_model, rose):
-    """``rate=None``: ``d = c · convergence · 2π / T``; a number overrides it; tempo scales it with every rate."""
+    """``rate=None``: ``d = c · max(convergence · 2π / T, min_rate)``; a number overrides it; tempo scales it with
+    every rate."""
     s = small_model.system_
-    assert small_model.rate is None and small_model.convergence == 12.0
-    assert s.rate == pytest.approx(12.0 * 2 * np.pi / s.period * s.level, rel=1e-12)
+    assert small_model.rate is None and small_model.convergence == 12.0 and small_model.min_rate == 12.0
+    assert s.rate == pytest.approx(max(12.0 * 2 * np.pi / s.period, 12.0) * s.level, rel=1e-12)
+    slow = PeriodicDS(convergence=1.0, epochs=20, n_init=1, random_state=0, tangential="none").fit(rose)
+    assert slow.system_.rate == pytest.approx(12.0 * slow.system_.level, rel=1e-12)  # 2π/T < 12 /s: the floor
+    assert slow.system_.period > 2 * np.pi / 12.0
     fixed = PeriodicDS(rate=5.0, epochs=20, n_init=1, random_state=0, tangential="none").fit(rose)
     assert fixed.system_.rate == 5.0
     fast = s.with_tempo(2.0)
@@ -28,6 +32,8 @@ def test_default_rate_is_convergence_per_radian_of_phase(small_model, rose):
         PeriodicDS(rate=-1.0).fit(rose)
     with pytest.raises(ValueError, match="convergence"):
         PeriodicDS(convergence=0.0).fit(rose)
+    with pytest.raises(ValueError, match="min_rate"):
+        PeriodicDS(min_rate=-1.0).fit(rose)
 
 
 def _tangential_speed(system, x):

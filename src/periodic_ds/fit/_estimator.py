@@ -59,13 +59,19 @@ class PeriodicDS(BaseEstimator):
         The level ``c`` of the loop.
     rate : float or None, default=None
         ``d`` of eq. 11 (``d/c`` is the convergence rate of ``V``, 1/s);
-        None: ``convergence × 2π / T`` with ``T`` the demonstrated period.
+        None: ``max(convergence × 2π / T, min_rate)`` with ``T`` the
+        demonstrated period.
     convergence : float, default=12.0
         The default rate per radian of the loop's phase: ``V − c`` shrinks
         by ``e`` while the phase advances ``1/convergence`` rad, so a push
         comes back in the same share of a lap whatever the motion's tempo,
         as a DMP's spring–damper scales with its ``τ`` (docs/design.md,
         section 2.24).  Used when ``rate`` is None.
+    min_rate : float, default=12.0
+        The least default rate (1/s): a slow motion's push still comes back
+        with a time constant of at most ``1/min_rate`` s, as a robot's
+        tracking servo pulls a clock-driven reference back at a fixed gain
+        whatever the tempo (section 2.24).  Used when ``rate`` is None.
     gamma : float, default=1.5
         ``γ`` of eq. 5.  It and ``mu1``–``mu3`` weigh the paper's energy's loss;
         the flow has its own (:func:`~periodic_ds.energy.curve_loss`).
@@ -196,7 +202,7 @@ class PeriodicDS(BaseEstimator):
     loss_history_ : ndarray
     """
 
-    def __init__(self, level=1.0, rate=None, convergence=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None,
+    def __init__(self, level=1.0, rate=None, convergence=12.0, min_rate=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None,
                  lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
                  flow_shape=0.3, flow_tol=0.01, use_trend=True, learn_center=True, center_init="auto",
                  tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
@@ -205,6 +211,7 @@ class PeriodicDS(BaseEstimator):
         self.level = level
         self.rate = rate
         self.convergence = convergence
+        self.min_rate = min_rate
         self.gamma = gamma
         self.mu1 = mu1
         self.mu2 = mu2
@@ -367,8 +374,10 @@ class PeriodicDS(BaseEstimator):
         return self
 
     def _rate(self, period: float) -> float:
-        """``d`` of eq. 11 (1/s): ``rate``, or ``convergence × 2π / period``."""
-        return float(self.rate) if self.rate is not None else float(self.convergence) * 2.0 * np.pi / float(period)
+        """``d`` of eq. 11 (1/s): ``rate``, or ``max(convergence × 2π / period, min_rate)``."""
+        if self.rate is not None:
+            return float(self.rate)
+        return max(float(self.convergence) * 2.0 * np.pi / float(period), float(self.min_rate))
 
     def _schedule(self, kind: str) -> tuple[int, float]:  # epochs and learning rate, or the energy's defaults
         return (int(self.epochs) if self.epochs is not None else (3000 if kind == "flow" else 2000),
@@ -571,11 +580,12 @@ def _check_params(self):
         raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
     if self.tangential not in TANGENTIAL_MODES:
         raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
-    for name in ("level", "convergence", "gamma", "eta", "speed_factor", "track_gain"):
+    for name in ("level", "convergence", "min_rate", "gamma", "eta", "speed_factor", "track_gain"):
         if not float(getattr(self, name)) > 0:
             raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
     if self.rate is not None and not float(self.rate) > 0:
-        raise ValueError(f"rate must be positive or None (convergence × 2π / the period), got {self.rate!r}")
+        raise ValueError(f"rate must be positive or None (max(convergence × 2π / the period, min_rate)), got "
+                         f"{self.rate!r}")
     if self.lr is not None and not float(self.lr) > 0:
         raise ValueError(f"lr must be positive or None (the energy's default), got {self.lr!r}")
     for name in ("mu1", "mu2", "mu3", "band", "track_band", "tangent_band"):
