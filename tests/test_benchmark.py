@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from periodic_ds import datasets
@@ -36,3 +37,47 @@ def test_speed_benchmark_runtime_section_runs(small_model):
         assert out[key]["min_s"] > 0, key
     assert out["velocity_1_S_over"] == pytest.approx(1e-3 / out["velocity_1"]["min_s"])
     assert out["grid_200_S_multiple"] == pytest.approx(40000 * 1e-3 / out["grid_200"]["min_s"])
+
+
+def _shared_data():
+    try:
+        datasets.data_dir()
+    except FileNotFoundError:
+        pytest.skip("shared data folder not present: the benchmark runs on the shared datasets")
+
+
+def test_the_model_folder_gives_the_fitted_model_back(tmp_path):
+    """The first call fits and writes the file, the second reads it: the same rollouts, bit for bit, with and
+    without the demonstration's clock."""
+    _shared_data()
+    from periodic_ds.benchmark._data import fitted_model, load_demo
+
+    fitted, fit_s = fitted_model("circle", tmp_path)
+    assert fit_s > 0 and (tmp_path / "circle" / "seed0.safetensors").exists()
+    loaded, read_s = fitted_model("circle", tmp_path)
+    assert read_s == 0.0
+    x0 = load_demo("circle").positions[0]
+    np.testing.assert_array_equal(loaded.rollout(x0, t_max=2.0, dt=0.01), fitted.rollout(x0, t_max=2.0, dt=0.01))
+    clock = fitted.demonstration_clock
+    assert loaded.demonstration_clock == clock
+    np.testing.assert_array_equal(loaded.rollout(x0, t_max=2.0, dt=0.01, phase_reference=clock),
+                                  fitted.rollout(x0, t_max=2.0, dt=0.01, phase_reference=clock))
+
+
+def test_the_modes_table_marks_each_target_from_the_figures():
+    """Hand-made figures on the circle (floor RMSE f): synchronised at 1.04 f meets the 1.05 target, at 1.06 f
+    misses it; phase-aligned RMSE and SEA are compared with the DMP's phase-aligned ones."""
+    _shared_data()
+    from periodic_ds.benchmark._report import _floor_of, _modes_section, _targets
+
+    f = _floor_of("circle")["rmse"]
+    dmp = {"rmse": 1.0 * f, "sea": 1.0, "rmse_phase": 0.99 * f, "sea_phase": 1.0}
+    ours = {"rmse": 1.2 * f, "sea": 1.0, "rmse_phase": 0.98 * f, "sea_phase": 1.01, "rmse_sync": 1.04 * f,
+            "sea_sync": 0.9}
+    assert _targets(ours, dmp, f) == "sync≤1.05 ✓, phase RMSE ✓, phase SEA ✗"
+    assert _targets({**ours, "rmse_sync": 1.06 * f}, None, f) == "sync≤1.05 ✗, phase RMSE –, phase SEA –"
+    text = "\n".join(_modes_section({"circle/ours": ours, "circle/dmp": dmp}, [], ["circle"]))
+    assert "1.040×" in text and "sync≤1.05 ✓, phase RMSE ✓, phase SEA ✗" in text
+    assert ("Of the 1 datasets with a floor, a DMP and a synchronised replay: ours synchronised is within 1.05× "
+            "the floor on 1, has an RMSE no larger than the DMP's on 0 and an SEA no larger on 1; phase-aligned, "
+            "ours has the RMSE no larger than the DMP's on 1 and the SEA no larger on 0.") in text

@@ -554,6 +554,10 @@ def benchmark(
     quick: bool = typer.Option(False, "--quick", help="Small settings: a smoke test of a few minutes."),
     jobs: int = typer.Option(2, help="Worker processes."),
     speed: bool = typer.Option(False, "--speed", help="Run the speed benchmark instead (writes OUTPUT/speed.json)."),
+    modes: bool = typer.Option(False, "--modes", help="Only Table II and every 2-D dataset by replay mode "
+                               "(autonomous phase-aligned, synchronised, the floor, the DMP)."),
+    models: Path | None = typer.Option(None, "--models", help="With --modes: a folder of fitted models to read or "
+                                       "fill (DIR/<dataset>/seed0.safetensors)."),
 ):
     """Reproduce the paper's experiments (Tables I-II, Figs. 3-6) and write a markdown report."""
     _setup()
@@ -564,7 +568,7 @@ def benchmark(
         return
     from .benchmark import run
 
-    typer.echo(f"wrote {run(output, quick=quick, jobs=jobs)}")
+    typer.echo(f"wrote {run(output, quick=quick, jobs=jobs, modes=modes, models=models)}")
 
 
 @app.command()

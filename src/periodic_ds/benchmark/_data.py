@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import time
+import warnings
+from pathlib import Path
+
 import numpy as np
 
 from .. import datasets
 from ..datasets import Demonstration
 from ..metrics import bounding_box_diagonal
 
-__all__ = ["load_demo", "PUBLISHED", "PAPER_PARAMS", "METHOD_LABELS"]
+__all__ = ["load_demo", "fitted_model", "PUBLISHED", "PAPER_PARAMS", "METHOD_LABELS"]
 
 #: Table II of the paper (RMSE, SEA), copied from ``shared/datasets/README.md``.
 PUBLISHED = {
@@ -33,3 +37,30 @@ def load_demo(name, noise=0.0, seed=0):
                                           size=demo.positions.shape)
         demo = Demonstration(pos, dt=demo.dt, name=f"{name}+noise{noise}")
     return demo
+
+
+def fitted_model(name, models=None, seed=0):
+    """``PeriodicDS(random_state=seed)`` fitted on ``name`` with its defaults, and the fit's time (s; 0 if loaded).
+
+    With ``models`` (a folder), the model is read from
+    ``models/<name>/seed<seed>.safetensors`` when it is there and written
+    there after a fit otherwise, so that several benchmarks (Table II by
+    replay mode, the perturbations, Fig. 9c) measure the same fits without
+    refitting.  The loaded model is the fitted one bit for bit (model files
+    keep every fitted number).
+    """
+    from ..fit import PeriodicDS
+
+    path = None if models is None else Path(models) / name / f"seed{seed}.safetensors"
+    if path is not None and path.exists():
+        return PeriodicDS.load(path), 0.0
+    demo = load_demo(name)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        model = PeriodicDS(random_state=seed).fit(demo)
+    fit_s = time.perf_counter() - t0
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+    return model, fit_s

@@ -12,7 +12,7 @@ from ..metrics import periodic_floor, rmse, swept_error_area
 from ..plotting import plot_energy
 from ._data import METHOD_LABELS, PUBLISHED, load_demo
 
-__all__ = ["write_report"]
+__all__ = ["write_report", "write_modes_report"]
 
 
 def _f(x, digits=4):
@@ -97,7 +97,7 @@ def _modes_section(results, table2, datasets2d) -> list:
     """Table II and every dataset by replay mode: autonomous phase-aligned, synchronised, against the floor."""
     lines = ["## Table II by replay mode: phase-aligned and synchronised, against the floor", "",
              "An autonomous system started on the demonstration's first point starts at that point's phase, a "
-             "clock-driven DMP at its clock's, so the time-aligned figures above mix the shape and timing of a "
+             "clock-driven DMP at its clock's, so the time-aligned figures (Table II) mix the shape and timing of a "
              "replay with where it starts. Here each reproduction is also measured **phase-aligned** (the same "
              "rollout at its own best constant time shift within 1.1 periods, `periodic_ds.metrics.phase_aligned`; "
              "SEA at the RMSE's shift) and, for periodic-ds, **synchronised** from the first point "
@@ -142,15 +142,30 @@ def _modes_section(results, table2, datasets2d) -> list:
         dm = [_ratio(dmp[k], fr if "rmse" in k else fs) if has_dmp else "failed"
               for k in ("rmse", "sea", "rmse_phase", "sea_phase")]
         rows.append([name, _f(fr), _f(fs), _ratio(ours["rmse_phase"], fr), _ratio(ours["sea_phase"], fs),
-                     _ratio(sync, fr), _ratio(ours.get("sea_sync"), fs)] + dm)
+                     _ratio(sync, fr), _ratio(ours.get("sea_sync"), fs)] + dm
+                    + [_targets(ours, dmp if has_dmp else None, fr)])
     lines += _table(["dataset", "floor RMSE", "floor SEA", "ours phase-aligned RMSE", "SEA", "ours synchronised RMSE",
-                     "SEA", "DMP RMSE", "SEA", "DMP phase-aligned RMSE", "SEA"], rows)
+                     "SEA", "DMP RMSE", "SEA", "DMP phase-aligned RMSE", "SEA", "targets"], rows)
+    lines += ["", "`targets`: `sync≤1.05` the synchronised RMSE within 1.05× the floor; `phase RMSE`, `phase SEA` "
+              "ours phase-aligned no worse than the DMP phase-aligned; a `✗` marks a target missed."]
     n = tally["n"]
     lines += ["", f"Of the {n} datasets with a floor, a DMP and a synchronised replay: ours synchronised is within "
               f"1.05× the floor on {tally['floor']}, has an RMSE no larger than the DMP's on {tally['rmse']} and an "
               f"SEA no larger on {tally['sea']}; phase-aligned, ours has the RMSE no larger than the DMP's on "
               f"{tally['phase_rmse']} and the SEA no larger on {tally['phase_sea']}.", ""]
     return lines
+
+
+def _targets(ours, dmp, floor_rmse) -> str:
+    """The issue's three targets on one dataset, each ``✓`` (met), ``✗`` (missed) or ``–`` (not measurable)."""
+    def mark(ok):
+        return "–" if ok is None else ("✓" if ok else "✗")
+
+    sync = ours.get("rmse_sync")
+    floor_ok = None if sync is None or not floor_rmse else sync <= 1.05 * floor_rmse
+    rmse_ok = None if dmp is None else ours["rmse_phase"] <= dmp["rmse_phase"]
+    sea_ok = None if dmp is None else ours["sea_phase"] <= dmp["sea_phase"]
+    return f"sync≤1.05 {mark(floor_ok)}, phase RMSE {mark(rmse_ok)}, phase SEA {mark(sea_ok)}"
 
 
 def _mode_verdicts(name, results, floor_rmse) -> list:
@@ -379,6 +394,26 @@ def write_report(out: Path, results: dict, datasets2d, table2, quick):
             for k, r in results.items()}
     slim["table2"] = {f"{n}/{m}": {k: v for k, v in c.items() if k != "replay"} for (n, m), c in conv.items()}
     write_json(out / "results.json", slim)
+    report = out / "REPORT.md"
+    report.write_text("\n".join(lines))
+    return report
+
+
+def write_modes_report(out: Path, results: dict, datasets2d, table2, models=None):
+    """``periodic-ds benchmark --modes``: only the replay-mode tables (``REPORT.md``, ``results.json``); its path."""
+    lines = ["# periodic-ds: Table II and every 2-D dataset by replay mode", "",
+             "`ours` = `PeriodicDS(random_state=0)` defaults (the models the perturbation benchmark measures"
+             + (f", kept in `{models}`" if models else "") + "); the DMP = `RhythmicDMP()` defaults. Each is "
+             "measured by `periodic_ds.evaluation.evaluate` (no basin grid). Command: `periodic-ds benchmark "
+             f"--modes -o {out}" + (f" --models {models}" if models else "") + "`.", ""]
+    lines += _modes_section(results, table2, datasets2d)
+    slim = {k: {kk: vv for kk, vv in r.items() if kk not in ("aligned", "synced", "grid", "demo")}
+            for k, r in results.items()}
+    floors = {}
+    for name in datasets2d:
+        f = _floor_of(name)
+        floors[name] = None if f is None else {k: v for k, v in f.items() if k != "replay"}
+    write_json(out / "results.json", {"results": slim, "floors": floors})
     report = out / "REPORT.md"
     report.write_text("\n".join(lines))
     return report

@@ -18,8 +18,8 @@ from ..geometry import area_centroid
 from ..grids import energy_grid, grid_bounds
 from ..metrics import bounding_box_diagonal
 from ..plotting import write_figures
-from ._data import PAPER_PARAMS, PUBLISHED, load_demo
-from ._report import write_report
+from ._data import PAPER_PARAMS, PUBLISHED, fitted_model, load_demo
+from ._report import write_modes_report, write_report
 
 __all__ = ["run", "PUBLISHED"]
 
@@ -61,28 +61,32 @@ def _task_unsafe(spec):
     torch.set_num_threads(1)
 
     demo = load_demo(spec["dataset"], spec.get("noise", 0.0), spec.get("seed", 0))
-    model = _make(spec["method"], spec.get("params", {}), spec.get("seed", 0))
-    t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model.fit(demo)
-    fit_s = time.perf_counter() - t0
+        if spec["method"] == "ours" and "models" in spec:  # the defaults, through the shared model folder
+            model, fit_s = fitted_model(spec["dataset"], spec["models"], spec.get("seed", 0))
+        else:
+            model = _make(spec["method"], spec.get("params", {}), spec.get("seed", 0))
+            t0 = time.perf_counter()
+            model.fit(demo)
+            fit_s = time.perf_counter() - t0
     res = {"id": spec["id"], "dataset": spec["dataset"], "method": spec["method"], "fit_s": fit_s,
            "warnings": sorted({str(w.message)[:200] for w in caught})}
     res.update(evaluate(model, demo.positions, demo.dt, basin_n=spec.get("basin_n", 8),
                         min_duration=spec.get("t_max", 30.0), return_aligned=True))
     if hasattr(model, "training_"):
         res["training"] = {k: v for k, v in model.training_.items() if not isinstance(v, list)}
-        res["fit_times"] = model.fit_times_
+        res["fit_times"] = getattr(model, "fit_times_", None)  # a model read from a file has none
         res["center"] = model.center_
-        x = model.demonstrations_[0][:1]
-        model.velocity(x)
-        times = []
-        for _ in range(200):
-            t1 = time.perf_counter()
+        if not spec.get("modes"):
+            x = model.demonstrations_[0][:1]
             model.velocity(x)
-            times.append(time.perf_counter() - t1)
-        res["correction_ms"] = 1e3 * float(np.median(times))
+            times = []
+            for _ in range(200):
+                t1 = time.perf_counter()
+                model.velocity(x)
+                times.append(time.perf_counter() - t1)
+            res["correction_ms"] = 1e3 * float(np.median(times))
         if getattr(model.system_, "phase_loop", None) is not None:
             try:
                 oracle = timing_oracle(model, demo.positions, demo.dt)
@@ -142,7 +146,23 @@ def _specs(quick, out):
     return specs, datasets2d, table2
 
 
-def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
+def _mode_specs(quick, models):
+    """``ours`` (defaults, ``random_state=0``) and the DMP on every 2-D dataset, without the basin grid."""
+    datasets2d = ["RShape", "star2"] if quick else DATASETS_2D
+    table2 = ["star2", "RShape"] if quick else TABLE2
+    specs = []
+    for name in datasets2d:
+        specs.append({"id": f"{name}/dmp", "dataset": name, "method": "dmp", "basin_n": 0, "modes": True})
+        ours = {"id": f"{name}/ours", "dataset": name, "method": "ours", "basin_n": 0, "modes": True,
+                "models": None if models is None else str(models)}
+        if quick:
+            ours.pop("models")
+            ours["params"] = {"epochs": 150}
+        specs.append(ours)
+    return specs, datasets2d, table2
+
+
+def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True, modes=False, models=None):
     """Run every experiment and write ``REPORT.md``, ``results.json`` and figures.
 
     Parameters
@@ -153,6 +173,14 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
         Small settings (150 epochs, two datasets, short sweeps): a smoke test.
     jobs : int
         Worker processes.
+    modes : bool
+        Only Table II and every 2-D dataset by replay mode (autonomous
+        phase-aligned, synchronised from the first point, the floor, the
+        DMP; :func:`~periodic_ds.benchmark._report.write_modes_report`), with
+        ``PeriodicDS(random_state=0)`` defaults.
+    models : path or None
+        With ``modes``: a folder of fitted models to read, or to fill
+        (:func:`~periodic_ds.benchmark._data.fitted_model`).
 
     Returns
     -------
@@ -163,7 +191,7 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
 
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
-    specs, datasets2d, table2 = _specs(quick, out)
+    specs, datasets2d, table2 = _mode_specs(quick, models) if modes else _specs(quick, out)
     results = {}
     # heavy tasks first so that the pool stays busy
     order = sorted(specs, key=lambda s: s["method"] in ("dmp", "gp"))
@@ -173,5 +201,7 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
 
         for fut in tqdm(as_completed(futures), total=len(futures), desc="benchmark", disable=not progress):
             results[futures[fut]] = fut.result()
+    if modes:
+        return write_modes_report(out, results, datasets2d, table2, models)
     return write_report(out, results, datasets2d, table2, quick)
 
