@@ -13,7 +13,8 @@ through a hold as the DMP's clock does).  Writes ``OUT/REPORT.md``,
 
 Usage::
 
-    python benchmarks/perturbation.py -o benchmarks/results/perturb [--datasets star2 RShape SShape] [--jobs 2]
+    python benchmarks/perturbation.py -o benchmarks/results/perturb [--datasets star2 RShape SShape] [--jobs 2] \
+        [--models benchmarks/results/models]
 """
 
 from __future__ import annotations
@@ -21,9 +22,8 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
-import time
-import warnings
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -37,18 +37,18 @@ FIGURES = 3  # the report shows the first three datasets' figures
 #: the scenarios of the phase-error figure
 PHASE_FIGURE = ("hold 1 s", "normal 15%")
 #: the methods, in the tables' order: key, label, colour
-METHODS = (("ours", "periodic-ds", "tab:blue"), ("sync", "periodic-ds synchronised", "tab:green"),
+METHODS = (("ours", "periodic-ds autonomous", "tab:blue"), ("sync", "periodic-ds synchronised", "tab:green"),
            ("dmp", "rhythmic DMP", "tab:orange"))
 
 
-def run_dataset(name):
+def run_dataset(name, models=None):
     import torch
 
-    from periodic_ds import PeriodicDS
     from periodic_ds.baselines import RhythmicDMP
-    from periodic_ds.benchmark._data import load_demo
+    from periodic_ds.benchmark._data import fitted_model, load_demo
     from periodic_ds.benchmark._perturb import (
         SCENARIOS,
+        catch_up,
         phase_error,
         recovery,
         reference_lap,
@@ -65,11 +65,8 @@ def run_dataset(name):
     diag = bounding_box_diagonal(x)
     lap = reference_lap(x)
     period = float(estimate_period_seconds(x, demo.dt))
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        system = PeriodicDS(random_state=0).fit(demo).system_
-    fit_s = time.perf_counter() - t0
+    model, fit_s = fitted_model(name, models)  # PeriodicDS(random_state=0) defaults, fitted or read
+    system = model.system_
     dmp = RhythmicDMP().fit(demo)
     clock = system.demonstration_clock
     out = {"dataset": name, "diagonal": diag, "period": period, "fit_s": fit_s, "scenarios": {},
@@ -90,7 +87,8 @@ def run_dataset(name):
             m = recovery(path, p, r, x, own[method], DT, tol=TOL)
             err = phase_error(system, clock, path, DT)  # every method against the demonstration's clock
             k = min(len(path) - 1, r + int(round(1.0 / DT)))
-            rows[method] = {**m, "path": path, "perturbed": p, "release": r, "phase_error": err,
+            rows[method] = {**m, **catch_up(path, r, err, x, DT), "phase_lost": float(err[r]) / (2 * np.pi),
+                            "path": path, "perturbed": p, "release": r, "phase_error": err,
                             "lag_after_1s": float(wrap_phase(err[k] - err[p - 1])) / (2 * np.pi)}
         out["scenarios"][label] = rows
     out["demo"] = x
@@ -111,7 +109,8 @@ def _verdict(a, b):
     return "better" if wins > losses else ("worse" if losses > wins else "even")
 
 
-def write_report(out, results):
+def write_report(out, results, models=None):
+    models = f" --models {models}" if models else ""
     lines = ["# Perturbations in mid-lap: periodic-ds, autonomous and synchronised, against a rhythmic DMP", "",
              "Each run starts on the demonstration's first point; at 1.5 demonstrated periods (mid-lap, after "
              "one settled lap) the robot is held still for 1 s, or pushed by 5 % or 15 % of the demonstration's "
@@ -128,7 +127,8 @@ def write_report(out, results):
              "clock runs on while the robot is held, and the skill catches up along the loop at up to its speed "
              "bound); DMP = `RhythmicDMP()` defaults (its clock runs on while the robot is held; a push keeps "
              "its phase). Verdicts: more of (max dist, return, skipped) better. Step 0.01 s, reference path: the "
-             f"demonstration's first whole lap. Command: `python benchmarks/perturbation.py -o {out}`.", ""]
+             f"demonstration's first whole lap. Command: `python benchmarks/perturbation.py -o {out}{models}` "
+             "(`--models`: the fitted models, read or written, shared with `periodic-ds benchmark --modes`).", ""]
     header = ["dataset", "scenario", "return ours / sync / DMP (s)", "max dist ours / sync / DMP",
               "skipped ours / sync / DMP", "lag 1 s ours / sync / DMP", "ours vs DMP", "sync vs DMP"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -150,42 +150,72 @@ def write_report(out, results):
         c = summary[m]
         lines.append(f"- {name} against the DMP: better in {c['better']} runs, the DMP in {c['worse']}, even in "
                      f"{c['even']}.")
-    lines += ["", "![phase error after a hold and a push](phase_error.png)", ""]
+    lines += ["", "## The synchronised skill catching up", "",
+              "After the release (the push), `sync` is behind or ahead of the demonstration's clock; `catch-up` = "
+              "seconds until its phase error stays within 0.02 rad (1/300 of a lap), `max dist while catching up` = "
+              "the largest distance from the demonstrated path from the release until then (% of the diagonal; the "
+              "issue's target after a hold: at most 2 %; a push's own displacement counts in it). `phase lost` = "
+              "the phase error at the release (% of a lap): what the hold or the push cost.", "",
+              "| dataset | scenario | phase lost | catch-up (s) | max dist while catching up | ≤ 2 % |",
+              "|---|---|---|---|---|---|"]
+    held_ok = []
+    for res in results:
+        for label, rows in res["scenarios"].items():
+            r = rows["sync"]
+            ok = r["catch_up_distance"] <= 0.02
+            if label.startswith("hold"):
+                held_ok.append(ok)
+                mark = "yes" if ok else "**no**"
+            else:  # a push puts the state 5 or 15 % off by itself
+                mark = "– (pushed off)"
+            lines.append(f"| {res['dataset']} | {label} | {100 * r['phase_lost']:+.1f}% | "
+                         f"{_fmt_time(r['catch_up_time'])} | {100 * r['catch_up_distance']:.2f}% | {mark} |")
+    lines += ["", f"After the 1 s hold the synchronised skill stays within 2 % of the demonstrated path while it "
+              f"catches up on {sum(held_ok)} of {len(held_ok)} datasets.", "",
+              "## Phase error after a hold and after a push", "",
+              "The phase of each method's path against the demonstration's clock (the clock phase of the nearest "
+              "point of periodic-ds's loop, the same yardstick for all three), from 1.5 s before the release to "
+              "5 s after it (the error is wrapped to ±50 % of a lap: SShape's and OShape's holds cost more than half "
+              "of their laps, 1.7 s and 1.4 s, so the synchronised skill finds itself ahead and waits for the clock, "
+              "never running backwards): the "
+              "synchronised skill gets back to zero along its loop, the autonomous one keeps what the hold cost, the "
+              "DMP's clock ran on through the hold and its state follows it, across the shape.", "",
+              "![phase error after a hold and a push](phase_error.png)", ""]
     for res in results[:FIGURES]:
         lines += [f"![{res['dataset']}]({res['dataset']}.png)", ""]
     (out / "REPORT.md").write_text("\n".join(lines))
 
 
-def draw_phase(out, results):
-    """Phase error against the demonstration's clock after the release: a row per dataset, a column per scenario."""
-    import matplotlib
+def phase_panels(res, label):
+    """Times ``(k,)`` (s from the release) and each method's phase error ``(k,)`` (rad), from 1.5 s before it to
+    5 s after it, and the span held still (or None)."""
+    out = {}
+    for method, name, _ in METHODS:
+        r = res["scenarios"][label][method]
+        t = (np.arange(len(r["path"])) - r["release"]) * DT
+        keep = (t >= -1.5) & (t <= 5.0)
+        out[name] = r["phase_error"][keep]
+    held = (r["release"] - r["perturbed"]) * DT
+    return t[keep], out, ((-held, 0.0) if held > 0 else None)
 
-    matplotlib.use("Agg", force=False)
+
+def draw_phase(out, results):
+    """``phase_error.png``: a row per dataset, a panel per scenario of :data:`PHASE_FIGURE`."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(5.2 * len(PHASE_FIGURE), 2.9 * len(results)))
+    from periodic_ds.plotting import plot_phase_error, save_figure
+
+    fig = Figure(figsize=(5.6 * len(PHASE_FIGURE), 3.6 * len(results)))
     axs = fig.subplots(len(results), len(PHASE_FIGURE), squeeze=False)
+    colors = {name: color for _, name, color in METHODS}
     for row, res in enumerate(results):
         for col, label in enumerate(PHASE_FIGURE):
-            ax = axs[row, col]
-            for method, name, color in METHODS:
-                r = res["scenarios"][label][method]
-                t = (np.arange(len(r["path"])) - r["release"]) * DT
-                keep = t >= -1.5
-                ax.plot(t[keep], 100 * r["phase_error"][keep] / (2 * np.pi), color=color, lw=1.4, label=name)
-                held = (r["release"] - r["perturbed"]) * DT
-            if held > 0:
-                ax.axvspan(-held, 0.0, color="0.9", label="held")
-            ax.axhline(0.0, color="0.6", lw=0.8)
-            ax.axvline(0.0, color="0.6", lw=0.8, ls="--")
-            ax.set_title(f"{res['dataset']}: {label} ({'released' if held > 0 else 'pushed'} at t = 0)", fontsize=9)
-            ax.set_xlabel("time after the release (s)", fontsize=8)
-            ax.set_ylabel("behind the clock (% of a lap)", fontsize=8)
-            ax.tick_params(labelsize=7)
-    axs[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle("Phase against the demonstration's clock (positive: behind)", fontsize=10)
+            t, errors, held = phase_panels(res, label)
+            plot_phase_error(axs[row, col], t, errors, held=held, colors=colors,
+                             title=f"{res['dataset']}: {label} at 1.5 periods")
+    fig.suptitle("Phase against the demonstration's clock after a hold and after a push")
     fig.tight_layout()
-    fig.savefig(out / "phase_error.png", dpi=90)
+    save_figure(fig, out / "phase_error.png", dpi=90)
 
 
 def draw(out, res):
@@ -229,6 +259,8 @@ def main(argv=None):
     ap.add_argument("-o", "--output", default="benchmarks/results/perturb")
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--models", default=None, help="folder of fitted models to read or fill "
+                    "(periodic_ds.benchmark._data.fitted_model)")
     args = ap.parse_args(argv)
     from tqdm.auto import tqdm
 
@@ -237,11 +269,12 @@ def main(argv=None):
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max(1, args.jobs), mp_context=multiprocessing.get_context("spawn")) as ex:
-        results = list(tqdm(ex.map(run_dataset, args.datasets), total=len(args.datasets), desc="perturbation"))
+        results = list(tqdm(ex.map(partial(run_dataset, models=args.models), args.datasets),
+                            total=len(args.datasets), desc="perturbation"))
     for res in results[:FIGURES]:
         draw(out, res)
     draw_phase(out, results[:FIGURES])
-    write_report(out, results)
+    write_report(out, results, args.models)
     slim = [{**{k: v for k, v in r.items() if k not in ("demo", "lap", "scenarios")},
              "scenarios": {lab: {m: {k: v for k, v in row.items() if k not in ("path", "phase_error")}
                                  for m, row in rows.items()}

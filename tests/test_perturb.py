@@ -100,3 +100,28 @@ def test_a_held_synchronised_system_reads_its_clock_on_from_the_release(small_mo
     assert err[r] - err[p] == pytest.approx(lost, abs=1e-6)
     _, free, _, _ = simulate_system(system, x[0], **kw)  # autonomous: the hold's lag stays
     assert abs(phase_error(system, clock, free, 0.01)[-1]) > abs(err[-1]) + 0.5 * lost
+
+
+def test_catch_up_of_an_exponentially_closing_phase_error():
+    """On the demonstrated circle with ``e = e0 exp(−t)`` from the release: in step (|e| ≤ 0.02) from the first
+    sample after ``ln(e0/0.02)``; the path's distance is the radial offset it is given, over the diagonal."""
+    from periodic_ds.benchmark._perturb import catch_up
+
+    dt, release, e0 = 0.01, 30, 1.0
+    n = 600
+    demo = np.vstack([_circle(400, laps=1.0), [[1.0, 0.0]]])  # closed
+    a = np.linspace(0, 4 * np.pi, n)
+    t = np.maximum(np.arange(n) - release, 0) * dt
+    err = np.where(np.arange(n) < release, 0.0, e0 * np.exp(-t))
+    radius = np.where(np.arange(n) < release + 100, 1.0, 1.05)  # 5 % out from 1 s after the release on
+    path = np.stack([radius * np.cos(a), radius * np.sin(a)], 1)
+    out = catch_up(path, release, err, demo, dt)
+    assert out["catch_up_time"] == pytest.approx(np.ceil(np.log(e0 / 0.02) / dt) * dt, abs=1e-12)
+    # ln 50 = 3.9 s > 1 s: the radial offset 0.05 is inside the span; the polyline's chords sag 1 − cos(π/400) =
+    # 3.1e-5 of the radius inwards, 1.1e-5 of the diagonal
+    chord = (1 - np.cos(np.pi / 400)) / DIAG
+    assert 0.05 / DIAG <= out["catch_up_distance"] <= 0.05 / DIAG + chord + 1e-12
+    never = catch_up(path, release, np.full(n, 0.1), demo, dt)
+    assert never["catch_up_time"] == np.inf and never["catch_up_distance"] == out["catch_up_distance"]
+    early = catch_up(path, release, np.zeros(n), demo, dt)  # in step at the release: only its own sample counts
+    assert early["catch_up_time"] == 0.0 and early["catch_up_distance"] <= chord + 1e-12

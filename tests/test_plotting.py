@@ -290,3 +290,22 @@ def test_the_3d_view_has_one_scale_on_every_axis(saddle_model):
     spans = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
     box = np.asarray(ax.get_box_aspect(), float)
     np.testing.assert_allclose(spans / spans[0], box / box[0], rtol=1e-6)
+
+
+def test_the_phase_error_panel_draws_percent_of_a_lap_with_every_mark_named():
+    """Radians in, % of a lap drawn: π/2 rad is 25 %; the held span, the release and every series in the legend."""
+    from periodic_ds.plotting import plot_phase_error
+
+    t = np.linspace(-1.5, 3.0, 10)
+    err = {"a": np.full(10, np.pi / 2), "b": np.zeros(10)}
+    ax = Figure().subplots()
+    plot_phase_error(ax, t, err, held=(-1.0, 0.0), colors={"a": "tab:green"}, title="star2: hold")
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    np.testing.assert_array_equal(lines["a"].get_ydata(), np.full(10, 25.0))
+    assert lines["a"].get_color() == "tab:green"
+    legend = [x.get_text() for x in ax.get_legend().get_texts()]
+    assert set(legend) == {"a", "b", "held still", "released"}
+    assert "% of a lap" in ax.get_ylabel() and "(s)" in ax.get_xlabel() and ax.get_title() == "star2: hold"
+    ax = Figure().subplots()
+    plot_phase_error(ax, t, err)  # a push: no span, the push marked
+    assert "pushed" in [x.get_text() for x in ax.get_legend().get_texts()] and "push" in ax.get_xlabel()

@@ -46,6 +46,7 @@ __all__ = [
     "energy_color_limits",
     "energy_time_limit",
     "plot_orientation_error",
+    "plot_phase_error",
     "in_plane",
     "plot_verify",
     "save_figure",
@@ -631,3 +632,27 @@ def plot_orientation_error(ax, t, errors, *, gain=None, limit=None, title="tool 
     ax.set_ylabel("orientation error (degrees, log scale)")
     ax.set_title(title)
     ax.legend(fontsize=7)
+
+
+def plot_phase_error(ax, t, errors, *, held=None, colors=None, title="phase against the clock"):
+    """Phase errors against the clock (% of a lap; positive: behind it) against time ``t (n,)`` (s).
+
+    ``errors`` maps a label to an array ``(n,)`` of phase errors in radians
+    (:func:`periodic_ds.benchmark._perturb.phase_error`:
+    ``wrap(ψ_clock − ψ(x))``); ``colors`` optionally maps the same labels to
+    colours.  ``held`` ``(t0, t1)`` (s): the span the robot was held still,
+    shaded; the release (or the push, ``held=None``) is at ``t = 0``, marked
+    dashed.
+    """
+    t = np.asarray(t, float)
+    if held is not None:
+        ax.axvspan(held[0], held[1], color="0.88", label="held still")
+    for k, (label, err) in enumerate(errors.items()):
+        color = (colors or {}).get(label, f"C{k}")
+        ax.plot(t, 100.0 * np.asarray(err, float) / (2 * np.pi), color=color, lw=1.3, label=label)
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.axvline(0.0, color="0.5", lw=0.8, ls="--", label="released" if held is not None else "pushed")
+    ax.set_xlabel("time after the release $t$ (s)" if held is not None else "time after the push $t$ (s)")
+    ax.set_ylabel("phase behind the clock (% of a lap)")
+    ax.set_title(title)
+    _legend(ax)

@@ -17,14 +17,15 @@ after one settled lap):
 A periodic-ds system may also run synchronised (``reference``: a phase
 reference, the demonstration's own clock): its clock runs on while it is
 held, as the DMP's does, and after the release it catches up along the
-loop at up to its speed bound (docs/design.md, section 2.26).
+loop at up to its speed bound (docs/design.md, section 2.29).
 
 After the release, :func:`recovery` measures the time until the state is
 back within 2 % of the diagonal of the demonstrated path for good, the
 largest distance from the path until then, and the share of the loop that
 the state skipped on its way back (the part of the path ahead of the
 perturbation that it never came within 2 % of before it returned);
-:func:`phase_error` the phase of a path against a clock.  Arrays only;
+:func:`phase_error` the phase of a path against a clock and :func:`catch_up`
+how a synchronised path gets back in step with it.  Arrays only;
 ``benchmarks/perturbation.py`` fits, runs and reports.
 """
 
@@ -37,7 +38,8 @@ from ..dynamics import loop_geometry, nearest_on_loop, resample_loop, wrap_phase
 from ..geometry import point_to_curve_distance, signed_area
 from ..metrics import bounding_box_diagonal
 
-__all__ = ["SCENARIOS", "reference_lap", "perturbation", "simulate_system", "simulate_dmp", "recovery", "phase_error"]
+__all__ = ["SCENARIOS", "reference_lap", "perturbation", "simulate_system", "simulate_dmp", "recovery", "phase_error",
+           "catch_up"]
 
 #: (label, kind, size): size is seconds for "hold", a fraction of the diagonal for pushes
 SCENARIOS = (("hold 1 s", "hold", 1.0), ("normal 5%", "normal", 0.05), ("normal 15%", "normal", 0.15),
@@ -220,3 +222,43 @@ def recovery(path: np.ndarray, perturbed: int, release: int, demonstration: np.n
     return {"return_index": None if ret is None else int(ret),
             "return_time": float("inf") if ret is None else (ret - release) * float(dt),
             "max_distance": max_d, "skipped": skipped}
+
+
+def catch_up(path: np.ndarray, release: int, error: np.ndarray, demonstration: np.ndarray, dt: float, *,
+             locked: float = 0.02) -> dict:
+    """How a path gets back in step with a clock after its release.
+
+    Parameters
+    ----------
+    path : ndarray (n, 2)
+    release : int
+        Index of the release (of the push).
+    error : ndarray (n,)
+        The phase error along ``path`` (rad, :func:`phase_error`).
+    demonstration : ndarray (m, 2)
+        The demonstrated path; distances are fractions of its bounding-box diagonal.
+    dt : float
+        The path's step (s).
+    locked : float
+        The phase error (rad) under which the path counts as in step (0.02 rad: 1/300 of a lap).
+
+    Returns
+    -------
+    dict
+        ``catch_up_time``: seconds after the release until ``|error| ≤ locked``
+        for the rest of the path (``inf`` if the last sample is not in step);
+        ``catch_up_distance``: the largest distance from the demonstrated path
+        from the release until then (to the end of the path if never).
+    """
+    err = np.abs(np.asarray(error, float)[release:])
+    bad = np.flatnonzero(err > locked)
+    if len(bad) == 0:
+        k = 0
+    elif bad[-1] == len(err) - 1:
+        k = None
+    else:
+        k = int(bad[-1]) + 1
+    end = len(path) - 1 if k is None else release + k
+    demo = np.asarray(demonstration, float)
+    dist = point_to_curve_distance(np.asarray(path, float)[release:end + 1], demo) / bounding_box_diagonal(demo)
+    return {"catch_up_time": float("inf") if k is None else k * float(dt), "catch_up_distance": float(dist.max())}
