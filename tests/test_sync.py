@@ -1,4 +1,4 @@
-"""Synchronised replay (docs/design.md, section 2.26): the skill's clock entrained to a phase reference.
+"""Synchronised replay (docs/design.md, section 2.29): the skill's clock entrained to a phase reference.
 
 One small fit of a non-convex loop traced with an uneven, lap-to-lap varying
 timing (a three-petalled rose, period 4 s).  The phase error

@@ -78,7 +78,7 @@ class Controller:
 
     With ``step(x, phase_reference=ψ)`` the skill's clock is entrained to
     ``ψ`` (rad, the reference's clock phase at this tick, wrapped or
-    unwrapped; docs/design.md, section 2.26): the reference's rate is the
+    unwrapped; docs/design.md, section 2.29): the reference's rate is the
     difference of successive references (wrapped into ``[−π, π)``) over
     ``dt``, clipped to ``±system.max_phase_rate``; on the first tick, or the
     first after one without a reference, it is the skill's own clock rate.

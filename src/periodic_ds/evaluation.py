@@ -180,7 +180,7 @@ def evaluate(method, demonstration, dt, *, settle_periods=1.5, min_duration=30.0
       ``rmse_phase``, ``sea_phase`` and ``phase_shift`` (s).  An autonomous
       system started on the first point starts at that point's phase; this
       measures its replay without that constraint, and a clock-driven
-      method's the same way.
+      method's the same way (docs/design.md, section 2.29).
     * Synchronised (methods with a ``demonstration_clock``, the phase law):
       a rollout from the first point with
       ``phase_reference=method.demonstration_clock``, time-aligned:

@@ -797,7 +797,8 @@ def phase_aligned(reproduction, demonstration, max_shift: int) -> dict:
     ``k`` of the smallest RMSE is kept (one constant phase offset per
     method: a time shift of ``k`` samples), and the SEA is taken at that
     same shift.  ``max_shift`` should cover a period, so that every
-    constant phase is tried on a settled, periodic reproduction.
+    constant phase is tried on a settled, periodic reproduction.  How
+    autonomous replay is judged: docs/design.md, section 2.29.
 
     Parameters
     ----------

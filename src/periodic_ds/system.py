@@ -118,7 +118,7 @@ class _PoseSkill:
 
 class _LoopSkill:
     """The phase law's loop, its clock, and rollouts with or without a phase reference (methods of
-    :class:`PeriodicSystem`, kept apart to keep the class short; docs/design.md, sections 2.9 and 2.26)."""
+    :class:`PeriodicSystem`, kept apart to keep the class short; docs/design.md, sections 2.9 and 2.29)."""
 
     @property
     def lap_time(self) -> float:
@@ -159,7 +159,7 @@ class _LoopSkill:
         The share of a lap's time, times 2π, that the phase law takes from the
         loop's node 0 to the state's nearest loop point; under the autonomous law
         it advances at the uniform rate ``2π / lap_time``, as a DMP's clock does
-        (docs/design.md, section 2.26).  ``phase_reference=lambda t: ω t +
+        (docs/design.md, section 2.29).  ``phase_reference=lambda t: ω t +
         clock_phase(x_star)`` puts the point ``x_star`` at the clock's zeros.
         """
         geometry = loop_geometry(_phase_loop(self, "clock_phase()"))
@@ -181,7 +181,7 @@ class _LoopSkill:
 
         ``ψ(t) = ω t + ψ₀``, with ``ω`` (times ``tempo``) fitted over every lap
         of every recording given to ``fit`` and ``ψ₀`` this recording's offset
-        (docs/design.md, section 2.26).  ``rollout(recording[0], ...,
+        (docs/design.md, section 2.29).  ``rollout(recording[0], ...,
         phase_reference=system.demonstration_clock)`` replays the recording
         in step with its own rhythm, as a DMP's clock does.  ``ValueError``
         for a system without one (not the phase law, or a model file written
@@ -210,7 +210,7 @@ class _LoopSkill:
         shape ``(D,)``; ``n_steps = round(t_max / dt)``.
 
         ``phase_reference``: synchronised replay (phase law only; docs/design.md,
-        section 2.26).  A callable from times ``t (k,)`` (s from the rollout's
+        section 2.29).  A callable from times ``t (k,)`` (s from the rollout's
         start) to clock phases ``(k,)`` in radians, wrapped or unwrapped
         (:attr:`demonstration_clock`, a :class:`~periodic_ds.dynamics.PhaseClock`,
         or any function), evaluated on the RK4 stage times; its rate is
@@ -307,7 +307,7 @@ class PeriodicSystem(_LoopSkill, _PoseSkill):
     sync_gain : float
         Synchronised replay's gain per radian of the skill's clock: the phase
         error shrinks by ``e`` while the clock advances ``1/sync_gain`` rad
-        (``K = sync_gain · 2π / lap time``; docs/design.md, section 2.26).
+        (``K = sync_gain · 2π / lap time``; docs/design.md, section 2.29).
     recording_clock : mapping or None
         The recordings' own clock (:func:`periodic_ds.dynamics.fit_clock`):
         ``omega`` (rad/s), ``offsets`` (rad, one per recording given to

@@ -1,6 +1,6 @@
 """Synchronised replay: the skill's clock along its loop, the law that entrains it, and a recording's own clock.
 
-docs/design.md, section 2.26, states the law and why.  In short:
+docs/design.md, section 2.29, states the law and why.  In short:
 
 * The *clock phase* ``ψ`` of a point of the phase law's loop is where a
   uniform clock (one lap per period, as a DMP's) is when the motion passes

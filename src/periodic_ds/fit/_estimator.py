@@ -183,7 +183,7 @@ class PeriodicDS(BaseEstimator):
         ``orientation_``, ``speed_gain_``, ``dt_``, ``laps_`` and ``period_``
         read its fields; ``demonstration_clock`` (the first recording's own
         clock, the ``phase_reference`` of a replay in step with it) and
-        ``demonstration_clocks`` its properties (docs/design.md, section 2.26).
+        ``demonstration_clocks`` its properties (docs/design.md, section 2.29).
     demonstrations_ : list of ndarray (n_k, D)
         The demonstrated positions learned from (user units).
     training_ : dict

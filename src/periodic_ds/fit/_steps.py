@@ -577,7 +577,7 @@ def calibrate_phase(law, rate: PhaseRate, recordings, *, rounds: int = PHASE_DEF
 
 
 def recording_clock(system, recordings, dts) -> tuple:
-    """``system`` with the recordings' own clock (``recording_clock``; docs/design.md, section 2.26) and a record.
+    """``system`` with the recordings' own clock (``recording_clock``; docs/design.md, section 2.29) and a record.
 
     ``recordings``: every recording given to ``fit`` (user coordinates, all
     laps), ``dts`` their sample times.  A system without the phase law, or
