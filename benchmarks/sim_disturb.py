@@ -181,9 +181,15 @@ def _reading(results, args):
                 f"loop; back within 2 mm in {_s(o['return_time'])} (ours) and {_s(d['return_time'])} (DMP).")]
     for f in args.sweep:
         o, d = own["ours"][f"push {f:g} N"]["to_own_loop"], own["dmp"][f"push {f:g} N"]["to_own_loop"]
+        later = o["return_time"] > d["return_time"] + 0.02
+        farther = o["max_deviation"] > 1.1 * d["max_deviation"] + 5e-4
+        verdict = ("the DMP returns sooner: its tracking gain "
+                   f"{args.gain:g}/s pulls harder than the learned field's convergence" if later else
+                   "ours returns no later")
+        verdict += ", ours strays farther" if farther else ", ours strays no farther"
         lines.append(f"- {f:g} N: ours {1e3 * o['max_deviation']:.1f} mm off, back within 2 mm in "
-                     f"{_s(o['return_time'])}; DMP {1e3 * d['max_deviation']:.1f} mm, {_s(d['return_time'])} (its "
-                     f"tracking gain {args.gain:g}/s pulls harder than the learned field's convergence).")
+                     f"{_s(o['return_time'])}; DMP {1e3 * d['max_deviation']:.1f} mm, {_s(d['return_time'])} "
+                     f"({verdict}; tolerances: +0.02 s, ×1.1 + 0.5 mm).")
     o, d = own["ours"]["hold 1 s"]["to_demo"], own["dmp"]["hold 1 s"]["to_demo"]
     lines.append(f"- Hold of 1 s: ours resumes where it was stopped, skips {100 * o['skipped_share']:.1f}% of the "
                  f"lap and is {100 * -o['phase_shift']:.1f}% of a lap behind an undisturbed run; the DMP's clock "
