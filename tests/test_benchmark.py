@@ -81,3 +81,19 @@ def test_the_modes_table_marks_each_target_from_the_figures():
     assert ("Of the 1 datasets with a floor, a DMP and a synchronised replay: ours synchronised is within 1.05× "
             "the floor on 1, has an RMSE no larger than the DMP's on 0 and an SEA no larger on 1; phase-aligned, "
             "ours has the RMSE no larger than the DMP's on 1 and the SEA no larger on 0.") in text
+
+
+def test_quick_modes_benchmark_writes_the_replay_mode_tables(tmp_path):
+    """``periodic-ds benchmark --modes --quick``: the two tables, every measure of both modes, and the diagnostic."""
+    _shared_data()
+    from periodic_ds.benchmark import run
+
+    report = run(tmp_path, quick=True, jobs=2, progress=False, modes=True)
+    text = report.read_text()
+    for heading in ("Table II by replay mode", "Every 2-D dataset by replay mode", "clock's timing"):
+        assert heading in text, heading
+    results = json.loads((tmp_path / "results.json").read_text())["results"]
+    for name in ("RShape", "star2"):
+        ours, dmp = results[f"{name}/ours"], results[f"{name}/dmp"]
+        assert ours["rmse_phase"] <= ours["rmse"] and dmp["rmse_phase"] <= dmp["rmse"]  # the shift 0 is tried
+        assert ours["rmse_sync"] > 0 and ours["clock_timed"]["rmse_phase"] > 0 and "rmse_sync" not in dmp

@@ -148,6 +148,20 @@ def _modes_section(results, table2, datasets2d) -> list:
                      "SEA", "DMP RMSE", "SEA", "DMP phase-aligned RMSE", "SEA", "targets"], rows)
     lines += ["", "`targets`: `sync≤1.05` the synchronised RMSE within 1.05× the floor; `phase RMSE`, `phase SEA` "
               "ours phase-aligned no worse than the DMP phase-aligned; a `✗` marks a target missed."]
+    diag = [[name, _f(_floor_of(name)["rmse"]), _ratio(results[f"{name}/ours"]["rmse_phase"], _floor_of(name)["rmse"]),
+             _ratio(results[f"{name}/ours"]["clock_timed"]["rmse_phase"], _floor_of(name)["rmse"]),
+             _ratio(results[f"{name}/dmp"]["rmse_phase"], _floor_of(name)["rmse"])]
+            for name in datasets2d if "clock_timed" in results.get(f"{name}/ours", {}) and _floor_of(name)
+            and "error" not in results.get(f"{name}/dmp", {"error": ""})]
+    if diag:
+        lines += ["", "**A diagnostic: the autonomous law at the demonstration clock's timing.** The phase law's "
+                  "node speeds replaced by the clock's (one lap per clock period, the recordings' mean timing "
+                  "within it; `benchmark._run._clock_timed`, not a library option: the autonomous law stays as "
+                  "fitted), measured phase-aligned as above. It separates the law's timing, calibrated for a replay "
+                  "started at the first point's phase (docs/design.md, section 2.9), from what a periodic replay "
+                  "of our loop can reach against the DMP, whose start transient undercuts the floor.", ""]
+        lines += _table(["dataset", "floor RMSE", "ours phase-aligned RMSE", "clock-timed law, phase-aligned",
+                         "DMP phase-aligned"], diag)
     n = tally["n"]
     lines += ["", f"Of the {n} datasets with a floor, a DMP and a synchronised replay: ours synchronised is within "
               f"1.05× the floor on {tally['floor']}, has an RMSE no larger than the DMP's on {tally['rmse']} and an "

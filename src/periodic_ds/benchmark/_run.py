@@ -87,6 +87,8 @@ def _task_unsafe(spec):
                 model.velocity(x)
                 times.append(time.perf_counter() - t1)
             res["correction_ms"] = 1e3 * float(np.median(times))
+        if spec.get("modes") and getattr(model.system_, "recording_clock", None) is not None:
+            res["clock_timed"] = _clock_timed(model.system_, demo)
         if getattr(model.system_, "phase_loop", None) is not None:
             try:
                 oracle = timing_oracle(model, demo.positions, demo.dt)
@@ -101,6 +103,29 @@ def _task_unsafe(spec):
             summary, t, paths, energies = reproduce(model, t_max=spec.get("t_max", 30.0), dt=0.02)
             write_figures(model, spec["figures"], t, paths, energies, name=spec["dataset"])
     return res
+
+
+def _clock_timed(system, demo) -> dict:
+    """A diagnostic: the autonomous law with the demonstration clock's timing, phase-aligned (RMSE, SEA, shift).
+
+    The phase law's node speeds are replaced by the clock's own,
+    ``s_j = ω (r_{j−1} + r_j) / 2`` (``r`` the clock's arc length per radian
+    of its segments, ``ω`` its rate; capped at the speed bound), so that the
+    skill runs one lap per clock period with the recordings' mean timing
+    within it, and the rollout from the first point is measured as
+    :func:`~periodic_ds.evaluation.evaluate` measures ``rmse_phase``.  It is
+    not an option of the library: the autonomous law stays as fitted.
+    """
+    from ..metrics import phase_aligned
+
+    clock = system.loop_clock
+    seg = clock.ratio * clock.omega
+    timed = system.replace(phase_speed=np.minimum(0.5 * (seg + np.roll(seg, 1)), system.max_speed / system.scale))
+    x, dt = demo.positions, demo.dt
+    k = int(np.ceil(1.1 * timed.demonstration_clock.period / dt))
+    path = timed.rollout(x[0], t_max=(len(x) - 1 + k) * dt, dt=dt)
+    out = phase_aligned(path, x, k)
+    return {"rmse_phase": out["rmse"], "sea_phase": out["sea"], "lap_time": float(timed.lap_time)}
 
 
 # --------------------------------------------------------------------- experiments
