@@ -10,6 +10,7 @@ import numpy as np
 
 from .. import datasets
 from ..datasets import Demonstration
+from ..fit import PeriodicDS
 from ..metrics import bounding_box_diagonal
 
 __all__ = ["load_demo", "fitted_model", "PUBLISHED", "PAPER_PARAMS", "METHOD_LABELS"]
@@ -49,8 +50,6 @@ def fitted_model(name, models=None, seed=0):
     refitting.  The loaded model is the fitted one bit for bit (model files
     keep every fitted number).
     """
-    from ..fit import PeriodicDS
-
     path = None if models is None else Path(models) / name / f"seed{seed}.safetensors"
     if path is not None and path.exists():
         return PeriodicDS.load(path), 0.0

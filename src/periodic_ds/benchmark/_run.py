@@ -16,7 +16,7 @@ from ..evaluation import evaluate, reproduce, timing_oracle
 from ..fit import PeriodicDS
 from ..geometry import area_centroid
 from ..grids import energy_grid, grid_bounds
-from ..metrics import bounding_box_diagonal
+from ..metrics import bounding_box_diagonal, phase_aligned
 from ..plotting import write_figures
 from ._data import PAPER_PARAMS, PUBLISHED, fitted_model, load_demo
 from ._report import write_modes_report, write_report
@@ -116,8 +116,6 @@ def _clock_timed(system, demo) -> dict:
     :func:`~periodic_ds.evaluation.evaluate` measures ``rmse_phase``.  It is
     not an option of the library: the autonomous law stays as fitted.
     """
-    from ..metrics import phase_aligned
-
     clock = system.loop_clock
     seg = clock.ratio * clock.omega
     timed = system.replace(phase_speed=np.minimum(0.5 * (seg + np.roll(seg, 1)), system.max_speed / system.scale))
