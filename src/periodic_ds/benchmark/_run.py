@@ -16,10 +16,10 @@ from ..evaluation import evaluate, reproduce, timing_oracle
 from ..fit import PeriodicDS
 from ..geometry import area_centroid
 from ..grids import energy_grid, grid_bounds
-from ..metrics import bounding_box_diagonal
+from ..metrics import bounding_box_diagonal, phase_aligned
 from ..plotting import write_figures
-from ._data import PAPER_PARAMS, PUBLISHED, load_demo
-from ._report import write_report
+from ._data import PAPER_PARAMS, PUBLISHED, fitted_model, load_demo
+from ._report import write_modes_report, write_report
 
 __all__ = ["run", "PUBLISHED"]
 
@@ -61,28 +61,34 @@ def _task_unsafe(spec):
     torch.set_num_threads(1)
 
     demo = load_demo(spec["dataset"], spec.get("noise", 0.0), spec.get("seed", 0))
-    model = _make(spec["method"], spec.get("params", {}), spec.get("seed", 0))
-    t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model.fit(demo)
-    fit_s = time.perf_counter() - t0
+        if spec["method"] == "ours" and "models" in spec:  # the defaults, through the shared model folder
+            model, fit_s = fitted_model(spec["dataset"], spec["models"], spec.get("seed", 0))
+        else:
+            model = _make(spec["method"], spec.get("params", {}), spec.get("seed", 0))
+            t0 = time.perf_counter()
+            model.fit(demo)
+            fit_s = time.perf_counter() - t0
     res = {"id": spec["id"], "dataset": spec["dataset"], "method": spec["method"], "fit_s": fit_s,
            "warnings": sorted({str(w.message)[:200] for w in caught})}
     res.update(evaluate(model, demo.positions, demo.dt, basin_n=spec.get("basin_n", 8),
                         min_duration=spec.get("t_max", 30.0), return_aligned=True))
     if hasattr(model, "training_"):
         res["training"] = {k: v for k, v in model.training_.items() if not isinstance(v, list)}
-        res["fit_times"] = model.fit_times_
+        res["fit_times"] = getattr(model, "fit_times_", None)  # a model read from a file has none
         res["center"] = model.center_
-        x = model.demonstrations_[0][:1]
-        model.velocity(x)
-        times = []
-        for _ in range(200):
-            t1 = time.perf_counter()
+        if not spec.get("modes"):
+            x = model.demonstrations_[0][:1]
             model.velocity(x)
-            times.append(time.perf_counter() - t1)
-        res["correction_ms"] = 1e3 * float(np.median(times))
+            times = []
+            for _ in range(200):
+                t1 = time.perf_counter()
+                model.velocity(x)
+                times.append(time.perf_counter() - t1)
+            res["correction_ms"] = 1e3 * float(np.median(times))
+        if spec.get("modes") and getattr(model.system_, "recording_clock", None) is not None:
+            res["clock_timed"] = _clock_timed(model.system_, demo)
         if getattr(model.system_, "phase_loop", None) is not None:
             try:
                 oracle = timing_oracle(model, demo.positions, demo.dt)
@@ -97,6 +103,27 @@ def _task_unsafe(spec):
             summary, t, paths, energies = reproduce(model, t_max=spec.get("t_max", 30.0), dt=0.02)
             write_figures(model, spec["figures"], t, paths, energies, name=spec["dataset"])
     return res
+
+
+def _clock_timed(system, demo) -> dict:
+    """A diagnostic: the autonomous law with the demonstration clock's timing, phase-aligned (RMSE, SEA, shift).
+
+    The phase law's node speeds are replaced by the clock's own,
+    ``s_j = ω (r_{j−1} + r_j) / 2`` (``r`` the clock's arc length per radian
+    of its segments, ``ω`` its rate; capped at the speed bound), so that the
+    skill runs one lap per clock period with the recordings' mean timing
+    within it, and the rollout from the first point is measured as
+    :func:`~periodic_ds.evaluation.evaluate` measures ``rmse_phase``.  It is
+    not an option of the library: the autonomous law stays as fitted.
+    """
+    clock = system.loop_clock
+    seg = clock.ratio * clock.omega
+    timed = system.replace(phase_speed=np.minimum(0.5 * (seg + np.roll(seg, 1)), system.max_speed / system.scale))
+    x, dt = demo.positions, demo.dt
+    k = int(np.ceil(1.1 * timed.demonstration_clock.period / dt))
+    path = timed.rollout(x[0], t_max=(len(x) - 1 + k) * dt, dt=dt)
+    out = phase_aligned(path, x, k)
+    return {"rmse_phase": out["rmse"], "sea_phase": out["sea"], "lap_time": float(timed.lap_time)}
 
 
 # --------------------------------------------------------------------- experiments
@@ -142,7 +169,23 @@ def _specs(quick, out):
     return specs, datasets2d, table2
 
 
-def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
+def _mode_specs(quick, models):
+    """``ours`` (defaults, ``random_state=0``) and the DMP on every 2-D dataset, without the basin grid."""
+    datasets2d = ["RShape", "star2"] if quick else DATASETS_2D
+    table2 = ["star2", "RShape"] if quick else TABLE2
+    specs = []
+    for name in datasets2d:
+        specs.append({"id": f"{name}/dmp", "dataset": name, "method": "dmp", "basin_n": 0, "modes": True})
+        ours = {"id": f"{name}/ours", "dataset": name, "method": "ours", "basin_n": 0, "modes": True,
+                "models": None if models is None else str(models)}
+        if quick:
+            ours.pop("models")
+            ours["params"] = {"epochs": 150}
+        specs.append(ours)
+    return specs, datasets2d, table2
+
+
+def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True, modes=False, models=None):
     """Run every experiment and write ``REPORT.md``, ``results.json`` and figures.
 
     Parameters
@@ -153,6 +196,14 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
         Small settings (150 epochs, two datasets, short sweeps): a smoke test.
     jobs : int
         Worker processes.
+    modes : bool
+        Only Table II and every 2-D dataset by replay mode (autonomous
+        phase-aligned, synchronised from the first point, the floor, the
+        DMP; :func:`~periodic_ds.benchmark._report.write_modes_report`), with
+        ``PeriodicDS(random_state=0)`` defaults.
+    models : path or None
+        With ``modes``: a folder of fitted models to read, or to fill
+        (:func:`~periodic_ds.benchmark._data.fitted_model`).
 
     Returns
     -------
@@ -163,7 +214,7 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
 
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
-    specs, datasets2d, table2 = _specs(quick, out)
+    specs, datasets2d, table2 = _mode_specs(quick, models) if modes else _specs(quick, out)
     results = {}
     # heavy tasks first so that the pool stays busy
     order = sorted(specs, key=lambda s: s["method"] in ("dmp", "gp"))
@@ -173,5 +224,7 @@ def run(output="benchmarks/results/paper", quick=False, jobs=2, progress=True):
 
         for fut in tqdm(as_completed(futures), total=len(futures), desc="benchmark", disable=not progress):
             results[futures[fut]] = fut.result()
+    if modes:
+        return write_modes_report(out, results, datasets2d, table2, models)
     return write_report(out, results, datasets2d, table2, quick)
 
