@@ -41,6 +41,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--out", default="benchmarks/results/bag_fit")
     args = ap.parse_args(argv)
+    summary = " ".join(__doc__.split("\n\n")[0].split())  # the docstring's first paragraph
+    command = "python benchmarks/bag_fit.py -o benchmarks/results/bag_fit`. {summary}", "", "``"
+    lines = ["# A ROS bag to a pose skill from the command line", "", f"Command: `{command}`. {summary}", "", "```"]
+
+    def say(text):
+        print(text)
+        lines.append(text)
+
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -71,18 +79,20 @@ def main(argv=None):
                         "cli_output": run.stdout.strip().splitlines(), **figures, "passed": passed,
                         "all_passed": all(passed.values())})
         r = results[-1]
-        print(f"ROS {ros} bag: fitted from the command line in {fit_s:.0f} s ({r['energy']} energy, "
+        say(f"ROS {ros} bag: fitted from the command line in {fit_s:.0f} s ({r['energy']} energy, "
               f"{r['attempts']} training(s)); {r['dim']}-D model, dt_ = {r['dt']:g} s")
         for line in r["cli_output"]:
-            print(f"  | {line}")
-        print(f"  settled loop: mean {100 * r['loop_mean_rel']:.3f}% / worst {100 * r['loop_worst_rel']:.3f}% of the "
+            say(f"  | {line}")
+        say(f"  settled loop: mean {100 * r['loop_mean_rel']:.3f}% / worst {100 * r['loop_worst_rel']:.3f}% of the "
               "bag's diagonal (limits 2% / 6%)")
-        print(f"  orientation_target on the settled loop: mean {r['orientation_error_deg_mean']:.3f} deg, max "
+        say(f"  orientation_target on the settled loop: mean {r['orientation_error_deg_mean']:.3f} deg, max "
               f"{r['orientation_error_deg_max']:.3f} deg from the recorded one nearest in position (limit 3 deg)")
-        print(f"  lap time {r['lap_time']:.3f} s (recorded {r['recorded_lap_time']:.3f} s)")
-        print(f"  verdict: {'PASS' if r['all_passed'] else 'FAIL ' + str(passed)}")
+        say(f"  lap time {r['lap_time']:.3f} s (recorded {r['recorded_lap_time']:.3f} s)")
+        say(f"  verdict: {'PASS' if r['all_passed'] else 'FAIL ' + str(passed)}")
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {out / 'results.json'}")
+    lines.append("```")
+    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    say(f"wrote {out / 'results.json'} and {out / 'REPORT.md'}")
 
 
 if __name__ == "__main__":

@@ -90,6 +90,14 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=1, help="how many seeds")
     ap.add_argument("-o", "--out", default="benchmarks/results/untidy")
     args = ap.parse_args(argv)
+    summary = " ".join(__doc__.split("\n\n")[0].split())  # the docstring's first paragraph
+    command = "python benchmarks/untidy.py --seeds 3 -o benchmarks/results/untidy`. {summary}", "", "``"
+    lines = ["# Untidy pose recordings fitted with the defaults", "", f"Command: `{command}`. {summary}", "", "```"]
+
+    def say(text):
+        print(text)
+        lines.append(text)
+
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -98,21 +106,23 @@ def main(argv=None):
         for seed in range(args.seed, args.seed + args.seeds):
             r = run(seed, Path(tmp), out)
             results.append(r)
-            print(f"seed {seed}: fitted {6 - len(r['left_out'])} of 6 in {r['fit_s']:.0f} s "
+            say(f"seed {seed}: fitted {6 - len(r['left_out'])} of 6 in {r['fit_s']:.0f} s "
                   f"({r['energy']} energy, {r['attempts']} training(s)); left out {r['left_out']} "
                   f"(the one that does not close: {r['truly_not_closing']})")
             for note in r["notes"]:
-                print(f"  note: {note}")
-            print(f"  settled loop: mean {100 * r['loop_mean_rel']:.2f}% / worst {100 * r['loop_worst_rel']:.2f}% of "
+                say(f"  note: {note}")
+            say(f"  settled loop: mean {100 * r['loop_mean_rel']:.2f}% / worst {100 * r['loop_worst_rel']:.2f}% of "
                   f"the diagonal (limits 3% / 8%)")
-            print(f"  lap time {r['lap_time']:.3f} s against {r['recorded_lap_time']:.3f} s recorded: "
+            say(f"  lap time {r['lap_time']:.3f} s against {r['recorded_lap_time']:.3f} s recorded: "
                   f"{100 * r['lap_time_error']:.2f}% (limit 5%)")
-            print(f"  orientation: mean {r['orientation_error_deg_mean']:.2f} deg, max "
+            say(f"  orientation: mean {r['orientation_error_deg_mean']:.2f} deg, max "
                   f"{r['orientation_error_deg_max']:.2f} deg from the recorded one nearest in position (limit 5 "
                   "deg mean)")
-            print(f"  verdict: {'PASS' if r['all_passed'] else 'FAIL ' + str(r['passed'])}")
+            say(f"  verdict: {'PASS' if r['all_passed'] else 'FAIL ' + str(r['passed'])}")
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {out / 'results.json'}")
+    lines.append("```")
+    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    say(f"wrote {out / 'results.json'} and {out / 'REPORT.md'}")
 
 
 if __name__ == "__main__":
