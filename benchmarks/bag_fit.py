@@ -42,7 +42,7 @@ def main(argv=None):
     ap.add_argument("-o", "--out", default="benchmarks/results/bag_fit")
     args = ap.parse_args(argv)
     summary = " ".join(__doc__.split("\n\n")[0].split())  # the docstring's first paragraph
-    command = "python benchmarks/bag_fit.py -o benchmarks/results/bag_fit`. {summary}", "", "``"
+    command = "python benchmarks/bag_fit.py -o benchmarks/results/bag_fit"
     lines = ["# A ROS bag to a pose skill from the command line", "", f"Command: `{command}`. {summary}", "", "```"]
 
     def say(text):

@@ -91,7 +91,7 @@ def main(argv=None):
     ap.add_argument("-o", "--out", default="benchmarks/results/untidy")
     args = ap.parse_args(argv)
     summary = " ".join(__doc__.split("\n\n")[0].split())  # the docstring's first paragraph
-    command = "python benchmarks/untidy.py --seeds 3 -o benchmarks/results/untidy`. {summary}", "", "``"
+    command = "python benchmarks/untidy.py --seeds 3 -o benchmarks/results/untidy"
     lines = ["# Untidy pose recordings fitted with the defaults", "", f"Command: `{command}`. {summary}", "", "```"]
 
     def say(text):
