@@ -32,6 +32,7 @@ from pathlib import Path
 import torch
 
 from periodic_ds import PeriodicDS, datasets
+from periodic_ds.benchmark._report import PrintedReport
 from periodic_ds.evaluation import recording_check
 
 LIMITS = {"loop_mean_rel": 0.02, "loop_worst_rel": 0.06, "orientation_error_deg_max": 3.0}
@@ -41,14 +42,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--out", default="benchmarks/results/bag_fit")
     args = ap.parse_args(argv)
-    summary = " ".join(__doc__.split("\n\n")[0].split())  # the docstring's first paragraph
-    command = "python benchmarks/bag_fit.py -o benchmarks/results/bag_fit"
-    lines = ["# A ROS bag to a pose skill from the command line", "", f"Command: `{command}`. {summary}", "", "```"]
-
-    def say(text):
-        print(text)
-        lines.append(text)
-
+    report = PrintedReport("A ROS bag to a pose skill from the command line",
+                           "python benchmarks/bag_fit.py -o benchmarks/results/bag_fit", __doc__.split("\n\n")[0])
+    say = report.say
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -90,8 +86,7 @@ def main(argv=None):
         say(f"  lap time {r['lap_time']:.3f} s (recorded {r['recorded_lap_time']:.3f} s)")
         say(f"  verdict: {'PASS' if r['all_passed'] else 'FAIL ' + str(passed)}")
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    lines.append("```")
-    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    report.write(out / "REPORT.md")
     say(f"wrote {out / 'results.json'} and {out / 'REPORT.md'}")
 
 

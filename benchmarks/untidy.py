@@ -33,6 +33,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from periodic_ds import PeriodicDS, datasets
+from periodic_ds.benchmark._report import PrintedReport
 from periodic_ds.errors import RecordingWarning
 from periodic_ds.evaluation import recording_check
 
@@ -90,14 +91,10 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=1, help="how many seeds")
     ap.add_argument("-o", "--out", default="benchmarks/results/untidy")
     args = ap.parse_args(argv)
-    summary = " ".join(__doc__.split("\n\n")[0].split())  # the docstring's first paragraph
-    command = "python benchmarks/untidy.py --seeds 3 -o benchmarks/results/untidy"
-    lines = ["# Untidy pose recordings fitted with the defaults", "", f"Command: `{command}`. {summary}", "", "```"]
-
-    def say(text):
-        print(text)
-        lines.append(text)
-
+    report = PrintedReport("Untidy pose recordings fitted with the defaults",
+                           "python benchmarks/untidy.py --seeds 3 -o benchmarks/results/untidy",
+                           __doc__.split("\n\n")[0])
+    say = report.say
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -120,8 +117,7 @@ def main(argv=None):
                   "deg mean)")
             say(f"  verdict: {'PASS' if r['all_passed'] else 'FAIL ' + str(r['passed'])}")
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    lines.append("```")
-    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    report.write(out / "REPORT.md")
     say(f"wrote {out / 'results.json'} and {out / 'REPORT.md'}")
 
 

@@ -12,7 +12,26 @@ from ..metrics import periodic_floor, rmse, swept_error_area
 from ..plotting import plot_energy
 from ._data import METHOD_LABELS, PUBLISHED, load_demo
 
-__all__ = ["write_report", "write_modes_report"]
+__all__ = ["write_report", "write_modes_report", "PrintedReport"]
+
+
+class PrintedReport:
+    """A benchmark's printed lines, kept for its ``REPORT.md``: a title, the command and a summary, then the lines.
+
+    ``say(text)`` prints a line and keeps it; ``write(path)`` writes the
+    report, the lines as one preformatted block.
+    """
+
+    def __init__(self, title: str, command: str, summary: str):
+        self.head = [f"# {title}", "", f"Command: `{command}`. {' '.join(summary.split())}", ""]
+        self.lines: list[str] = []
+
+    def say(self, text: str) -> None:
+        print(text)
+        self.lines.append(text)
+
+    def write(self, path) -> None:
+        Path(path).write_text("\n".join(self.head + ["```", *self.lines, "```"]) + "\n")
 
 
 def _f(x, digits=4):

@@ -202,12 +202,12 @@ class PeriodicDS(BaseEstimator):
     loss_history_ : ndarray
     """
 
-    def __init__(self, level=1.0, rate=None, convergence=12.0, min_rate=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0, epochs=None,
-                 lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48, flow_smoothing=1e-4,
-                 flow_shape=0.3, flow_tol=0.01, use_trend=True, learn_center=True, center_init="auto",
-                 tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400, n_init=5, band=0.05,
-                 plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03, laps="auto", trim=True,
-                 dtype="float32", n_jobs=1, random_state=None, verbose=False):
+    def __init__(self, level=1.0, rate=None, convergence=12.0, min_rate=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0,
+                 epochs=None, lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48,
+                 flow_smoothing=1e-4, flow_shape=0.3, flow_tol=0.01, use_trend=True, learn_center=True,
+                 center_init="auto", tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400,
+                 n_init=5, band=0.05, plane="pca", track_gain=5.0, track_max_points=1500, track_band=0.03,
+                 laps="auto", trim=True, dtype="float32", n_jobs=1, random_state=None, verbose=False):
         self.level = level
         self.rate = rate
         self.convergence = convergence
