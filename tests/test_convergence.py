@@ -18,9 +18,10 @@ def test_default_rate_is_convergence_per_radian_of_phase(small_model, rose):
     """``rate=None``: ``d = c · max(convergence · 2π / T, min_rate)``; a number overrides it; tempo scales it with
     every rate."""
     s = small_model.system_
-    assert small_model.rate is None and small_model.convergence == 12.0 and small_model.min_rate == 12.0
-    assert s.rate == pytest.approx(max(12.0 * 2 * np.pi / s.period, 12.0) * s.level, rel=1e-12)
-    slow = PeriodicDS(convergence=1.0, epochs=20, n_init=1, random_state=0, tangential="none").fit(rose)
+    assert small_model.rate is None and small_model.convergence == 12.0 and small_model.min_rate == 0.0
+    assert s.rate == pytest.approx(12.0 * 2 * np.pi / s.period * s.level, rel=1e-12)
+    slow = PeriodicDS(convergence=1.0, min_rate=12.0, epochs=20, n_init=1, random_state=0,
+                      tangential="none").fit(rose)
     assert slow.system_.rate == pytest.approx(12.0 * slow.system_.level, rel=1e-12)  # 2π/T < 12 /s: the floor
     assert slow.system_.period > 2 * np.pi / 12.0
     fixed = PeriodicDS(rate=5.0, epochs=20, n_init=1, random_state=0, tangential="none").fit(rose)

@@ -67,11 +67,13 @@ class PeriodicDS(BaseEstimator):
         comes back in the same share of a lap whatever the motion's tempo,
         as a DMP's spring–damper scales with its ``τ`` (docs/design.md,
         section 2.24).  Used when ``rate`` is None.
-    min_rate : float, default=12.0
-        The least default rate (1/s): a slow motion's push still comes back
-        with a time constant of at most ``1/min_rate`` s, as a robot's
-        tracking servo pulls a clock-driven reference back at a fixed gain
-        whatever the tempo (section 2.24).  Used when ``rate`` is None.
+    min_rate : float, default=0.0
+        A floor on the default rate (1/s; 0: none): a slow motion's push
+        then comes back with a time constant of at most ``1/min_rate`` s, as
+        a robot's tracking servo pulls a clock-driven reference back at a
+        fixed gain whatever the tempo.  Off by default: at 12 /s the
+        correction stops fitting under the speed bound near two datasets'
+        loops (section 2.24).  Used when ``rate`` is None.
     gamma : float, default=1.5
         ``γ`` of eq. 5.  It and ``mu1``–``mu3`` weigh the paper's energy's loss;
         the flow has its own (:func:`~periodic_ds.energy.curve_loss`).
@@ -202,7 +204,7 @@ class PeriodicDS(BaseEstimator):
     loss_history_ : ndarray
     """
 
-    def __init__(self, level=1.0, rate=None, convergence=12.0, min_rate=12.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0,
+    def __init__(self, level=1.0, rate=None, convergence=12.0, min_rate=0.0, gamma=1.5, mu1=0.3, mu2=1e-3, mu3=1.0,
                  epochs=None, lr=None, width=10, eta=0.1, energy_type="auto", flow_layers=8, flow_knots=48,
                  flow_smoothing=1e-4, flow_shape=0.3, flow_tol=0.01, use_trend=True, learn_center=True,
                  center_init="auto", tangential="phase", tangent_band=0.03, speed_factor=2.0, gp_max_points=400,
@@ -580,7 +582,7 @@ def _check_params(self):
         raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
     if self.tangential not in TANGENTIAL_MODES:
         raise ValueError(f"tangential must be one of {TANGENTIAL_MODES}, got {self.tangential!r}")
-    for name in ("level", "convergence", "min_rate", "gamma", "eta", "speed_factor", "track_gain"):
+    for name in ("level", "convergence", "gamma", "eta", "speed_factor", "track_gain"):
         if not float(getattr(self, name)) > 0:
             raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
     if self.rate is not None and not float(self.rate) > 0:
@@ -588,7 +590,7 @@ def _check_params(self):
                          f"{self.rate!r}")
     if self.lr is not None and not float(self.lr) > 0:
         raise ValueError(f"lr must be positive or None (the energy's default), got {self.lr!r}")
-    for name in ("mu1", "mu2", "mu3", "band", "track_band", "tangent_band"):
+    for name in ("mu1", "mu2", "mu3", "band", "track_band", "tangent_band", "min_rate"):
         if not float(getattr(self, name)) >= 0:
             raise ValueError(f"{name} must be non-negative, got {getattr(self, name)!r}")
     if self.energy_type not in ("auto", "neum", "flow"):
