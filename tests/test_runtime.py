@@ -300,9 +300,10 @@ def test_first_compile_compiles_every_kernel_on_one_line(monkeypatch, tmp_path, 
     """On a cold cache the compile is one message on one line: what it does, then (same line) its time.
 
     Here the kernels are already loaded, so the warm-up is quick; a slow one is stood in by a warm-up that
-    sleeps 10 heartbeats.  On a terminal the elapsed time is rewritten in place (carriage returns, no new
-    line); each update waits at least one heartbeat, so there are at most 10 of them, and at least one unless
-    the thread was not woken within 9 heartbeats (0.45 s).  Elsewhere no update is written.
+    sleeps 10 heartbeats (the training kernels' warm-up by an instant one).  On a terminal the elapsed time is
+    rewritten in place (carriage returns, no new line); each update waits at least one heartbeat, so there are at
+    most 10 of them, and at least one unless the thread was not woken within 9 heartbeats (0.45 s).  Elsewhere no
+    update is written.
     """
     monkeypatch.setattr(runtime, "_ANNOUNCED", [])
     monkeypatch.setattr(runtime.nb.rollout_batch._cache._cache_file, "_index_path", str(tmp_path / "none.nbi"))
@@ -317,6 +318,7 @@ def test_first_compile_compiles_every_kernel_on_one_line(monkeypatch, tmp_path, 
         return 0.0
 
     monkeypatch.setattr(runtime, "warmup", slow_warmup)
+    monkeypatch.setattr(runtime, "warmup_training", lambda: calls.append("training") or 0.0)
     out = _Terminal() if terminal else io.StringIO()
     assert runtime.announce_first_compile(out) is True
     text = out.getvalue()
@@ -324,7 +326,7 @@ def test_first_compile_compiles_every_kernel_on_one_line(monkeypatch, tmp_path, 
     assert text.startswith("periodic-ds: compiling the run-time kernels") and " done in " in text
     updates = text.count("\r")
     assert (2 <= updates <= 11) if terminal else updates == 0  # the last "\r" rewrites the line without a time
-    assert len(calls) == 2  # the paper's energy's kernels and the flow's
+    assert len(calls) == 3 and calls[-1] == "training"  # the paper's energy's kernels, the flow's, both trainings'
 
 
 def test_the_flow_stand_in_compiles_and_runs_the_flow_kernels():
