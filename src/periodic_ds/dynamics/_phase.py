@@ -179,19 +179,19 @@ class PhaseRate(NamedTuple):
         """One lap's duration ``T = 2π κ`` (s)."""
         return 2.0 * np.pi * self.kappa
 
-    def _raw_derivative(self, phi):
+    def _raw_derivative(self, phi, basis=None):
+        """Unclipped ``t'(φ)``; ``basis``: ``cos kφ``, ``sin kφ`` ``(..., K)`` already computed at ``phi``."""
         k = np.arange(1, len(self.cos_coef) + 1)
-        kp = np.multiply.outer(np.asarray(phi, float), k)
-        return self.kappa + (np.cos(kp) * (k * self.sin_coef) - np.sin(kp) * (k * self.cos_coef)).sum(-1)
+        if basis is None:
+            kp = np.multiply.outer(np.asarray(phi, float), k)
+            basis = np.cos(kp), np.sin(kp)
+        return self.kappa + (basis[0] * (k * self.sin_coef) - basis[1] * (k * self.cos_coef)).sum(-1)
 
     def derivative(self, phi) -> np.ndarray:
         """``t'(φ)`` (s/rad), shape of ``phi``: clipped at ``min_fraction · κ``, then scaled to a mean over a lap
         of ``κ`` where that keeps it above the clip (the clip wins: it is the speed bound)."""
         floor = self.min_fraction * self.kappa
-        cos_kp, sin_kp = _lap_basis(len(self.cos_coef))  # _raw_derivative on the lap's 1024 phases
-        k = np.arange(1, len(self.cos_coef) + 1)
-        raw = self.kappa + (cos_kp * (k * self.sin_coef) - sin_kp * (k * self.cos_coef)).sum(-1)
-        mean = np.maximum(raw, floor).mean()
+        mean = np.maximum(self._raw_derivative(None, _lap_basis(len(self.cos_coef))), floor).mean()
         return np.maximum(np.maximum(self._raw_derivative(phi), floor) * (self.kappa / mean), floor)
 
     def rate(self, phi) -> np.ndarray:
@@ -282,7 +282,7 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
     if period is not None and not (np.isfinite(period) and period > 0):
         raise ValueError(f"period must be positive, got {period}")
     n = len(k)
-    grid = np.linspace(0.0, 2.0 * np.pi, 1024, endpoint=False)
+    lap = _lap_basis(n)
     lam = float(ridge)
     while True:
         if period is not None:  # κ given: move its column to the right-hand side
@@ -298,7 +298,7 @@ def fit_phase_rate(phases, times, weights=None, *, n_harmonics: int = 10, ridge:
             raise ValueError("the demonstrations do not go round the loop in its direction of travel")
         rate = PhaseRate(kappa, coef[1:1 + n].copy(), coef[1 + n:1 + 2 * n].copy(),
                          offsets=tuple(float(v) for v in coef[1 + 2 * n:]))
-        if rate._raw_derivative(grid).min() >= monotone * kappa or lam * 10 > max_ridge * (1 + 1e-9):
+        if rate._raw_derivative(None, lap).min() >= monotone * kappa or lam * 10 > max_ridge * (1 + 1e-9):
             return rate
         lam *= 10.0
 
