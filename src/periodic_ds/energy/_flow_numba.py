@@ -31,20 +31,24 @@ from numba import njit
 from .._spline_numba import PAD, spline_basis, spline_cell
 
 
+@njit(cache=True, inline="always")
+def _layout(knots, L):
+    """Offsets of the two forms: coefficients per row ``k1``, padded row width ``W``, the first padded row ``r0``
+    of the kernels' form, and the flat vector's first ``s`` and ``t`` coefficients ``o_s``, ``o_t``."""
+    k1 = knots + 1
+    return k1, k1 + 2 * PAD, 2 + 2 * L, 2 + L, 2 + L + L * k1
+
+
 @njit(cache=True)
 def to_kernel(flat, knots, n_layers, max_log_scale, E):
     """The kernels' form of the flat parameters into ``E`` (length ``2 + 2L + 2L(K + 1 + 2 PAD)``)."""
     L = n_layers
-    k1 = knots + 1
-    W = k1 + 2 * PAD
+    k1, W, r0, o_s, o_t = _layout(knots, L)
     E[0] = flat[0]
     E[1] = flat[1]
     for k in range(L):
         E[2 + k] = math.cos(flat[2 + k])
         E[2 + L + k] = math.sin(flat[2 + k])
-    r0 = 2 + 2 * L
-    o_s = 2 + L
-    o_t = 2 + L + L * k1
     for k in range(L):
         rs = r0 + 2 * k * W
         rt = rs + W
@@ -62,16 +66,12 @@ def to_kernel(flat, knots, n_layers, max_log_scale, E):
 def gradient_to_flat(flat, gE, knots, n_layers, max_log_scale, out):
     """A gradient with respect to the kernels' form ``gE`` as one with respect to the flat parameters (``out``)."""
     L = n_layers
-    k1 = knots + 1
-    W = k1 + 2 * PAD
+    k1, W, r0, o_s, o_t = _layout(knots, L)
     out[0] = gE[0]
     out[1] = gE[1]
     for k in range(L):
         a = flat[2 + k]
         out[2 + k] = -math.sin(a) * gE[2 + k] + math.cos(a) * gE[2 + L + k]
-    r0 = 2 + 2 * L
-    o_s = 2 + L
-    o_t = 2 + L + L * k1
     for k in range(L):
         rs = r0 + 2 * k * W
         rt = rs + W
@@ -222,8 +222,7 @@ def curve_loss_grad(E, knots, bound, n_layers, x, angle, n_on, radius, spread, s
     L = n_layers
     M = angle.shape[0]
     nf = F.shape[0] + 1  # the forward points: the centre, then the shape term's
-    W = knots + 1 + 2 * PAD
-    r0 = 2 + 2 * L
+    _, W, r0, _, _ = _layout(knots, L)
     for i in range(gE.shape[0]):
         gE[i] = 0.0
     # forward map of the centre and the shape points, keeping each layer's rotated state and e^s
