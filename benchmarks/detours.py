@@ -21,17 +21,16 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np  # noqa: E402
+
+from periodic_ds.benchmark._report import dataset_arguments, map_datasets, write_outputs  # noqa: E402
 
 DATASETS = ["RShape", "SShape", "IShape", "star2", "OShape", "circle", "rectangle", "star", "unregular", "Z_shape",
             "J_shape", "U_shape", "T_shape", "unseen:rose", "unseen:bean", "unseen:banana", "unseen:crescent"]
@@ -117,25 +116,14 @@ def report(rows, command):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/detours"))
-    ap.add_argument("--datasets", nargs="+", default=DATASETS)
-    ap.add_argument("--jobs", type=int, default=1)
-    args = ap.parse_args(argv)
-    args.output.mkdir(parents=True, exist_ok=True)
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(run, args.datasets))
-    else:
-        rows = [run(n) for n in args.datasets]
+    args = dataset_arguments(__doc__, "benchmarks/results/detours", DATASETS, argv)
+    rows = map_datasets(run, args.datasets, args.jobs)
     for r in rows:
         print(f"{r['dataset']:16s} raw {100 * r['default']['raw']:5.2f}%  verify {100 * r['default']['verify']:5.2f}%"
               f"  (rate 3: {100 * r['rate_3']['raw']:.1f}%, no fade {100 * r['no_fade']['raw']:.1f}%, no shape "
               f"{100 * r['no_shape_term']['raw']:.1f}%, none {100 * r['no_remedy']['raw']:.1f}%)", flush=True)
-    (args.output / "results.json").write_text(json.dumps(rows, indent=2))
     command = "python benchmarks/detours.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    (args.output / "REPORT.md").write_text(report(rows, command.strip()))
-    print(f"wrote {args.output / 'REPORT.md'}")
+    write_outputs(args.output, rows, report(rows, command.strip()))
 
 
 if __name__ == "__main__":

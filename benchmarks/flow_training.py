@@ -14,16 +14,15 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+from periodic_ds.benchmark._report import dataset_arguments, map_datasets, write_outputs  # noqa: E402
 
 DATASETS = ["RShape", "SShape", "OShape", "IShape", "circle", "rectangle", "star", "star2", "unregular",
             "Z_shape", "J_shape", "U_shape", "T_shape", "unseen:rose", "unseen:bean", "unseen:banana",
@@ -85,25 +84,14 @@ def report(rows, command):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/flow_training"))
-    ap.add_argument("--datasets", nargs="+", default=DATASETS)
-    ap.add_argument("--jobs", type=int, default=1)
-    args = ap.parse_args(argv)
-    args.output.mkdir(parents=True, exist_ok=True)
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(run, args.datasets))
-    else:
-        rows = [run(n) for n in args.datasets]
+    args = dataset_arguments(__doc__, "benchmarks/results/flow_training", DATASETS, argv)
+    rows = map_datasets(run, args.datasets, args.jobs)
     for r in rows:
         print(f"{r['dataset']:16s} steps {r['rule']['steps']:5d} / {r['budget']['steps']:5d}  curve "
               f"{r['rule']['curve_rmse']:.4f} / {r['budget']['curve_rmse']:.4f}  worst "
               f"{100 * r['rule']['loop_worst']:.2f}% / {100 * r['budget']['loop_worst']:.2f}%", flush=True)
-    (args.output / "results.json").write_text(json.dumps(rows, indent=2))
     command = "python benchmarks/flow_training.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    (args.output / "REPORT.md").write_text(report(rows, command.strip()))
-    print(f"wrote {args.output / 'REPORT.md'}")
+    write_outputs(args.output, rows, report(rows, command.strip()))
 
 
 if __name__ == "__main__":

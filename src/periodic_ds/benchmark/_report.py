@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +15,33 @@ from ..metrics import periodic_floor, rmse, swept_error_area
 from ..plotting import plot_energy
 from ._data import METHOD_LABELS, PUBLISHED, load_demo
 
-__all__ = ["write_report", "write_modes_report", "PrintedReport"]
+__all__ = ["write_report", "write_modes_report", "PrintedReport", "dataset_arguments", "map_datasets", "write_outputs"]
+
+
+def dataset_arguments(doc: str, output: str, datasets, argv=None):
+    """A per-dataset benchmark's command line: ``-o/--output`` (default ``output``), ``--datasets``, ``--jobs``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("-o", "--output", type=Path, default=Path(output))
+    ap.add_argument("--datasets", nargs="+", default=list(datasets))
+    ap.add_argument("--jobs", type=int, default=1)
+    return ap.parse_args(argv)
+
+
+def map_datasets(run, names, jobs: int = 1) -> list:
+    """``[run(name) for name in names]``, in ``jobs`` processes when ``jobs > 1`` (order kept)."""
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs) as pool:
+            return list(pool.map(run, names))
+    return [run(name) for name in names]
+
+
+def write_outputs(output, rows: list, text: str) -> None:
+    """``output/results.json`` (the rows) and ``output/REPORT.md`` (``text``), and say so."""
+    output = Path(output)
+    output.mkdir(parents=True, exist_ok=True)
+    (output / "results.json").write_text(json.dumps(rows, indent=2))
+    (output / "REPORT.md").write_text(text)
+    print(f"wrote {output / 'REPORT.md'}")
 
 
 class PrintedReport:
