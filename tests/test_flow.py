@@ -279,31 +279,17 @@ def test_geodesic_center_is_the_middle_of_a_bent_band():
 def test_geodesic_center_is_the_all_pairs_answer():
     """The rim's Dijkstra with the exactness check returns the all-pairs eccentricity's answer (recomputed here
     with SciPy on the same graph) on a horseshoe, a crescent and a rose."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components, dijkstra
+    from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
 
-    from periodic_ds.fit._steps import _interior_grid
+    from periodic_ds.fit._steps import _interior_graph, _interior_grid
 
     t = np.linspace(0, 2 * np.pi, 300, endpoint=False)
     rose = np.c_[np.cos(t), np.sin(t)] * (1 + 0.3 * np.cos(3 * t))[:, None]
     for loop in (_band(0.7, 1.0, 0.0, np.pi), _band(0.8, 1.0, -0.3, np.pi + 0.3), rose):
         n = 48
         x, _, grid, inside = _interior_grid([loop], n, 400, "ij")
-        index = np.full((n, n), -1)
-        index[inside] = np.arange(int(inside.sum()))
-        pts = grid[inside]
-        pairs = []
-        for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-            i0, i1, j0, j1 = max(0, -di), n - max(0, di), max(0, -dj), n - max(0, dj)
-            a, b = index[i0:i1, j0:j1], index[i0 + di:i1 + di, j0 + dj:j1 + dj]
-            ok = (a >= 0) & (b >= 0)
-            pairs.append(np.stack([a[ok], b[ok]], axis=1))
-        ij = np.concatenate(pairs)
-        w = np.linalg.norm(pts[ij[:, 0]] - pts[ij[:, 1]], axis=1)
-        graph = coo_matrix((w, (ij[:, 0], ij[:, 1])), shape=(len(pts), len(pts))).tocsr()
-        _, label = connected_components(graph, directed=False)
-        part = np.flatnonzero(label == np.bincount(label).argmax())
+        pts, graph, part = _interior_graph(grid, inside)
         ecc = dijkstra(graph, directed=False, indices=part)[:, part].max(axis=1)
         score = np.round((ecc - cKDTree(x).query(pts[part])[0]) / (1e-9 * np.linalg.norm(np.ptp(x, 0))))
         np.testing.assert_array_equal(geodesic_center([loop]), pts[part][np.argmin(score)])

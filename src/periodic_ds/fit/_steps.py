@@ -251,6 +251,26 @@ def inner_point(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
     return cand[np.argmin(score)]
 
 
+def _interior_graph(grid, inside):
+    """The interior points ``pts (m, 2)`` of an ``n × n`` grid ``(n, n, 2)``, the sparse graph joining each to its
+    8 neighbours inside (edge weights: their distances) and the indices ``part`` of its largest connected part."""
+    n = grid.shape[0]
+    index = np.full((n, n), -1)
+    index[inside] = np.arange(int(inside.sum()))
+    pts = grid[inside]
+    pairs = []
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):  # each neighbour pair once
+        i0, i1, j0, j1 = max(0, -di), n - max(0, di), max(0, -dj), n - max(0, dj)
+        a, b = index[i0:i1, j0:j1], index[i0 + di:i1 + di, j0 + dj:j1 + dj]
+        ok = (a >= 0) & (b >= 0)
+        pairs.append(np.stack([a[ok], b[ok]], axis=1))
+    ij = np.concatenate(pairs)
+    weight = np.linalg.norm(pts[ij[:, 0]] - pts[ij[:, 1]], axis=1)
+    graph = coo_matrix((weight, (ij[:, 0], ij[:, 1])), shape=(len(pts), len(pts))).tocsr()
+    _, label = connected_components(graph, directed=False)
+    return pts, graph, np.flatnonzero(label == np.bincount(label).argmax())
+
+
 def geodesic_center(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray:
     """The interior point ``(2,)`` from which the first loop's interior is least far to walk (normalised units).
 
@@ -266,20 +286,7 @@ def geodesic_center(npos: list, n: int = 48, max_curve: int = 400) -> np.ndarray
     if not inside.any():
         return np.zeros(2)
     lo, hi = x.min(0), x.max(0)
-    index = np.full((n, n), -1)
-    index[inside] = np.arange(int(inside.sum()))
-    pts = grid[inside]
-    pairs = []
-    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):  # each neighbour pair once
-        i0, i1, j0, j1 = max(0, -di), n - max(0, di), max(0, -dj), n - max(0, dj)
-        a, b = index[i0:i1, j0:j1], index[i0 + di:i1 + di, j0 + dj:j1 + dj]
-        ok = (a >= 0) & (b >= 0)
-        pairs.append(np.stack([a[ok], b[ok]], axis=1))
-    ij = np.concatenate(pairs)
-    weight = np.linalg.norm(pts[ij[:, 0]] - pts[ij[:, 1]], axis=1)
-    graph = coo_matrix((weight, (ij[:, 0], ij[:, 1])), shape=(len(pts), len(pts))).tocsr()
-    _, label = connected_components(graph, directed=False)
-    part = np.flatnonzero(label == np.bincount(label).argmax())
+    pts, graph, part = _interior_graph(grid, inside)
     clearance = cKDTree(x).query(pts[part])[0]
     unit = 1e-9 * np.linalg.norm(hi - lo)
 
